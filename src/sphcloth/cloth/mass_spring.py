@@ -1,0 +1,65 @@
+"""Mass-spring cloth with damped Verlet integration (Harada 2007, section 4, eq. 3-4).
+
+    x(t+dt) = x(t) + d (x(t) - x(t-dt)) + F / m dt^2                                       (eq. 3)
+    F_spring,i = sum_adj k_adj (|x_ij| - l_adj) x_ij / |x_ij| + sum_diag k_diag (|x_ij| - l_diag) x_ij / |x_ij|   (eq. 4)
+
+with F = m g + F_spring + F_fluid. The paper's damping factor is d = exp(-damping * dt), so ``damping`` [1/s] is a
+rate independent of the step. Springs are gathered per vertex from a CSR list holding each spring twice, so the
+spring kernel writes only its own vertex and may be split over CPU threads.
+"""
+
+import warp as wp
+
+
+@wp.kernel
+def eval_cloth_spring_forces(
+    index_offset: int,
+    cloth_x: wp.array(dtype=wp.vec3),
+    vertex_spring_start: wp.array(dtype=int),
+    spring_neighbor: wp.array(dtype=int),
+    spring_rest_length: wp.array(dtype=float),
+    spring_stiffness: wp.array(dtype=float),
+    cloth_force: wp.array(dtype=wp.vec3),
+):
+    i = wp.tid() + index_offset
+    xi = cloth_x[i]
+    f = wp.vec3(0.0)
+    for s in range(vertex_spring_start[i], vertex_spring_start[i + 1]):
+        xij = cloth_x[spring_neighbor[s]] - xi
+        length = wp.length(xij)
+        if length > 1.0e-12:
+            f += (spring_stiffness[s] * (length - spring_rest_length[s]) / length) * xij
+    cloth_force[i] = cloth_force[i] + f
+
+
+@wp.kernel
+def integrate_cloth(
+    index_offset: int,
+    cloth_x: wp.array(dtype=wp.vec3),
+    cloth_x_prev: wp.array(dtype=wp.vec3),
+    cloth_force: wp.array(dtype=wp.vec3),
+    cloth_inv_mass: wp.array(dtype=float),
+    cloth_damping: wp.array(dtype=float),
+    gravity: wp.vec3,
+    domain_lower: wp.vec3,
+    domain_upper: wp.vec3,
+    dt: float,
+    cloth_x_out: wp.array(dtype=wp.vec3),
+    cloth_x_prev_out: wp.array(dtype=wp.vec3),
+):
+    i = wp.tid() + index_offset
+    x = cloth_x[i]
+    w = cloth_inv_mass[i]
+    cloth_x_prev_out[i] = x
+    if w == 0.0:
+        cloth_x_out[i] = x
+        return
+    d = wp.exp(-cloth_damping[i] * dt)
+    a = gravity + cloth_force[i] * w
+    x_new = x + d * (x - cloth_x_prev[i]) + a * (dt * dt)
+    # the box walls hold the cloth too; the paper has no cloth-wall contact, this only keeps it in the domain
+    cloth_x_out[i] = wp.vec3(
+        wp.clamp(x_new[0], domain_lower[0], domain_upper[0]),
+        wp.clamp(x_new[1], domain_lower[1], domain_upper[1]),
+        wp.clamp(x_new[2], domain_lower[2], domain_upper[2]),
+    )

@@ -1,0 +1,234 @@
+"""Two-way fluid-cloth coupling of Harada, Koshizuka and Kawaguchi 2007, sections 5 and 6.4.
+
+1. Cloth grid (5.1): triangle centroids are binned in a second uniform grid (built by ``grid.UniformGrid``).
+2. Approximate distance (5.2): the closest triangle is the one whose centroid is nearest among the 27 voxels around
+   the particle (eq. 5); the distance is that to the triangle's plane, with a unit normal (eq. 6).
+3. Fluid reaction (5.3): penalty m (eps - d) n / dt^2 when d < eps (eq. 7), wall viscosity (eq. 8) and wall density
+   (eq. 9) from the precomputed tables shared with the box walls.
+
+Penalty mass. Eq. 7 moves the particle back to eps in one step as if the sheet did not move. Its reaction (eq. 10-11)
+moves the sheet too, and when the fluid touching a triangle weighs as much as the triangle's vertices the pair
+overshoots and the contact goes unstable (measured: a 0.36 m sheet of 1 kg/m^2 under a block of 1 cm particles blew up
+within 500 steps). The penalty therefore uses the pair's reduced mass, m_i / (1 + m_i w_t), where w_t is the inverse
+mass the triangle offers one contact: sum_k w_k / 9 (a third of the force to each vertex, a third of each vertex's
+motion back at the centroid) times the A_t / s^2 particles that touch the triangle at once. A pinned triangle has
+w_t = 0 and gets eq. 7 exactly.
+4. Cloth reaction (5.4): the negative of each particle's coupling force goes to its triangle, a third to each vertex
+   (eq. 10-11), accumulated with atomics (the paper scatters point sprites for the same purpose).
+
+Keeping the side. Each particle remembers which side of which sheet it was on (``fluid_cloth_side``). The side is
+observed (taken from the sign of the plane distance) only while the particle is farther than h from the sheet or
+beyond its border, where no force acts; while it is within h and inside the sheet's footprint the remembered side is
+kept, and the penalty always pushes towards it, so a particle that was pushed slightly past the plane is pushed back
+rather than adopted by the other side. A particle found inside the footprint on the other side of the plane from its
+remembered side has leaked; such events are counted (``fluid_cloth_leak``).
+
+Footprint. Beyond a sheet's border the plane of the closest (border) triangle extends into empty space; a particle
+there whose projection falls outside a border edge of its closest triangle feels no force, so fluid falls freely
+past the edges of a sheet. The paper leaves this edge discontinuity alone.
+"""
+
+import warp as wp
+
+from ..fluid.wcsph import FluidParams, wall_penalty, wall_viscosity
+from ..grid import GridParams, grid_cell_coord, grid_row_end, grid_row_start
+
+NO_SIDE = -1
+FAR = 1.0e9
+
+
+@wp.kernel
+def compute_cloth_centroids(
+    index_offset: int,
+    cloth_x: wp.array(dtype=wp.vec3),
+    cloth_tri: wp.array(dtype=wp.vec3i),
+    cloth_tri_centroid: wp.array(dtype=wp.vec3),
+):
+    t = wp.tid() + index_offset
+    v = cloth_tri[t]
+    cloth_tri_centroid[t] = (cloth_x[v[0]] + cloth_x[v[1]] + cloth_x[v[2]]) / 3.0
+
+
+@wp.func
+def find_closest_triangle(
+    grid: GridParams,
+    cell_start: wp.array(dtype=int),
+    sorted_tri: wp.array(dtype=int),
+    centroid: wp.array(dtype=wp.vec3),
+    x: wp.vec3,
+):
+    """Eq. 5: the triangle whose centroid is closest to x among the 27 voxels around it, or -1."""
+    c = grid_cell_coord(grid, x)
+    best = int(-1)
+    best_d2 = float(FAR)
+    for dz in range(-1, 2):
+        for dy in range(-1, 2):
+            row = grid_row_start(grid, c, dy, dz)
+            if row < 0:
+                continue
+            for s in range(cell_start[row], cell_start[grid_row_end(grid, c, dy, dz)]):
+                t = sorted_tri[s]
+                r = x - centroid[t]
+                d2 = wp.dot(r, r)
+                # ties go to the lower index so the result does not depend on the sort
+                if d2 < best_d2 or (d2 == best_d2 and t < best):
+                    best_d2 = d2
+                    best = t
+    return best
+
+
+@wp.func
+def outside_border(a: wp.vec3, b: wp.vec3, c: wp.vec3, n: wp.vec3, p: wp.vec3, border: int):
+    """True when p (in the triangle's plane) lies beyond one of the triangle's border edges."""
+    # barycentric coordinate of vertex k is the signed area of the sub-triangle opposite it
+    area = wp.dot(wp.cross(b - a, c - a), n)
+    wa = wp.dot(wp.cross(c - b, p - b), n) / area
+    wb = wp.dot(wp.cross(a - c, p - c), n) / area
+    wc = 1.0 - wa - wb
+    if (border & 1) != 0 and wa < 0.0:
+        return True
+    if (border & 2) != 0 and wb < 0.0:
+        return True
+    if (border & 4) != 0 and wc < 0.0:
+        return True
+    return False
+
+
+@wp.kernel
+def compute_closest_triangle(
+    index_offset: int,
+    h: float,
+    grid: GridParams,
+    cell_start: wp.array(dtype=int),
+    sorted_tri: wp.array(dtype=int),
+    cloth_tri_centroid: wp.array(dtype=wp.vec3),
+    cloth_x: wp.array(dtype=wp.vec3),
+    cloth_tri: wp.array(dtype=wp.vec3i),
+    cloth_tri_sheet: wp.array(dtype=int),
+    cloth_tri_boundary: wp.array(dtype=int),
+    active_count: wp.array(dtype=int),
+    fluid_x: wp.array(dtype=wp.vec3),
+    fluid_cloth_side: wp.array(dtype=int),
+    fluid_closest_tri: wp.array(dtype=int),
+    fluid_cloth_distance: wp.array(dtype=float),
+    fluid_cloth_normal: wp.array(dtype=wp.vec3),
+    fluid_cloth_leak: wp.array(dtype=int),
+):
+    i = wp.tid() + index_offset
+    fluid_closest_tri[i] = -1
+    fluid_cloth_distance[i] = FAR
+    fluid_cloth_leak[i] = 0
+    if i >= active_count[0]:
+        return
+    x = fluid_x[i]
+    t = find_closest_triangle(grid, cell_start, sorted_tri, cloth_tri_centroid, x)
+    if t < 0:
+        fluid_cloth_side[i] = NO_SIDE
+        return
+    v = cloth_tri[t]
+    a = cloth_x[v[0]]
+    b = cloth_x[v[1]]
+    c = cloth_x[v[2]]
+    n = wp.cross(b - a, c - a)
+    n_len = wp.length(n)
+    if n_len < 1.0e-20:
+        return
+    n = n / n_len
+    d_signed = wp.dot(n, x - a)  # eq. 6 with a unit normal
+    observed = 2 * cloth_tri_sheet[t]
+    if d_signed >= 0.0:
+        observed += 1
+    if wp.abs(d_signed) >= h or outside_border(a, b, c, n, x - d_signed * n, cloth_tri_boundary[t]):
+        fluid_cloth_side[i] = observed
+        return
+    side = fluid_cloth_side[i]
+    if side < 0 or side / 2 != cloth_tri_sheet[t]:
+        side = observed
+    elif side != observed:
+        fluid_cloth_leak[i] = 1
+    fluid_cloth_side[i] = side
+    sign = float(-1.0)
+    if side % 2 == 1:
+        sign = 1.0
+    fluid_closest_tri[i] = t
+    fluid_cloth_distance[i] = sign * d_signed
+    fluid_cloth_normal[i] = sign * n
+
+
+@wp.kernel
+def eval_fluid_cloth_forces(
+    index_offset: int,
+    p: FluidParams,
+    active_count: wp.array(dtype=int),
+    fluid_v: wp.array(dtype=wp.vec3),
+    fluid_density: wp.array(dtype=float),
+    fluid_closest_tri: wp.array(dtype=int),
+    fluid_cloth_distance: wp.array(dtype=float),
+    fluid_cloth_normal: wp.array(dtype=wp.vec3),
+    cloth_x: wp.array(dtype=wp.vec3),
+    cloth_x_prev: wp.array(dtype=wp.vec3),
+    cloth_tri: wp.array(dtype=wp.vec3i),
+    cloth_tri_inv_contact_mass: wp.array(dtype=float),
+    wall_viscosity_table: wp.array(dtype=float),
+    fluid_coupling_force: wp.array(dtype=wp.vec3),
+):
+    i = wp.tid() + index_offset
+    fluid_coupling_force[i] = wp.vec3(0.0)
+    if i >= active_count[0]:
+        return
+    t = fluid_closest_tri[i]
+    if t < 0:
+        return
+    v = cloth_tri[t]
+    cloth_v = (cloth_x[v[0]] - cloth_x_prev[v[0]] + cloth_x[v[1]] - cloth_x_prev[v[1]]
+               + cloth_x[v[2]] - cloth_x_prev[v[2]]) / (3.0 * p.dt)
+    d = fluid_cloth_distance[i]
+    # eq. 7 with the pair's reduced mass: m_i for a pinned or heavy sheet, less where the sheet would overshoot
+    reduced_mass = p.particle_mass / (1.0 + p.particle_mass * cloth_tri_inv_contact_mass[t])
+    f = reduced_mass * wall_penalty(p, d, fluid_cloth_normal[i])
+    f += p.particle_mass * wall_viscosity(p, d, cloth_v - fluid_v[i], fluid_density[i], wall_viscosity_table)
+    fluid_coupling_force[i] = f
+
+
+@wp.kernel
+def eval_cloth_reaction(
+    active_count: wp.array(dtype=int),
+    fluid_closest_tri: wp.array(dtype=int),
+    fluid_coupling_force: wp.array(dtype=wp.vec3),
+    cloth_tri: wp.array(dtype=wp.vec3i),
+    cloth_force: wp.array(dtype=wp.vec3),
+):
+    """Eq. 10-11; threads of different particles add into shared vertices, so this kernel is never split."""
+    i = wp.tid()
+    if i >= active_count[0]:
+        return
+    t = fluid_closest_tri[i]
+    if t < 0:
+        return
+    f = fluid_coupling_force[i] * (-1.0 / 3.0)
+    v = cloth_tri[t]
+    wp.atomic_add(cloth_force, v[0], f)
+    wp.atomic_add(cloth_force, v[1], f)
+    wp.atomic_add(cloth_force, v[2], f)
+
+
+@wp.kernel
+def compute_coupling_stats(
+    eps: float,
+    active_count: wp.array(dtype=int),
+    fluid_cloth_distance: wp.array(dtype=float),
+    fluid_coupling_force: wp.array(dtype=wp.vec3),
+    fluid_cloth_leak: wp.array(dtype=int),
+    near_count: wp.array(dtype=int),
+    leak_count: wp.array(dtype=int),
+    force_on_cloth: wp.array(dtype=wp.vec3),
+):
+    """Counters for the frame statistics; shared accumulators, so never split."""
+    i = wp.tid()
+    if i >= active_count[0]:
+        return
+    if fluid_cloth_distance[i] < eps:
+        wp.atomic_add(near_count, 0, 1)
+    if fluid_cloth_leak[i] != 0:
+        wp.atomic_add(leak_count, 0, 1)
+    wp.atomic_add(force_on_cloth, 0, -fluid_coupling_force[i])

@@ -1,0 +1,89 @@
+"""Emitters: nozzles that inject discs of fluid particles into preallocated inactive slots.
+
+A disc of particles at the rest spacing s leaves the nozzle every ``s / speed`` seconds, so the stream has the rest
+spacing along its axis too. Each new disc is advanced by the time elapsed since its nominal release, which keeps the
+spacing exact whatever the step. Slots are taken from the front of the inactive tail (rows ``active_count ...``),
+whose creation indices are the lowest unused ones, so creation order is activation order. Emission is decided on the
+device from the step counter: no host decision per step, and a frame of steps stays capturable as a CUDA graph.
+"""
+
+import warp as wp
+
+
+@wp.func
+def emitter_layer(t: float, start: float, stop: float, interval: float):
+    """Index of the last disc released by time t [s], or -1."""
+    if t < start or t >= stop:
+        return -1
+    return int(wp.floor((t - start) / interval))
+
+
+@wp.func
+def emitter_releases_now(step: int, dt: float, start: float, stop: float, interval: float):
+    t = float(step) * dt
+    layer = emitter_layer(t, start, stop, interval)
+    previous = -1
+    if step > 0:
+        previous = emitter_layer(t - dt, start, stop, interval)
+    return layer >= 0 and layer != previous
+
+
+@wp.kernel
+def apply_emitter(
+    step_index: wp.array(dtype=int),
+    dt: float,
+    position: wp.vec3,
+    direction: wp.vec3,
+    speed: float,
+    start: float,
+    stop: float,
+    interval: float,
+    budget: int,
+    capacity: int,
+    disc_offsets: wp.array(dtype=wp.vec3),
+    emitted: wp.array(dtype=int),
+    active_count: wp.array(dtype=int),
+    fluid_x: wp.array(dtype=wp.vec3),
+    fluid_v: wp.array(dtype=wp.vec3),
+    fluid_cloth_side: wp.array(dtype=int),
+):
+    k = wp.tid()
+    step = step_index[0]
+    if not emitter_releases_now(step, dt, start, stop, interval):
+        return
+    if k >= budget - emitted[0]:
+        return
+    slot = active_count[0] + k
+    if slot >= capacity:
+        return
+    t = float(step) * dt
+    elapsed = t - (start + float(emitter_layer(t, start, stop, interval)) * interval)
+    fluid_x[slot] = position + disc_offsets[k] + direction * (speed * elapsed)
+    fluid_v[slot] = direction * speed
+    fluid_cloth_side[slot] = -1
+
+
+@wp.kernel
+def apply_emitter_count(
+    step_index: wp.array(dtype=int),
+    dt: float,
+    start: float,
+    stop: float,
+    interval: float,
+    budget: int,
+    capacity: int,
+    disc_count: int,
+    emitted: wp.array(dtype=int),
+    active_count: wp.array(dtype=int),
+):
+    if not emitter_releases_now(step_index[0], dt, start, stop, interval):
+        return
+    n = wp.min(disc_count, wp.min(budget - emitted[0], capacity - active_count[0]))
+    if n > 0:
+        emitted[0] = emitted[0] + n
+        active_count[0] = active_count[0] + n
+
+
+@wp.kernel
+def apply_step_count(step_index: wp.array(dtype=int)):
+    step_index[0] = step_index[0] + 1

@@ -1,0 +1,215 @@
+"""Weakly compressible SPH after Müller, Charypar and Gross 2003, as used by Harada 2007 (section 3).
+
+    rho_i = sum_j m W_poly6(x_ij) + rho_wall(d_walls) + rho_wall(d_cloth)                        (eq. 9 for walls)
+    p_i   = B ((rho_i / rho0)^7 - 1), clamped at 0;  B = rho0 c^2 / 7                            (Tait)
+    a_i   = - sum_j m (p_i + p_j) / (2 rho_i rho_j) grad W_spiky(x_ij)
+            + mu / rho_i sum_j m (v_j - v_i) / rho_j lap W_visc(|x_ij|) + g + walls + f_cloth / m
+
+The equation of state is Tait's with exponent 7 rather than Müller's linear k (rho - rho0): for the same speed of
+sound c it resists compression more steeply, so the density error stays near (v/c)^2 at a time step set by the same
+CFL limit, dt <= 0.4 h / c. Negative pressure is clamped to zero so free surfaces do not clump (tensile instability).
+Symplectic Euler: v += a dt, then x += v dt.
+
+The box walls use the paper's wall model: the penalty of eq. 7, m (eps - d) n / dt^2 when d < eps, and the tables of
+eq. 8 and 9 looked up by distance (``wall_tables``). Kernels whose threads write only their own row take
+``index_offset`` first, so ``parallel.launch_rows`` may split them over CPU threads.
+"""
+
+import warp as wp
+
+from ..grid import GridParams, grid_cell_coord, grid_row_end, grid_row_start
+from ..sph_kernels import poly6, spiky_gradient, viscosity_laplacian
+from ..wall_tables import lookup_wall_table
+
+
+@wp.struct
+class FluidParams:
+    """Constants of the fluid step (SI units)."""
+
+    particle_mass: float
+    spacing: float
+    h: float
+    rest_density: float
+    stiffness: float
+    viscosity: float
+    gravity: wp.vec3
+    domain_lower: wp.vec3
+    domain_upper: wp.vec3
+    dt: float
+    poly6_coefficient: float
+    spiky_coefficient: float
+    viscosity_coefficient: float
+    wall_table_inv_step: float
+
+
+@wp.func
+def box_wall_density(p: FluidParams, x: wp.vec3, table: wp.array(dtype=float)):
+    rho = float(0.0)
+    for k in range(3):
+        rho += lookup_wall_table(table, x[k] - p.domain_lower[k], p.wall_table_inv_step)
+        rho += lookup_wall_table(table, p.domain_upper[k] - x[k], p.wall_table_inv_step)
+    return rho
+
+
+@wp.func
+def wall_penalty(p: FluidParams, d: float, n: wp.vec3):
+    """Eq. 7 per unit mass: (eps - d) n / dt^2 when the wall is closer than eps = s, pushing along its normal n."""
+    if d < p.spacing:
+        return ((p.spacing - d) / (p.dt * p.dt)) * n
+    return wp.vec3(0.0)
+
+
+@wp.func
+def wall_viscosity(p: FluidParams, d: float, relative_v: wp.vec3, rho: float, visc_table: wp.array(dtype=float)):
+    """Eq. 8 per unit mass, the wall moving at ``relative_v`` against the particle of density rho."""
+    return (p.viscosity / rho * lookup_wall_table(visc_table, d, p.wall_table_inv_step)) * relative_v
+
+
+@wp.func
+def box_wall_acceleration(
+    p: FluidParams,
+    x: wp.vec3,
+    v: wp.vec3,
+    rho: float,
+    visc_table: wp.array(dtype=float),
+):
+    a = wp.vec3(0.0)
+    for k in range(3):
+        n = wp.vec3(0.0)
+        n[k] = 1.0
+        d_lo = x[k] - p.domain_lower[k]
+        if d_lo < p.h:
+            a += wall_penalty(p, d_lo, n) + wall_viscosity(p, d_lo, -v, rho, visc_table)
+        d_hi = p.domain_upper[k] - x[k]
+        if d_hi < p.h:
+            a += wall_penalty(p, d_hi, -n) + wall_viscosity(p, d_hi, -v, rho, visc_table)
+    return a
+
+
+@wp.func
+def tait_pressure(p: FluidParams, rho: float):
+    r = rho / p.rest_density
+    r2 = r * r
+    r7 = r2 * r2 * r2 * r
+    return wp.max(p.stiffness * (r7 - 1.0), 0.0)
+
+
+@wp.kernel
+def compute_fluid_density(
+    index_offset: int,
+    p: FluidParams,
+    grid: GridParams,
+    cell_start: wp.array(dtype=int),
+    active_count: wp.array(dtype=int),
+    fluid_x: wp.array(dtype=wp.vec3),
+    fluid_cloth_distance: wp.array(dtype=float),
+    wall_density_table: wp.array(dtype=float),
+    fluid_density: wp.array(dtype=float),
+    fluid_pressure: wp.array(dtype=float),
+):
+    i = wp.tid() + index_offset
+    if i >= active_count[0]:
+        return
+    xi = fluid_x[i]
+    h2 = p.h * p.h
+    c = grid_cell_coord(grid, xi)
+    kernel_sum = float(0.0)
+    for dz in range(-1, 2):
+        for dy in range(-1, 2):
+            row = grid_row_start(grid, c, dy, dz)
+            if row < 0:
+                continue
+            for j in range(cell_start[row], cell_start[grid_row_end(grid, c, dy, dz)]):
+                r = xi - fluid_x[j]
+                kernel_sum += poly6(wp.dot(r, r), h2, p.poly6_coefficient)
+    rho = p.particle_mass * kernel_sum + box_wall_density(p, xi, wall_density_table)
+    rho += lookup_wall_table(wall_density_table, fluid_cloth_distance[i], p.wall_table_inv_step)
+    fluid_density[i] = rho
+    fluid_pressure[i] = tait_pressure(p, rho)
+
+
+@wp.kernel
+def eval_fluid_forces(
+    index_offset: int,
+    p: FluidParams,
+    grid: GridParams,
+    cell_start: wp.array(dtype=int),
+    active_count: wp.array(dtype=int),
+    fluid_x: wp.array(dtype=wp.vec3),
+    fluid_v: wp.array(dtype=wp.vec3),
+    fluid_density: wp.array(dtype=float),
+    fluid_pressure: wp.array(dtype=float),
+    fluid_coupling_force: wp.array(dtype=wp.vec3),
+    wall_viscosity_table: wp.array(dtype=float),
+    fluid_acceleration: wp.array(dtype=wp.vec3),
+):
+    i = wp.tid() + index_offset
+    if i >= active_count[0]:
+        return
+    xi = fluid_x[i]
+    vi = fluid_v[i]
+    rho_i = fluid_density[i]
+    p_i = fluid_pressure[i]
+    h2 = p.h * p.h
+    c = grid_cell_coord(grid, xi)
+    a_pressure = wp.vec3(0.0)
+    a_viscous = wp.vec3(0.0)
+    for dz in range(-1, 2):
+        for dy in range(-1, 2):
+            row = grid_row_start(grid, c, dy, dz)
+            if row < 0:
+                continue
+            for j in range(cell_start[row], cell_start[grid_row_end(grid, c, dy, dz)]):
+                r = xi - fluid_x[j]
+                r2 = wp.dot(r, r)
+                if r2 >= h2 or j == i:
+                    continue
+                d = wp.sqrt(r2)
+                rho_j = fluid_density[j]
+                a_pressure -= ((p_i + fluid_pressure[j]) / (2.0 * rho_j)) * spiky_gradient(
+                    r, d, p.h, p.spiky_coefficient
+                )
+                a_viscous += (viscosity_laplacian(d, p.h, p.viscosity_coefficient) / rho_j) * (fluid_v[j] - vi)
+    m_over_rho = p.particle_mass / rho_i
+    a = m_over_rho * (a_pressure + p.viscosity * a_viscous) + p.gravity
+    a += box_wall_acceleration(p, xi, vi, rho_i, wall_viscosity_table)
+    a += fluid_coupling_force[i] / p.particle_mass
+    fluid_acceleration[i] = a
+
+
+@wp.kernel
+def integrate_fluid(
+    index_offset: int,
+    active_count: wp.array(dtype=int),
+    fluid_acceleration: wp.array(dtype=wp.vec3),
+    dt: float,
+    fluid_x: wp.array(dtype=wp.vec3),
+    fluid_v: wp.array(dtype=wp.vec3),
+):
+    i = wp.tid() + index_offset
+    if i >= active_count[0]:
+        return
+    v = fluid_v[i] + fluid_acceleration[i] * dt
+    fluid_v[i] = v
+    fluid_x[i] = fluid_x[i] + v * dt
+
+
+@wp.kernel
+def apply_cell_order(
+    index_offset: int,
+    sorted_index: wp.array(dtype=int),
+    fluid_x: wp.array(dtype=wp.vec3),
+    fluid_v: wp.array(dtype=wp.vec3),
+    fluid_id: wp.array(dtype=int),
+    fluid_cloth_side: wp.array(dtype=int),
+    fluid_x_out: wp.array(dtype=wp.vec3),
+    fluid_v_out: wp.array(dtype=wp.vec3),
+    fluid_id_out: wp.array(dtype=int),
+    fluid_cloth_side_out: wp.array(dtype=int),
+):
+    i = wp.tid() + index_offset
+    j = sorted_index[i]
+    fluid_x_out[i] = fluid_x[j]
+    fluid_v_out[i] = fluid_v[j]
+    fluid_id_out[i] = fluid_id[j]
+    fluid_cloth_side_out[i] = fluid_cloth_side[j]

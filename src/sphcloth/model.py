@@ -1,0 +1,348 @@
+"""Model (static parameters and topology), State (what changes each step) and the ModelBuilder that makes them.
+
+The builder collects fluid blocks, spheres, emitters and cloth sheets on the host, validates them once, and
+``finalize(device)`` copies everything onto a Warp device. Nothing is allocated while stepping: emitters get their
+inactive particle slots here.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import warp as wp
+
+from .cloth.sheet import ClothSheet, build_sheet
+from .sph_kernels import kernel_coefficients
+from .wall_tables import compute_wall_tables, lattice_kernel_sum
+
+
+class ModelError(ValueError):
+    """Invalid model input; the message names the field and the value."""
+
+
+def resolve_device(device: str | None) -> str:
+    """``auto`` (or None) picks the first CUDA device when one exists, else ``cpu``."""
+    if device in (None, "auto"):
+        return "cuda:0" if wp.get_cuda_device_count() > 0 else "cpu"
+    if device == "cpu":
+        return "cpu"
+    if device == "cuda" or (device.startswith("cuda:") and device[5:].isdigit()):
+        index = 0 if device == "cuda" else int(device[5:])
+        if index >= wp.get_cuda_device_count():
+            raise ModelError(f"device: '{device}' is not available (CUDA devices here: {wp.get_cuda_device_count()})")
+        return f"cuda:{index}"
+    raise ModelError(f"device: '{device}' is not one of auto, cpu, cuda, cuda:N")
+
+
+@dataclasses.dataclass
+class Emitter:
+    """A nozzle that injects a disc of particles every ``spacing / speed`` seconds between start and stop [s]."""
+
+    position: np.ndarray
+    direction: np.ndarray
+    radius: float
+    speed: float
+    start: float
+    stop: float
+    capacity: int
+    first_slot: int = 0
+    disc_offsets: np.ndarray | None = None
+
+    @property
+    def rate(self) -> float:
+        """Particles per second while emitting."""
+        return len(self.disc_offsets) * self.speed / self.layer_spacing
+
+    layer_spacing: float = 0.0
+
+
+def disc_lattice(radius: float, spacing: float, direction: np.ndarray) -> np.ndarray:
+    """Points of a square lattice of ``spacing`` inside a disc of ``radius`` normal to ``direction``."""
+    n = direction / np.linalg.norm(direction)
+    helper = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    u = np.cross(n, helper)
+    u /= np.linalg.norm(u)
+    w = np.cross(n, u)
+    k = int(math.floor(radius / spacing))
+    pts = []
+    for a in range(-k, k + 1):
+        for b in range(-k, k + 1):
+            if (a * a + b * b) * spacing * spacing <= radius * radius:
+                pts.append(a * spacing * u + b * spacing * w)
+    return np.array(pts, dtype=np.float64).reshape(-1, 3)
+
+
+def lattice_in_box(lower, upper, spacing: float) -> np.ndarray:
+    lower = np.asarray(lower, float)
+    upper = np.asarray(upper, float)
+    counts = np.maximum(np.floor((upper - lower) / spacing + 1e-6).astype(int), 0)
+    axes = [lower[k] + (np.arange(counts[k]) + 0.5) * spacing for k in range(3)]
+    g = np.meshgrid(*axes, indexing="ij")
+    return np.stack([a.ravel() for a in g], axis=1)
+
+
+def lattice_in_sphere(center, radius: float, spacing: float) -> np.ndarray:
+    center = np.asarray(center, float)
+    box = lattice_in_box(center - radius, center + radius, spacing)
+    return box[np.linalg.norm(box - center, axis=1) <= radius]
+
+
+class Model:
+    """Static description of a coupled scene on one device.
+
+    Fluid (WCSPH, Müller 2003):
+        fluid_particle_capacity: particle slots, active and inactive.
+        fluid_particle_mass [kg], fluid_spacing (rest spacing s = eps of eq. 7) [m],
+        fluid_smoothing_length (support h) [m], fluid_rest_density [kg/m^3],
+        fluid_speed_of_sound [m/s], fluid_stiffness (Tait B = rho0 c^2 / 7) [Pa], fluid_viscosity (mu) [Pa s],
+        gravity [m/s^2].
+        wall_density_table [kg/m^3], wall_viscosity_table [1/m^2]: eq. 9 and eq. 8, shape (TABLE_SIZE,), see
+            ``wall_tables``.
+        domain_lower, domain_upper [m]: the box walls.
+    Cloth (mass-spring, section 4): see ``cloth_*`` attributes, all empty when the scene has no cloth.
+    """
+
+    def __init__(self):
+        self.device = "cpu"
+
+
+class State:
+    """What changes each step.
+
+    fluid_x: positions [m], shape (capacity,), vec3; rows in cell order, see fluid_id.
+    fluid_v: velocities [m/s], shape (capacity,), vec3.
+    fluid_id: creation index of the particle held in each row, shape (capacity,), int32.
+    fluid_cloth_side: side of the nearest sheet each particle is kept on (2 * sheet + (1 if on the side the normal
+        points to else 0), -1 when no sheet is near), shape (capacity,), int32.
+    cloth_x, cloth_x_prev: cloth vertex positions now and one step ago [m] (Verlet), shape (vertex_count,), vec3.
+    fluid_active_count: active particles (rows 0..n-1 of every fluid array), shape (1,), int32; shared by the two
+        states of a simulator.
+    step_index: steps taken, shape (1,), int32; shared like fluid_active_count.
+    """
+
+    fluid_x: wp.array
+    fluid_v: wp.array
+    fluid_id: wp.array
+    fluid_cloth_side: wp.array
+    cloth_x: wp.array
+    cloth_x_prev: wp.array
+    fluid_active_count: wp.array
+    step_index: wp.array
+
+
+class ModelBuilder:
+    """Collects the scene on the host; ``finalize(device)`` validates it and returns a Model."""
+
+    def __init__(
+        self,
+        *,
+        domain_lower,
+        domain_upper,
+        spacing: float,
+        smoothing_ratio: float = 2.0,
+        rest_density: float = 1000.0,
+        speed_of_sound: float = 20.0,
+        viscosity: float = 0.5,
+        gravity=(0.0, 0.0, -9.81),
+        dt: float,
+        seed: int = 0,
+        jitter: float = 0.0,
+    ):
+        self.domain_lower = np.asarray(domain_lower, dtype=np.float64)
+        self.domain_upper = np.asarray(domain_upper, dtype=np.float64)
+        self.spacing = float(spacing)
+        self.smoothing_ratio = float(smoothing_ratio)
+        self.rest_density = float(rest_density)
+        self.speed_of_sound = float(speed_of_sound)
+        self.viscosity = float(viscosity)
+        self.gravity = np.asarray(gravity, dtype=np.float64)
+        self.dt = float(dt)
+        self.seed = int(seed)
+        self.jitter = float(jitter)
+        self.fluid_points: list[np.ndarray] = []
+        self.fluid_velocities: list[np.ndarray] = []
+        self.emitters: list[Emitter] = []
+        self.sheets: list[ClothSheet] = []
+
+    @property
+    def smoothing_length(self) -> float:
+        return self.spacing * self.smoothing_ratio
+
+    def add_fluid_block(self, lower, upper, velocity=(0.0, 0.0, 0.0)) -> int:
+        """Fill the box [lower, upper] [m] with particles at the rest spacing; returns the particle count.
+
+        Faces of the block that lie on a domain wall are moved in by half a spacing, so the outer particles sit at
+        the wall's rest distance eps = s (eq. 7) rather than inside the penalty zone.
+        """
+        lower = np.maximum(np.asarray(lower, float), self.domain_lower)
+        upper = np.minimum(np.asarray(upper, float), self.domain_upper)
+        half = 0.5 * self.spacing
+        lower = np.where(lower <= self.domain_lower + 1e-12, lower + half, lower)
+        upper = np.where(upper >= self.domain_upper - 1e-12, upper - half, upper)
+        pts = lattice_in_box(lower, upper, self.spacing)
+        return self._add_points(pts, velocity)
+
+    def add_fluid_sphere(self, center, radius: float, velocity=(0.0, 0.0, 0.0)) -> int:
+        """Fill a ball [m] with particles at the rest spacing; returns the particle count."""
+        pts = lattice_in_sphere(center, radius, self.spacing)
+        return self._add_points(pts, velocity)
+
+    def _add_points(self, pts, velocity) -> int:
+        self.fluid_points.append(pts)
+        self.fluid_velocities.append(np.broadcast_to(np.asarray(velocity, float), pts.shape).copy())
+        return len(pts)
+
+    def add_emitter(self, position, direction, radius: float, speed: float, capacity: int, start=0.0, stop=math.inf):
+        """A nozzle at ``position`` [m] shooting along ``direction`` at ``speed`` [m/s] up to ``capacity`` particles."""
+        direction = np.asarray(direction, float)
+        norm = np.linalg.norm(direction)
+        if norm == 0.0:
+            raise ModelError("emitter.direction: [0, 0, 0] has no direction")
+        direction = direction / norm
+        emitter = Emitter(
+            position=np.asarray(position, float),
+            direction=direction,
+            radius=float(radius),
+            speed=float(speed),
+            start=float(start),
+            stop=float(stop),
+            capacity=int(capacity),
+            disc_offsets=disc_lattice(radius, self.spacing, direction),
+            layer_spacing=self.spacing,
+        )
+        if len(emitter.disc_offsets) == 0:
+            raise ModelError(f"emitter.radius: {radius} holds no particle at spacing {self.spacing}")
+        self.emitters.append(emitter)
+        return emitter
+
+    def add_cloth_sheet(self, sheet: ClothSheet):
+        """Add a rectangular mass-spring sheet (see ``cloth.sheet.ClothSheet``)."""
+        self.sheets.append(sheet)
+
+    @property
+    def fluid_initial_count(self) -> int:
+        return int(sum(len(p) for p in self.fluid_points))
+
+    @property
+    def fluid_capacity(self) -> int:
+        return self.fluid_initial_count + sum(e.capacity for e in self.emitters)
+
+    def finalize(self, device: str = "auto") -> Model:
+        device = resolve_device(device)
+        m = Model()
+        m.device = device
+        s, h = self.spacing, self.smoothing_length
+        m.fluid_spacing = s
+        m.fluid_smoothing_length = h
+        m.fluid_rest_density = self.rest_density
+        # mass such that a particle inside a rest lattice has exactly rho0 by summation
+        m.fluid_particle_mass = self.rest_density / lattice_kernel_sum(s, h)
+        m.fluid_speed_of_sound = self.speed_of_sound
+        m.fluid_stiffness = self.rest_density * self.speed_of_sound**2 / 7.0
+        m.fluid_viscosity = self.viscosity
+        m.gravity = self.gravity.copy()
+        m.dt = self.dt
+        m.domain_lower = self.domain_lower.copy()
+        m.domain_upper = self.domain_upper.copy()
+        m.kernel_coefficients = kernel_coefficients(h)
+        _, rho_wall, visc_wall = compute_wall_tables(s, h, m.fluid_particle_mass, self.rest_density)
+        m.wall_table_inv_step = (len(rho_wall) - 1) / h
+        m.wall_density_table = wp.array(rho_wall, dtype=float, device=device)
+        m.wall_viscosity_table = wp.array(visc_wall, dtype=float, device=device)
+
+        rng = np.random.default_rng(self.seed)
+        initial = np.concatenate(self.fluid_points) if self.fluid_points else np.zeros((0, 3))
+        initial_v = np.concatenate(self.fluid_velocities) if self.fluid_velocities else np.zeros((0, 3))
+        if self.jitter > 0.0 and len(initial):
+            initial = initial + rng.uniform(-self.jitter, self.jitter, initial.shape) * s
+        capacity = self.fluid_capacity
+        m.fluid_particle_capacity = capacity
+        m.fluid_initial_count = len(initial)
+        x0 = np.zeros((capacity, 3))
+        v0 = np.zeros((capacity, 3))
+        x0[: len(initial)] = initial
+        v0[: len(initial)] = initial_v
+        # inactive slots wait, out of the way, at the emitter they belong to
+        slot = len(initial)
+        for e in self.emitters:
+            e.first_slot = slot
+            x0[slot : slot + e.capacity] = e.position
+            slot += e.capacity
+        m.fluid_x0 = x0.astype(np.float32)
+        m.fluid_v0 = v0.astype(np.float32)
+        m.emitters = self.emitters
+        m.emitter_disc_offsets = [wp.array(e.disc_offsets, dtype=wp.vec3, device=device) for e in self.emitters]
+        self._finalize_cloth(m, device)
+        return m
+
+    def _finalize_cloth(self, m: Model, device):
+        built = [build_sheet(sheet) for sheet in self.sheets]
+        vertex_offset = 0
+        x, mass, pinned, tri, tri_sheet, tri_boundary, damping = [], [], [], [], [], [], []
+        springs = []
+        for k, b in enumerate(built):
+            x.append(b.x)
+            mass.append(b.mass)
+            pinned.append(b.pinned)
+            tri.append(b.tri + vertex_offset)
+            tri_sheet.append(np.full(len(b.tri), k))
+            tri_boundary.append(b.tri_boundary)
+            damping.append(np.full(len(b.x), b.damping))
+            springs.append((b.spring_i + vertex_offset, b.spring_j + vertex_offset, b.spring_rest, b.spring_k))
+            vertex_offset += len(b.x)
+        m.cloth_sheet_count = len(built)
+        m.cloth_sheets = built
+        m.cloth_vertex_count = vertex_offset
+        m.cloth_tri_count = int(sum(len(t) for t in tri))
+        cat = (lambda a, shape, dt: np.concatenate(a).astype(dt) if a else np.zeros(shape, dt))  # noqa: E731
+        m.cloth_x0 = cat(x, (0, 3), np.float32)
+        m.cloth_vertex_mass_np = cat(mass, (0,), np.float64)
+        m.cloth_pinned_np = cat(pinned, (0,), bool)
+        m.cloth_tri_np = cat(tri, (0, 3), np.int32)
+        m.cloth_damping_np = cat(damping, (0,), np.float32)
+        inv_mass = np.where(m.cloth_pinned_np, 0.0, 1.0 / np.maximum(m.cloth_vertex_mass_np, 1e-30))
+        m.cloth_inv_mass = wp.array(inv_mass.astype(np.float32), dtype=float, device=device)
+        m.cloth_vertex_mass = wp.array(m.cloth_vertex_mass_np.astype(np.float32), dtype=float, device=device)
+        m.cloth_damping = wp.array(m.cloth_damping_np, dtype=float, device=device)
+        m.cloth_tri = wp.array(m.cloth_tri_np, dtype=wp.vec3i, device=device)
+        # inverse mass one particle contact sees at a triangle's centroid (see coupling.harada2007, penalty mass)
+        if m.cloth_tri_count:
+            corners = m.cloth_x0[m.cloth_tri_np].astype(np.float64)
+            area = 0.5 * np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1)
+            contacts = np.maximum(area / m.fluid_spacing**2, 1.0)
+            w = inv_mass[m.cloth_tri_np].sum(axis=1) / 9.0 * contacts
+        else:
+            w = np.zeros(0)
+        m.cloth_tri_inv_contact_mass = wp.array(w.astype(np.float32), dtype=float, device=device)
+        m.cloth_tri_sheet = wp.array(cat(tri_sheet, (0,), np.int32), dtype=int, device=device)
+        m.cloth_tri_boundary = wp.array(cat(tri_boundary, (0,), np.int32), dtype=int, device=device)
+        # springs as a per-vertex gather list (CSR), both directions, so spring forces need no atomics
+        if springs:
+            si = np.concatenate([s[0] for s in springs])
+            sj = np.concatenate([s[1] for s in springs])
+            rest = np.concatenate([s[2] for s in springs])
+            stiff = np.concatenate([s[3] for s in springs])
+        else:
+            si = sj = np.zeros(0, np.int64)
+            rest = stiff = np.zeros(0)
+        src = np.concatenate([si, sj])
+        dst = np.concatenate([sj, si])
+        order = np.argsort(src, kind="stable")
+        counts = np.bincount(src, minlength=m.cloth_vertex_count)
+        start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
+        m.cloth_spring_count = len(si)
+        m.cloth_spring_pairs_np = np.stack([si, sj], axis=1).astype(np.int32)
+        m.cloth_spring_rest_length_np = rest
+        m.cloth_vertex_spring_start = wp.array(start, dtype=int, device=device)
+        m.cloth_spring_neighbor = wp.array(dst[order].astype(np.int32), dtype=int, device=device)
+        m.cloth_spring_rest_length = wp.array(
+            np.concatenate([rest, rest])[order].astype(np.float32), dtype=float, device=device
+        )
+        m.cloth_spring_stiffness = wp.array(
+            np.concatenate([stiff, stiff])[order].astype(np.float32), dtype=float, device=device
+        )
+        centroid_spacing = max((b.centroid_spacing for b in built), default=m.fluid_smoothing_length)
+        # a particle within h of a flat sheet has its closest centroid within sqrt(h^2 + spacing^2): one voxel
+        m.cloth_grid_cell_size = math.sqrt(m.fluid_smoothing_length**2 + centroid_spacing**2)

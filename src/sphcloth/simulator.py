@@ -1,0 +1,308 @@
+"""The coupled step of Harada 2007: fluid grid, cloth grid, closest triangle, density, forces, cloth, integration.
+
+``Simulator.step()`` advances one time step ``model.dt``: each line below is one physical phase and each phase a thin
+launcher of one or two kernels. The two States are double-buffered: the fluid grid phase writes the cell-ordered fluid
+into the other state and the cloth Verlet step writes the new cloth positions there, then the states swap. Everything
+is preallocated here; a step allocates nothing, copies nothing to the host and is capturable as a CUDA graph.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+from .cloth.mass_spring import eval_cloth_spring_forces, integrate_cloth
+from .coupling.harada2007 import (
+    compute_closest_triangle,
+    compute_cloth_centroids,
+    compute_coupling_stats,
+    eval_cloth_reaction,
+    eval_fluid_cloth_forces,
+)
+from .fluid.emitter import apply_emitter, apply_emitter_count, apply_step_count
+from .fluid.wcsph import (
+    FluidParams,
+    apply_cell_order,
+    compute_fluid_density,
+    eval_fluid_forces,
+    integrate_fluid,
+)
+from .grid import UniformGrid
+from .model import Model, State
+from .parallel import RowLauncher, row_kernel
+
+for _kernel in (
+    compute_fluid_density,
+    eval_fluid_forces,
+    integrate_fluid,
+    apply_cell_order,
+    compute_cloth_centroids,
+    compute_closest_triangle,
+    eval_fluid_cloth_forces,
+    eval_cloth_spring_forces,
+    integrate_cloth,
+):
+    row_kernel(_kernel)
+
+PHASES = ("fluid_grid", "cloth_grid", "distance", "density", "forces", "cloth", "integrate")
+
+
+class Simulator:
+    """Owns two States, the scratch arrays and the grids of one Model.
+
+    Args:
+        model: the finalized Model.
+        threads: CPU worker threads for row kernels (default: the cores available; ignored on CUDA).
+    """
+
+    def __init__(self, model: Model, *, threads: int | None = None):
+        self.model = model
+        self.device = model.device
+        d = self.device
+        n = model.fluid_particle_capacity
+        nv = model.cloth_vertex_count
+        nt = model.cloth_tri_count
+        self.launcher = RowLauncher(d, threads)
+        self.params = self._fluid_params()
+        active = wp.array([model.fluid_initial_count], dtype=int, device=d)
+        step_index = wp.zeros(1, dtype=int, device=d)
+        self.state_0 = self._new_state(active, step_index, initial=True)
+        self.state_1 = self._new_state(active, step_index, initial=False)
+        self.fluid_grid = UniformGrid(model.domain_lower, model.domain_upper, model.fluid_smoothing_length, n, d)
+        self.cloth_grid = UniformGrid(model.domain_lower, model.domain_upper, model.cloth_grid_cell_size, nt, d)
+        self.cloth_tri_count_array = wp.array([nt], dtype=int, device=d)
+        self.fluid_density = wp.zeros(n, dtype=float, device=d)
+        self.fluid_pressure = wp.zeros(n, dtype=float, device=d)
+        self.fluid_acceleration = wp.zeros(n, dtype=wp.vec3, device=d)
+        self.fluid_coupling_force = wp.zeros(n, dtype=wp.vec3, device=d)
+        self.fluid_closest_tri = wp.full(n, -1, dtype=int, device=d)
+        self.fluid_cloth_distance = wp.full(n, 1.0e9, dtype=float, device=d)
+        self.fluid_cloth_normal = wp.zeros(n, dtype=wp.vec3, device=d)
+        self.fluid_cloth_leak = wp.zeros(n, dtype=int, device=d)
+        self.cloth_tri_centroid = wp.zeros(nt, dtype=wp.vec3, device=d)
+        self.cloth_force = wp.zeros(nv, dtype=wp.vec3, device=d)
+        self.emitter_emitted = [wp.zeros(1, dtype=int, device=d) for _ in model.emitters]
+        self.stat_near_count = wp.zeros(1, dtype=int, device=d)
+        self.stat_leak_count = wp.zeros(1, dtype=int, device=d)
+        self.stat_force_on_cloth = wp.zeros(1, dtype=wp.vec3, device=d)
+        self.step_count = 0
+        self.phase_hook = None
+
+    # -- construction -------------------------------------------------------------------------------------------
+    def _fluid_params(self) -> FluidParams:
+        m = self.model
+        p = FluidParams()
+        p.particle_mass = m.fluid_particle_mass
+        p.spacing = m.fluid_spacing
+        p.h = m.fluid_smoothing_length
+        p.rest_density = m.fluid_rest_density
+        p.stiffness = m.fluid_stiffness
+        p.viscosity = m.fluid_viscosity
+        p.gravity = wp.vec3(*m.gravity.tolist())
+        p.domain_lower = wp.vec3(*m.domain_lower.tolist())
+        p.domain_upper = wp.vec3(*m.domain_upper.tolist())
+        p.dt = m.dt
+        p.poly6_coefficient, p.spiky_coefficient, p.viscosity_coefficient = m.kernel_coefficients
+        p.wall_table_inv_step = m.wall_table_inv_step
+        return p
+
+    def _new_state(self, active, step_index, initial: bool) -> State:
+        m, d = self.model, self.device
+        n = m.fluid_particle_capacity
+        s = State()
+        s.fluid_x = wp.array(m.fluid_x0, dtype=wp.vec3, device=d)
+        s.fluid_v = wp.array(m.fluid_v0, dtype=wp.vec3, device=d)
+        s.fluid_id = wp.array(np.arange(n, dtype=np.int32), dtype=int, device=d)
+        s.fluid_cloth_side = wp.full(n, -1, dtype=int, device=d)
+        s.cloth_x = wp.array(m.cloth_x0, dtype=wp.vec3, device=d)
+        s.cloth_x_prev = wp.array(m.cloth_x0, dtype=wp.vec3, device=d)
+        s.fluid_active_count = active
+        s.step_index = step_index
+        return s
+
+    @property
+    def state(self) -> State:
+        """The current state (after the last step)."""
+        return self.state_0
+
+    def set_fluid_parameters(self, *, viscosity: float | None = None, gravity=None):
+        """Change the fluid's viscosity [Pa s] or gravity [m/s^2] between steps (e.g. from a viewer)."""
+        if viscosity is not None:
+            self.params.viscosity = float(viscosity)
+        if gravity is not None:
+            self.params.gravity = wp.vec3(*[float(g) for g in gravity])
+
+    # -- the step -----------------------------------------------------------------------------------------------
+    def step(self):
+        """Advance one time step of ``model.dt`` seconds."""
+        s, t = self.state_0, self.state_1
+        self.emit_fluid(s)
+        self.build_fluid_grid(s, t)
+        self.build_cloth_grid(s)
+        self.compute_cloth_distance(t, s)
+        self.compute_fluid_density(t)
+        self.eval_coupling_forces(t, s)
+        self.eval_fluid_forces(t)
+        self.eval_cloth_forces(s)
+        self.integrate(s, t)
+        self.state_0, self.state_1 = t, s
+        self.step_count += 1
+
+    def _phase(self, name: str):
+        if self.phase_hook is not None:
+            self.phase_hook(name)
+
+    def emit_fluid(self, s: State):
+        m = self.model
+        for e, offsets, emitted in zip(m.emitters, m.emitter_disc_offsets, self.emitter_emitted, strict=True):
+            common = [s.step_index, m.dt]
+            timing = [e.start, e.stop, e.layer_spacing / e.speed, e.capacity, m.fluid_particle_capacity]
+            wp.launch(
+                apply_emitter,
+                dim=len(e.disc_offsets),
+                inputs=[*common, wp.vec3(*e.position), wp.vec3(*e.direction), e.speed, *timing, offsets, emitted,
+                        s.fluid_active_count],
+                outputs=[s.fluid_x, s.fluid_v, s.fluid_cloth_side],
+                device=self.device,
+            )
+            wp.launch(
+                apply_emitter_count,
+                dim=1,
+                inputs=[*common, *timing, len(e.disc_offsets)],
+                outputs=[emitted, s.fluid_active_count],
+                device=self.device,
+            )
+        wp.launch(apply_step_count, dim=1, inputs=[], outputs=[s.step_index], device=self.device)
+
+    def build_fluid_grid(self, s: State, t: State):
+        """Sort the fluid by cell and write it, cell-ordered, into ``t``."""
+        self._phase("fluid_grid")
+        self.fluid_grid.build(s.fluid_x, s.fluid_active_count)
+        self.launcher.launch(
+            apply_cell_order,
+            self.model.fluid_particle_capacity,
+            inputs=[self.fluid_grid.sorted_index, s.fluid_x, s.fluid_v, s.fluid_id, s.fluid_cloth_side],
+            outputs=[t.fluid_x, t.fluid_v, t.fluid_id, t.fluid_cloth_side],
+        )
+
+    def build_cloth_grid(self, s: State):
+        self._phase("cloth_grid")
+        if self.model.cloth_tri_count == 0:
+            return
+        self.launcher.launch(
+            compute_cloth_centroids,
+            self.model.cloth_tri_count,
+            inputs=[s.cloth_x, self.model.cloth_tri],
+            outputs=[self.cloth_tri_centroid],
+        )
+        self.cloth_grid.build(self.cloth_tri_centroid, self.cloth_tri_count_array)
+
+    def compute_cloth_distance(self, t: State, s: State):
+        """Eq. 5-6 for the cell-ordered fluid in ``t`` against the cloth in ``s``."""
+        self._phase("distance")
+        m = self.model
+        if m.cloth_tri_count == 0:
+            return
+        self.launcher.launch(
+            compute_closest_triangle,
+            m.fluid_particle_capacity,
+            inputs=[
+                m.fluid_smoothing_length, self.cloth_grid.params, self.cloth_grid.cell_start,
+                self.cloth_grid.sorted_index, self.cloth_tri_centroid, s.cloth_x, m.cloth_tri, m.cloth_tri_sheet,
+                m.cloth_tri_boundary, t.fluid_active_count, t.fluid_x, t.fluid_cloth_side,
+            ],
+            outputs=[self.fluid_closest_tri, self.fluid_cloth_distance, self.fluid_cloth_normal, self.fluid_cloth_leak],
+        )
+
+    def compute_fluid_density(self, t: State):
+        self._phase("density")
+        self.launcher.launch(
+            compute_fluid_density,
+            self.model.fluid_particle_capacity,
+            inputs=[
+                self.params, self.fluid_grid.params, self.fluid_grid.cell_start, t.fluid_active_count, t.fluid_x,
+                self.fluid_cloth_distance, self.model.wall_density_table,
+            ],
+            outputs=[self.fluid_density, self.fluid_pressure],
+        )
+
+    def eval_coupling_forces(self, t: State, s: State):
+        """Eq. 7-8 on the fluid, then eq. 10-11 on the cloth, and the step's coupling counters."""
+        self._phase("forces")
+        m = self.model
+        if m.cloth_tri_count == 0:
+            return
+        self.launcher.launch(
+            eval_fluid_cloth_forces,
+            m.fluid_particle_capacity,
+            inputs=[
+                self.params, t.fluid_active_count, t.fluid_v, self.fluid_density, self.fluid_closest_tri,
+                self.fluid_cloth_distance, self.fluid_cloth_normal, s.cloth_x, s.cloth_x_prev, m.cloth_tri,
+                m.cloth_tri_inv_contact_mass, m.wall_viscosity_table,
+            ],
+            outputs=[self.fluid_coupling_force],
+        )
+        self.cloth_force.zero_()
+        wp.launch(
+            eval_cloth_reaction,
+            dim=m.fluid_particle_capacity,
+            inputs=[t.fluid_active_count, self.fluid_closest_tri, self.fluid_coupling_force, m.cloth_tri],
+            outputs=[self.cloth_force],
+            device=self.device,
+        )
+        self.stat_near_count.zero_()
+        self.stat_force_on_cloth.zero_()
+        wp.launch(
+            compute_coupling_stats,
+            dim=m.fluid_particle_capacity,
+            inputs=[m.fluid_spacing, t.fluid_active_count, self.fluid_cloth_distance, self.fluid_coupling_force,
+                    self.fluid_cloth_leak],
+            outputs=[self.stat_near_count, self.stat_leak_count, self.stat_force_on_cloth],
+            device=self.device,
+        )
+
+    def eval_fluid_forces(self, t: State):
+        self.launcher.launch(
+            eval_fluid_forces,
+            self.model.fluid_particle_capacity,
+            inputs=[
+                self.params, self.fluid_grid.params, self.fluid_grid.cell_start, t.fluid_active_count, t.fluid_x,
+                t.fluid_v, self.fluid_density, self.fluid_pressure, self.fluid_coupling_force,
+                self.model.wall_viscosity_table,
+            ],
+            outputs=[self.fluid_acceleration],
+        )
+
+    def eval_cloth_forces(self, s: State):
+        """Eq. 4 springs added to the fluid reaction already in ``cloth_force``."""
+        self._phase("cloth")
+        m = self.model
+        self.launcher.launch(
+            eval_cloth_spring_forces,
+            m.cloth_vertex_count,
+            inputs=[s.cloth_x, m.cloth_vertex_spring_start, m.cloth_spring_neighbor, m.cloth_spring_rest_length,
+                    m.cloth_spring_stiffness],
+            outputs=[self.cloth_force],
+        )
+
+    def integrate(self, s: State, t: State):
+        """Symplectic Euler for the fluid (in place in ``t``), damped Verlet (eq. 3) for the cloth, ``s`` -> ``t``."""
+        self._phase("integrate")
+        m = self.model
+        self.launcher.launch(
+            integrate_fluid,
+            m.fluid_particle_capacity,
+            inputs=[t.fluid_active_count, self.fluid_acceleration, m.dt],
+            outputs=[t.fluid_x, t.fluid_v],
+        )
+        p = self.params
+        self.launcher.launch(
+            integrate_cloth,
+            m.cloth_vertex_count,
+            inputs=[s.cloth_x, s.cloth_x_prev, self.cloth_force, m.cloth_inv_mass, m.cloth_damping, p.gravity,
+                    p.domain_lower, p.domain_upper, m.dt],
+            outputs=[t.cloth_x, t.cloth_x_prev],
+        )
+
+    def close(self):
+        self.launcher.close()
