@@ -296,7 +296,7 @@ class ModelBuilder:
         m.cloth_sheets = built
         m.cloth_vertex_count = vertex_offset
         m.cloth_tri_count = int(sum(len(t) for t in tri))
-        cat = (lambda a, shape, dt: np.concatenate(a).astype(dt) if a else np.zeros(shape, dt))  # noqa: E731
+        cat = lambda a, shape, dt: np.concatenate(a).astype(dt) if a else np.zeros(shape, dt)  # noqa: E731
         m.cloth_x0 = cat(x, (0, 3), np.float32)
         m.cloth_vertex_mass_np = cat(mass, (0,), np.float64)
         m.cloth_pinned_np = cat(pinned, (0,), bool)
@@ -307,15 +307,6 @@ class ModelBuilder:
         m.cloth_vertex_mass = wp.array(m.cloth_vertex_mass_np.astype(np.float32), dtype=float, device=device)
         m.cloth_damping = wp.array(m.cloth_damping_np, dtype=float, device=device)
         m.cloth_tri = wp.array(m.cloth_tri_np, dtype=wp.vec3i, device=device)
-        # inverse mass one particle contact sees at a triangle's centroid (see coupling.harada2007, penalty mass)
-        if m.cloth_tri_count:
-            corners = m.cloth_x0[m.cloth_tri_np].astype(np.float64)
-            area = 0.5 * np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1)
-            contacts = np.maximum(area / m.fluid_spacing**2, 1.0)
-            w = inv_mass[m.cloth_tri_np].sum(axis=1) / 9.0 * contacts
-        else:
-            w = np.zeros(0)
-        m.cloth_tri_inv_contact_mass = wp.array(w.astype(np.float32), dtype=float, device=device)
         m.cloth_tri_sheet = wp.array(cat(tri_sheet, (0,), np.int32), dtype=int, device=device)
         m.cloth_tri_boundary = wp.array(cat(tri_boundary, (0,), np.int32), dtype=int, device=device)
         # springs as a per-vertex gather list (CSR), both directions, so spring forces need no atomics

@@ -50,7 +50,11 @@ class RowLauncher:
         chunk = (dim + self.threads - 1) // self.threads
         futures = [
             self._pool.submit(
-                wp.launch, kernel, dim=min(chunk, dim - start), inputs=[start, *inputs], outputs=outputs,
+                wp.launch,
+                kernel,
+                dim=min(chunk, dim - start),
+                inputs=[start, *inputs],
+                outputs=outputs,
                 device=self.device,
             )
             for start in range(0, dim, chunk)

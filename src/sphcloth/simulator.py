@@ -15,6 +15,7 @@ from .cloth.mass_spring import eval_cloth_spring_forces, integrate_cloth
 from .coupling.harada2007 import (
     compute_closest_triangle,
     compute_cloth_centroids,
+    compute_cloth_contact_count,
     compute_coupling_stats,
     eval_cloth_reaction,
     eval_fluid_cloth_forces,
@@ -81,6 +82,7 @@ class Simulator:
         self.fluid_cloth_leak = wp.zeros(n, dtype=int, device=d)
         self.cloth_tri_centroid = wp.zeros(nt, dtype=wp.vec3, device=d)
         self.cloth_force = wp.zeros(nv, dtype=wp.vec3, device=d)
+        self.cloth_contact_count = wp.zeros(nv, dtype=int, device=d)
         self.emitter_emitted = [wp.zeros(1, dtype=int, device=d) for _ in model.emitters]
         self.stat_near_count = wp.zeros(1, dtype=int, device=d)
         self.stat_leak_count = wp.zeros(1, dtype=int, device=d)
@@ -102,6 +104,7 @@ class Simulator:
         p.domain_lower = wp.vec3(*m.domain_lower.tolist())
         p.domain_upper = wp.vec3(*m.domain_upper.tolist())
         p.dt = m.dt
+        p.contact_speed = 0.5 * m.fluid_speed_of_sound
         p.poly6_coefficient, p.spiky_coefficient, p.viscosity_coefficient = m.kernel_coefficients
         p.wall_table_inv_step = m.wall_table_inv_step
         return p
@@ -160,8 +163,16 @@ class Simulator:
             wp.launch(
                 apply_emitter,
                 dim=len(e.disc_offsets),
-                inputs=[*common, wp.vec3(*e.position), wp.vec3(*e.direction), e.speed, *timing, offsets, emitted,
-                        s.fluid_active_count],
+                inputs=[
+                    *common,
+                    wp.vec3(*e.position),
+                    wp.vec3(*e.direction),
+                    e.speed,
+                    *timing,
+                    offsets,
+                    emitted,
+                    s.fluid_active_count,
+                ],
                 outputs=[s.fluid_x, s.fluid_v, s.fluid_cloth_side],
                 device=self.device,
             )
@@ -207,9 +218,18 @@ class Simulator:
             compute_closest_triangle,
             m.fluid_particle_capacity,
             inputs=[
-                m.fluid_smoothing_length, self.cloth_grid.params, self.cloth_grid.cell_start,
-                self.cloth_grid.sorted_index, self.cloth_tri_centroid, s.cloth_x, m.cloth_tri, m.cloth_tri_sheet,
-                m.cloth_tri_boundary, t.fluid_active_count, t.fluid_x, t.fluid_cloth_side,
+                m.fluid_smoothing_length,
+                self.cloth_grid.params,
+                self.cloth_grid.cell_start,
+                self.cloth_grid.sorted_index,
+                self.cloth_tri_centroid,
+                s.cloth_x,
+                m.cloth_tri,
+                m.cloth_tri_sheet,
+                m.cloth_tri_boundary,
+                t.fluid_active_count,
+                t.fluid_x,
+                t.fluid_cloth_side,
             ],
             outputs=[self.fluid_closest_tri, self.fluid_cloth_distance, self.fluid_cloth_normal, self.fluid_cloth_leak],
         )
@@ -220,8 +240,13 @@ class Simulator:
             compute_fluid_density,
             self.model.fluid_particle_capacity,
             inputs=[
-                self.params, self.fluid_grid.params, self.fluid_grid.cell_start, t.fluid_active_count, t.fluid_x,
-                self.fluid_cloth_distance, self.model.wall_density_table,
+                self.params,
+                self.fluid_grid.params,
+                self.fluid_grid.cell_start,
+                t.fluid_active_count,
+                t.fluid_x,
+                self.fluid_cloth_distance,
+                self.model.wall_density_table,
             ],
             outputs=[self.fluid_density, self.fluid_pressure],
         )
@@ -232,13 +257,37 @@ class Simulator:
         m = self.model
         if m.cloth_tri_count == 0:
             return
+        self.cloth_contact_count.zero_()
+        wp.launch(
+            compute_cloth_contact_count,
+            dim=m.fluid_particle_capacity,
+            inputs=[
+                m.fluid_spacing,
+                t.fluid_active_count,
+                self.fluid_closest_tri,
+                self.fluid_cloth_distance,
+                m.cloth_tri,
+            ],
+            outputs=[self.cloth_contact_count],
+            device=self.device,
+        )
         self.launcher.launch(
             eval_fluid_cloth_forces,
             m.fluid_particle_capacity,
             inputs=[
-                self.params, t.fluid_active_count, t.fluid_v, self.fluid_density, self.fluid_closest_tri,
-                self.fluid_cloth_distance, self.fluid_cloth_normal, s.cloth_x, s.cloth_x_prev, m.cloth_tri,
-                m.cloth_tri_inv_contact_mass, m.wall_viscosity_table,
+                self.params,
+                t.fluid_active_count,
+                t.fluid_v,
+                self.fluid_density,
+                self.fluid_closest_tri,
+                self.fluid_cloth_distance,
+                self.fluid_cloth_normal,
+                s.cloth_x,
+                s.cloth_x_prev,
+                m.cloth_tri,
+                m.cloth_inv_mass,
+                self.cloth_contact_count,
+                m.wall_viscosity_table,
             ],
             outputs=[self.fluid_coupling_force],
         )
@@ -255,8 +304,13 @@ class Simulator:
         wp.launch(
             compute_coupling_stats,
             dim=m.fluid_particle_capacity,
-            inputs=[m.fluid_spacing, t.fluid_active_count, self.fluid_cloth_distance, self.fluid_coupling_force,
-                    self.fluid_cloth_leak],
+            inputs=[
+                m.fluid_spacing,
+                t.fluid_active_count,
+                self.fluid_cloth_distance,
+                self.fluid_coupling_force,
+                self.fluid_cloth_leak,
+            ],
             outputs=[self.stat_near_count, self.stat_leak_count, self.stat_force_on_cloth],
             device=self.device,
         )
@@ -266,8 +320,15 @@ class Simulator:
             eval_fluid_forces,
             self.model.fluid_particle_capacity,
             inputs=[
-                self.params, self.fluid_grid.params, self.fluid_grid.cell_start, t.fluid_active_count, t.fluid_x,
-                t.fluid_v, self.fluid_density, self.fluid_pressure, self.fluid_coupling_force,
+                self.params,
+                self.fluid_grid.params,
+                self.fluid_grid.cell_start,
+                t.fluid_active_count,
+                t.fluid_x,
+                t.fluid_v,
+                self.fluid_density,
+                self.fluid_pressure,
+                self.fluid_coupling_force,
                 self.model.wall_viscosity_table,
             ],
             outputs=[self.fluid_acceleration],
@@ -280,8 +341,13 @@ class Simulator:
         self.launcher.launch(
             eval_cloth_spring_forces,
             m.cloth_vertex_count,
-            inputs=[s.cloth_x, m.cloth_vertex_spring_start, m.cloth_spring_neighbor, m.cloth_spring_rest_length,
-                    m.cloth_spring_stiffness],
+            inputs=[
+                s.cloth_x,
+                m.cloth_vertex_spring_start,
+                m.cloth_spring_neighbor,
+                m.cloth_spring_rest_length,
+                m.cloth_spring_stiffness,
+            ],
             outputs=[self.cloth_force],
         )
 
@@ -299,8 +365,17 @@ class Simulator:
         self.launcher.launch(
             integrate_cloth,
             m.cloth_vertex_count,
-            inputs=[s.cloth_x, s.cloth_x_prev, self.cloth_force, m.cloth_inv_mass, m.cloth_damping, p.gravity,
-                    p.domain_lower, p.domain_upper, m.dt],
+            inputs=[
+                s.cloth_x,
+                s.cloth_x_prev,
+                self.cloth_force,
+                m.cloth_inv_mass,
+                m.cloth_damping,
+                p.gravity,
+                p.domain_lower,
+                p.domain_upper,
+                m.dt,
+            ],
             outputs=[t.cloth_x, t.cloth_x_prev],
         )
 

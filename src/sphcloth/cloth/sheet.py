@@ -119,10 +119,16 @@ def build_sheet(sheet: ClothSheet) -> BuiltSheet:
         return a, b, np.linalg.norm(x[b] - x[a], axis=1), np.full(len(a), float(k))
 
     adjacent = [
-        springs_between(vid(ii[:-1, :].ravel(), jj[:-1, :].ravel()), vid(ii[1:, :].ravel(), jj[1:, :].ravel()),
-                        sheet.stretch_stiffness),
-        springs_between(vid(ii[:, :-1].ravel(), jj[:, :-1].ravel()), vid(ii[:, 1:].ravel(), jj[:, 1:].ravel()),
-                        sheet.stretch_stiffness),
+        springs_between(
+            vid(ii[:-1, :].ravel(), jj[:-1, :].ravel()),
+            vid(ii[1:, :].ravel(), jj[1:, :].ravel()),
+            sheet.stretch_stiffness,
+        ),
+        springs_between(
+            vid(ii[:, :-1].ravel(), jj[:, :-1].ravel()),
+            vid(ii[:, 1:].ravel(), jj[:, 1:].ravel()),
+            sheet.stretch_stiffness,
+        ),
     ]
     diagonal = [
         springs_between(v00, v11, sheet.shear_stiffness),
@@ -150,8 +156,13 @@ def build_sheet(sheet: ClothSheet) -> BuiltSheet:
 
 
 def max_stable_dt(sheet: ClothSheet) -> float:
-    """Verlet stability bound dt < 2 / omega_max, with omega_max^2 <= 2 * sum(k) / m (Gershgorin, 8 springs)."""
+    """Largest stable step [s] of a sheet in contact with fluid.
+
+    Verlet is stable while omega dt < 2; the springs give omega_s^2 <= 2 * sum(k) / m (Gershgorin over a vertex's
+    eight springs), and a fluid contact, whose reduced-mass penalty (eq. 7) is a spring with omega_c dt = 1, adds in
+    quadrature, so omega_s dt < sqrt(4 - 1).
+    """
     nx, ny = sheet.resolution
     m = sheet.areal_density * sheet.size[0] * sheet.size[1] / (nx * ny)
     k_sum = 4.0 * sheet.stretch_stiffness + 4.0 * sheet.shear_stiffness
-    return 2.0 / math.sqrt(2.0 * k_sum / m)
+    return math.sqrt(3.0) / math.sqrt(2.0 * k_sum / m)

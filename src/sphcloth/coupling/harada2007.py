@@ -10,9 +10,10 @@ Penalty mass. Eq. 7 moves the particle back to eps in one step as if the sheet d
 moves the sheet too, and when the fluid touching a triangle weighs as much as the triangle's vertices the pair
 overshoots and the contact goes unstable (measured: a 0.36 m sheet of 1 kg/m^2 under a block of 1 cm particles blew up
 within 500 steps). The penalty therefore uses the pair's reduced mass, m_i / (1 + m_i w_t), where w_t is the inverse
-mass the triangle offers one contact: sum_k w_k / 9 (a third of the force to each vertex, a third of each vertex's
-motion back at the centroid) times the A_t / s^2 particles that touch the triangle at once. A pinned triangle has
-w_t = 0 and gets eq. 7 exactly.
+mass the triangle offers one contact: sum_k w_k n_k / 9, a third of the force to each vertex and a third of each
+vertex's motion seen at the centroid, with vertex k's inverse mass w_k shared among the n_k contacts pushing it this
+step (``compute_cloth_contact_count``), as a Jacobi solver splits a vertex among its constraints. A pinned triangle
+has w_t = 0 and gets eq. 7 exactly; the force on the fluid and its reaction stay equal and opposite.
 4. Cloth reaction (5.4): the negative of each particle's coupling force goes to its triangle, a third to each vertex
    (eq. 10-11), accumulated with atomics (the paper scatters point sprites for the same purpose).
 
@@ -59,7 +60,7 @@ def find_closest_triangle(
 ):
     """Eq. 5: the triangle whose centroid is closest to x among the 27 voxels around it, or -1."""
     c = grid_cell_coord(grid, x)
-    best = int(-1)
+    best = -1
     best_d2 = float(FAR)
     for dz in range(-1, 2):
         for dy in range(-1, 2):
@@ -147,7 +148,7 @@ def compute_closest_triangle(
     elif side != observed:
         fluid_cloth_leak[i] = 1
     fluid_cloth_side[i] = side
-    sign = float(-1.0)
+    sign = -1.0
     if side % 2 == 1:
         sign = 1.0
     fluid_closest_tri[i] = t
@@ -168,7 +169,8 @@ def eval_fluid_cloth_forces(
     cloth_x: wp.array(dtype=wp.vec3),
     cloth_x_prev: wp.array(dtype=wp.vec3),
     cloth_tri: wp.array(dtype=wp.vec3i),
-    cloth_tri_inv_contact_mass: wp.array(dtype=float),
+    cloth_inv_mass: wp.array(dtype=float),
+    cloth_contact_count: wp.array(dtype=int),
     wall_viscosity_table: wp.array(dtype=float),
     fluid_coupling_force: wp.array(dtype=wp.vec3),
 ):
@@ -180,14 +182,40 @@ def eval_fluid_cloth_forces(
     if t < 0:
         return
     v = cloth_tri[t]
-    cloth_v = (cloth_x[v[0]] - cloth_x_prev[v[0]] + cloth_x[v[1]] - cloth_x_prev[v[1]]
-               + cloth_x[v[2]] - cloth_x_prev[v[2]]) / (3.0 * p.dt)
+    cloth_v = (
+        cloth_x[v[0]] - cloth_x_prev[v[0]] + cloth_x[v[1]] - cloth_x_prev[v[1]] + cloth_x[v[2]] - cloth_x_prev[v[2]]
+    ) / (3.0 * p.dt)
     d = fluid_cloth_distance[i]
-    # eq. 7 with the pair's reduced mass: m_i for a pinned or heavy sheet, less where the sheet would overshoot
-    reduced_mass = p.particle_mass / (1.0 + p.particle_mass * cloth_tri_inv_contact_mass[t])
+    # eq. 7 with the reduced mass of the particle and its share of the triangle (see the module notes)
+    w = 0.0
+    for k in range(3):
+        w += cloth_inv_mass[v[k]] * float(wp.max(cloth_contact_count[v[k]], 1))
+    reduced_mass = p.particle_mass / (1.0 + p.particle_mass * w / 9.0)
     f = reduced_mass * wall_penalty(p, d, fluid_cloth_normal[i])
     f += p.particle_mass * wall_viscosity(p, d, cloth_v - fluid_v[i], fluid_density[i], wall_viscosity_table)
     fluid_coupling_force[i] = f
+
+
+@wp.kernel
+def compute_cloth_contact_count(
+    eps: float,
+    active_count: wp.array(dtype=int),
+    fluid_closest_tri: wp.array(dtype=int),
+    fluid_cloth_distance: wp.array(dtype=float),
+    cloth_tri: wp.array(dtype=wp.vec3i),
+    cloth_contact_count: wp.array(dtype=int),
+):
+    """Penalty contacts per vertex this step; a scatter into shared vertices, so never split."""
+    i = wp.tid()
+    if i >= active_count[0]:
+        return
+    t = fluid_closest_tri[i]
+    if t < 0 or fluid_cloth_distance[i] >= eps:
+        return
+    v = cloth_tri[t]
+    wp.atomic_add(cloth_contact_count, v[0], 1)
+    wp.atomic_add(cloth_contact_count, v[1], 1)
+    wp.atomic_add(cloth_contact_count, v[2], 1)
 
 
 @wp.kernel

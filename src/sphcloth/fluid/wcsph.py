@@ -10,8 +10,9 @@ sound c it resists compression more steeply, so the density error stays near (v/
 CFL limit, dt <= 0.4 h / c. Negative pressure is clamped to zero so free surfaces do not clump (tensile instability).
 Symplectic Euler: v += a dt, then x += v dt.
 
-The box walls use the paper's wall model: the penalty of eq. 7, m (eps - d) n / dt^2 when d < eps, and the tables of
-eq. 8 and 9 looked up by distance (``wall_tables``). Kernels whose threads write only their own row take
+The box walls use the paper's wall model: the penalty of eq. 7, m (eps - d) n / dt^2 when d < eps, with the depth
+capped at ``contact_speed`` dt (half the speed of sound), and the tables of eq. 8 and 9 looked up by distance
+(``wall_tables``). Kernels whose threads write only their own row take
 ``index_offset`` first, so ``parallel.launch_rows`` may split them over CPU threads.
 """
 
@@ -36,6 +37,7 @@ class FluidParams:
     domain_lower: wp.vec3
     domain_upper: wp.vec3
     dt: float
+    contact_speed: float
     poly6_coefficient: float
     spiky_coefficient: float
     viscosity_coefficient: float
@@ -44,7 +46,7 @@ class FluidParams:
 
 @wp.func
 def box_wall_density(p: FluidParams, x: wp.vec3, table: wp.array(dtype=float)):
-    rho = float(0.0)
+    rho = 0.0
     for k in range(3):
         rho += lookup_wall_table(table, x[k] - p.domain_lower[k], p.wall_table_inv_step)
         rho += lookup_wall_table(table, p.domain_upper[k] - x[k], p.wall_table_inv_step)
@@ -53,9 +55,14 @@ def box_wall_density(p: FluidParams, x: wp.vec3, table: wp.array(dtype=float)):
 
 @wp.func
 def wall_penalty(p: FluidParams, d: float, n: wp.vec3):
-    """Eq. 7 per unit mass: (eps - d) n / dt^2 when the wall is closer than eps = s, pushing along its normal n."""
+    """Eq. 7 per unit mass: (eps - d) n / dt^2 when the wall is closer than eps = s, pushing along its normal n.
+
+    The depth is capped at ``contact_speed * dt``: eq. 7 resolves any depth in one step and leaves (eps - d) / dt as
+    velocity, so a particle that finds itself deep at once (a sheet's border moving over it, where the approximate
+    distance of eq. 6 jumps) would be fired off at tens of m/s. Capped, it is pushed out over a few steps instead.
+    """
     if d < p.spacing:
-        return ((p.spacing - d) / (p.dt * p.dt)) * n
+        return (wp.min(p.spacing - d, p.contact_speed * p.dt) / (p.dt * p.dt)) * n
     return wp.vec3(0.0)
 
 
@@ -113,7 +120,7 @@ def compute_fluid_density(
     xi = fluid_x[i]
     h2 = p.h * p.h
     c = grid_cell_coord(grid, xi)
-    kernel_sum = float(0.0)
+    kernel_sum = 0.0
     for dz in range(-1, 2):
         for dy in range(-1, 2):
             row = grid_row_start(grid, c, dy, dz)

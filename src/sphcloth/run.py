@@ -1,0 +1,223 @@
+"""Running a scene: substeps per output frame, frame snapshots in creation order, statistics, failure handling."""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+import warp as wp
+
+from .model import Model
+from .recorder import NpzFrameWriter, Recorder, atomic_write_bytes
+from .scene import Scene, build_model_builder
+from .simulator import Simulator
+
+
+class SimulationUnstable(RuntimeError):
+    """The state went non-finite or ran away; the message names the step and frame."""
+
+
+def frame_snapshot(sim: Simulator, frame_index: int) -> dict:
+    """The current state as numpy arrays with the frame-file keys, fluid rows in creation order."""
+    m, s = sim.model, sim.state
+    n = int(s.fluid_active_count.numpy()[0])
+    ids = s.fluid_id.numpy()[:n]
+    order = np.argsort(ids, kind="stable")
+    cloth_x = s.cloth_x.numpy()
+    frame = {
+        "frame_index": frame_index,
+        "time": np.float64(sim.step_count * m.dt),
+        "fluid_x": s.fluid_x.numpy()[:n][order],
+        "fluid_v": s.fluid_v.numpy()[:n][order],
+        "fluid_rho": sim.fluid_density.numpy()[:n][order],
+        "fluid_mass": np.full(n, m.fluid_particle_mass, dtype=np.float32),
+        "cloth_x": cloth_x,
+        "cloth_v": ((cloth_x - s.cloth_x_prev.numpy()) / m.dt).astype(np.float32),
+        "cloth_mass": m.cloth_vertex_mass_np.astype(np.float32),
+        "cloth_pinned": m.cloth_pinned_np.copy(),
+        "cloth_tri": m.cloth_tri_np.copy(),
+    }
+    return frame
+
+
+def run_info(scene: Scene, model: Model, out_dir, frames: int) -> dict:
+    sheets, v0, t0 = [], 0, 0
+    for b in model.cloth_sheets:
+        sheets.append({"vertices": [v0, v0 + len(b.x)], "triangles": [t0, t0 + len(b.tri)], "resolution": b.resolution})
+        v0 += len(b.x)
+        t0 += len(b.tri)
+    return {
+        "out_dir": None if out_dir is None else Path(out_dir),
+        "scene": scene.name,
+        "frame_rate": scene.simulation.frame_rate,
+        "frames": frames,
+        "spacing": model.fluid_spacing,
+        "domain_lower": model.domain_lower.tolist(),
+        "domain_upper": model.domain_upper.tolist(),
+        "cloth_sheets": sheets,
+        "device": str(model.device),
+    }
+
+
+class Run:
+    """A scene built on a device, stepped frame by frame, feeding recorders and collecting statistics."""
+
+    def __init__(
+        self,
+        scene: Scene,
+        *,
+        device: str = "auto",
+        particles: int | None = None,
+        seed: int | None = None,
+        threads: int | None = None,
+    ):
+        self.scene = scene
+        self.model = build_model_builder(scene, particles=particles, seed=seed).finalize(device)
+        self.sim = Simulator(self.model, threads=threads)
+        self.frame_dt = 1.0 / scene.simulation.frame_rate
+        self.substeps = max(1, int(round(self.frame_dt / self.model.dt)))
+        self.speed_limit = self.model.fluid_speed_of_sound
+        self.frames_done = 0
+        self.stats = {
+            "scene": scene.name,
+            "device": str(self.model.device),
+            "device_name": wp.get_device(self.model.device).name,
+            "warp_version": wp.config.version,
+            "fluid_particle_capacity": self.model.fluid_particle_capacity,
+            "cloth_vertex_count": self.model.cloth_vertex_count,
+            "cloth_triangle_count": self.model.cloth_tri_count,
+            "fluid_spacing": self.model.fluid_spacing,
+            "fluid_smoothing_length": self.model.fluid_smoothing_length,
+            "dt": self.model.dt,
+            "substeps_per_frame": self.substeps,
+            "frames": [],
+        }
+
+    def advance_frame(self) -> dict:
+        """Run one output frame of substeps; return its snapshot (raises SimulationUnstable)."""
+        sim = self.sim
+        sim.stat_leak_count.zero_()
+        start = time.perf_counter()
+        for _ in range(self.substeps):
+            sim.step()
+        wp.synchronize_device(self.model.device)
+        wall = time.perf_counter() - start
+        frame = frame_snapshot(sim, self.frames_done)
+        self._check(frame)
+        self.stats["frames"].append(self._frame_stats(frame, wall))
+        self.frames_done += 1
+        return frame
+
+    def _check(self, frame: dict):
+        where = f"step {self.sim.step_count} (frame {self.frames_done}, t = {float(frame['time']):.4f} s)"
+        for key in ("fluid_x", "fluid_v", "cloth_x"):
+            if not np.all(np.isfinite(frame[key])):
+                raise SimulationUnstable(f"simulation unstable: non-finite {key} at {where}")
+        v = frame["fluid_v"]
+        speed = float(np.sqrt((v * v).sum(1).max())) if len(v) else 0.0
+        if speed > self.speed_limit:
+            raise SimulationUnstable(
+                f"simulation unstable: fluid speed {speed:.3g} m/s exceeds the speed of sound "
+                f"{self.speed_limit:.3g} m/s at {where}"
+            )
+
+    def _frame_stats(self, frame: dict, wall: float) -> dict:
+        sim = self.sim
+        v = frame["fluid_v"]
+        rho = frame["fluid_rho"]
+        rho0 = self.model.fluid_rest_density
+        force = sim.stat_force_on_cloth.numpy()[0]
+        return {
+            "frame": self.frames_done,
+            "time": float(frame["time"]),
+            "step": sim.step_count,
+            "wall_time_s": wall,
+            "ms_per_step": 1e3 * wall / self.substeps,
+            "fluid_active_count": int(len(v)),
+            "max_speed": float(np.sqrt((v * v).sum(1).max())) if len(v) else 0.0,
+            "density_error_mean": float(np.mean(np.abs(rho - rho0)) / rho0) if len(rho) else 0.0,
+            "density_error_max": float(np.max(rho - rho0) / rho0) if len(rho) else 0.0,
+            "near_cloth_count": int(sim.stat_near_count.numpy()[0]),
+            "force_on_cloth": [float(c) for c in force],
+            "force_on_cloth_norm": float(np.linalg.norm(force)),
+            "leak_count": int(sim.stat_leak_count.numpy()[0]),
+        }
+
+    def close(self):
+        self.sim.close()
+
+
+def write_stats(out_dir: Path, stats: dict):
+    atomic_write_bytes(Path(out_dir) / "stats.json", json.dumps(stats, indent=1).encode())
+
+
+def run_scene(
+    scene: Scene,
+    out_dir,
+    *,
+    frames: int | None = None,
+    device: str = "auto",
+    particles: int | None = None,
+    seed: int | None = None,
+    threads: int | None = None,
+    recorders: list[Recorder] | None = None,
+    progress: bool = False,
+) -> dict:
+    """Run ``scene`` for ``frames`` output frames, writing frames and stats.json under ``out_dir``.
+
+    Returns the statistics. On instability raises SimulationUnstable after the recorders have closed and stats.json
+    holds the frames completed.
+    """
+    out_dir = Path(out_dir)
+    frames = scene.simulation.frames if frames is None else int(frames)
+    run = Run(scene, device=device, particles=particles, seed=seed, threads=threads)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    recorders = [NpzFrameWriter(), *(recorders or [])]
+    info = run_info(scene, run.model, out_dir, frames)
+    for r in recorders:
+        r.begin(info)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=frames * run.substeps, unit="step", desc=scene.name, dynamic_ncols=True)
+    started = time.perf_counter()
+    try:
+        for _ in range(frames):
+            frame = run.advance_frame()
+            for r in recorders:
+                r.log_frame(frame)
+            write_stats(out_dir, run.stats)
+            if bar is not None:
+                last = run.stats["frames"][-1]
+                bar.update(run.substeps)
+                bar.set_postfix(frame=last["frame"], particles=last["fluid_active_count"], leaks=last["leak_count"])
+    finally:
+        if bar is not None:
+            bar.close()
+        for r in recorders:
+            r.end()
+        run.stats["wall_time_s"] = time.perf_counter() - started
+        run.stats["frames_written"] = run.frames_done
+        write_stats(out_dir, run.stats)
+        run.close()
+    return run.stats
+
+
+def summarize(stats: dict) -> str:
+    f = stats["frames"]
+    if not f:
+        return "no frames"
+    ms = sorted(x["ms_per_step"] for x in f)
+    median = ms[len(ms) // 2]
+    leaks = sum(x["leak_count"] for x in f)
+    return (
+        f"{stats['scene']} on {stats['device']}: {len(f)} frames, {f[-1]['step']} steps, "
+        f"{f[-1]['fluid_active_count']} fluid particles, {stats['cloth_vertex_count']} cloth vertices; "
+        f"median {median:.2f} ms/step ({1e3 / median if median > 0 else math.inf:.0f} steps/s); "
+        f"max speed {max(x['max_speed'] for x in f):.3g} m/s; "
+        f"max density error {100 * max(x['density_error_max'] for x in f):.2f} %; leaks {leaks}"
+    )
