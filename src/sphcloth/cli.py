@@ -33,7 +33,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, parser_class=ArgumentParser)
 
     run = sub.add_parser("run", help="run a scene and write frames, stats.json and a summary")
-    run.add_argument("scene", nargs="?", default="pour", help="shipped scene name or TOML path (default: pour)")
+    run.add_argument("scene", nargs="?", default=None, help="shipped scene name or TOML path (default: pour)")
     run.add_argument("--frames", type=positive_int, help="output frames (default: the scene's simulation.frames)")
     run.add_argument("--out", default=None, help="output folder (default: runs/<scene>)")
     run.add_argument("--device", default="auto", help="auto (CUDA if available, else CPU), cpu, cuda or cuda:N")
@@ -41,6 +41,26 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--seed", type=int, help="seed of the initial jitter (default: the scene's simulation.seed)")
     run.add_argument("--threads", type=positive_int, help="CPU worker threads (default: all cores)")
     run.add_argument("--no-progress", action="store_true", help="no progress bar")
+    # -- preview (sphcloth.render) --
+    run.add_argument("--no-video", action="store_true", help="write no preview.mp4 / preview.png")
+    run.add_argument("--surface", action="store_true", help="render the fluid surface; save surface/surface_NNNNN.ply")
+    # -- end preview --
+    # -- exports and checkpoints (sphcloth.export, sphcloth.checkpoint) --
+    run.add_argument("--export", default=None, help="also write these formats, comma-separated: usd, ply, vtk")
+    run.add_argument("--checkpoint-every", type=positive_int, help="save a checkpoint every N output frames")
+    run.add_argument("--resume", default=None, metavar="DIR", help="continue the run in DIR from its last checkpoint")
+    # -- end exports and checkpoints --
+
+    # -- live viewer (sphcloth.viewer) --
+    view = sub.add_parser("view", help="simulate a scene live in the browser (viser)")
+    view.add_argument("scene", nargs="?", default="pour", help="shipped scene name or TOML path (default: pour)")
+    view.add_argument("--port", type=positive_int, default=8080, help="HTTP port (default: 8080)")
+    view.add_argument("--host", default="127.0.0.1", help="address to bind (default: 127.0.0.1)")
+    view.add_argument("--particles", type=positive_int, help="fluid particle count (rescales spacing and time step)")
+    view.add_argument("--device", default="auto", help="auto (CUDA if available, else CPU), cpu, cuda or cuda:N")
+    view.add_argument("--threads", type=positive_int, help="CPU worker threads (default: all cores)")
+    view.add_argument("--paused", action="store_true", help="start paused")
+    # -- end live viewer --
 
     sub.add_parser("scenes", help="list the shipped scenes")
 
@@ -81,25 +101,88 @@ def cmd_validate(args) -> int:
     return 0
 
 
+# -- preview and live viewer (sphcloth.render, sphcloth.viewer) --
+def preview_recorders(args) -> list:
+    """The rendered preview (and fluid surface meshes) that ``run`` writes unless --no-video."""
+    if not args.no_video:
+        from .render.video import VideoRecorder
+
+        return [VideoRecorder(surface=args.surface, save_surface=args.surface)]
+    if args.surface:
+        from .render.surface import SurfaceWriter
+
+        return [SurfaceWriter()]
+    return []
+
+
+def cmd_view(args) -> int:
+    from .viewer import serve
+
+    return serve(
+        args.scene,
+        host=args.host,
+        port=args.port,
+        particles=args.particles,
+        device=args.device,
+        threads=args.threads,
+        paused=args.paused,
+    )
+
+
+# -- end preview and live viewer --
+
+
 def cmd_run(args) -> int:
     from pathlib import Path
 
+    # -- exports and checkpoints: the run options, from the flags or the checkpoint resumed --
+    from .checkpoint import CheckpointError, read_checkpoint, resume_options
+    from .export import make_exporters, parse_export_formats
     from .run import run_scene, summarize
     from .scene import load_scene
 
-    scene = load_scene(args.scene)
-    out = Path(args.out) if args.out else Path("runs") / scene.name
+    scene_arg = args.scene
+    if scene_arg is not None and Path(scene_arg).is_file():
+        scene_arg = str(Path(scene_arg).resolve())
+    given = {
+        "scene": scene_arg,
+        "particles": args.particles,
+        "seed": args.seed,
+        "frames": args.frames,
+        "export": parse_export_formats(args.export) if args.export is not None else None,
+        "checkpoint_every": args.checkpoint_every,
+    }
+    checkpoint = None
+    if args.resume is not None:
+        if args.out is not None and Path(args.out).resolve() != Path(args.resume).resolve():
+            raise CheckpointError(
+                f"--out: '{args.out}' differs from --resume '{args.resume}' (a resumed run goes on there)"
+            )
+        checkpoint = read_checkpoint(args.resume)
+        options = resume_options(checkpoint, given)
+    else:
+        options = {**given, "scene": given["scene"] or "pour"}
+    scene = load_scene(options["scene"])
+    out = Path(args.resume or args.out or Path("runs") / scene.name)
+    previews = preview_recorders(args)
     stats = run_scene(
         scene,
         out,
-        frames=args.frames,
+        frames=options["frames"],
         device=args.device,
-        particles=args.particles,
-        seed=args.seed,
+        particles=options["particles"],
+        seed=options["seed"],
         threads=args.threads,
         progress=not args.no_progress,
+        recorders=[*make_exporters(options["export"] or []), *previews],
+        checkpoint_every=options["checkpoint_every"],
+        resume=checkpoint,
+        options=options,
     )
+    # -- end exports and checkpoints --
     print(summarize(stats))
+    for r in previews:
+        print(r.summary())
     print(f"wrote {stats['frames_written']} frames to {out / 'frames'} and {out / 'stats.json'}")
     return 0
 
@@ -111,14 +194,16 @@ def cmd_bench(args) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from .checkpoint import CheckpointError
+    from .export import ExportError
     from .model import ModelError
     from .scene import SceneError
 
     args = build_parser().parse_args(argv)
-    commands = {"run": cmd_run, "scenes": cmd_scenes, "validate": cmd_validate, "bench": cmd_bench}
+    commands = {"run": cmd_run, "scenes": cmd_scenes, "validate": cmd_validate, "bench": cmd_bench, "view": cmd_view}
     try:
         return commands[args.command](args)
-    except (SceneError, ModelError) as e:
+    except (SceneError, ModelError, CheckpointError, ExportError) as e:
         print(f"sphcloth: error: {e}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except Exception as e:

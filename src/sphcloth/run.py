@@ -165,32 +165,59 @@ def run_scene(
     threads: int | None = None,
     recorders: list[Recorder] | None = None,
     progress: bool = False,
+    checkpoint_every: int | None = None,
+    resume=None,
+    options: dict | None = None,
 ) -> dict:
     """Run ``scene`` for ``frames`` output frames, writing frames and stats.json under ``out_dir``.
 
     Returns the statistics. On instability raises SimulationUnstable after the recorders have closed and stats.json
-    holds the frames completed.
+    holds the frames completed. ``checkpoint_every`` N saves a checkpoint every N frames (with ``options``, the run
+    options a resume needs); ``resume`` (a ``checkpoint.Checkpoint``) continues from it (see ``sphcloth.checkpoint``).
     """
     out_dir = Path(out_dir)
     frames = scene.simulation.frames if frames is None else int(frames)
     run = Run(scene, device=device, particles=particles, seed=seed, threads=threads)
+    # -- checkpoints: restore (sphcloth.checkpoint) --
+    if resume is not None:
+        from .checkpoint import restore_checkpoint
+
+        try:
+            restore_checkpoint(run, resume)
+        except BaseException:
+            run.close()
+            raise
+    # -- end checkpoints --
     out_dir.mkdir(parents=True, exist_ok=True)
     recorders = [NpzFrameWriter(), *(recorders or [])]
     info = run_info(scene, run.model, out_dir, frames)
+    info["start_frame"] = run.frames_done
     for r in recorders:
         r.begin(info)
     bar = None
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=frames * run.substeps, unit="step", desc=scene.name, dynamic_ncols=True)
+        bar = tqdm(
+            total=frames * run.substeps,
+            initial=run.frames_done * run.substeps,
+            unit="step",
+            desc=scene.name,
+            dynamic_ncols=True,
+        )
     started = time.perf_counter()
     try:
-        for _ in range(frames):
+        for _ in range(run.frames_done, frames):
             frame = run.advance_frame()
             for r in recorders:
                 r.log_frame(frame)
             write_stats(out_dir, run.stats)
+            # -- checkpoints: save (sphcloth.checkpoint) --
+            if checkpoint_every and run.frames_done % checkpoint_every == 0:
+                from .checkpoint import save_checkpoint
+
+                save_checkpoint(run, out_dir, options=options, recorders=recorders)
+            # -- end checkpoints --
             if bar is not None:
                 last = run.stats["frames"][-1]
                 bar.update(run.substeps)
