@@ -161,12 +161,16 @@ def rewrite_meta(path: Path, change):
     np.savez(path, **arrays)
 
 
-def test_checkpoint_of_another_version_is_refused(killed, tmp_path, capsys):
+@pytest.mark.parametrize(
+    "field, value",
+    [("sphcloth_version", "0.0.0-other"), ("device_kind", "cuda"), ("fluid_particle_capacity", 12345)],
+)
+def test_checkpoint_of_another_version_or_device_is_refused(killed, tmp_path, capsys, field, value):
     out, path = copy_run(killed, tmp_path)
-    rewrite_meta(path, lambda m: m["fingerprint"].update(sphcloth_version="0.0.0-other"))
+    rewrite_meta(path, lambda m: m["fingerprint"].update({field: value}))
     code, err = resume_in_process(out, capsys)
     assert code == 2
-    assert len(err.splitlines()) == 1 and "sphcloth_version" in err and "0.0.0-other" in err
+    assert len(err.splitlines()) == 1 and field in err and repr(value) in err
 
 
 def test_checkpoint_of_another_scene_is_refused(killed, tmp_path, capsys):

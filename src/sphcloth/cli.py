@@ -1,4 +1,4 @@
-"""Command line: ``sphcloth run | scenes | validate | bench``."""
+"""Command line: ``sphcloth run | view | scenes | validate | bench``."""
 
 from __future__ import annotations
 

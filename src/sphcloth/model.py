@@ -247,10 +247,11 @@ class ModelBuilder:
         m.domain_lower = self.domain_lower.copy()
         m.domain_upper = self.domain_upper.copy()
         m.kernel_coefficients = kernel_coefficients(h)
-        _, rho_wall, visc_wall = compute_wall_tables(s, h, m.fluid_particle_mass, self.rest_density)
+        _, rho_wall, visc_wall, press_wall = compute_wall_tables(s, h, m.fluid_particle_mass, self.rest_density)
         m.wall_table_inv_step = (len(rho_wall) - 1) / h
         m.wall_density_table = wp.array(rho_wall, dtype=float, device=device)
         m.wall_viscosity_table = wp.array(visc_wall, dtype=float, device=device)
+        m.wall_pressure_table = wp.array(press_wall, dtype=float, device=device)
 
         rng = np.random.default_rng(self.seed)
         initial = np.concatenate(self.fluid_points) if self.fluid_points else np.zeros((0, 3))

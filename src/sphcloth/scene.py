@@ -26,6 +26,8 @@ FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 Vec3 = Annotated[list[FiniteFloat], Field(min_length=3, max_length=3)]
 Vec2 = Annotated[list[PositiveFloat], Field(min_length=2, max_length=2)]
 CFL_NUMBER = 0.4
+# measured on a column at rest (h = 2 cm, c = 15 m/s): stable at mu = 1 Pa s (0.0033 rho0 c h), violent at 0.2
+MIN_VISCOSITY_NUMBER = 0.002
 
 
 class SceneError(ValueError):
@@ -213,9 +215,12 @@ def _spacing_for_count(scene: Scene, n: int, guess: float) -> float:
     lo, hi = 0.8 * guess, 1.25 * guess
     best = (abs(_fill_count(scene, guess) - n), guess)
     for _ in range(24):
+        if best[0] == 0:
+            break
         mid = 0.5 * (lo + hi)
         count = _fill_count(scene, mid)
-        best = min(best, (abs(count - n), mid))
+        if abs(count - n) < best[0]:
+            best = (abs(count - n), mid)
         if count > n:
             lo = mid
         else:
@@ -274,11 +279,20 @@ def check_scene(scene: Scene, source: str = "scene", particles: int | None = Non
         if outside:
             raise SceneError(f"{source}: cloth.{k}: corner {np.round(outside[0], 4).tolist()} is outside the domain")
     n, spacing, dt = resolution(scene, particles)
+    h = spacing * f.smoothing_ratio
+    viscosity_floor = MIN_VISCOSITY_NUMBER * f.rest_density * f.speed_of_sound * h
+    if f.viscosity < viscosity_floor:
+        raise SceneError(
+            f"{source}: fluid.viscosity: {f.viscosity:.4g} Pa s is below {viscosity_floor:.3g} Pa s = "
+            f"{MIN_VISCOSITY_NUMBER} rho0 c h, under which the weakly compressible fluid does not damp its own "
+            f"acoustic modes and goes unstable" + (f" at {n} particles" if particles is not None else "")
+        )
     for name, limit in stable_dt_limits(scene, spacing).items():
         if dt > limit:
+            scaled = "" if dt == scene.simulation.dt else f" ({dt:.4g} s at {n} particles, spacing {spacing:.4g} m)"
             raise SceneError(
-                f"{source}: simulation.dt: {dt:.4g} s exceeds the stable limit {limit:.4g} s set by {name}"
-                + (f" at {n} particles" if particles is not None else "")
+                f"{source}: simulation.dt: {scene.simulation.dt:.4g} s{scaled} exceeds the stable limit "
+                f"{limit:.4g} s set by {name}"
             )
     if not f.blocks and not f.spheres and not f.emitters:
         raise SceneError(f"{source}: fluid: no blocks, spheres or emitters (got none)")

@@ -279,6 +279,7 @@ class Simulator:
                 t.fluid_active_count,
                 t.fluid_v,
                 self.fluid_density,
+                self.fluid_pressure,
                 self.fluid_closest_tri,
                 self.fluid_cloth_distance,
                 self.fluid_cloth_normal,
@@ -288,6 +289,7 @@ class Simulator:
                 m.cloth_inv_mass,
                 self.cloth_contact_count,
                 m.wall_viscosity_table,
+                m.wall_pressure_table,
             ],
             outputs=[self.fluid_coupling_force],
         )
@@ -330,6 +332,7 @@ class Simulator:
                 self.fluid_pressure,
                 self.fluid_coupling_force,
                 self.model.wall_viscosity_table,
+                self.model.wall_pressure_table,
             ],
             outputs=[self.fluid_acceleration],
         )

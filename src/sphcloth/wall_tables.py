@@ -21,7 +21,7 @@ linear interpolation (``lookup_wall_table``).
 import numpy as np
 import warp as wp
 
-from .sph_kernels import poly6_np, viscosity_laplacian_np
+from .sph_kernels import poly6_np, spiky_gradient_np, viscosity_laplacian_np
 
 TABLE_SIZE = 64
 
@@ -45,17 +45,21 @@ def compute_wall_tables(spacing: float, h: float, particle_mass: float, rest_den
     offsets = (np.arange(4) + 0.5) / 4.0 * spacing
     density = np.zeros(TABLE_SIZE)
     viscosity = np.zeros(TABLE_SIZE)
+    pressure = np.zeros(TABLE_SIZE)
     for ox in offsets:
         for oy in offsets:
             for t, d in enumerate(distances):
-                r = np.linalg.norm(np.array([ox, oy, d]) - wall, axis=1)
+                offset = np.array([ox, oy, d]) - wall
+                r = np.linalg.norm(offset, axis=1)
                 density[t] += poly6_np(r, h).sum()
                 viscosity[t] += viscosity_laplacian_np(r, h).sum()
+                pressure[t] -= spiky_gradient_np(offset, h)[:, 2].sum()
     samples = len(offsets) ** 2
     density *= particle_mass / samples
     viscosity *= particle_mass / rest_density / samples
     density[-1] = viscosity[-1] = 0.0
-    return distances, density, viscosity
+    pressure = -np.gradient(density, distances)
+    return distances, density, viscosity, pressure
 
 
 @wp.func

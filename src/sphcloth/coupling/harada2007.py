@@ -31,7 +31,7 @@ past the edges of a sheet. The paper leaves this edge discontinuity alone.
 
 import warp as wp
 
-from ..fluid.wcsph import FluidParams, wall_penalty, wall_viscosity
+from ..fluid.wcsph import FluidParams, wall_penalty, wall_pressure, wall_viscosity
 from ..grid import GridParams, grid_cell_coord, grid_row_end, grid_row_start
 
 NO_SIDE = -1
@@ -60,7 +60,7 @@ def find_closest_triangle(
 ):
     """Eq. 5: the triangle whose centroid is closest to x among the 27 voxels around it, or -1."""
     c = grid_cell_coord(grid, x)
-    best = -1
+    best = int(-1)
     best_d2 = float(FAR)
     for dz in range(-1, 2):
         for dy in range(-1, 2):
@@ -148,7 +148,7 @@ def compute_closest_triangle(
     elif side != observed:
         fluid_cloth_leak[i] = 1
     fluid_cloth_side[i] = side
-    sign = -1.0
+    sign = float(-1.0)
     if side % 2 == 1:
         sign = 1.0
     fluid_closest_tri[i] = t
@@ -163,6 +163,7 @@ def eval_fluid_cloth_forces(
     active_count: wp.array(dtype=int),
     fluid_v: wp.array(dtype=wp.vec3),
     fluid_density: wp.array(dtype=float),
+    fluid_pressure: wp.array(dtype=float),
     fluid_closest_tri: wp.array(dtype=int),
     fluid_cloth_distance: wp.array(dtype=float),
     fluid_cloth_normal: wp.array(dtype=wp.vec3),
@@ -172,6 +173,7 @@ def eval_fluid_cloth_forces(
     cloth_inv_mass: wp.array(dtype=float),
     cloth_contact_count: wp.array(dtype=int),
     wall_viscosity_table: wp.array(dtype=float),
+    wall_pressure_table: wp.array(dtype=float),
     fluid_coupling_force: wp.array(dtype=wp.vec3),
 ):
     i = wp.tid() + index_offset
@@ -192,7 +194,11 @@ def eval_fluid_cloth_forces(
         w += cloth_inv_mass[v[k]] * float(wp.max(cloth_contact_count[v[k]], 1))
     reduced_mass = p.particle_mass / (1.0 + p.particle_mass * w / 9.0)
     f = reduced_mass * wall_penalty(p, d, fluid_cloth_normal[i])
-    f += p.particle_mass * wall_viscosity(p, d, cloth_v - fluid_v[i], fluid_density[i], wall_viscosity_table)
+    n = fluid_cloth_normal[i]
+    rho = fluid_density[i]
+    a = wall_viscosity(p, d, cloth_v - fluid_v[i], rho, wall_viscosity_table)
+    a += wall_pressure(p, d, n, rho, fluid_pressure[i], wall_pressure_table)
+    f += p.particle_mass * a
     fluid_coupling_force[i] = f
 
 

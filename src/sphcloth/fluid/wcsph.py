@@ -2,9 +2,12 @@
 
     rho_i = sum_j m W_poly6(x_ij) + rho_wall(d_walls) + rho_wall(d_cloth)                        (eq. 9 for walls)
     p_i   = B ((rho_i / rho0)^7 - 1), clamped at 0;  B = rho0 c^2 / 7                            (Tait)
-    a_i   = - sum_j m (p_i + p_j) / (2 rho_i rho_j) grad W_spiky(x_ij)
+    a_i   = - sum_j m (p_i / rho_i^2 + p_j / rho_j^2) grad W_spiky(x_ij)
             + mu / rho_i sum_j m (v_j - v_i) / rho_j lap W_visc(|x_ij|) + g + walls + f_cloth / m
 
+The pressure term is the usual symmetric form (Monaghan 1992) rather than Müller's m (p_i + p_j) / (2 rho_j): both
+conserve momentum, but in a linear pressure field Müller's average halves the gradient, so a column at rest needs
+twice the hydrostatic pressure, twice the compression, to hold itself up (measured: 2.2 rho g h before the change).
 The equation of state is Tait's with exponent 7 rather than Müller's linear k (rho - rho0): for the same speed of
 sound c it resists compression more steeply, so the density error stays near (v/c)^2 at a time step set by the same
 CFL limit, dt <= 0.4 h / c. Negative pressure is clamped to zero so free surfaces do not clump (tensile instability).
@@ -46,7 +49,7 @@ class FluidParams:
 
 @wp.func
 def box_wall_density(p: FluidParams, x: wp.vec3, table: wp.array(dtype=float)):
-    rho = 0.0
+    rho = float(0.0)
     for k in range(3):
         rho += lookup_wall_table(table, x[k] - p.domain_lower[k], p.wall_table_inv_step)
         rho += lookup_wall_table(table, p.domain_upper[k] - x[k], p.wall_table_inv_step)
@@ -73,12 +76,22 @@ def wall_viscosity(p: FluidParams, d: float, relative_v: wp.vec3, rho: float, vi
 
 
 @wp.func
+def wall_pressure(
+    p: FluidParams, d: float, n: wp.vec3, rho: float, pressure: float, press_table: wp.array(dtype=float)
+):
+    """Pressure of the wall's virtual particles mirrored from the particle (p_j = p_i, rho_j = rho_i), per unit mass."""
+    return (pressure / (rho * rho) * lookup_wall_table(press_table, d, p.wall_table_inv_step)) * n
+
+
+@wp.func
 def box_wall_acceleration(
     p: FluidParams,
     x: wp.vec3,
     v: wp.vec3,
     rho: float,
+    pressure: float,
     visc_table: wp.array(dtype=float),
+    press_table: wp.array(dtype=float),
 ):
     a = wp.vec3(0.0)
     for k in range(3):
@@ -87,9 +100,11 @@ def box_wall_acceleration(
         d_lo = x[k] - p.domain_lower[k]
         if d_lo < p.h:
             a += wall_penalty(p, d_lo, n) + wall_viscosity(p, d_lo, -v, rho, visc_table)
+            a += wall_pressure(p, d_lo, n, rho, pressure, press_table)
         d_hi = p.domain_upper[k] - x[k]
         if d_hi < p.h:
             a += wall_penalty(p, d_hi, -n) + wall_viscosity(p, d_hi, -v, rho, visc_table)
+            a += wall_pressure(p, d_hi, -n, rho, pressure, press_table)
     return a
 
 
@@ -120,7 +135,7 @@ def compute_fluid_density(
     xi = fluid_x[i]
     h2 = p.h * p.h
     c = grid_cell_coord(grid, xi)
-    kernel_sum = 0.0
+    kernel_sum = float(0.0)
     for dz in range(-1, 2):
         for dy in range(-1, 2):
             row = grid_row_start(grid, c, dy, dz)
@@ -148,6 +163,7 @@ def eval_fluid_forces(
     fluid_pressure: wp.array(dtype=float),
     fluid_coupling_force: wp.array(dtype=wp.vec3),
     wall_viscosity_table: wp.array(dtype=float),
+    wall_pressure_table: wp.array(dtype=float),
     fluid_acceleration: wp.array(dtype=wp.vec3),
 ):
     i = wp.tid() + index_offset
@@ -156,7 +172,7 @@ def eval_fluid_forces(
     xi = fluid_x[i]
     vi = fluid_v[i]
     rho_i = fluid_density[i]
-    p_i = fluid_pressure[i]
+    p_i_over_rho2 = fluid_pressure[i] / (rho_i * rho_i)
     h2 = p.h * p.h
     c = grid_cell_coord(grid, xi)
     a_pressure = wp.vec3(0.0)
@@ -173,13 +189,12 @@ def eval_fluid_forces(
                     continue
                 d = wp.sqrt(r2)
                 rho_j = fluid_density[j]
-                a_pressure -= ((p_i + fluid_pressure[j]) / (2.0 * rho_j)) * spiky_gradient(
+                a_pressure -= (p_i_over_rho2 + fluid_pressure[j] / (rho_j * rho_j)) * spiky_gradient(
                     r, d, p.h, p.spiky_coefficient
                 )
                 a_viscous += (viscosity_laplacian(d, p.h, p.viscosity_coefficient) / rho_j) * (fluid_v[j] - vi)
-    m_over_rho = p.particle_mass / rho_i
-    a = m_over_rho * (a_pressure + p.viscosity * a_viscous) + p.gravity
-    a += box_wall_acceleration(p, xi, vi, rho_i, wall_viscosity_table)
+    a = p.particle_mass * (a_pressure + (p.viscosity / rho_i) * a_viscous) + p.gravity
+    a += box_wall_acceleration(p, xi, vi, rho_i, fluid_pressure[i], wall_viscosity_table, wall_pressure_table)
     a += fluid_coupling_force[i] / p.particle_mass
     fluid_acceleration[i] = a
 

@@ -1,0 +1,82 @@
+"""WCSPH verification: a column at rest (hydrostatics), a dam break that stays in its box, determinism."""
+
+import math
+
+import numpy as np
+from helpers import fluid_scene
+
+from sphcloth import Run, parse_scene, run_scene
+
+G = 9.81
+
+
+def test_column_at_rest_is_hydrostatic():
+    # 2 s of a 0.17 m column of water at rest in a 0.12 m box
+    scene = parse_scene(fluid_scene(simulation={"frames": 20, "frame_rate": 10.0}))
+    run = Run(scene, device="cpu")
+    n0 = run.model.fluid_initial_count
+    for _ in range(20):
+        frame = run.advance_frame()
+    x, v, rho = frame["fluid_x"], frame["fluid_v"], frame["fluid_rho"]
+    assert len(x) == n0
+    rho0 = run.model.fluid_rest_density
+    height = len(x) * run.model.fluid_particle_mass / rho0 / (0.12 * 0.12)
+    # at rest: every particle slower than 5 % of the speed a fall from the column's height would give
+    v_ref = math.sqrt(2 * G * height)
+    speed = np.linalg.norm(v, axis=1)
+    assert speed.max() < 0.05 * v_ref, (speed.max(), v_ref)
+    # weakly compressible: mean density within 1 % of rho0 (the Tait EOS allows ~ g H / c^2 = 0.8 % here)
+    assert abs(rho.mean() / rho0 - 1.0) < 0.01
+    # p = rho0 g (H - z): fit the slope of pressure against depth below the free surface, away from the surface
+    # and the side walls (within h of them the kernel sum is incomplete); WCSPH pressure is noisy at the 10 % level
+    sim = run.sim
+    n = int(sim.state.fluid_active_count.numpy()[0])
+    xs = sim.state.fluid_x.numpy()[:n]
+    p = sim.fluid_pressure.numpy()[:n]
+    h = run.model.fluid_smoothing_length
+    surface = xs[:, 2].max() + 0.5 * run.model.fluid_spacing
+    depth = surface - xs[:, 2]
+    inner = (depth > h) & np.all((xs[:, :2] > h) & (xs[:, :2] < 0.12 - h), axis=1)
+    slope, _ = np.polyfit(depth[inner], p[inner], 1)
+    assert abs(slope / (rho0 * G) - 1.0) < 0.15, slope / (rho0 * G)
+
+
+def test_dam_break_stays_in_box_and_keeps_its_particles(tmp_path):
+    scene = parse_scene(
+        fluid_scene(
+            domain={"upper": [0.4, 0.12, 0.3]},
+            simulation={"frames": 8, "frame_rate": 10.0},
+            fluid={"particle_count": 1900, "blocks": [{"lower": [0.0, 0.0, 0.0], "upper": [0.12, 0.12, 0.2]}]},
+        )
+    )
+    run = Run(scene, device="cpu")
+    n0 = run.model.fluid_initial_count
+    lower, upper = run.model.domain_lower, run.model.domain_upper
+    front = []
+    for _ in range(8):
+        for _ in range(run.substeps):
+            run.sim.step()
+            # every step, not only every frame: no particle ever outside the walls
+            n = int(run.sim.state.fluid_active_count.numpy()[0])
+            x = run.sim.state.fluid_x.numpy()[:n]
+            assert n == n0
+            assert np.all(x >= lower) and np.all(x <= upper)
+        front.append(x[:, 0].max())
+    # the column collapses: its front runs out along the floor to the far wall
+    assert front[-1] > 0.3
+
+
+def test_same_seed_same_frames(tmp_path):
+    scene = parse_scene(fluid_scene(simulation={"frames": 2, "jitter": 0.05, "seed": 7}))
+    a = run_scene(scene, tmp_path / "a", device="cpu", threads=2)
+    b = run_scene(scene, tmp_path / "b", device="cpu", threads=1)
+    c = run_scene(scene, tmp_path / "c", device="cpu", seed=8)
+    assert a["frames_written"] == b["frames_written"] == 2
+    for k in range(2):
+        fa = np.load(tmp_path / "a" / "frames" / f"frame_{k:05d}.npz")
+        fb = np.load(tmp_path / "b" / "frames" / f"frame_{k:05d}.npz")
+        fc = np.load(tmp_path / "c" / "frames" / f"frame_{k:05d}.npz")
+        for key in fa.files:
+            # split over threads or not, the same seed gives bit-identical frames
+            np.testing.assert_array_equal(fa[key], fb[key], err_msg=key)
+        assert not np.array_equal(fa["fluid_x"], fc["fluid_x"])

@@ -1,0 +1,179 @@
+"""Rendered preview and fluid surface: a small run renders a decodable, non-blank video; the surface mesh is right."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sphcloth.cli import main
+from sphcloth.recorder import Recorder
+from sphcloth.render.surface import SurfaceMesher, decode_ply, encode_ply
+from sphcloth.render.video import VideoRecorder, frame_camera, speed_colors
+from sphcloth.run import run_scene
+from sphcloth.scene import load_scene, shipped_scenes
+
+FRAMES = 4
+PARTICLES = 2048
+WIDTH, HEIGHT = 960, 720
+
+
+def cloth_mask(rgb: np.ndarray) -> np.ndarray:
+    """Orange, lit or in shade: red well above green, green above blue."""
+    r, g, b = (rgb[..., k].astype(int) for k in range(3))
+    return (r > g + 40) & (g > b + 15) & (r > 90)
+
+
+def fluid_mask(rgb: np.ndarray) -> np.ndarray:
+    """Blue: the speed colours all have blue well above red."""
+    r, g, b = (rgb[..., k].astype(int) for k in range(3))
+    return (b > r + 60) & (b > 100)
+
+
+def small_drops(folder: Path) -> Path:
+    """The shipped drops scene with a viscosity that stays above the stability floor at test particle counts."""
+    text = shipped_scenes()["drops"].read_text()
+    assert "viscosity = 1.0" in text
+    path = Path(folder) / "drops.toml"
+    path.write_text(text.replace("viscosity = 1.0", "viscosity = 3.0"))
+    return path
+
+
+class LastFrame(Recorder):
+    def log_frame(self, frame):
+        self.frame = frame
+
+
+@pytest.fixture(scope="module")
+def rendered(tmp_path_factory):
+    out = tmp_path_factory.mktemp("render")
+    video, last = VideoRecorder(), LastFrame()
+    run_scene(load_scene(small_drops(out)), out, frames=FRAMES, particles=PARTICLES, recorders=[video, last])
+    return out, video, last.frame
+
+
+def test_preview_decodes_with_the_stated_size_and_frame_count(rendered):
+    import imageio.v2 as imageio
+
+    out, video, _ = rendered
+    reader = imageio.get_reader(out / "preview.mp4", format="FFMPEG")
+    meta = reader.get_meta_data()
+    frames = [np.asarray(f) for f in reader]
+    reader.close()
+    assert meta["fps"] == pytest.approx(30.0)
+    assert meta["codec"] == "h264"
+    assert len(frames) == FRAMES == video.frames_written
+    assert all(f.shape == (HEIGHT, WIDTH, 3) for f in frames)
+    assert not (out / ".preview.partial.mp4").exists()
+
+
+def test_preview_is_not_blank_and_shows_cloth_and_fluid(rendered):
+    import imageio.v3 as iio
+
+    out, _, _ = rendered
+    image = iio.imread(out / "preview.png")[..., :3]
+    assert image.shape == (HEIGHT, WIDTH, 3)
+    assert image.astype(float).var() > 200.0
+    # drops: eight balls above a sheet; both are in view and take a visible share of the picture
+    assert cloth_mask(image).sum() > 2000, "cloth colour missing from preview.png"
+    assert fluid_mask(image).sum() > 2000, "fluid colour missing from preview.png"
+    import imageio.v2 as imageio
+
+    reader = imageio.get_reader(out / "preview.mp4", format="FFMPEG")
+    last = np.asarray(list(reader)[-1])
+    reader.close()
+    # after H.264 the last video frame still shows both
+    assert cloth_mask(last).sum() > 2000 and fluid_mask(last).sum() > 2000
+
+
+def test_render_cost_is_measured_and_reported(rendered):
+    _, video, _ = rendered
+    assert len(video.render_seconds) == FRAMES and all(s > 0 for s in video.render_seconds)
+    assert "ms/frame" in video.summary()
+
+
+def test_camera_frames_the_domain():
+    cam = frame_camera([-0.8, -0.8, 0.0], [0.8, 0.8, 1.0])
+    position, focal = np.array(cam["position"]), np.array(cam["focal_point"])
+    assert np.all(np.abs(focal[:2]) < 1e-9) and 0.0 < focal[2] < 1.0
+    assert position[2] > 1.0 and cam["distance"] > 1.6, "the camera looks down at the box from outside it"
+
+
+def test_speed_colours_run_from_dark_to_light_blue():
+    v = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, -10.0]], np.float32)
+    c = speed_colors(v, 5.0).astype(int)
+    assert c.shape == (2, 3) and np.all(c[:, 2] > c[:, 0] + 60)
+    assert c[1].sum() > c[0].sum()
+
+
+def test_surface_of_a_ball_of_particles_is_a_sphere_of_its_radius():
+    # a ball of radius 0.1 m sampled on a cubic lattice of spacing s
+    s, radius = 0.01, 0.1
+    g = np.arange(-radius, radius + s / 2, s)
+    x = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+    x = x[np.linalg.norm(x, axis=1) <= radius].astype(np.float32)
+    vertices, triangles = SurfaceMesher(s).extract(x)
+    assert len(triangles) > 500
+    assert triangles.min() >= 0 and triangles.max() < len(vertices)
+    r = np.linalg.norm(vertices, axis=1)
+    # the 0.5 level of the colour field lies about half a spacing outside the outermost particles
+    assert abs(np.median(r) - radius) < 1.0 * s
+    assert r.max() - r.min() < 1.5 * s
+    # closed: every edge is shared by two triangles
+    edges = np.sort(np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]]), axis=1)
+    _, counts = np.unique(edges, axis=0, return_counts=True)
+    assert np.all(counts == 2)
+    v2, t2 = decode_ply(encode_ply(vertices, triangles))
+    assert np.array_equal(v2, vertices) and np.array_equal(t2, triangles)
+
+
+def test_surface_of_no_fluid_is_empty():
+    vertices, triangles = SurfaceMesher(0.01).extract(np.zeros((0, 3), np.float32))
+    assert vertices.shape == (0, 3) and triangles.shape == (0, 3)
+
+
+def test_cli_surface_writes_meshes_and_renders_them(tmp_path, capsys):
+    out = tmp_path / "run"
+    code = main(
+        [
+            "run",
+            str(small_drops(tmp_path)),
+            "--particles",
+            "2048",
+            "--frames",
+            "2",
+            "--surface",
+            "--no-progress",
+            "--out",
+            str(out),
+        ]
+    )
+    assert code == 0
+    assert (out / "preview.mp4").stat().st_size > 0 and (out / "preview.png").stat().st_size > 0
+    meshes = sorted((out / "surface").glob("surface_*.ply"))
+    assert [m.name for m in meshes] == ["surface_00000.ply", "surface_00001.ply"]
+    vertices, triangles = decode_ply(meshes[-1].read_bytes())
+    assert len(triangles) > 100
+    import imageio.v3 as iio
+
+    image = iio.imread(out / "preview.png")[..., :3]
+    assert cloth_mask(image).sum() > 2000 and fluid_mask(image).sum() > 2000
+    assert "preview.mp4" in capsys.readouterr().out
+
+
+def test_cli_no_video_writes_no_preview(tmp_path):
+    out = tmp_path / "run"
+    args = [
+        "run",
+        str(small_drops(tmp_path)),
+        "--particles",
+        "2048",
+        "--frames",
+        "1",
+        "--no-video",
+        "--no-progress",
+        "--out",
+        str(out),
+    ]
+    assert main(args) == 0
+    assert (out / "frames" / "frame_00000.npz").exists()
+    assert not (out / "preview.mp4").exists() and not (out / "preview.png").exists()

@@ -1,0 +1,153 @@
+"""Live viewer: ``sphcloth view`` serves the scene; real headless Chromium (software WebGL) shows the cloth."""
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import pytest
+
+CHROMIUM = Path("/usr/bin/chromium")
+CHROMIUM_FLAGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    # viser draws with WebGL: SwiftShader is Chromium's software GL
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
+    "--window-size=1280,800",
+    "--hide-scrollbars",
+]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_for_http(url: str, process: subprocess.Popen, timeout: float):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if process.poll() is not None:
+            raise AssertionError(f"viewer exited early with code {process.returncode}")
+        try:
+            with urllib.request.urlopen(url, timeout=2) as r:
+                if r.status == 200:
+                    return
+        except OSError:
+            time.sleep(0.5)
+    raise AssertionError(f"viewer did not answer at {url} within {timeout} s")
+
+
+def stop(process: subprocess.Popen, *, group: bool = False):
+    """Stop a process this test started (and, for Chromium, the process group it leads)."""
+    if process.poll() is None:
+        if group:
+            os.killpg(process.pid, signal.SIGTERM)
+        else:
+            process.terminate()
+        try:
+            process.wait(20)
+        except subprocess.TimeoutExpired:
+            os.killpg(process.pid, signal.SIGKILL) if group else process.kill()
+            process.wait(10)
+
+
+def small_drops(folder: Path) -> Path:
+    """The shipped drops scene with a viscosity that stays above the stability floor at test particle counts."""
+    from sphcloth.scene import shipped_scenes
+
+    text = shipped_scenes()["drops"].read_text()
+    assert "viscosity = 1.0" in text
+    path = Path(folder) / "drops.toml"
+    path.write_text(text.replace("viscosity = 1.0", "viscosity = 3.0"))
+    return path
+
+
+@pytest.fixture
+def viewer_url(tmp_path):
+    port = free_port()
+    log = open(tmp_path / "viewer.log", "w")
+    process = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "sphcloth.cli",
+            "view",
+            str(small_drops(tmp_path)),
+            "--particles",
+            "2048",
+            "--port",
+            str(port),
+            "--paused",
+        ],
+        stdout=log,
+        stderr=subprocess.STDOUT,
+    )
+    url = f"http://127.0.0.1:{port}"
+    try:
+        wait_for_http(url, process, timeout=120)
+        time.sleep(2.0)  # the first frame is built after the server starts
+        yield url, process
+    finally:
+        stop(process)
+        log.close()
+    assert process.returncode is not None
+
+
+def test_viewer_binds_localhost_by_default():
+    from sphcloth.cli import build_parser
+
+    args = build_parser().parse_args(["view"])
+    assert args.host == "127.0.0.1" and args.scene == "pour"
+
+
+@pytest.mark.skipif(
+    not CHROMIUM.exists(), reason="needs Debian's chromium at /usr/bin/chromium (apt-get install -y chromium)"
+)
+def test_chromium_screenshot_shows_the_scene(viewer_url, tmp_path):
+    import imageio.v3 as iio
+
+    url, viewer = viewer_url
+    shot = tmp_path / "viewer.png"
+    browser = subprocess.Popen(
+        [
+            str(CHROMIUM),
+            *CHROMIUM_FLAGS,
+            f"--user-data-dir={tmp_path / 'chromium-profile'}",
+            "--virtual-time-budget=15000",
+            f"--screenshot={shot}",
+            url,
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
+    try:
+        browser.wait(150)
+    except subprocess.TimeoutExpired:
+        pass
+    finally:
+        stop(browser, group=True)
+    assert viewer.poll() is None, "the viewer should still be serving"
+    assert shot.exists(), "chromium wrote no screenshot"
+    image = iio.imread(shot)[..., :3].astype(int)
+    assert image.shape[:2] == (800, 1280)
+    # the 3D view: leave out the control panel (right) and viser's notification toasts (top left)
+    view = image[170:780, 330:930]
+    assert view.var() > 100.0, "the 3D view is blank"
+    r, g, b = view[..., 0], view[..., 1], view[..., 2]
+    cloth = (r > g + 40) & (g > b + 15) & (r > 120)
+    fluid = (b > r + 40) & (b > 120)
+    assert cloth.sum() > 300, f"cloth colour missing from the screenshot ({cloth.sum()} px)"
+    assert fluid.sum() > 100, f"fluid colour missing from the screenshot ({fluid.sum()} px)"
