@@ -79,7 +79,7 @@ def test_preview_is_not_blank_and_shows_cloth_and_fluid(rendered):
     import imageio.v2 as imageio
 
     reader = imageio.get_reader(out / "preview.mp4", format="FFMPEG")
-    last = np.asarray(list(reader)[-1])
+    last = [np.asarray(f) for f in reader][-1]
     reader.close()
     # after H.264 the last video frame still shows both
     assert cloth_mask(last).sum() > 2000 and fluid_mask(last).sum() > 2000

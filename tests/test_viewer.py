@@ -151,3 +151,32 @@ def test_chromium_screenshot_shows_the_scene(viewer_url, tmp_path):
     fluid = (b > r + 40) & (b > 120)
     assert cloth.sum() > 300, f"cloth colour missing from the screenshot ({cloth.sum()} px)"
     assert fluid.sum() > 100, f"fluid colour missing from the screenshot ({fluid.sum()} px)"
+
+
+def test_sliders_apply_between_frames_without_restarting(tmp_path):
+    from sphcloth.scene import shipped_scenes
+    from sphcloth.viewer import LiveViewer
+
+    text = shipped_scenes()["pour"].read_text().replace("viscosity = 1.0", "viscosity = 3.0")
+    (tmp_path / "pour.toml").write_text(text)
+    viewer = LiveViewer(str(tmp_path / "pour.toml"), port=free_port(), particles=2048, paused=True)
+    try:
+        base = viewer.base_stiffness.copy()
+        viewer.viscosity.value = 5.0
+        viewer.stiffness.value = 2.0
+        viewer.gravity.value = 4.0
+        run = viewer.run
+        viewer.advance()
+        assert viewer.run is run and run.sim.step_count == run.substeps, "applied without a restart"
+        assert run.sim.params.viscosity == pytest.approx(5.0)
+        assert list(run.sim.params.gravity) == pytest.approx([0.0, 0.0, -4.0])
+        assert run.model.cloth_spring_stiffness.numpy() == pytest.approx(2.0 * base)
+        assert "leaks" in viewer.stats_text.content
+        speed = run.model.emitters[0].speed
+        viewer.emitter_rate.value = 2.0
+        viewer.reset()
+        assert viewer.run is not run and viewer.run.sim.step_count == 0
+        assert viewer.run.model.emitters[0].speed == pytest.approx(2.0 * speed)
+        assert viewer.run.sim.params.viscosity == pytest.approx(5.0), "sliders survive a reset"
+    finally:
+        viewer.close()

@@ -23,6 +23,13 @@ CLOTH_RGB = (235, 107, 31)
 """Cloth colour in the viewer (the preview's orange)."""
 
 
+def box_edges(lower, upper) -> np.ndarray:
+    """The 12 edges of an axis-aligned box [m] as line segments, shape (12, 2, 3)."""
+    corners = np.array([[(lower, upper)[(k >> a) & 1][a] for a in range(3)] for k in range(8)], np.float32)
+    pairs = [(a, b) for a in range(8) for b in range(a + 1, 8) if bin(a ^ b).count("1") == 1]
+    return np.stack([corners[[a, b]] for a, b in pairs])
+
+
 class ViserRecorder(Recorder):
     """Draws each frame into the scene of a running ``viser.ViserServer``."""
 
@@ -50,11 +57,13 @@ class ViserRecorder(Recorder):
             plane_opacity=1.0,
             position=(float(center[0]), float(center[1]), float(lower[2]) - 1e-3),
         )
-        scene.add_box(
-            "/domain", color=(120, 120, 120), dimensions=tuple(extent.tolist()), wireframe=True, position=tuple(center)
+        scene.add_line_segments(
+            "/domain", box_edges(lower, upper), (110, 110, 110), thickness=1.5, thickness_units="screen"
         )
         cam = frame_camera(lower, upper)
-        self.server.initial_camera.position = tuple(cam["position"])
+        # viser's canvas is wider than the preview's and has a panel on the right: step back a little
+        position = np.asarray(cam["focal_point"]) + 1.25 * (np.asarray(cam["position"]) - cam["focal_point"])
+        self.server.initial_camera.position = tuple(position.tolist())
         self.server.initial_camera.look_at = tuple(cam["focal_point"])
         self.server.initial_camera.up = (0.0, 0.0, 1.0)
         self.server.initial_camera.fov = math.radians(cam["view_angle"])
