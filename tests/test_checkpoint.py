@@ -1,9 +1,11 @@
 """Checkpoints (issue 6): a run killed after a checkpoint and resumed gives the frames of an uninterrupted run.
 
-Regression tier, CPU: the ``pour`` scene (an emitter, so the active count and the emitter counter carry state) runs
-uninterrupted in this process; the same run in a subprocess with ``--checkpoint-every 2`` is killed (SIGKILL) once a
-checkpoint is on disk, the frames after it are deleted, and ``sphcloth run --resume`` in another subprocess must
-write frames bit-identical to the uninterrupted ones. Corrupt, foreign and missing checkpoints exit with code 2.
+Regression tier, CPU: the ``two-sheets`` scene (an emitter, so the active count and the emitter counter carry state;
+the stream reaches the upper sheet at frame 5, so the resumed frames have fluid-cloth contact and the kept cloth
+sides matter) runs uninterrupted in this process; the same run in a subprocess with ``--checkpoint-every 3`` is
+killed (SIGKILL) once checkpoint 6 is on disk, the frames after it are deleted, and ``sphcloth run --resume`` in
+another subprocess must write frames bit-identical to the uninterrupted ones. Corrupt, foreign and missing
+checkpoints exit with code 2.
 """
 
 import json
@@ -22,9 +24,11 @@ from sphcloth.checkpoint import CheckpointError, latest_checkpoint, read_checkpo
 from sphcloth.run import run_scene
 from sphcloth.scene import load_scene
 
-FRAMES = 6
+SCENE = "two-sheets"
+FRAMES = 8
 PARTICLES = 2048
-EVERY = 2
+EVERY = 3
+KILL_AFTER = 6
 
 
 def sphcloth(*args, **kwargs):
@@ -39,7 +43,7 @@ def frame_files(out: Path) -> list[Path]:
 @pytest.fixture(scope="module")
 def straight(tmp_path_factory):
     out = tmp_path_factory.mktemp("straight")
-    run_scene(load_scene("pour"), out, frames=FRAMES, particles=PARTICLES)
+    run_scene(load_scene(SCENE), out, frames=FRAMES, particles=PARTICLES)
     return out
 
 
@@ -48,10 +52,10 @@ def killed(tmp_path_factory):
     """A run killed with SIGKILL mid-frame after its first checkpoint; its frames after the checkpoint removed."""
     out = tmp_path_factory.mktemp("killed")
     # many more frames than needed, so the process is surely still running when it is killed
-    args = ["run", "pour", "--particles", str(PARTICLES), "--frames", "40", "--out", str(out)]
+    args = ["run", SCENE, "--particles", str(PARTICLES), "--frames", "40", "--out", str(out)]
     proc = sphcloth(*args, "--checkpoint-every", str(EVERY), "--export", "usd,vtk")
     deadline = time.monotonic() + 120
-    while not (out / "checkpoints" / f"checkpoint_{EVERY:05d}.npz").exists():
+    while not (out / "checkpoints" / f"checkpoint_{KILL_AFTER:05d}.npz").exists():
         assert proc.poll() is None, proc.communicate()
         assert time.monotonic() < deadline, "no checkpoint within 120 s"
         time.sleep(0.02)
@@ -60,7 +64,7 @@ def killed(tmp_path_factory):
     assert proc.returncode == -signal.SIGKILL
     checkpoint = latest_checkpoint(out)
     done = int(checkpoint.stem.split("_")[1])
-    assert 0 < done < FRAMES
+    assert done == KILL_AFTER
     for f in frame_files(out)[done:]:
         f.unlink()
     # what a write killed before its rename leaves: a temporary name that resume must never pick
@@ -91,10 +95,12 @@ def test_resume_after_kill_is_bit_identical(straight, resumed):
             np.testing.assert_array_equal(a[key], b[key], err_msg=f"{b_path.name}: {key}")
     counts = [len(np.load(p)["fluid_x"]) for p in expected]
     assert counts[done] > counts[done - 1], "the emitter must still be running across the checkpoint"
+    straight_stats = json.loads((straight / "stats.json").read_text())["frames"]
+    assert all(f["near_cloth_count"] > 0 for f in straight_stats[done:]), "the resumed frames must have contact"
     stats = json.loads((out / "stats.json").read_text())
     assert stats["resumed_from_frame"] == done
     kept = sorted(p.name for p in (out / "checkpoints").glob("checkpoint_*.npz"))
-    assert kept == [f"checkpoint_{FRAMES - EVERY:05d}.npz", f"checkpoint_{FRAMES:05d}.npz"], "the newest two are kept"
+    assert kept == ["checkpoint_00003.npz", "checkpoint_00006.npz"], "the newest two are kept"
     assert [f["frame"] for f in stats["frames"]] == list(range(FRAMES))
     assert [f["step"] for f in stats["frames"]] == [
         f["step"] for f in json.loads((straight / "stats.json").read_text())["frames"]
@@ -121,7 +127,7 @@ def test_checkpoint_holds_both_states_and_counters(killed):
     assert c.meta["frames_done"] == done and c.meta["step_count"] == c.arrays["step_index"][0]
     assert {"state0_fluid_x", "state1_fluid_x", "state0_cloth_x_prev", "state1_fluid_cloth_side"} <= set(c.arrays)
     assert c.arrays["emitter0_emitted"][0] > 0
-    assert c.meta["fingerprint"]["scene"] == "pour" and c.meta["fingerprint"]["device_kind"] == "cpu"
+    assert c.meta["fingerprint"]["scene"] == SCENE and c.meta["fingerprint"]["device_kind"] == "cpu"
     assert len(c.meta["stats"]["frames"]) == done
     assert c.path.name == f"checkpoint_{done:05d}.npz", "the temporary file of a killed write is never picked"
 

@@ -1,8 +1,9 @@
 """Exports (issue 6): USD, PLY and VTK files of a short run read back with independent readers equal the npz frames.
 
-Regression tier: one small run of the shipped ``pour`` scene (an emitter, so the particle count grows every frame)
-feeds all three exporters; each file is then read with a reader other than the writer (``pxr.Usd`` for the stage,
-``meshio`` for the PLY files written by ``plyfile``, ``meshio`` and ElementTree for the VTK files).
+Regression tier: one small run of the shipped ``two-sheets`` scene (an emitter, so the particle count grows every
+frame, and two cloth sheets) feeds all three exporters; each file is then read with a reader other than the writer
+(``pxr.Usd`` for the stage, ``meshio`` for the PLY files written by ``plyfile``, ``meshio`` and ElementTree for the
+VTK files).
 """
 
 import xml.etree.ElementTree as ET
@@ -14,32 +15,37 @@ import pytest
 from sphcloth import cli
 from sphcloth.export import BackgroundRecorder, ExportError, make_exporters, parse_export_formats
 from sphcloth.recorder import Recorder
-from sphcloth.run import run_scene
+from sphcloth.run import Run, run_info, run_scene
 from sphcloth.scene import load_scene
 
 FRAMES = 3
+SHEETS = 2
 PARTICLES = 2048
 
 
 @pytest.fixture(scope="module")
 def exported(tmp_path_factory):
     out = tmp_path_factory.mktemp("export")
-    scene = load_scene("pour")
+    scene = load_scene("two-sheets")
     stats = run_scene(scene, out, frames=FRAMES, particles=PARTICLES, recorders=make_exporters(["usd", "ply", "vtk"]))
     frames = [dict(np.load(out / "frames" / f"frame_{i:05d}.npz")) for i in range(FRAMES)]
+    run = Run(scene, particles=PARTICLES)
+    stats["sheets"] = run_info(scene, run.model, out, FRAMES)["cloth_sheets"]
+    run.close()
+    assert len(stats["sheets"]) == SHEETS
     return out, scene, stats, frames
 
 
-def sheet_range(stats):
-    # pour has one sheet: all cloth vertices and triangles
-    return (0, stats["cloth_vertex_count"]), (0, stats["cloth_triangle_count"])
+def sheet_range(stats, k):
+    sheet = stats["sheets"][k]
+    return tuple(sheet["vertices"]), tuple(sheet["triangles"])
 
 
 def test_run_exports_every_format(exported):
     out, _, _, frames = exported
     assert (out / "sphcloth.usdc").is_file()
     for i in range(FRAMES):
-        for name in (f"ply/fluid_{i:05d}.ply", f"ply/cloth0_{i:05d}.ply", f"vtk/fluid_{i:05d}.vtu"):
+        for name in (f"ply/fluid_{i:05d}.ply", f"ply/cloth1_{i:05d}.ply", f"vtk/cloth1_{i:05d}.vtu"):
             assert (out / name).is_file(), name
     counts = [len(f["fluid_x"]) for f in frames]
     assert counts == sorted(counts) and counts[0] < counts[-1], "the emitter should add particles every frame"
@@ -58,12 +64,11 @@ def test_usd_stage_metadata_prims_and_values(exported):
     assert (stage.GetStartTimeCode(), stage.GetEndTimeCode()) == (0, FRAMES - 1)
     assert stage.GetDefaultPrim().GetPath() == "/World"
     fluid = UsdGeom.Points(stage.GetPrimAtPath("/World/Fluid"))
-    sheet = UsdGeom.Mesh(stage.GetPrimAtPath("/World/Cloth/Sheet0"))
-    assert fluid and sheet
-    assert not stage.GetPrimAtPath("/World/Cloth/Sheet1")
+    sheets = [UsdGeom.Mesh(stage.GetPrimAtPath(f"/World/Cloth/Sheet{k}")) for k in range(SHEETS)]
+    assert fluid and all(sheets)
+    assert not stage.GetPrimAtPath(f"/World/Cloth/Sheet{SHEETS}")
     assert fluid.GetPointsAttr().GetTimeSamples() == list(range(FRAMES))
     density = UsdGeom.PrimvarsAPI(fluid).GetPrimvar("density")
-    (v0, v1), (t0, t1) = sheet_range(stats)
     for i, f in enumerate(frames):
         n = len(f["fluid_x"])
         points = np.asarray(fluid.GetPointsAttr().Get(i))
@@ -75,17 +80,21 @@ def test_usd_stage_metadata_prims_and_values(exported):
         assert widths.shape == (n,)
         np.testing.assert_allclose(widths, stats["fluid_spacing"], rtol=1e-6)
         np.testing.assert_array_equal(np.asarray(fluid.GetIdsAttr().Get(i)), np.arange(n))
-        np.testing.assert_array_equal(np.asarray(sheet.GetPointsAttr().Get(i)), f["cloth_x"][v0:v1])
-        np.testing.assert_array_equal(np.asarray(sheet.GetVelocitiesAttr().Get(i)), f["cloth_v"][v0:v1])
-        normals = np.asarray(sheet.GetNormalsAttr().Get(i))
-        assert normals.shape == (v1 - v0, 3)
-        np.testing.assert_allclose(np.linalg.norm(normals, axis=1), 1.0, atol=1e-5)
+        for k, sheet in enumerate(sheets):
+            (v0, v1), _ = sheet_range(stats, k)
+            np.testing.assert_array_equal(np.asarray(sheet.GetPointsAttr().Get(i)), f["cloth_x"][v0:v1])
+            np.testing.assert_array_equal(np.asarray(sheet.GetVelocitiesAttr().Get(i)), f["cloth_v"][v0:v1])
+            normals = np.asarray(sheet.GetNormalsAttr().Get(i))
+            assert normals.shape == (v1 - v0, 3)
+            np.testing.assert_allclose(np.linalg.norm(normals, axis=1), 1.0, atol=1e-5)
         lo, hi = np.asarray(fluid.GetExtentAttr().Get(i))
         np.testing.assert_array_equal(lo, f["fluid_x"].min(0))
         np.testing.assert_array_equal(hi, f["fluid_x"].max(0))
-    tri = frames[0]["cloth_tri"][t0:t1] - v0
-    np.testing.assert_array_equal(np.asarray(sheet.GetFaceVertexIndicesAttr().Get()), tri.reshape(-1))
-    assert set(np.asarray(sheet.GetFaceVertexCountsAttr().Get())) == {3}
+    for k, sheet in enumerate(sheets):
+        (v0, v1), (t0, t1) = sheet_range(stats, k)
+        tri = frames[0]["cloth_tri"][t0:t1] - v0
+        np.testing.assert_array_equal(np.asarray(sheet.GetFaceVertexIndicesAttr().Get()), tri.reshape(-1))
+        assert set(np.asarray(sheet.GetFaceVertexCountsAttr().Get())) == {3}
 
 
 def test_usd_surface_mesh_hook(tmp_path, exported):
@@ -114,7 +123,6 @@ def test_usd_surface_mesh_hook(tmp_path, exported):
 
 def test_ply_reads_back_with_meshio(exported):
     out, _, stats, frames = exported
-    (v0, v1), (t0, t1) = sheet_range(stats)
     for i, f in enumerate(frames):
         fluid = meshio.read(out / "ply" / f"fluid_{i:05d}.ply")
         np.testing.assert_array_equal(fluid.points, f["fluid_x"])
@@ -122,28 +130,31 @@ def test_ply_reads_back_with_meshio(exported):
         np.testing.assert_array_equal(velocity, f["fluid_v"])
         np.testing.assert_array_equal(fluid.point_data["density"], f["fluid_rho"])
         np.testing.assert_array_equal(fluid.point_data["mass"], f["fluid_mass"])
-        cloth = meshio.read(out / "ply" / f"cloth0_{i:05d}.ply")
-        np.testing.assert_array_equal(cloth.points, f["cloth_x"][v0:v1])
-        np.testing.assert_array_equal(cloth.cells_dict["triangle"], f["cloth_tri"][t0:t1] - v0)
-        velocity = np.stack([cloth.point_data[k] for k in ("vx", "vy", "vz")], axis=1)
-        np.testing.assert_array_equal(velocity, f["cloth_v"][v0:v1])
-        np.testing.assert_array_equal(cloth.point_data["pinned"].astype(bool), f["cloth_pinned"][v0:v1])
+        for k in range(SHEETS):
+            (v0, v1), (t0, t1) = sheet_range(stats, k)
+            cloth = meshio.read(out / "ply" / f"cloth{k}_{i:05d}.ply")
+            np.testing.assert_array_equal(cloth.points, f["cloth_x"][v0:v1])
+            np.testing.assert_array_equal(cloth.cells_dict["triangle"], f["cloth_tri"][t0:t1] - v0)
+            velocity = np.stack([cloth.point_data[a] for a in ("vx", "vy", "vz")], axis=1)
+            np.testing.assert_array_equal(velocity, f["cloth_v"][v0:v1])
+            np.testing.assert_array_equal(cloth.point_data["pinned"].astype(bool), f["cloth_pinned"][v0:v1])
 
 
 def test_vtk_reads_back_with_meshio_and_pvd_lists_the_frames(exported):
     out, _, stats, frames = exported
-    (v0, v1), (t0, t1) = sheet_range(stats)
     for i, f in enumerate(frames):
         fluid = meshio.read(out / "vtk" / f"fluid_{i:05d}.vtu")
         np.testing.assert_array_equal(fluid.points, f["fluid_x"])
         np.testing.assert_array_equal(fluid.point_data["velocity"], f["fluid_v"])
         np.testing.assert_array_equal(fluid.point_data["density"], f["fluid_rho"])
         assert len(fluid.cells_dict["vertex"]) == len(f["fluid_x"])
-        cloth = meshio.read(out / "vtk" / f"cloth0_{i:05d}.vtu")
-        np.testing.assert_array_equal(cloth.points, f["cloth_x"][v0:v1])
-        np.testing.assert_array_equal(cloth.cells_dict["triangle"], f["cloth_tri"][t0:t1] - v0)
-        np.testing.assert_array_equal(cloth.point_data["velocity"], f["cloth_v"][v0:v1])
-    for name in ("fluid", "cloth0"):
+        for k in range(SHEETS):
+            (v0, v1), (t0, t1) = sheet_range(stats, k)
+            cloth = meshio.read(out / "vtk" / f"cloth{k}_{i:05d}.vtu")
+            np.testing.assert_array_equal(cloth.points, f["cloth_x"][v0:v1])
+            np.testing.assert_array_equal(cloth.cells_dict["triangle"], f["cloth_tri"][t0:t1] - v0)
+            np.testing.assert_array_equal(cloth.point_data["velocity"], f["cloth_v"][v0:v1])
+    for name in ("fluid", *[f"cloth{k}" for k in range(SHEETS)]):
         sets = list(ET.parse(out / "vtk" / f"{name}.pvd").getroot().iter("DataSet"))
         assert [d.get("file") for d in sets] == [f"{name}_{i:05d}.vtu" for i in range(FRAMES)]
         assert [float(d.get("timestep")) for d in sets] == [float(f["time"]) for f in frames]
