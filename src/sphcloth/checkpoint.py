@@ -161,6 +161,8 @@ class Checkpoint:
 def read_checkpoint(path) -> Checkpoint:
     """Read a checkpoint file, or a folder's newest one; raises CheckpointError if it is corrupt."""
     path = Path(path)
+    if not path.exists():
+        raise CheckpointError(f"--resume: '{path}' does not exist")
     if path.is_dir():
         path = latest_checkpoint(path)
     try:
