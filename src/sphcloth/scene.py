@@ -288,7 +288,7 @@ def check_scene(scene: Scene, source: str = "scene", particles: int | None = Non
             f"acoustic modes and goes unstable" + (f" at {n} particles" if particles is not None else "")
         )
     for name, limit in stable_dt_limits(scene, spacing).items():
-        if dt > limit:
+        if dt > limit * (1.0 + 1e-9):
             scaled = "" if dt == scene.simulation.dt else f" ({dt:.4g} s at {n} particles, spacing {spacing:.4g} m)"
             raise SceneError(
                 f"{source}: simulation.dt: {scene.simulation.dt:.4g} s{scaled} exceeds the stable limit "

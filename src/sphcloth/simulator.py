@@ -104,7 +104,7 @@ class Simulator:
         p.domain_lower = wp.vec3(*m.domain_lower.tolist())
         p.domain_upper = wp.vec3(*m.domain_upper.tolist())
         p.dt = m.dt
-        p.contact_speed = 0.5 * m.fluid_speed_of_sound
+        p.contact_speed = 0.1 * m.fluid_speed_of_sound
         p.poly6_coefficient, p.spiky_coefficient, p.viscosity_coefficient = m.kernel_coefficients
         p.wall_table_inv_step = m.wall_table_inv_step
         return p

@@ -193,10 +193,11 @@ def eval_fluid_cloth_forces(
     for k in range(3):
         w += cloth_inv_mass[v[k]] * float(wp.max(cloth_contact_count[v[k]], 1))
     reduced_mass = p.particle_mass / (1.0 + p.particle_mass * w / 9.0)
-    f = reduced_mass * wall_penalty(p, d, fluid_cloth_normal[i])
     n = fluid_cloth_normal[i]
+    relative_v = cloth_v - fluid_v[i]
+    f = reduced_mass * wall_penalty(p, d, n, wp.dot(relative_v, n))
     rho = fluid_density[i]
-    a = wall_viscosity(p, d, cloth_v - fluid_v[i], rho, wall_viscosity_table)
+    a = wall_viscosity(p, d, relative_v, rho, wall_viscosity_table)
     a += wall_pressure(p, d, n, rho, fluid_pressure[i], wall_pressure_table)
     f += p.particle_mass * a
     fluid_coupling_force[i] = f

@@ -14,8 +14,10 @@ CFL limit, dt <= 0.4 h / c. Negative pressure is clamped to zero so free surface
 Symplectic Euler: v += a dt, then x += v dt.
 
 The box walls use the paper's wall model: the penalty of eq. 7, m (eps - d) n / dt^2 when d < eps, with the depth
-capped at ``contact_speed`` dt (half the speed of sound), and the tables of eq. 8 and 9 looked up by distance
-(``wall_tables``). Kernels whose threads write only their own row take
+made inelastic (see ``wall_penalty``), the tables of eq. 8 and 9 looked up by distance (``wall_tables``), and the
+pressure term that goes with the wall density of eq. 9: the particle's own half of the symmetric pressure force,
+-(p_i / rho_i^2) grad rho_wall, which balances the push of its fluid neighbours toward the wall so that a column at
+rest stands on its pressure and not on the penalty. Kernels whose threads write only their own row take
 ``index_offset`` first, so ``parallel.launch_rows`` may split them over CPU threads.
 """
 
@@ -57,16 +59,19 @@ def box_wall_density(p: FluidParams, x: wp.vec3, table: wp.array(dtype=float)):
 
 
 @wp.func
-def wall_penalty(p: FluidParams, d: float, n: wp.vec3):
-    """Eq. 7 per unit mass: (eps - d) n / dt^2 when the wall is closer than eps = s, pushing along its normal n.
+def wall_penalty(p: FluidParams, d: float, n: wp.vec3, approach_speed: float):
+    """Eq. 7 per unit mass, (eps - d) n / dt^2 when the wall is closer than eps = s, made an inelastic contact.
 
-    The depth is capped at ``contact_speed * dt``: eq. 7 resolves any depth in one step and leaves (eps - d) / dt as
-    velocity, so a particle that finds itself deep at once (a sheet's border moving over it, where the approximate
-    distance of eq. 6 jumps) would be fired off at tens of m/s. Capped, it is pushed out over a few steps instead.
+    ``approach_speed`` = -(v - v_wall).n [m/s], positive when the particle closes in. Eq. 7 alone is an undamped
+    spring at omega = 1 / dt: it returns every particle at its impact speed and, where a moving sheet catches a
+    particle deep (its border sweeping over it, where the distance of eq. 6 jumps), fires it off at (eps - d) / dt,
+    tens of m/s. So the approach velocity is removed in the step (``max(approach_speed, 0) / dt``) and the depth is
+    resolved at no more than ``contact_speed``.
     """
-    if d < p.spacing:
-        return (wp.min(p.spacing - d, p.contact_speed * p.dt) / (p.dt * p.dt)) * n
-    return wp.vec3(0.0)
+    if d >= p.spacing:
+        return wp.vec3(0.0)
+    depth = wp.min(p.spacing - d, p.contact_speed * p.dt) / (p.dt * p.dt)
+    return (depth + wp.max(approach_speed, 0.0) / p.dt) * n
 
 
 @wp.func
@@ -99,11 +104,11 @@ def box_wall_acceleration(
         n[k] = 1.0
         d_lo = x[k] - p.domain_lower[k]
         if d_lo < p.h:
-            a += wall_penalty(p, d_lo, n) + wall_viscosity(p, d_lo, -v, rho, visc_table)
+            a += wall_penalty(p, d_lo, n, -v[k]) + wall_viscosity(p, d_lo, -v, rho, visc_table)
             a += wall_pressure(p, d_lo, n, rho, pressure, press_table)
         d_hi = p.domain_upper[k] - x[k]
         if d_hi < p.h:
-            a += wall_penalty(p, d_hi, -n) + wall_viscosity(p, d_hi, -v, rho, visc_table)
+            a += wall_penalty(p, d_hi, -n, v[k]) + wall_viscosity(p, d_hi, -v, rho, visc_table)
             a += wall_pressure(p, d_hi, -n, rho, pressure, press_table)
     return a
 
