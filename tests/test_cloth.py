@@ -23,8 +23,15 @@ def test_single_spring_period_matches_harmonic_oscillator():
     # a 2 x 2 sheet with three corners pinned and no shear springs leaves vertex (1, 1) on two perpendicular springs;
     # moved along x it feels only the x spring to first order: omega = sqrt(k / m), T = 2 pi sqrt(m / k)
     k = 50.0
-    sheet = ClothSheet(resolution=(2, 2), size=(0.1, 0.1), areal_density=4.0, stretch_stiffness=k,
-                       shear_stiffness=0.0, damping=0.0, pin=[[0, 0], [0, 1], [1, 0]])
+    sheet = ClothSheet(
+        resolution=(2, 2),
+        size=(0.1, 0.1),
+        areal_density=4.0,
+        stretch_stiffness=k,
+        shear_stiffness=0.0,
+        damping=0.0,
+        pin=[[0, 0], [0, 1], [1, 0]],
+    )
     m = 4.0 * 0.01 / 4
     omega = math.sqrt(k / m)
     dt = 0.02 / omega  # omega dt = 0.02: Verlet's frequency error (omega dt)^2 / 24 ~ 2e-5
@@ -43,7 +50,7 @@ def test_single_spring_period_matches_harmonic_oscillator():
     period = 2 * np.mean(np.diff(t))
     assert abs(period / (2 * math.pi / omega) - 1.0) < 1e-3
     # undamped Verlet keeps the amplitude
-    assert abs(np.abs(xs[-int(len(xs) / 5):]).max() / 1e-3 - 1.0) < 0.02
+    assert abs(np.abs(xs[-int(len(xs) / 5) :]).max() / 1e-3 - 1.0) < 0.02
 
 
 def kinetic_energy(sim):
@@ -54,8 +61,15 @@ def kinetic_energy(sim):
 
 def test_sheet_pinned_at_two_corners_swings_and_settles():
     def swing(damping):
-        sheet = ClothSheet(resolution=(9, 9), size=(0.4, 0.4), areal_density=1.0, stretch_stiffness=200.0,
-                           shear_stiffness=100.0, damping=damping, pin=[[0, 0], [8, 0]])
+        sheet = ClothSheet(
+            resolution=(9, 9),
+            size=(0.4, 0.4),
+            areal_density=1.0,
+            stretch_stiffness=200.0,
+            shear_stiffness=100.0,
+            damping=damping,
+            pin=[[0, 0], [8, 0]],
+        )
         sim = cloth_only(sheet, 5e-4)
         energy = []
         for _ in range(8):
@@ -78,8 +92,16 @@ def test_hanging_sheet_stretch_at_rest_within_its_own_weight():
     # a sheet hanging from its top edge: the top row of vertical springs carries the weight of everything below;
     # even if the adjacent springs carried it all, each stretches by at most (column weight) / k
     nx, ny, k = 9, 9, 500.0
-    sheet = ClothSheet(resolution=(nx, ny), size=(0.4, 0.4), rotation=(90.0, 0.0, 0.0), areal_density=1.0,
-                       stretch_stiffness=k, shear_stiffness=250.0, damping=5.0, pin="edge-y1")
+    sheet = ClothSheet(
+        resolution=(nx, ny),
+        size=(0.4, 0.4),
+        rotation=(90.0, 0.0, 0.0),
+        areal_density=1.0,
+        stretch_stiffness=k,
+        shear_stiffness=250.0,
+        damping=5.0,
+        pin="edge-y1",
+    )
     sim = cloth_only(sheet, 5e-4)
     for _ in range(6000):
         sim.step()

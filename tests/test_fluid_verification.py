@@ -70,7 +70,7 @@ def test_same_seed_same_frames(tmp_path):
     scene = parse_scene(fluid_scene(simulation={"frames": 2, "jitter": 0.05, "seed": 7}))
     a = run_scene(scene, tmp_path / "a", device="cpu", threads=2)
     b = run_scene(scene, tmp_path / "b", device="cpu", threads=1)
-    c = run_scene(scene, tmp_path / "c", device="cpu", seed=8)
+    run_scene(scene, tmp_path / "c", device="cpu", seed=8)
     assert a["frames_written"] == b["frames_written"] == 2
     for k in range(2):
         fa = np.load(tmp_path / "a" / "frames" / f"frame_{k:05d}.npz")

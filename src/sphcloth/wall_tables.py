@@ -8,12 +8,13 @@ distance ``d`` of a fluid particle to the surface is known, so the kernel sums d
     visc_wall(d)  = (m / rho0) * sum_j lap W_visc(|x - x_j|)                  (eq. 8)   [1/m^2]
 
 so the viscous force on a particle of mass m_i and density rho_i is
-``m_i / rho_i * mu * (v_wall - v_i) * visc_wall(d)``. The walls exert no pressure of their own: the fluid's pressure
-presses the boundary layer against the wall and the penalty of eq. 7 holds it there, as in the paper. (A mirrored
-wall pressure, p_j = p_i on the virtual particles, was tried and measured: it calmed a column at rest at high
-viscosity but made it unstable below about 1 Pa s, whatever the step, so it is not used.) Filling the layers from the surface inward makes a particle held
-at the penalty distance d = s (eq. 7) see the lattice continued, so a fluid at rest against a wall has its rest
-density there instead of the deficit that would pull particles toward the wall. The sums are averaged over lateral
+``m_i / rho_i * mu * (v_wall - v_i) * visc_wall(d)``. A third table, press_wall(d) = -d rho_wall / dd [kg/m^4], gives
+the pressure term that belongs with the wall density: the particle's own half of the symmetric pressure force,
+-(p_i / rho_i^2) grad rho_wall (beyond the paper; see ``fluid.wcsph``).
+
+Filling the layers from the surface inward makes a particle held at the penalty distance d = s (eq. 7) see the
+lattice continued, so a fluid at rest against a wall has its rest density there instead of the deficit that would
+pull particles toward the wall. The sums are averaged over lateral
 offsets of the particle against the lattice and sampled at ``TABLE_SIZE`` distances in [0, h]; kernels read them by
 linear interpolation (``lookup_wall_table``).
 """
@@ -21,7 +22,7 @@ linear interpolation (``lookup_wall_table``).
 import numpy as np
 import warp as wp
 
-from .sph_kernels import poly6_np, spiky_gradient_np, viscosity_laplacian_np
+from .sph_kernels import poly6_np, viscosity_laplacian_np
 
 TABLE_SIZE = 64
 
@@ -35,7 +36,7 @@ def lattice_kernel_sum(spacing: float, h: float) -> float:
 
 
 def compute_wall_tables(spacing: float, h: float, particle_mass: float, rest_density: float):
-    """Return (distances [m], rho_wall [kg/m^3], visc_wall [1/m^2]), each of shape (TABLE_SIZE,)."""
+    """Return (distances [m], rho_wall [kg/m^3], visc_wall [1/m^2], press_wall [kg/m^4]), each (TABLE_SIZE,)."""
     distances = np.linspace(0.0, h, TABLE_SIZE)
     k = int(np.ceil(h / spacing)) + 1
     lateral = np.arange(-k, k + 1) * spacing
@@ -45,15 +46,12 @@ def compute_wall_tables(spacing: float, h: float, particle_mass: float, rest_den
     offsets = (np.arange(4) + 0.5) / 4.0 * spacing
     density = np.zeros(TABLE_SIZE)
     viscosity = np.zeros(TABLE_SIZE)
-    pressure = np.zeros(TABLE_SIZE)
     for ox in offsets:
         for oy in offsets:
             for t, d in enumerate(distances):
-                offset = np.array([ox, oy, d]) - wall
-                r = np.linalg.norm(offset, axis=1)
+                r = np.linalg.norm(np.array([ox, oy, d]) - wall, axis=1)
                 density[t] += poly6_np(r, h).sum()
                 viscosity[t] += viscosity_laplacian_np(r, h).sum()
-                pressure[t] -= spiky_gradient_np(offset, h)[:, 2].sum()
     samples = len(offsets) ** 2
     density *= particle_mass / samples
     viscosity *= particle_mass / rest_density / samples

@@ -1,7 +1,8 @@
 """Mass-spring cloth with damped Verlet integration (Harada 2007, section 4, eq. 3-4).
 
     x(t+dt) = x(t) + d (x(t) - x(t-dt)) + F / m dt^2                                       (eq. 3)
-    F_spring,i = sum_adj k_adj (|x_ij| - l_adj) x_ij / |x_ij| + sum_diag k_diag (|x_ij| - l_diag) x_ij / |x_ij|   (eq. 4)
+    F_spring,i = sum_adj k_adj (|x_ij| - l_adj) x_ij / |x_ij|
+                 + sum_diag k_diag (|x_ij| - l_diag) x_ij / |x_ij|                                  (eq. 4)
 
 with F = m g + F_spring + F_fluid. The paper's damping factor is d = exp(-damping * dt), so ``damping`` [1/s] is a
 rate independent of the step. Springs are gathered per vertex from a CSR list holding each spring twice, so the

@@ -1,0 +1,241 @@
+"""``sphcloth bench``: the paper's Table 1 (steps/s of each scene at 16,384 and 65,536 particles) on any device.
+
+Each scene is benchmarked in a state where the fluid is already on the cloth, so coupling is really exercised: an
+emitter's particles start as one block resting on the first sheet under the nozzle (on the floor without cloth) and
+balls of fluid are lowered onto the sheet. After a warm-up (kernel compilation excluded) K steps are timed, several
+times; the median, minimum and maximum are reported, with a per-phase breakdown from a separate, synchronised pass.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import warp as wp
+
+from .model import ModelBuilder
+from .parallel import default_thread_count
+from .scene import build_model_builder, load_scene
+from .simulator import PHASES, Simulator
+
+
+def bench_builder(scene, particles: int) -> ModelBuilder:
+    """The scene at ``particles`` with its fluid already on the cloth (see the module notes)."""
+    builder = build_model_builder(scene, particles=particles)
+    s = builder.spacing
+    floor = builder.domain_lower[2] + s
+    top_sheet = max((sh.center[2] for sh in builder.sheets), default=None)
+    rest_z = floor if top_sheet is None else top_sheet + 0.9 * s  # in contact: within eps of the sheet
+    if builder.emitters:
+        budget = sum(e.capacity for e in builder.emitters)
+        e = builder.emitters[0]
+        width = min(0.5, 0.8 * float(np.min(builder.domain_upper[:2] - builder.domain_lower[:2])))
+        side = int(math.floor(width / s))
+        layers = int(math.ceil(budget / side**2))
+        center = e.position[:2]
+        x0 = center - 0.5 * side * s
+        ii, jj, kk = np.meshgrid(np.arange(side), np.arange(side), np.arange(layers), indexing="ij")
+        pts = np.stack([x0[0] + (ii.ravel() + 0.5) * s, x0[1] + (jj.ravel() + 0.5) * s, rest_z + kk.ravel() * s], 1)
+        builder.emitters = []
+        builder._add_points(pts[:budget], (0.0, 0.0, 0.0))
+    elif top_sheet is not None and builder.fluid_points:
+        lowest = min(p[:, 2].min() for p in builder.fluid_points)
+        builder.fluid_points = [p - np.array([0.0, 0.0, lowest - rest_z]) for p in builder.fluid_points]
+    return builder
+
+
+def array_bytes(obj) -> int:
+    total = 0
+    for value in vars(obj).values():
+        if isinstance(value, wp.array):
+            total += value.capacity
+        elif isinstance(value, list):
+            total += sum(v.capacity for v in value if isinstance(v, wp.array))
+    return total
+
+
+def simulator_bytes(sim: Simulator) -> int:
+    grids = sum(g.nbytes for g in (sim.fluid_grid, sim.cloth_grid))
+    shared = sim.state_0.fluid_active_count.capacity + sim.state_0.step_index.capacity
+    states = array_bytes(sim.state_0) + array_bytes(sim.state_1) - shared
+    return array_bytes(sim.model) + array_bytes(sim) + states + grids
+
+
+def time_steps(sim: Simulator, steps: int, graph) -> float:
+    wp.synchronize_device(sim.device)
+    start = time.perf_counter()
+    if graph is not None:
+        wp.capture_launch(graph)
+    else:
+        for _ in range(steps):
+            sim.step()
+    wp.synchronize_device(sim.device)
+    return (time.perf_counter() - start) / steps
+
+
+def capture(sim: Simulator, steps: int):
+    """A CUDA graph of ``steps`` steps (an even count, so the two states end where they began), or None."""
+    if not wp.get_device(sim.device).is_cuda or steps % 2:
+        return None
+    try:
+        with wp.ScopedCapture(device=sim.device) as cap:
+            for _ in range(steps):
+                sim.step()
+        return cap.graph
+    except Exception as e:  # noqa: BLE001 - fall back to eager launches and say so
+        print(f"sphcloth bench: CUDA graph capture failed ({e}); timing eager launches", file=sys.stderr)
+        return None
+
+
+def phase_breakdown(sim: Simulator, steps: int) -> dict:
+    totals = dict.fromkeys(PHASES, 0.0)
+    marks = []
+
+    def hook(name):
+        wp.synchronize_device(sim.device)
+        marks.append((name, time.perf_counter()))
+
+    sim.phase_hook = hook
+    for _ in range(steps):
+        marks.clear()
+        sim.step()
+        hook(None)
+        for (name, t0), (_, t1) in zip(marks[:-1], marks[1:], strict=True):
+            totals[name] += t1 - t0
+    sim.phase_hook = None
+    return {k: 1e3 * v / steps for k, v in totals.items()}
+
+
+def bench_case(scene_name: str, particles: int, *, device: str, steps: int, repeats: int, threads) -> dict:
+    scene = load_scene(scene_name)
+    model = bench_builder(scene, particles).finalize(device)
+    sim = Simulator(model, threads=threads)
+    for _ in range(max(4, steps // 4)):  # compile and settle the first contacts
+        sim.step()
+    graph = capture(sim, steps)
+    times = [time_steps(sim, steps, graph) for _ in range(repeats)]
+    phases = phase_breakdown(sim, max(2, steps // 2))
+    near = int(sim.stat_near_count.numpy()[0])
+    memory = simulator_bytes(sim)
+    ms = sorted(1e3 * t for t in times)
+    result = {
+        "scene": scene_name,
+        "particles": int(model.fluid_particle_capacity),
+        "cloth_triangles": int(model.cloth_tri_count),
+        "steps": steps,
+        "repeats": repeats,
+        "ms_per_step_median": ms[len(ms) // 2],
+        "ms_per_step_min": ms[0],
+        "ms_per_step_max": ms[-1],
+        "steps_per_s": 1e3 / ms[len(ms) // 2],
+        "phases_ms": phases,
+        "near_cloth_count": near,
+        "cuda_graph": graph is not None,
+        "device_bytes": memory,
+        "device_bytes_per_particle": memory / max(model.fluid_particle_capacity, 1),
+    }
+    sim.close()
+    return result
+
+
+def environment(device: str) -> dict:
+    d = wp.get_device(device)
+    try:
+        commit = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=Path(__file__).parent
+        ).stdout.strip()
+    except OSError:
+        commit = ""
+    env = {
+        "device": str(d),
+        "device_name": d.name,
+        "warp_version": wp.config.version,
+        "commit": commit or "unknown",
+        "threads": None,
+    }
+    if d.is_cuda:
+        env["driver"] = wp.get_cuda_driver_version() if hasattr(wp, "get_cuda_driver_version") else None
+        env["peak_memory_bytes"] = None
+    return env
+
+
+def format_table(results: list[dict], counts: list[int]) -> str:
+    scenes = list(dict.fromkeys(r["scene"] for r in results))
+    by = {(r["scene"], r["requested_particles"]): r for r in results}
+    head = f"{'scene':12s}" + "".join(f" | {n:>10,d} particles: steps/s  ms/step (min-max)" for n in counts)
+    lines = [head, "-" * len(head)]
+    for s in scenes:
+        row = f"{s:12s}"
+        for n in counts:
+            r = by.get((s, n))
+            row += (
+                f" | {r['steps_per_s']:>29.1f}  {r['ms_per_step_median']:7.2f} "
+                f"({r['ms_per_step_min']:.2f}-{r['ms_per_step_max']:.2f})"
+                if r
+                else " | " + " " * 45
+            )
+        lines.append(row)
+    for n in counts:
+        base = by.get(("fluid-only", n))
+        if base:
+            ratios = [
+                f"{s} {by[(s, n)]['ms_per_step_median'] / base['ms_per_step_median']:.2f}"
+                for s in scenes
+                if s != "fluid-only" and (s, n) in by
+            ]
+            if ratios:
+                lines.append(f"coupled / fluid-only time at {n:,d}: " + ", ".join(ratios))
+    lines.append("")
+    lines.append("per-phase ms/step (synchronised pass): " + ", ".join(PHASES))
+    for r in results:
+        lines.append(
+            f"  {r['scene']:12s} {r['particles']:>7d}: "
+            + "  ".join(f"{k} {v:.2f}" for k, v in r["phases_ms"].items())
+            + f"  | {r['device_bytes_per_particle']:.0f} B/particle, {r['near_cloth_count']} particles on cloth"
+        )
+    return "\n".join(lines)
+
+
+def main(args) -> int:
+    from .model import ModelError, resolve_device
+
+    device = resolve_device(args.device)
+    try:
+        counts = [int(c) for c in str(args.particles).split(",") if c.strip()]
+    except ValueError:
+        raise ModelError(f"--particles: '{args.particles}' is not a comma-separated list of counts") from None
+    if not counts or min(counts) <= 0:
+        raise ModelError(f"--particles: '{args.particles}' must list positive counts")
+    scenes = [s.strip() for s in str(args.scenes).split(",") if s.strip()]
+    for s in scenes:
+        load_scene(s)  # validates names before any timing
+    results = []
+    for s in scenes:
+        for n in counts:
+            r = bench_case(s, n, device=device, steps=args.steps, repeats=args.repeats, threads=args.threads)
+            r["requested_particles"] = n
+            results.append(r)
+            print(f"  {s} at {n}: {r['ms_per_step_median']:.2f} ms/step", file=sys.stderr, flush=True)
+    env = environment(device)
+    env["threads"] = 1 if wp.get_device(device).is_cuda else (args.threads or default_thread_count())
+    if wp.get_device(device).is_cuda:
+        env["peak_memory_bytes"] = (
+            int(wp.get_mempool_used_mem_high(device)) if hasattr(wp, "get_mempool_used_mem_high") else None
+        )
+    else:
+        env["peak_rss_bytes"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    report = {"environment": env, "command": " ".join(sys.argv), "results": results}
+    print(
+        f"sphcloth bench on {env['device_name']} ({env['device']}), Warp {env['warp_version']}, "
+        f"commit {env['commit']}, {env['threads']} thread(s)"
+    )
+    print(format_table(results, counts))
+    if args.json:
+        Path(args.json).write_text(json.dumps(report, indent=1))
+    return 0

@@ -1,0 +1,31 @@
+"""``sphcloth bench`` harness smoke test: structure and positive timings (never their size: machines are noisy)."""
+
+import json
+
+from sphcloth.cli import main
+from sphcloth.simulator import PHASES
+
+
+def test_bench_writes_every_field(tmp_path, capsys):
+    out = tmp_path / "bench.json"
+    assert main(["bench", "--steps", "2", "--repeats", "2", "--particles", "4096", "--json", str(out)]) == 0
+    table = capsys.readouterr().out
+    assert "coupled / fluid-only" in table and "per-phase" in table
+    report = json.loads(out.read_text())
+    env = report["environment"]
+    for key in ("device", "device_name", "warp_version", "commit", "threads"):
+        assert key in env
+    assert env["peak_rss_bytes"] > 0
+    results = report["results"]
+    assert {r["scene"] for r in results} == {"pour", "two-sheets", "drops", "fluid-only"}
+    for r in results:
+        assert 0 < r["ms_per_step_min"] <= r["ms_per_step_median"] <= r["ms_per_step_max"]
+        assert r["steps_per_s"] > 0
+        assert set(r["phases_ms"]) == set(PHASES)
+        assert all(v >= 0 for v in r["phases_ms"].values())
+        assert r["device_bytes_per_particle"] > 0
+        assert abs(r["particles"] - 4096) < 0.05 * 4096
+        if r["scene"] != "fluid-only":
+            # the benchmark state has the fluid on the cloth, so coupling is exercised
+            assert r["near_cloth_count"] > 0, r["scene"]
+            assert r["cloth_triangles"] >= 8192

@@ -1,0 +1,242 @@
+"""Fluid-cloth coupling of Harada 2007 (sections 5-6): distance, Newton's third law, momentum, weight, leaks."""
+
+import numpy as np
+import pytest
+import warp as wp
+
+from sphcloth import ClothSheet, ModelBuilder, Run, Simulator, load_scene
+
+
+def point_triangle_distance(p, a, b, c):
+    """Exact distance from points p (N, 3) to one triangle (Ericson, Real-Time Collision Detection 5.1.5)."""
+    best = np.full(len(p), np.inf)
+    n = np.cross(b - a, c - a)
+    n /= np.linalg.norm(n)
+    d_plane = (p - a) @ n
+    q = p - d_plane[:, None] * n
+
+    # inside test by barycentric signs
+    def inside(q):
+        c1 = np.cross(b - a, q - a) @ n
+        c2 = np.cross(c - b, q - b) @ n
+        c3 = np.cross(a - c, q - c) @ n
+        return (c1 >= 0) & (c2 >= 0) & (c3 >= 0)
+
+    ins = inside(q)
+    best[ins] = np.abs(d_plane[ins])
+    for u, v in ((a, b), (b, c), (c, a)):
+        t = np.clip(((p - u) @ (v - u)) / ((v - u) @ (v - u)), 0, 1)
+        e = u + t[:, None] * (v - u)
+        best = np.minimum(best, np.linalg.norm(p - e, axis=1))
+    return best
+
+
+def sheet_model(points, sheet: ClothSheet, spacing=0.01, lower=(-0.5, -0.5, -0.5), upper=(0.5, 0.5, 0.5)):
+    b = ModelBuilder(domain_lower=lower, domain_upper=upper, spacing=spacing, dt=2e-4, viscosity=2.0)
+    b._add_points(np.asarray(points, float), (0.0, 0.0, 0.0))
+    b.add_cloth_sheet(sheet)
+    return Simulator(b.finalize("cpu"), threads=1)
+
+
+def closest_triangles(sim):
+    s, t = sim.state_0, sim.state_1
+    sim.build_fluid_grid(s, t)
+    sim.build_cloth_grid(s)
+    sim.compute_cloth_distance(t, s)
+    n = int(t.fluid_active_count.numpy()[0])
+    order = np.argsort(t.fluid_id.numpy()[:n])
+    return (sim.fluid_closest_tri.numpy()[:n][order], sim.fluid_cloth_distance.numpy()[:n][order])
+
+
+def test_approximate_distance_on_flat_and_curved_sheets():
+    rng = np.random.default_rng(2)
+    sheet = ClothSheet(resolution=(17, 17), size=(0.32, 0.32), center=(0.0, 0.0, 0.0), pin="all")
+    h = 0.02
+    # flat sheet: away from the border the closest-centroid triangle's plane distance (eq. 6) is the exact distance
+    pts = np.c_[rng.uniform(-0.12, 0.12, (400, 2)), rng.uniform(-0.95 * h, 0.95 * h, 400)]
+    sim = sheet_model(pts, sheet)
+    tri, d = closest_triangles(sim)
+    m = sim.model
+    x = m.cloth_x0.astype(np.float64)
+    corners = x[m.cloth_tri_np]
+    exact = np.min([point_triangle_distance(pts, *corners[k]) for k in range(len(corners))], axis=0)
+    assert np.all(tri >= 0)
+    np.testing.assert_allclose(np.abs(d), exact, atol=1e-6)
+    # eq. 5 is a nearest-centroid search: it equals brute force over all triangles
+    centroids = corners.mean(axis=1)
+    brute = np.argmin(((pts[:, None, :] - centroids[None]) ** 2).sum(-1), axis=1)
+    np.testing.assert_array_equal(tri, brute)
+
+    # curved sheet (a cylinder of radius R): the plane of the nearest triangle misses the exact distance by at most
+    # the sagitta of a triangle, ~ (triangle size)^2 / (2 R), the error the paper accepts for small polygons
+    R = 0.3
+    b = ModelBuilder(domain_lower=(-0.5, -0.5, -0.5), domain_upper=(0.5, 0.5, 0.5), spacing=0.01, dt=2e-4)
+    bent = x.copy()
+    bent[:, 2] = R - np.sqrt(R**2 - bent[:, 0] ** 2)
+    surface_z = R - np.sqrt(R**2 - pts[:, 0] ** 2)
+    pts_c = pts.copy()
+    pts_c[:, 2] = surface_z + np.abs(pts[:, 2])
+    sim = sheet_model(pts_c, sheet)
+    sim.state.cloth_x.assign(bent.astype(np.float32))
+    sim.state.cloth_x_prev.assign(bent.astype(np.float32))
+    tri, d = closest_triangles(sim)
+    corners = bent[sim.model.cloth_tri_np]
+    exact = np.min([point_triangle_distance(pts_c, *corners[k]) for k in range(len(corners))], axis=0)
+    near = exact < h
+    edge = 0.32 / 16 * np.sqrt(2)
+    assert near.sum() > 200
+    assert np.all(np.abs(np.abs(d[near]) - exact[near]) <= edge**2 / (2 * R) + 1e-6)
+    brute = np.argmin(((pts_c[:, None, :] - corners.mean(1)[None]) ** 2).sum(-1), axis=1)
+    np.testing.assert_array_equal(tri[near], brute[near])
+    del b
+
+
+def falling_pair(pin="none", damping=0.0):
+    """A block of fluid thrown down onto a free sheet just below it, far from every wall."""
+    b = ModelBuilder(
+        domain_lower=(-1, -1, -1), domain_upper=(1, 1, 1), spacing=0.01, dt=2.5e-4, viscosity=2.0, speed_of_sound=15.0
+    )
+    b.add_fluid_block((-0.05, -0.05, 0.012), (0.05, 0.05, 0.08), velocity=(0.0, 0.0, -0.5))
+    b.add_cloth_sheet(
+        ClothSheet(
+            resolution=(13, 13),
+            size=(0.16, 0.16),
+            center=(0.0, 0.0, 0.0),
+            areal_density=4.0,
+            stretch_stiffness=400.0,
+            shear_stiffness=200.0,
+            damping=damping,
+            pin=pin,
+        )
+    )
+    return Simulator(b.finalize("cpu"), threads=2)
+
+
+def momentum(sim):
+    m = sim.model
+    n = int(sim.state.fluid_active_count.numpy()[0])
+    p_fluid = m.fluid_particle_mass * sim.state.fluid_v.numpy()[:n].astype(np.float64).sum(0)
+    v_cloth = (sim.state.cloth_x.numpy().astype(np.float64) - sim.state.cloth_x_prev.numpy()) / m.dt
+    p_cloth = (m.cloth_vertex_mass_np[:, None] * v_cloth).sum(0)
+    return p_fluid + p_cloth, n * m.fluid_particle_mass + m.cloth_vertex_mass_np.sum()
+
+
+def test_newtons_third_law_and_free_fall_momentum():
+    sim = falling_pair()
+    p0, _ = momentum(sim)
+    exchanged = []
+    steps = 600
+    for _ in range(steps):
+        s, t = sim.state_0, sim.state_1
+        sim.emit_fluid(s)
+        sim.build_fluid_grid(s, t)
+        sim.build_cloth_grid(s)
+        sim.compute_cloth_distance(t, s)
+        sim.compute_fluid_density(t)
+        sim.eval_coupling_forces(t, s)
+        n = int(t.fluid_active_count.numpy()[0])
+        on_fluid = sim.fluid_coupling_force.numpy()[:n].astype(np.float64)
+        on_cloth = sim.cloth_force.numpy().astype(np.float64)
+        # eq. 10-11: what the cloth receives is minus what the fluid receives, to float32 summation error
+        scale = np.abs(on_fluid).sum() + 1e-30
+        assert np.all(np.abs(on_fluid.sum(0) + on_cloth.sum(0)) <= 1e-5 * scale + 1e-9)
+        exchanged.append(np.abs(on_fluid).sum())
+        sim.eval_fluid_forces(t)
+        sim.eval_cloth_forces(s)
+        sim.integrate(s, t)
+        sim.state_0, sim.state_1 = t, s
+        sim.step_count += 1
+    assert max(exchanged) > 0.1, "the fluid must actually press on the sheet"
+    # nothing pinned, no wall touched, no damping: total momentum grows by M g t exactly as in free fall
+    p, mass = momentum(sim)
+    expected = mass * -9.81 * steps * sim.model.dt
+    assert abs((p[2] - p0[2]) / expected - 1.0) < 1e-3
+    assert np.all(np.abs(p[:2]) < 1e-3 * abs(expected))
+
+
+def test_sheet_held_flat_carries_the_weight_of_the_fluid_on_it():
+    b = ModelBuilder(
+        domain_lower=(0, 0, 0),
+        domain_upper=(0.12, 0.12, 0.2),
+        spacing=0.01,
+        dt=3e-4,
+        viscosity=2.0,
+        speed_of_sound=15.0,
+    )
+    b.add_fluid_block((0.0, 0.0, 0.06), (0.12, 0.12, 0.12))
+    b.add_cloth_sheet(ClothSheet(resolution=(13, 13), size=(0.12, 0.12), center=(0.06, 0.06, 0.05), pin="all"))
+    sim = Simulator(b.finalize("cpu"), threads=2)
+    weight = sim.model.fluid_initial_count * sim.model.fluid_particle_mass * 9.81
+    forces = []
+    for step in range(5000):  # 1.5 s
+        sim.step()
+        if step >= 4000:
+            forces.append(sim.stat_force_on_cloth.numpy()[0].copy())
+    f = np.mean(forces, axis=0)
+    # at rest the sheet carries the whole weight (the side walls carry only friction, zero at rest); WCSPH settles
+    # to within a few per cent over the last 0.3 s
+    assert abs(-f[2] / weight - 1.0) < 0.05, (f, weight)
+    assert np.all(np.abs(f[:2]) < 0.02 * weight)
+
+
+def brute_force_sides(frame, model):
+    """Side of the nearest point of every sheet for particles near a sheet and inside its footprint, else 0."""
+    x = frame["fluid_x"].astype(np.float64)
+    cx = frame["cloth_x"].astype(np.float64)
+    tri = frame["cloth_tri"]
+    corners = cx[tri]
+    centroids = corners.mean(1)
+    k = np.argmin(((x[:, None, :] - centroids[None]) ** 2).sum(-1), axis=1)
+    a, b, c = corners[k, 0], corners[k, 1], corners[k, 2]
+    n = np.cross(b - a, c - a)
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    d = ((x - a) * n).sum(1)
+    border = model.cloth_tri_np.shape[0]
+    interior = ~np.isin(k, np.where(model_boundary(model))[0])
+    near = np.abs(d) < model.fluid_smoothing_length
+    side = np.where(near & interior, np.sign(d) * (1 + model_sheet_of(model)[k]), 0)
+    del border
+    return side
+
+
+def model_boundary(model):
+    return model.cloth_tri_boundary.numpy() != 0
+
+
+def model_sheet_of(model):
+    return model.cloth_tri_sheet.numpy()
+
+
+@pytest.mark.parametrize("name,frames", [("pour", 36), ("two-sheets", 40), ("drops", 24)])
+def test_no_fluid_leaks_through_the_cloth(name, frames):
+    # 4096 particles: the coarsest size at which a particle (1.5 cm) is still no wider than a cloth quad (1.56 cm)
+    run = Run(load_scene(name), device="cpu", particles=4096)
+    previous = {}
+    flips = 0
+    for _ in range(frames):
+        frame = run.advance_frame()
+        sides = brute_force_sides(frame, run.model)
+        for pid in np.nonzero(sides)[0]:
+            if pid in previous and previous[pid] != sides[pid] and abs(previous[pid]) == abs(sides[pid]):
+                flips += 1
+            previous[pid] = sides[pid]
+    leaks = [f["leak_count"] for f in run.stats["frames"]]
+    near = [f["near_cloth_count"] for f in run.stats["frames"]]
+    assert max(near) > 0, "the fluid must reach the cloth"
+    assert sum(leaks) == 0
+    # independent of the kernel's counter: no particle seen near an interior triangle on one side of a sheet in one
+    # frame is seen near it on the other side in a later frame
+    assert flips == 0
+    # and the cloth visibly sags under the fluid
+    assert frame["cloth_x"][:, 2].min() < run.model.cloth_x0[:, 2].min() - 0.05
+
+
+@pytest.mark.parametrize("name", ["pour", "two-sheets", "drops", "fluid-only", "dam-break"])
+def test_every_shipped_scene_runs_a_few_frames(name):
+    run = Run(load_scene(name), device="cpu", particles=2048)
+    for _ in range(2):
+        frame = run.advance_frame()
+    for key in ("fluid_x", "fluid_v", "fluid_rho", "cloth_x"):
+        assert np.all(np.isfinite(frame[key])), key
+    assert len(frame["fluid_x"]) > 0
+    wp.synchronize()
