@@ -122,6 +122,7 @@ def bench_case(scene_name: str, particles: int, *, device: str, steps: int, repe
     times = [time_steps(sim, steps, graph) for _ in range(repeats)]
     phases = phase_breakdown(sim, max(2, steps // 2))
     near = int(sim.stat_near_count.numpy()[0])
+    force = float(np.linalg.norm(sim.stat_force_on_cloth.numpy()[0]))
     memory = simulator_bytes(sim)
     ms = sorted(1e3 * t for t in times)
     result = {
@@ -136,6 +137,7 @@ def bench_case(scene_name: str, particles: int, *, device: str, steps: int, repe
         "steps_per_s": 1e3 / ms[len(ms) // 2],
         "phases_ms": phases,
         "near_cloth_count": near,
+        "force_on_cloth_n": force,
         "cuda_graph": graph is not None,
         "device_bytes": memory,
         "device_bytes_per_particle": memory / max(model.fluid_particle_capacity, 1),
@@ -197,7 +199,7 @@ def format_table(results: list[dict], counts: list[int]) -> str:
         lines.append(
             f"  {r['scene']:12s} {r['particles']:>7d}: "
             + "  ".join(f"{k} {v:.2f}" for k, v in r["phases_ms"].items())
-            + f"  | {r['device_bytes_per_particle']:.0f} B/particle, {r['near_cloth_count']} particles on cloth"
+            + f"  | {r['device_bytes_per_particle']:.0f} B/particle, {r['force_on_cloth_n']:.1f} N on the cloth"
         )
     return "\n".join(lines)
 
