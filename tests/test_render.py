@@ -1,5 +1,6 @@
 """Rendered preview and fluid surface: a small run renders a decodable, non-blank video; the surface mesh is right."""
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -32,9 +33,9 @@ def fluid_mask(rgb: np.ndarray) -> np.ndarray:
 def small_drops(folder: Path) -> Path:
     """The shipped drops scene with a viscosity that stays above the stability floor at test particle counts."""
     text = shipped_scenes()["drops"].read_text()
-    assert "viscosity = 1.0" in text
+    assert re.search(r"^viscosity = [0-9.]+$", text, re.M)
     path = Path(folder) / "drops.toml"
-    path.write_text(text.replace("viscosity = 1.0", "viscosity = 3.0"))
+    path.write_text(re.sub(r"^viscosity = [0-9.]+$", "viscosity = 3.0", text, flags=re.M))
     return path
 
 

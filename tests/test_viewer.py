@@ -1,6 +1,7 @@
 """Live viewer: ``sphcloth view`` serves the scene; real headless Chromium (software WebGL) shows the cloth."""
 
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -68,9 +69,9 @@ def small_drops(folder: Path) -> Path:
     from sphcloth.scene import shipped_scenes
 
     text = shipped_scenes()["drops"].read_text()
-    assert "viscosity = 1.0" in text
+    assert re.search(r"^viscosity = [0-9.]+$", text, re.M)
     path = Path(folder) / "drops.toml"
-    path.write_text(text.replace("viscosity = 1.0", "viscosity = 3.0"))
+    path.write_text(re.sub(r"^viscosity = [0-9.]+$", "viscosity = 3.0", text, flags=re.M))
     return path
 
 
