@@ -46,7 +46,9 @@ class SimulationConfig(Strict):
     jitter: Annotated[float, Field(ge=0, le=0.5)] = Field(0.0, description="initial jitter, fraction of the spacing")
 
 
-class DomainConfig(Strict):
+class Box(Strict):
+    """An axis-aligned box [m] whose upper corner must lie above its lower corner on every axis."""
+
     lower: Vec3
     upper: Vec3
 
@@ -58,17 +60,12 @@ class DomainConfig(Strict):
         return self
 
 
-class FluidBlock(Strict):
-    lower: Vec3
-    upper: Vec3
+class DomainConfig(Box):
+    pass
+
+
+class FluidBlock(Box):
     velocity: Vec3 = [0.0, 0.0, 0.0]
-
-    @model_validator(mode="after")
-    def _ordered(self):
-        for k, axis in enumerate("xyz"):
-            if self.upper[k] <= self.lower[k]:
-                raise ValueError(f"upper.{axis} = {self.upper[k]} must be above lower.{axis} = {self.lower[k]}")
-        return self
 
 
 class FluidSphere(Strict):
