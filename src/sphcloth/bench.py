@@ -31,7 +31,7 @@ def bench_builder(scene, particles: int) -> ModelBuilder:
     s = builder.spacing
     floor = builder.domain_lower[2] + s
     top_sheet = max((sh.center[2] for sh in builder.sheets), default=None)
-    rest_z = floor if top_sheet is None else top_sheet + 0.9 * s  # in contact: within eps of the sheet
+    rest_z = floor if top_sheet is None else top_sheet + s  # at the wall rest distance eps = s, in contact
     if builder.emitters:
         budget = sum(e.capacity for e in builder.emitters)
         e = builder.emitters[0]
@@ -123,6 +123,7 @@ def bench_case(scene_name: str, particles: int, *, device: str, steps: int, repe
     phases = phase_breakdown(sim, max(2, steps // 2))
     near = int(sim.stat_near_count.numpy()[0])
     force = float(np.linalg.norm(sim.stat_force_on_cloth.numpy()[0]))
+    coupled = int((sim.fluid_closest_tri.numpy()[: model.fluid_particle_capacity] >= 0).sum())
     memory = simulator_bytes(sim)
     ms = sorted(1e3 * t for t in times)
     result = {
@@ -138,6 +139,7 @@ def bench_case(scene_name: str, particles: int, *, device: str, steps: int, repe
         "phases_ms": phases,
         "near_cloth_count": near,
         "force_on_cloth_n": force,
+        "coupled_particle_count": coupled,
         "cuda_graph": graph is not None,
         "device_bytes": memory,
         "device_bytes_per_particle": memory / max(model.fluid_particle_capacity, 1),
@@ -199,7 +201,8 @@ def format_table(results: list[dict], counts: list[int]) -> str:
         lines.append(
             f"  {r['scene']:12s} {r['particles']:>7d}: "
             + "  ".join(f"{k} {v:.2f}" for k, v in r["phases_ms"].items())
-            + f"  | {r['device_bytes_per_particle']:.0f} B/particle, {r['force_on_cloth_n']:.1f} N on the cloth"
+            + f"  | {r['device_bytes_per_particle']:.0f} B/particle, {r['coupled_particle_count']} particles within h of the cloth, "
+            f"{r['force_on_cloth_n']:.1f} N on it"
         )
     return "\n".join(lines)
 

@@ -14,6 +14,7 @@ import warp as wp
 from .cloth.mass_spring import eval_cloth_spring_forces, integrate_cloth
 from .coupling.harada2007 import (
     compute_closest_triangle,
+    compute_cloth_bounds,
     compute_cloth_centroids,
     compute_cloth_contact_count,
     compute_coupling_stats,
@@ -81,6 +82,8 @@ class Simulator:
         self.fluid_cloth_normal = wp.zeros(n, dtype=wp.vec3, device=d)
         self.fluid_cloth_leak = wp.zeros(n, dtype=int, device=d)
         self.cloth_tri_centroid = wp.zeros(nt, dtype=wp.vec3, device=d)
+        self.cloth_bounds = wp.zeros(6, dtype=float, device=d)
+        self.cloth_bounds_reset = wp.array([1e30] * 3 + [-1e30] * 3, dtype=float, device=d)
         self.cloth_force = wp.zeros(nv, dtype=wp.vec3, device=d)
         self.cloth_contact_count = wp.zeros(nv, dtype=int, device=d)
         self.emitter_emitted = [wp.zeros(1, dtype=int, device=d) for _ in model.emitters]
@@ -207,6 +210,14 @@ class Simulator:
             outputs=[self.cloth_tri_centroid],
         )
         self.cloth_grid.build(self.cloth_tri_centroid, self.cloth_tri_count_array)
+        wp.copy(self.cloth_bounds, self.cloth_bounds_reset)
+        wp.launch(
+            compute_cloth_bounds,
+            dim=self.model.cloth_tri_count,
+            inputs=[self.cloth_tri_centroid],
+            outputs=[self.cloth_bounds],
+            device=self.device,
+        )
 
     def compute_cloth_distance(self, t: State, s: State):
         """Eq. 5-6 for the cell-ordered fluid in ``t`` against the cloth in ``s``."""
@@ -227,6 +238,7 @@ class Simulator:
                 m.cloth_tri,
                 m.cloth_tri_sheet,
                 m.cloth_tri_boundary,
+                self.cloth_bounds,
                 t.fluid_active_count,
                 t.fluid_x,
                 t.fluid_cloth_side,

@@ -50,6 +50,24 @@ def compute_cloth_centroids(
     cloth_tri_centroid[t] = (cloth_x[v[0]] + cloth_x[v[1]] + cloth_x[v[2]]) / 3.0
 
 
+@wp.kernel
+def compute_cloth_bounds(cloth_tri_centroid: wp.array(dtype=wp.vec3), cloth_bounds: wp.array(dtype=float)):
+    """Axis-aligned bounds of the centroids (min x, y, z, max x, y, z); reset by the caller. Atomics: never split."""
+    t = wp.tid()
+    c = cloth_tri_centroid[t]
+    for k in range(3):
+        wp.atomic_min(cloth_bounds, k, c[k])
+        wp.atomic_max(cloth_bounds, 3 + k, c[k])
+
+
+@wp.func
+def near_cloth_bounds(cloth_bounds: wp.array(dtype=float), x: wp.vec3, margin: float):
+    for k in range(3):
+        if x[k] < cloth_bounds[k] - margin or x[k] > cloth_bounds[3 + k] + margin:
+            return False
+    return True
+
+
 @wp.func
 def find_closest_triangle(
     grid: GridParams,
@@ -107,6 +125,7 @@ def compute_closest_triangle(
     cloth_tri: wp.array(dtype=wp.vec3i),
     cloth_tri_sheet: wp.array(dtype=int),
     cloth_tri_boundary: wp.array(dtype=int),
+    cloth_bounds: wp.array(dtype=float),
     active_count: wp.array(dtype=int),
     fluid_x: wp.array(dtype=wp.vec3),
     fluid_cloth_side: wp.array(dtype=int),
@@ -122,7 +141,10 @@ def compute_closest_triangle(
     if i >= active_count[0]:
         return
     x = fluid_x[i]
-    t = find_closest_triangle(grid, cell_start, sorted_tri, cloth_tri_centroid, x)
+    t = int(-1)
+    # the 27 voxels reach at most two cells from the particle: beyond that from every centroid, none is found
+    if near_cloth_bounds(cloth_bounds, x, 2.0 / grid.inv_cell_size):
+        t = find_closest_triangle(grid, cell_start, sorted_tri, cloth_tri_centroid, x)
     if t < 0:
         fluid_cloth_side[i] = NO_SIDE
         return
