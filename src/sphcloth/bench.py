@@ -201,8 +201,8 @@ def format_table(results: list[dict], counts: list[int]) -> str:
         lines.append(
             f"  {r['scene']:12s} {r['particles']:>7d}: "
             + "  ".join(f"{k} {v:.2f}" for k, v in r["phases_ms"].items())
-            + f"  | {r['device_bytes_per_particle']:.0f} B/particle, {r['coupled_particle_count']} particles within h of the cloth, "
-            f"{r['force_on_cloth_n']:.1f} N on it"
+            + f"  | {r['device_bytes_per_particle']:.0f} B/particle, "
+            f"{r['coupled_particle_count']} particles within h of the cloth, {r['force_on_cloth_n']:.1f} N on it"
         )
     return "\n".join(lines)
 

@@ -81,6 +81,9 @@ class Run:
         self.substeps = max(1, int(round(self.frame_dt / self.model.dt)))
         self.speed_limit = self.model.fluid_speed_of_sound
         self.frames_done = 0
+        # an even count of substeps leaves the two double-buffered states where they began, as a replayed graph needs
+        self._use_graph = wp.get_device(self.model.device).is_cuda and self.substeps % 2 == 0
+        self._frame_graph = None
         self.stats = {
             "scene": scene.name,
             "device": str(self.model.device),
@@ -93,6 +96,7 @@ class Run:
             "fluid_smoothing_length": self.model.fluid_smoothing_length,
             "dt": self.model.dt,
             "substeps_per_frame": self.substeps,
+            "cuda_graph": bool(self._use_graph),
             "frames": [],
         }
 
@@ -101,8 +105,7 @@ class Run:
         sim = self.sim
         sim.stat_leak_count.zero_()
         start = time.perf_counter()
-        for _ in range(self.substeps):
-            sim.step()
+        self._step_frame()
         wp.synchronize_device(self.model.device)
         wall = time.perf_counter() - start
         frame = frame_snapshot(sim, self.frames_done)
@@ -110,6 +113,29 @@ class Run:
         self.stats["frames"].append(self._frame_stats(frame, wall))
         self.frames_done += 1
         return frame
+
+    def _step_frame(self):
+        """One frame of substeps; on CUDA recorded once as a graph and replayed (no per-launch CPU overhead)."""
+        sim = self.sim
+        if self._frame_graph is None and self._use_graph:
+            before = (sim.state_0, sim.state_1, sim.step_count)
+            try:
+                with wp.ScopedCapture(device=self.model.device) as capture:
+                    for _ in range(self.substeps):
+                        sim.step()
+                self._frame_graph = capture.graph
+            except Exception as e:  # noqa: BLE001 - eager launches are always correct
+                self._use_graph = False
+                self.stats["cuda_graph"] = False
+                self.stats["cuda_graph_error"] = str(e)
+            # the capture recorded the steps without running them
+            sim.state_0, sim.state_1, sim.step_count = before
+        if self._frame_graph is not None:
+            wp.capture_launch(self._frame_graph)
+            sim.step_count += self.substeps
+        else:
+            for _ in range(self.substeps):
+                sim.step()
 
     def _check(self, frame: dict):
         where = f"step {self.sim.step_count} (frame {self.frames_done}, t = {float(frame['time']):.4f} s)"
