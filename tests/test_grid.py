@@ -1,10 +1,12 @@
 """The device-built cell grid finds exactly the neighbours an all-pairs search finds, before and after reordering."""
 
 import numpy as np
+import pytest
 import warp as wp
 
 from sphcloth.grid import GridParams, UniformGrid, grid_cell_coord, grid_row_end, grid_row_start
 from sphcloth.model import ModelBuilder
+from sphcloth.parallel import RowLauncher
 from sphcloth.simulator import Simulator
 
 
@@ -49,10 +51,10 @@ def brute_force(x, ids, h):
     return mask.sum(1), (mask * ids[None, :]).sum(1), (mask * ids[None, :] ** 2).sum(1)
 
 
-def signature(grid, pts, n, h):
+def signature(grid, pts, n, h, threads):
     """Neighbour count, id sum and id^2 sum per point (in input order), via the grid on cell-ordered copies."""
     active = wp.array([n], dtype=int)
-    grid.build(wp.array(pts, dtype=wp.vec3), active)
+    grid.build(wp.array(pts, dtype=wp.vec3), active, RowLauncher("cpu", threads))
     perm = grid.sorted_index.numpy()[: len(pts)]
     x_sorted = wp.array(pts[perm], dtype=wp.vec3)
     ids_sorted = wp.array(perm.astype(np.int32), dtype=int)
@@ -67,7 +69,8 @@ def signature(grid, pts, n, h):
     return [o.numpy()[:n][order] for o in out]
 
 
-def test_grid_neighbours_equal_all_pairs():
+@pytest.mark.parametrize("threads", [1, 2])
+def test_grid_neighbours_equal_all_pairs(threads):
     rng = np.random.default_rng(3)
     h = 0.05
     lower, upper = np.zeros(3), np.array([0.4, 0.3, 0.25])
@@ -77,7 +80,7 @@ def test_grid_neighbours_equal_all_pairs():
     pts[:40] = pts[0] + rng.normal(0, 0.2 * h, (40, 3))  # a dense clump in one cell
     pts[:n] = np.clip(pts[:n], lower, upper)
     grid = UniformGrid(lower, upper, h, capacity, "cpu")
-    got = signature(grid, pts, n, h)
+    got = signature(grid, pts, n, h, threads)
     want = brute_force(pts[:n].astype(np.float64), np.arange(n, dtype=np.int64), h)
     for g, w in zip(got, want, strict=True):
         np.testing.assert_array_equal(g, w)
@@ -122,6 +125,6 @@ def test_radix_sort_keeps_inactive_slots_in_creation_order():
     grid = UniformGrid((0, 0, 0), (1, 1, 1), 0.1, 64, "cpu")
     rng = np.random.default_rng(0)
     x = wp.array(rng.uniform(0, 1, (64, 3)).astype(np.float32), dtype=wp.vec3)
-    grid.build(x, wp.array([20], dtype=int))
+    grid.build(x, wp.array([20], dtype=int), RowLauncher("cpu", 2))
     tail = grid.sorted_index.numpy()[20:64]
     np.testing.assert_array_equal(tail, np.arange(20, 64))

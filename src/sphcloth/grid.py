@@ -14,6 +14,8 @@ import math
 import numpy as np
 import warp as wp
 
+from .parallel import RowLauncher, row_kernel
+
 
 @wp.struct
 class GridParams:
@@ -55,6 +57,7 @@ def grid_row_end(grid: GridParams, c: wp.vec3i, dy: int, dz: int):
 
 @wp.kernel
 def compute_cell_keys(
+    index_offset: int,
     grid: GridParams,
     points: wp.array(dtype=wp.vec3),
     active_count: wp.array(dtype=int),
@@ -62,7 +65,7 @@ def compute_cell_keys(
     keys: wp.array(dtype=int),
     values: wp.array(dtype=int),
 ):
-    i = wp.tid()
+    i = wp.tid() + index_offset
     if i < active_count[0]:
         c = grid_cell_coord(grid, points[i])
         keys[i] = (c[2] * grid.dims[1] + c[1]) * grid.dims[0] + c[0]
@@ -73,12 +76,13 @@ def compute_cell_keys(
 
 @wp.kernel
 def compute_cell_start(
+    index_offset: int,
     keys: wp.array(dtype=int),
     active_count: wp.array(dtype=int),
     cell_count: int,
     cell_start: wp.array(dtype=int),
 ):
-    i = wp.tid()
+    i = wp.tid() + index_offset
     n = active_count[0]
     if n == 0:
         if i == 0:
@@ -96,6 +100,10 @@ def compute_cell_start(
     if i == n - 1:
         for c in range(k + 1, cell_count + 1):
             cell_start[c] = n
+
+
+row_kernel(compute_cell_keys)
+row_kernel(compute_cell_start)
 
 
 class UniformGrid:
@@ -126,23 +134,25 @@ class UniformGrid:
         self.sorted_index = wp.zeros(2 * n, dtype=int, device=device)
         self.cell_start = wp.zeros(self.cell_count + 1, dtype=int, device=device)
 
-    def build(self, points: wp.array, active_count: wp.array):
-        """Sort ``points[:active_count]`` by cell and fill ``cell_start``; no host synchronisation."""
+    def build(self, points: wp.array, active_count: wp.array, launcher: RowLauncher):
+        """Sort ``points[:active_count]`` by cell and fill ``cell_start``; no host synchronisation.
+
+        Both kernels are row kernels: a thread writes its own key, and each table entry is written by the one thread
+        whose key range covers it, so the launcher may split them over CPU threads.
+        """
         n = max(self.capacity, 1)
-        wp.launch(
+        launcher.launch(
             compute_cell_keys,
-            dim=self.capacity,
+            self.capacity,
             inputs=[self.params, points, active_count, self.cell_count],
             outputs=[self.keys, self.sorted_index],
-            device=self.device,
         )
         wp.utils.radix_sort_pairs(self.keys, self.sorted_index, n)
-        wp.launch(
+        launcher.launch(
             compute_cell_start,
-            dim=n,
+            n,
             inputs=[self.keys, active_count, self.cell_count],
             outputs=[self.cell_start],
-            device=self.device,
         )
 
     @property

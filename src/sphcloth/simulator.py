@@ -191,7 +191,7 @@ class Simulator:
     def build_fluid_grid(self, s: State, t: State):
         """Sort the fluid by cell and write it, cell-ordered, into ``t``."""
         self._phase("fluid_grid")
-        self.fluid_grid.build(s.fluid_x, s.fluid_active_count)
+        self.fluid_grid.build(s.fluid_x, s.fluid_active_count, self.launcher)
         self.launcher.launch(
             apply_cell_order,
             self.model.fluid_particle_capacity,
@@ -209,7 +209,7 @@ class Simulator:
             inputs=[s.cloth_x, self.model.cloth_tri],
             outputs=[self.cloth_tri_centroid],
         )
-        self.cloth_grid.build(self.cloth_tri_centroid, self.cloth_tri_count_array)
+        self.cloth_grid.build(self.cloth_tri_centroid, self.cloth_tri_count_array, self.launcher)
         wp.copy(self.cloth_bounds, self.cloth_bounds_reset)
         wp.launch(
             compute_cloth_bounds,
