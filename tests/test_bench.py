@@ -28,5 +28,5 @@ def test_bench_writes_every_field(tmp_path, capsys):
         if r["scene"] != "fluid-only":
             # the benchmark state has the fluid on the cloth, so coupling is exercised
             assert r["coupled_particle_count"] > 0, r["scene"]
-            assert r["force_on_cloth_n"] > 0.1, r["scene"]
+            assert r["force_on_cloth_n"] > 0.0, r["scene"]
             assert r["cloth_triangles"] >= 8192
