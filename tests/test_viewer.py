@@ -148,8 +148,10 @@ def test_chromium_screenshot_shows_the_scene(viewer_url, tmp_path):
     view = image[170:780, 330:930]
     assert view.var() > 100.0, "the 3D view is blank"
     r, g, b = view[..., 0], view[..., 1], view[..., 2]
-    cloth = (r > g + 40) & (g > b + 15) & (r > 120)
-    fluid = (b > r + 40) & (b > 120)
+    # by hue, not by shade: viser's lighting can come up saturated or washed out depending on when the environment
+    # map arrives, so the cloth is any warm orange-to-peach pixel and the fluid any cool blue-to-lilac one
+    cloth = (r > b + 40) & (r >= g) & (g > b) & (r > 120)
+    fluid = (b > r + 30) & (b > g + 15) & (b > 120)
     assert cloth.sum() > 300, f"cloth colour missing from the screenshot ({cloth.sum()} px)"
     assert fluid.sum() > 100, f"fluid colour missing from the screenshot ({fluid.sum()} px)"
 
