@@ -49,13 +49,12 @@ class Emitter:
     capacity: int
     first_slot: int = 0
     disc_offsets: np.ndarray | None = None
+    layer_spacing: float = 0.0
 
     @property
     def rate(self) -> float:
         """Particles per second while emitting."""
         return len(self.disc_offsets) * self.speed / self.layer_spacing
-
-    layer_spacing: float = 0.0
 
 
 def disc_lattice(radius: float, spacing: float, direction: np.ndarray) -> np.ndarray:
