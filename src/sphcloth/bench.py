@@ -235,7 +235,7 @@ def main(args) -> int:
         )
     else:
         env["peak_rss_bytes"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
-    report = {"environment": env, "command": " ".join(sys.argv), "results": results}
+    report = {"environment": env, "command": " ".join(["sphcloth", *sys.argv[1:]]), "results": results}
     print(
         f"sphcloth bench on {env['device_name']} ({env['device']}), Warp {env['warp_version']}, "
         f"commit {env['commit']}, {env['threads']} thread(s)"
