@@ -116,17 +116,13 @@ def test_viewer_binds_localhost_by_default():
 @pytest.mark.skipif(
     not CHROMIUM.exists(), reason="needs Debian's chromium at /usr/bin/chromium (apt-get install -y chromium)"
 )
-def test_chromium_screenshot_shows_the_scene(viewer_url, tmp_path):
-    import imageio.v3 as iio
-
-    url, viewer = viewer_url
-    shot = tmp_path / "viewer.png"
+def screenshot(url: str, shot: Path, profile: Path, budget_ms: int):
     browser = subprocess.Popen(
         [
             str(CHROMIUM),
             *CHROMIUM_FLAGS,
-            f"--user-data-dir={tmp_path / 'chromium-profile'}",
-            "--virtual-time-budget=15000",
+            f"--user-data-dir={profile}",
+            f"--virtual-time-budget={budget_ms}",
             f"--screenshot={shot}",
             url,
         ],
@@ -140,20 +136,41 @@ def test_chromium_screenshot_shows_the_scene(viewer_url, tmp_path):
         pass
     finally:
         stop(browser, group=True)
-    assert viewer.poll() is None, "the viewer should still be serving"
-    assert shot.exists(), "chromium wrote no screenshot"
-    image = iio.imread(shot)[..., :3].astype(int)
-    assert image.shape[:2] == (800, 1280)
-    # the 3D view: leave out the control panel (right) and viser's notification toasts (top left)
+
+
+def scene_pixels(image):
+    """(variance, cloth pixels, fluid pixels) of the 3D view, leaving out the control panel and viser's toasts."""
     view = image[170:780, 330:930]
-    assert view.var() > 100.0, "the 3D view is blank"
     r, g, b = view[..., 0], view[..., 1], view[..., 2]
     # by hue, not by shade: viser's lighting can come up saturated or washed out depending on when the environment
     # map arrives, so the cloth is any warm orange-to-peach pixel and the fluid any cool blue-to-lilac one
     cloth = (r > b + 40) & (r >= g) & (g > b) & (r > 120)
     fluid = (b > r + 30) & (b > g + 15) & (b > 120)
-    assert cloth.sum() > 300, f"cloth colour missing from the screenshot ({cloth.sum()} px)"
-    assert fluid.sum() > 100, f"fluid colour missing from the screenshot ({fluid.sum()} px)"
+    return float(view.var()), int(cloth.sum()), int(fluid.sum())
+
+
+def test_chromium_screenshot_shows_the_scene(viewer_url, tmp_path):
+    import imageio.v3 as iio
+
+    url, viewer = viewer_url
+    # the scene fades in while WebGL (software-rendered here) compiles and the lighting loads; a screenshot can catch
+    # it half-drawn, so up to three browsers are started with longer and longer budgets until one shows the scene
+    seen = []
+    for attempt, budget in enumerate((15000, 30000, 45000)):
+        shot = tmp_path / f"viewer{attempt}.png"
+        screenshot(url, shot, tmp_path / f"chromium-profile{attempt}", budget)
+        assert viewer.poll() is None, "the viewer should still be serving"
+        assert shot.exists(), "chromium wrote no screenshot"
+        image = iio.imread(shot)[..., :3].astype(int)
+        assert image.shape[:2] == (800, 1280)
+        seen.append(scene_pixels(image))
+        variance, cloth, fluid = seen[-1]
+        if variance > 100.0 and cloth > 300 and fluid > 100:
+            break
+    variance, cloth, fluid = seen[-1]
+    assert variance > 100.0, f"the 3D view is blank (variance, cloth px, fluid px per attempt: {seen})"
+    assert cloth > 300, f"cloth colour missing from the screenshot ({seen})"
+    assert fluid > 100, f"fluid colour missing from the screenshot ({seen})"
 
 
 def test_sliders_apply_between_frames_without_restarting(tmp_path):
