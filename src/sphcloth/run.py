@@ -21,12 +21,12 @@ class SimulationUnstable(RuntimeError):
 
 
 def frame_snapshot(sim: Simulator, frame_index: int) -> dict:
-    """The current state as numpy arrays with the frame-file keys, fluid rows in creation order."""
+    """The current state as numpy arrays (owned copies) with the frame-file keys, fluid rows in creation order."""
     m, s = sim.model, sim.state
     n = int(s.fluid_active_count.numpy()[0])
     ids = s.fluid_id.numpy()[:n]
     order = np.argsort(ids, kind="stable")
-    cloth_x = s.cloth_x.numpy()
+    cloth_x = s.cloth_x.numpy().copy()  # on CPU .numpy() is a view the next steps overwrite
     frame = {
         "frame_index": frame_index,
         "time": np.float64(sim.step_count * m.dt),
