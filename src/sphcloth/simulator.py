@@ -8,6 +8,8 @@ is preallocated here; a step allocates nothing, copies nothing to the host and i
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 import warp as wp
 
@@ -46,6 +48,17 @@ for _kernel in (
 ):
     row_kernel(_kernel)
 
+KERNEL_MODULES = tuple(
+    sys.modules[name]
+    for name in (
+        "sphcloth.grid",
+        "sphcloth.fluid.wcsph",
+        "sphcloth.fluid.emitter",
+        "sphcloth.coupling.harada2007",
+        "sphcloth.cloth.mass_spring",
+    )
+)
+
 PHASES = ("fluid_grid", "cloth_grid", "distance", "density", "forces", "cloth", "integrate")
 
 
@@ -64,6 +77,11 @@ class Simulator:
         n = model.fluid_particle_capacity
         nv = model.cloth_vertex_count
         nt = model.cloth_tri_count
+        # load (compile if needed) every kernel module here, on this thread: a first launch inside the launcher's
+        # worker threads would load modules there, twice at once, and deadlock against imports (dlopen) running in
+        # recorder threads (seen: a resumed run hung with a worker in Module.load while USD and VTK imported)
+        for module in KERNEL_MODULES:
+            wp.load_module(module, device=d)
         self.launcher = RowLauncher(d, threads)
         self.params = self._fluid_params()
         active = wp.array([model.fluid_initial_count], dtype=int, device=d)
