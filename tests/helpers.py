@@ -1,6 +1,8 @@
 """Small scene dictionaries for tests (SI units)."""
 
 import copy
+import re
+from pathlib import Path
 
 
 def fluid_scene(**overrides) -> dict:
@@ -27,3 +29,16 @@ def merge(base: dict, overrides: dict) -> dict:
         else:
             out[k] = copy.deepcopy(v)
     return out
+
+
+def viscous_copy(folder, name: str, viscosity: float = 3.0) -> Path:
+    """A shipped scene written to ``folder`` with its viscosity raised, to stay above the stability floor at the
+    coarse particle counts of the tests."""
+    from sphcloth.scene import shipped_scenes
+
+    text = shipped_scenes()[name].read_text()
+    pattern = r"^viscosity = [0-9.]+$"
+    assert re.search(pattern, text, re.M)
+    path = Path(folder) / f"{name}.toml"
+    path.write_text(re.sub(pattern, f"viscosity = {viscosity}", text, flags=re.M))
+    return path

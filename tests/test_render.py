@@ -1,17 +1,17 @@
 """Rendered preview and fluid surface: a small run renders a decodable, non-blank video; the surface mesh is right."""
 
-import re
 from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import viscous_copy
 
 from sphcloth.cli import main
 from sphcloth.recorder import Recorder
 from sphcloth.render.surface import SurfaceMesher, decode_ply, encode_ply
 from sphcloth.render.video import VideoRecorder, frame_camera, speed_colors
 from sphcloth.run import run_scene
-from sphcloth.scene import load_scene, shipped_scenes
+from sphcloth.scene import load_scene
 
 FRAMES = 4
 PARTICLES = 2048
@@ -32,11 +32,7 @@ def fluid_mask(rgb: np.ndarray) -> np.ndarray:
 
 def small_drops(folder: Path) -> Path:
     """The shipped drops scene with a viscosity that stays above the stability floor at test particle counts."""
-    text = shipped_scenes()["drops"].read_text()
-    assert re.search(r"^viscosity = [0-9.]+$", text, re.M)
-    path = Path(folder) / "drops.toml"
-    path.write_text(re.sub(r"^viscosity = [0-9.]+$", "viscosity = 3.0", text, flags=re.M))
-    return path
+    return viscous_copy(folder, "drops")
 
 
 class LastFrame(Recorder):

@@ -1,7 +1,6 @@
 """Live viewer: ``sphcloth view`` serves the scene; real headless Chromium (software WebGL) shows the cloth."""
 
 import os
-import re
 import signal
 import socket
 import subprocess
@@ -11,6 +10,7 @@ import urllib.request
 from pathlib import Path
 
 import pytest
+from helpers import viscous_copy
 
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMIUM_FLAGS = [
@@ -66,13 +66,7 @@ def stop(process: subprocess.Popen, *, group: bool = False):
 
 def small_drops(folder: Path) -> Path:
     """The shipped drops scene with a viscosity that stays above the stability floor at test particle counts."""
-    from sphcloth.scene import shipped_scenes
-
-    text = shipped_scenes()["drops"].read_text()
-    assert re.search(r"^viscosity = [0-9.]+$", text, re.M)
-    path = Path(folder) / "drops.toml"
-    path.write_text(re.sub(r"^viscosity = [0-9.]+$", "viscosity = 3.0", text, flags=re.M))
-    return path
+    return viscous_copy(folder, "drops")
 
 
 @pytest.fixture
@@ -174,12 +168,9 @@ def test_chromium_screenshot_shows_the_scene(viewer_url, tmp_path):
 
 
 def test_sliders_apply_between_frames_without_restarting(tmp_path):
-    from sphcloth.scene import shipped_scenes
     from sphcloth.viewer import LiveViewer
 
-    text = shipped_scenes()["pour"].read_text().replace("viscosity = 1.0", "viscosity = 3.0")
-    (tmp_path / "pour.toml").write_text(text)
-    viewer = LiveViewer(str(tmp_path / "pour.toml"), port=free_port(), particles=2048, paused=True)
+    viewer = LiveViewer(str(viscous_copy(tmp_path, "pour")), port=free_port(), particles=2048, paused=True)
     try:
         base = viewer.base_stiffness.copy()
         viewer.viscosity.value = 5.0
