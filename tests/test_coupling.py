@@ -70,7 +70,6 @@ def test_approximate_distance_on_flat_and_curved_sheets():
     # curved sheet (a cylinder of radius R): the plane of the nearest triangle misses the exact distance by at most
     # the sagitta of a triangle, ~ (triangle size)^2 / (2 R), the error the paper accepts for small polygons
     R = 0.3
-    b = ModelBuilder(domain_lower=(-0.5, -0.5, -0.5), domain_upper=(0.5, 0.5, 0.5), spacing=0.01, dt=2e-4)
     bent = x.copy()
     bent[:, 2] = R - np.sqrt(R**2 - bent[:, 0] ** 2)
     surface_z = R - np.sqrt(R**2 - pts[:, 0] ** 2)
@@ -88,7 +87,6 @@ def test_approximate_distance_on_flat_and_curved_sheets():
     assert np.all(np.abs(np.abs(d[near]) - exact[near]) <= edge**2 / (2 * R) + 1e-6)
     brute = np.argmin(((pts_c[:, None, :] - corners.mean(1)[None]) ** 2).sum(-1), axis=1)
     np.testing.assert_array_equal(tri[near], brute[near])
-    del b
 
 
 def falling_pair(pin="none", damping=0.0):
@@ -125,27 +123,24 @@ def test_newtons_third_law_and_free_fall_momentum():
     sim = falling_pair()
     p0, _ = momentum(sim)
     exchanged = []
-    steps = 600
-    for _ in range(steps):
-        s, t = sim.state_0, sim.state_1
-        sim.emit_fluid(s)
-        sim.build_fluid_grid(s, t)
-        sim.build_cloth_grid(s)
-        sim.compute_cloth_distance(t, s)
-        sim.compute_fluid_density(t)
-        sim.eval_coupling_forces(t, s)
-        n = int(t.fluid_active_count.numpy()[0])
+
+    def check_exchange(phase):
+        # at the start of the cloth phase the coupling forces and the cloth's reaction are in, the springs not yet
+        if phase != "cloth":
+            return
+        n = int(sim.state_0.fluid_active_count.numpy()[0])
         on_fluid = sim.fluid_coupling_force.numpy()[:n].astype(np.float64)
         on_cloth = sim.cloth_force.numpy().astype(np.float64)
         # eq. 10-11: what the cloth receives is minus what the fluid receives, to float32 summation error
         scale = np.abs(on_fluid).sum() + 1e-30
         assert np.all(np.abs(on_fluid.sum(0) + on_cloth.sum(0)) <= 1e-5 * scale + 1e-9)
         exchanged.append(np.abs(on_fluid).sum())
-        sim.eval_fluid_forces(t)
-        sim.eval_cloth_forces(s)
-        sim.integrate(s, t)
-        sim.state_0, sim.state_1 = t, s
-        sim.step_count += 1
+
+    sim.phase_hook = check_exchange
+    steps = 600
+    for _ in range(steps):
+        sim.step()
+    assert len(exchanged) == steps
     assert max(exchanged) > 0.1, "the fluid must actually press on the sheet"
     # nothing pinned, no wall touched, no damping: total momentum grows by M g t exactly as in free fall
     p, mass = momentum(sim)
@@ -191,20 +186,9 @@ def brute_force_sides(frame, model):
     n = np.cross(b - a, c - a)
     n /= np.linalg.norm(n, axis=1, keepdims=True)
     d = ((x - a) * n).sum(1)
-    border = model.cloth_tri_np.shape[0]
-    interior = ~np.isin(k, np.where(model_boundary(model))[0])
+    interior = model.cloth_tri_boundary.numpy()[k] == 0
     near = np.abs(d) < model.fluid_smoothing_length
-    side = np.where(near & interior, np.sign(d) * (1 + model_sheet_of(model)[k]), 0)
-    del border
-    return side
-
-
-def model_boundary(model):
-    return model.cloth_tri_boundary.numpy() != 0
-
-
-def model_sheet_of(model):
-    return model.cloth_tri_sheet.numpy()
+    return np.where(near & interior, np.sign(d) * (1 + model.cloth_tri_sheet.numpy()[k]), 0)
 
 
 @pytest.mark.parametrize("name,frames", [("pour", 36), ("two-sheets", 40), ("drops", 24)])
