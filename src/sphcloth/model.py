@@ -47,7 +47,6 @@ class Emitter:
     start: float
     stop: float
     capacity: int
-    first_slot: int = 0
     disc_offsets: np.ndarray | None = None
     layer_spacing: float = 0.0
 
@@ -264,10 +263,10 @@ class ModelBuilder:
         v0 = np.zeros((capacity, 3))
         x0[: len(initial)] = initial
         v0[: len(initial)] = initial_v
-        # inactive slots wait, out of the way, at the emitter they belong to
+        # inactive rows are never read until an emitter fills them (any emitter takes the front of the inactive
+        # tail); they are parked at the emitters' nozzles only so that no row holds a point outside the domain
         slot = len(initial)
         for e in self.emitters:
-            e.first_slot = slot
             x0[slot : slot + e.capacity] = e.position
             slot += e.capacity
         m.fluid_x0 = x0.astype(np.float32)
