@@ -5,6 +5,7 @@ import pytest
 import warp as wp
 
 from sphcloth import ClothSheet, ModelBuilder, Run, Simulator, load_scene
+from sphcloth.grid import UniformGrid
 
 
 def point_triangle_distance(p, a, b, c):
@@ -66,6 +67,13 @@ def test_approximate_distance_on_flat_and_curved_sheets():
     centroids = corners.mean(axis=1)
     brute = np.argmin(((pts[:, None, :] - centroids[None]) ** 2).sum(-1), axis=1)
     np.testing.assert_array_equal(tri, brute)
+    # the same with the centroid grid wrapped at periods of 8 cells in y and z (the sheet is 11 cells wide, so rows
+    # 8 cells apart share keys): shared keys must not change the result
+    m = sim.model
+    sim.cloth_grid = UniformGrid(m.domain_lower, m.domain_upper, m.cloth_grid_cell_size, m.cloth_tri_count, "cpu", 16)
+    assert sim.cloth_grid.wrapped
+    sim.state_0.fluid_cloth_side.fill_(-1)
+    np.testing.assert_array_equal(closest_triangles(sim)[0], brute)
 
     # curved sheet (a cylinder of radius R): the plane of the nearest triangle misses the exact distance by at most
     # the sagitta of a triangle, ~ (triangle size)^2 / (2 R), the error the paper accepts for small polygons
@@ -125,12 +133,12 @@ def test_newtons_third_law_and_free_fall_momentum():
     exchanged = []
 
     def check_exchange(phase):
-        # at the start of the cloth phase the coupling forces and the cloth's reaction are in, the springs not yet
+        # at the start of the cloth phase the coupling forces on the fluid and their reaction on the cloth are in
         if phase != "cloth":
             return
         n = int(sim.state_0.fluid_active_count.numpy()[0])
         on_fluid = sim.fluid_coupling_force.numpy()[:n].astype(np.float64)
-        on_cloth = sim.cloth_force.numpy().astype(np.float64)
+        on_cloth = sim.cloth_fluid_force.numpy().astype(np.float64)
         # eq. 10-11: what the cloth receives is minus what the fluid receives, to float32 summation error
         scale = np.abs(on_fluid).sum() + 1e-30
         assert np.all(np.abs(on_fluid.sum(0) + on_cloth.sum(0)) <= 1e-5 * scale + 1e-9)
@@ -174,8 +182,19 @@ def test_sheet_held_flat_carries_the_weight_of_the_fluid_on_it():
     assert np.all(np.abs(f[:2]) < 0.02 * weight)
 
 
-def brute_force_sides(frame, model):
-    """Side of the nearest point of every sheet for particles near a sheet and inside its footprint, else 0."""
+def vertex_border_margin(model):
+    """Per cloth vertex, how many quads it lies from its sheet's border."""
+    margin = []
+    for sheet in model.cloth_sheets:
+        nx, ny = sheet.resolution
+        i, j = np.divmod(np.arange(nx * ny), ny)  # vertex index i * ny + j
+        margin.append(np.minimum.reduce([i, nx - 1 - i, j, ny - 1 - j]))
+    return np.concatenate(margin)
+
+
+def brute_force_sides(frame, model, margin):
+    """Side of the nearest point of every sheet for particles within h of a sheet and over a triangle at least two
+    quads inside its border, else 0."""
     x = frame["fluid_x"].astype(np.float64)
     cx = frame["cloth_x"].astype(np.float64)
     tri = frame["cloth_tri"]
@@ -186,30 +205,32 @@ def brute_force_sides(frame, model):
     n = np.cross(b - a, c - a)
     n /= np.linalg.norm(n, axis=1, keepdims=True)
     d = ((x - a) * n).sum(1)
-    interior = model.cloth_tri_boundary.numpy()[k] == 0
+    inside = margin[tri[k]].min(1) >= 2
     near = np.abs(d) < model.fluid_smoothing_length
-    return np.where(near & interior, np.sign(d) * (1 + model.cloth_tri_sheet.numpy()[k]), 0)
+    return np.where(near & inside, np.sign(d) * (1 + model.cloth_tri_sheet.numpy()[k]), 0)
 
 
 @pytest.mark.parametrize("name,frames", [("pour", 36), ("two-sheets", 40), ("drops", 24)])
 def test_no_fluid_leaks_through_the_cloth(name, frames):
     # 4096 particles: the coarsest size at which a particle (1.5 cm) is still no wider than a cloth quad (1.56 cm)
     run = Run(load_scene(name), device="cpu", particles=4096)
-    previous = {}
+    margin = vertex_border_margin(run.model)
+    previous = np.zeros(run.model.fluid_particle_capacity)
     flips = 0
     for _ in range(frames):
         frame = run.advance_frame()
-        sides = brute_force_sides(frame, run.model)
-        for pid in np.nonzero(sides)[0]:
-            if pid in previous and previous[pid] != sides[pid] and abs(previous[pid]) == abs(sides[pid]):
-                flips += 1
-            previous[pid] = sides[pid]
+        sides = np.zeros_like(previous)
+        sides[: len(frame["fluid_x"])] = brute_force_sides(frame, run.model, margin)
+        flips += int(np.sum((previous != 0) & (sides == -previous)))
+        previous = sides
     leaks = [f["leak_count"] for f in run.stats["frames"]]
     near = [f["near_cloth_count"] for f in run.stats["frames"]]
     assert max(near) > 0, "the fluid must reach the cloth"
     assert sum(leaks) == 0
-    # independent of the kernel's counter: no particle seen near an interior triangle on one side of a sheet in one
-    # frame is seen near it on the other side in a later frame
+    # independent of the kernel's counter: no particle seen within h of a sheet, over its inside, on one side in one
+    # frame is seen so on the other side in the next. A particle pushed through the sheet is still within h of it a
+    # frame later (falling from rest it drops 0.5 g t^2 = 5 mm < h in 1/30 s); one that goes round the border, as
+    # fluid may, takes longer or is seen over the border rows.
     assert flips == 0
     # and the cloth visibly sags under the fluid
     assert frame["cloth_x"][:, 2].min() < run.model.cloth_x0[:, 2].min() - 0.05

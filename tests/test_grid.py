@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 import warp as wp
 
-from sphcloth.grid import GridParams, UniformGrid, grid_cell_coord, grid_row_end, grid_row_start
+from sphcloth.grid import GridParams, UniformGrid, grid_cell_coord, grid_row_range
 from sphcloth.model import ModelBuilder
-from sphcloth.parallel import RowLauncher
+from sphcloth.parallel import StepLauncher
 from sphcloth.simulator import Simulator
 
 
@@ -31,10 +31,8 @@ def compute_neighbour_signature(
     s2 = wp.int64(0)
     for dz in range(-1, 2):
         for dy in range(-1, 2):
-            row = grid_row_start(grid, c, dy, dz)
-            if row < 0:
-                continue
-            for j in range(cell_start[row], cell_start[grid_row_end(grid, c, dy, dz)]):
+            span = grid_row_range(grid, cell_start, c, dy, dz)
+            for j in range(span[0], span[1]):
                 r = x[i] - x[j]
                 if j != i and wp.dot(r, r) < h * h:
                     n += 1
@@ -54,7 +52,7 @@ def brute_force(x, ids, h):
 def signature(grid, pts, n, h, threads):
     """Neighbour count, id sum and id^2 sum per point (in input order), via the grid on cell-ordered copies."""
     active = wp.array([n], dtype=int)
-    grid.build(wp.array(pts, dtype=wp.vec3), active, RowLauncher("cpu", threads))
+    grid.build(wp.array(pts, dtype=wp.vec3), active, StepLauncher("cpu", threads))
     perm = grid.sorted_index.numpy()[: len(pts)]
     x_sorted = wp.array(pts[perm], dtype=wp.vec3)
     ids_sorted = wp.array(perm.astype(np.int32), dtype=int)
@@ -70,16 +68,20 @@ def signature(grid, pts, n, h, threads):
 
 
 @pytest.mark.parametrize("threads", [1, 2])
-def test_grid_neighbours_equal_all_pairs(threads):
+@pytest.mark.parametrize("dense_limit", [None, 64])
+def test_grid_neighbours_equal_all_pairs(threads, dense_limit):
+    # dense_limit=64: 8 x 6 x 12 cells, z wrapped at 8 cells, so key ranges also hold points 8 cells away in z, which
+    # the distance test must reject; the neighbour sets must still equal the all-pairs ones exactly
     rng = np.random.default_rng(3)
     h = 0.05
-    lower, upper = np.zeros(3), np.array([0.4, 0.3, 0.25])
+    lower, upper = np.zeros(3), np.array([0.4, 0.3, 0.6])
     n, capacity = 1500, 1700
     pts = np.zeros((capacity, 3), np.float32)
     pts[:n] = rng.uniform(lower, upper, (n, 3))
     pts[:40] = pts[0] + rng.normal(0, 0.2 * h, (40, 3))  # a dense clump in one cell
     pts[:n] = np.clip(pts[:n], lower, upper)
-    grid = UniformGrid(lower, upper, h, capacity, "cpu")
+    grid = UniformGrid(lower, upper, h, capacity, "cpu", dense_limit=dense_limit)
+    assert grid.wrapped == (dense_limit is not None)
     got = signature(grid, pts, n, h, threads)
     want = brute_force(pts[:n].astype(np.float64), np.arange(n, dtype=np.int64), h)
     for g, w in zip(got, want, strict=True):
@@ -125,6 +127,6 @@ def test_radix_sort_keeps_inactive_slots_in_creation_order():
     grid = UniformGrid((0, 0, 0), (1, 1, 1), 0.1, 64, "cpu")
     rng = np.random.default_rng(0)
     x = wp.array(rng.uniform(0, 1, (64, 3)).astype(np.float32), dtype=wp.vec3)
-    grid.build(x, wp.array([20], dtype=int), RowLauncher("cpu", 2))
+    grid.build(x, wp.array([20], dtype=int), StepLauncher("cpu", 2))
     tail = grid.sorted_index.numpy()[20:64]
     np.testing.assert_array_equal(tail, np.arange(20, 64))

@@ -1,12 +1,22 @@
-"""Uniform grid built on the device (Harada 2007, sections 5.1 and 6.2).
+"""Uniform grid built on the device (Harada 2007, sections 5.1 and 6.2), with a compact, wrapped cell table.
 
-Points (fluid particles or cloth triangle centroids) are sorted by the linear index of the cell they lie in
-(``wp.utils.radix_sort_pairs``, stable), and ``cell_start[c]`` holds the first sorted position whose cell is ``>= c``
-for every cell ``c`` plus one sentinel: a prefix table, so the points of cells ``a..b`` are the contiguous sorted
-range ``[cell_start[a], cell_start[b + 1])``. A 27-cell neighbour search is therefore nine contiguous rows of three
-cells each. Every entry of the table is written by exactly one thread, so no clearing pass is needed.
+Points (fluid particles or cloth triangle centroids) are sorted by the key of the cell they lie in
+(``wp.utils.radix_sort_pairs``, stable), and ``cell_start[k]`` holds the first sorted position whose key is ``>= k``
+for every key ``k`` plus one sentinel: a prefix table, so the points of keys ``a..b`` are the contiguous sorted range
+``[cell_start[a], cell_start[b + 1])``. Every entry of the table is written by exactly one thread, so no clearing pass
+is needed. Points beyond ``active_count`` get the sentinel key and sort, in their original order, to the end.
 
-Points beyond ``active_count`` get the sentinel key ``cell_count`` and sort, in their original order, to the end.
+Cell keys. The key of cell (x, y, z) is ``((z mod Pz) Py + (y mod Py)) nx + x``, so the three cells x - 1 .. x + 1 of
+a row have consecutive keys and a 27-cell neighbour search is nine contiguous ranges (``grid_row_range``). While the
+box has few cells, Py = ny and Pz = nz: the dense index, one table entry per cell. A dense table over a large box with
+small cells costs more memory than the points (the 1.6 x 1.6 x 1 m pour box at h = 1.2 cm has 1.5 M cells, 92 B per
+particle of 65,536) and time to fill every step; so above ``dense_limit`` cells (default 4 per point) z wraps with a
+period Pz < nz, a power of two, and the table has at most ``dense_limit`` entries (y wraps too only if a layer of
+cells alone is over the limit). Cells Pz apart in z (or Py in y) then share keys, so a range may hold points of a
+distant cell, which a search rejects by distance: by a kernel's support, or (the nearest-centroid search) by
+``unshared_distance2``, since such a cell is at least P - 2 cells away and the 27 cells reach at most 2 sqrt(3). The
+periods are at least 8, so the nine rows around a cell never share keys and no point is visited twice; a hash of
+(y, z) would spread shared keys at random, also among the nine rows, and visit points twice.
 """
 
 import math
@@ -14,16 +24,22 @@ import math
 import numpy as np
 import warp as wp
 
-from .parallel import RowLauncher, row_kernel
+from .parallel import StepLauncher, row_kernel
 
 
 @wp.struct
 class GridParams:
-    """Geometry of a uniform grid: ``origin`` [m], ``inv_cell_size`` [1/m], ``dims`` (cells per axis)."""
+    """Geometry of a uniform grid: ``origin`` [m], ``inv_cell_size`` [1/m], ``dims`` (cells per axis) and ``period``
+    and ``period_mask`` (the wrap periods Py, Pz of the cell keys, powers of two, and their masks Py - 1, Pz - 1; for
+    a dense table ny, nz and masks of all ones). A point of a searched range nearer than ``sqrt(unshared_distance2)``
+    [m] to the searching point lies in one of its 27 cells."""
 
     origin: wp.vec3
     inv_cell_size: float
     dims: wp.vec3i
+    period: wp.vec2i
+    period_mask: wp.vec2i
+    unshared_distance2: float
 
 
 @wp.func
@@ -38,21 +54,21 @@ def grid_cell_coord(grid: GridParams, x: wp.vec3):
 
 
 @wp.func
-def grid_row_start(grid: GridParams, c: wp.vec3i, dy: int, dz: int):
-    """Linear index of the first cell of the three-cell row at (c.x - 1 .. c.x + 1, c.y + dy, c.z + dz), or -1."""
-    y = c[1] + dy
-    z = c[2] + dz
-    if y < 0 or y >= grid.dims[1] or z < 0 or z >= grid.dims[2]:
-        return -1
-    return (z * grid.dims[1] + y) * grid.dims[0] + wp.max(c[0] - 1, 0)
+def grid_row_base(grid: GridParams, y: int, z: int):
+    """Key of cell (0, y, z)."""
+    # a mask, not a modulo: an integer division per row would cost more than the rest of the lookup
+    return (((z & grid.period_mask[1]) * grid.period[0]) + (y & grid.period_mask[0])) * grid.dims[0]
 
 
 @wp.func
-def grid_row_end(grid: GridParams, c: wp.vec3i, dy: int, dz: int):
-    """One past the linear index of the last cell of the row that ``grid_row_start`` opens."""
+def grid_row_range(grid: GridParams, cell_start: wp.array(dtype=int), c: wp.vec3i, dy: int, dz: int):
+    """Sorted positions [begin, end) of the points keyed like cells (c.x - 1 .. c.x + 1, c.y + dy, c.z + dz)."""
     y = c[1] + dy
     z = c[2] + dz
-    return (z * grid.dims[1] + y) * grid.dims[0] + wp.min(c[0] + 1, grid.dims[0] - 1) + 1
+    if y < 0 or y >= grid.dims[1] or z < 0 or z >= grid.dims[2]:
+        return wp.vec2i(0, 0)
+    base = grid_row_base(grid, y, z)
+    return wp.vec2i(cell_start[base + wp.max(c[0] - 1, 0)], cell_start[base + wp.min(c[0] + 1, grid.dims[0] - 1) + 1])
 
 
 @wp.kernel
@@ -61,16 +77,16 @@ def compute_cell_keys(
     grid: GridParams,
     points: wp.array(dtype=wp.vec3),
     active_count: wp.array(dtype=int),
-    cell_count: int,
+    key_count: int,
     keys: wp.array(dtype=int),
     values: wp.array(dtype=int),
 ):
     i = wp.tid() + index_offset
     if i < active_count[0]:
         c = grid_cell_coord(grid, points[i])
-        keys[i] = (c[2] * grid.dims[1] + c[1]) * grid.dims[0] + c[0]
+        keys[i] = grid_row_base(grid, c[1], c[2]) + c[0]
     else:
-        keys[i] = cell_count
+        keys[i] = key_count
     values[i] = i
 
 
@@ -79,15 +95,15 @@ def compute_cell_start(
     index_offset: int,
     keys: wp.array(dtype=int),
     active_count: wp.array(dtype=int),
-    cell_count: int,
+    key_count: int,
     cell_start: wp.array(dtype=int),
 ):
     i = wp.tid() + index_offset
     n = active_count[0]
     if n == 0:
         if i == 0:
-            for c in range(cell_count + 1):
-                cell_start[c] = 0
+            for k in range(key_count + 1):
+                cell_start[k] = 0
         return
     if i >= n:
         return
@@ -95,28 +111,52 @@ def compute_cell_start(
     previous = -1
     if i > 0:
         previous = keys[i - 1]
-    for c in range(previous + 1, k + 1):
-        cell_start[c] = i
+    for j in range(previous + 1, k + 1):
+        cell_start[j] = i
     if i == n - 1:
-        for c in range(k + 1, cell_count + 1):
-            cell_start[c] = n
+        for j in range(k + 1, key_count + 1):
+            cell_start[j] = n
+
+
+@wp.kernel
+def apply_point_order(
+    index_offset: int,
+    sorted_index: wp.array(dtype=int),
+    points: wp.array(dtype=wp.vec3),
+    points_sorted: wp.array(dtype=wp.vec3),
+):
+    i = wp.tid() + index_offset
+    points_sorted[i] = points[sorted_index[i]]
 
 
 row_kernel(compute_cell_keys)
 row_kernel(compute_cell_start)
+row_kernel(apply_point_order)
+
+
+def _wrap_period(cells: int, most: int) -> int:
+    """The largest power of two <= ``most`` and at least 8, or ``cells`` itself when that is no larger."""
+    period = 2 ** max(3, int(math.log2(max(most, 1))))
+    return cells if period >= cells else period
 
 
 class UniformGrid:
     """A device-built uniform grid over a box, for up to ``capacity`` points.
 
+    Args:
+        lower, upper: the box [m]; points outside are clamped into its border cells.
+        cell_size: edge of a cubic cell [m].
+        capacity: most points.
+        device: the Warp device.
+        dense_limit: the most cells a dense table may have (default ``4 * capacity``); above it keys wrap.
+
     Attributes:
         params: grid geometry passed to kernels.
-        cell_count: number of cells.
-        cell_start: prefix table of sorted positions [index], shape (cell_count + 1,), dtype int32.
+        key_count: number of cell keys; ``cell_start`` has ``key_count + 1`` entries, dtype int32.
         sorted_index: original index of each sorted point, shape (2 * capacity,) (radix-sort scratch), dtype int32.
     """
 
-    def __init__(self, lower, upper, cell_size: float, capacity: int, device):
+    def __init__(self, lower, upper, cell_size: float, capacity: int, device, dense_limit: int | None = None):
         lower = np.asarray(lower, dtype=np.float64)
         upper = np.asarray(upper, dtype=np.float64)
         dims = np.maximum(np.ceil((upper - lower) / cell_size - 1e-9).astype(int), 1)
@@ -125,33 +165,54 @@ class UniformGrid:
         self.cell_count = int(math.prod(self.dims))
         self.capacity = int(capacity)
         self.device = device
+        n = max(self.capacity, 1)
+        limit = 4 * n if dense_limit is None else int(dense_limit)
+        nx, ny, nz = self.dims
+        period = [ny, nz]
+        if self.cell_count > limit:
+            # z wraps first: fluid under gravity (-z in every scene) spreads in x and y and is thin in z, so a pool
+            # shares keys only where it is deeper than Pz cells; y wraps too only for a very fine grid
+            period = [ny, _wrap_period(nz, limit // (nx * ny))]
+            if nx * ny * period[1] > limit:
+                period = [_wrap_period(ny, limit // (nx * 8)), _wrap_period(nz, 8)]
+        self.period = tuple(period)
+        mask = [-1 if p == d else p - 1 for p, d in zip(period, (ny, nz), strict=True)]
+        self.wrapped = self.period != (ny, nz)
+        self.key_count = nx * period[0] * period[1]
+        self.key_bits = max(1, int(self.key_count).bit_length())
         self.params = GridParams()
         self.params.origin = wp.vec3(*lower.tolist())
         self.params.inv_cell_size = 1.0 / self.cell_size
         self.params.dims = wp.vec3i(*self.dims)
-        n = max(self.capacity, 1)
+        self.params.period = wp.vec2i(*period)
+        self.params.period_mask = wp.vec2i(*mask)
+        # a point keyed like a searched row but Pz (or Py) cells away lies at least P - 2 cells from the searching
+        # point, while the 27 cells reach no farther than 2 sqrt(3) < 6 cells
+        shared = [p for p, d in zip(period, (ny, nz), strict=True) if p != d]
+        self.params.unshared_distance2 = ((min(shared) - 2) * self.cell_size) ** 2 if shared else 1.0e18
         self.keys = wp.zeros(2 * n, dtype=int, device=device)
         self.sorted_index = wp.zeros(2 * n, dtype=int, device=device)
-        self.cell_start = wp.zeros(self.cell_count + 1, dtype=int, device=device)
+        self.cell_start = wp.zeros(self.key_count + 1, dtype=int, device=device)
 
-    def build(self, points: wp.array, active_count: wp.array, launcher: RowLauncher):
-        """Sort ``points[:active_count]`` by cell and fill ``cell_start``; no host synchronisation.
+    def build(self, points: wp.array, active_count: wp.array, launcher: StepLauncher):
+        """Sort ``points[:active_count]`` by cell key and fill ``cell_start``; no host synchronisation.
 
         Both kernels are row kernels: a thread writes its own key, and each table entry is written by the one thread
         whose key range covers it, so the launcher may split them over CPU threads.
         """
         n = max(self.capacity, 1)
-        launcher.launch(
+        launcher.launch_rows(
             compute_cell_keys,
             self.capacity,
-            inputs=[self.params, points, active_count, self.cell_count],
+            inputs=[self.params, points, active_count, self.key_count],
             outputs=[self.keys, self.sorted_index],
         )
-        wp.utils.radix_sort_pairs(self.keys, self.sorted_index, n)
-        launcher.launch(
+        # keys run up to the sentinel key_count: sorting only the bits that can be set saves radix passes
+        wp.utils.radix_sort_pairs(self.keys, self.sorted_index, n, 0, self.key_bits)
+        launcher.launch_rows(
             compute_cell_start,
             n,
-            inputs=[self.keys, active_count, self.cell_count],
+            inputs=[self.keys, active_count, self.key_count],
             outputs=[self.cell_start],
         )
 

@@ -1,20 +1,30 @@
-"""Row-split kernel launches over CPU threads.
+"""Kernel launches for the step: row-split over CPU threads, and replayed from recorded launch commands.
 
 Warp runs a CPU launch on one thread but releases the GIL while it runs, so a launch split into index ranges and
 issued from several Python threads runs in parallel. That is only correct for kernels whose thread ``i`` writes rows
 ``i`` alone (gathers). Such kernels take ``index_offset: int`` as their first argument and are declared here with
-``row_kernel``; ``RowLauncher.launch`` refuses any other kernel, so a scatter (atomics, shared counters), whose
-read-modify-writes are not atomic on CPU, cannot be split by mistake. On CUDA the launcher issues one launch.
+``row_kernel``; ``StepLauncher.launch_rows`` refuses any other kernel, so a scatter (atomics, shared counters), whose
+read-modify-writes are not atomic on CPU, cannot be split by mistake; scatters go through ``launch_whole``.
+
+Overheads, measured on this project's 2-core CPU machine (``benchmarks/launch_overhead.py``): a plain ``wp.launch``
+costs about 28 us of Python argument packing, a replayed ``wp.Launch`` command about 5 us, and handing one chunk to a
+worker thread (submit, wake, join) about 80-100 us. So on CPU every launch is recorded once per distinct argument list
+and replayed, the calling thread runs the first chunk itself, and a launch is split only when it has at least
+``min_split_rows`` rows per thread. The key of a recorded command holds each array's data pointer and shape and each
+struct's bytes, so a changed parameter struct or a reallocated array records anew. On CUDA each launch is issued
+whole, as ``wp.launch`` (a frame of steps is captured as a CUDA graph there).
 """
 
 from __future__ import annotations
 
+import ctypes
 import os
 from concurrent.futures import ThreadPoolExecutor
 
 import warp as wp
 
 _ROW_KERNELS: set[int] = set()
+_MAX_RECORDED = 512
 
 
 def row_kernel(kernel):
@@ -30,39 +40,88 @@ def default_thread_count() -> int:
     return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
 
 
-class RowLauncher:
-    """Launches row kernels split into ``threads`` contiguous ranges on CPU, whole on CUDA."""
+def _arg_key(value):
+    if isinstance(value, wp.array):
+        return (value.ptr, value.shape)
+    if isinstance(value, (int, float, bool)):
+        return (type(value), value)
+    if isinstance(value, ctypes.Array):  # Warp vectors and matrices: their bytes (iterating one costs ~10 us)
+        return (type(value), bytes(value))
+    ctype = getattr(value, "_ctype", None)
+    if ctype is not None:  # a wp.struct instance: its packed bytes
+        return bytes(ctype)
+    return id(value)
 
-    def __init__(self, device, threads: int | None = None):
+
+class StepLauncher:
+    """Launches the step's kernels: row kernels split into up to ``threads`` contiguous ranges on CPU.
+
+    Args:
+        device: the Warp device.
+        threads: CPU worker threads (default: the cores available); 1 on CUDA.
+        min_split_rows: a row launch is split only into chunks of at least this many rows.
+    """
+
+    def __init__(self, device, threads: int | None = None, min_split_rows: int = 4096):
         self.device = wp.get_device(device)
         self.threads = 1 if self.device.is_cuda else max(1, int(threads or default_thread_count()))
-        self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
+        self.min_split_rows = max(1, int(min_split_rows))
+        self._pool = ThreadPoolExecutor(self.threads - 1) if self.threads > 1 else None
+        self._recorded: dict[tuple, list] = {}
 
-    def launch(self, kernel, dim: int, inputs: list, outputs: list):
+    def _chunks(self, dim: int) -> list[tuple[int, int]]:
+        parts = max(1, min(self.threads, dim // self.min_split_rows))
+        size = (dim + parts - 1) // parts
+        return [(start, min(size, dim - start)) for start in range(0, dim, size)]
+
+    def _commands(self, kernel, chunks, inputs: list, outputs: list, offset: bool) -> list:
+        key = (id(kernel), tuple(chunks), *map(_arg_key, inputs), *map(_arg_key, outputs))
+        commands = self._recorded.get(key)
+        if commands is None:
+            if len(self._recorded) >= _MAX_RECORDED:
+                self._recorded.clear()
+            commands = [
+                wp.launch(
+                    kernel,
+                    dim=n,
+                    inputs=[start, *inputs] if offset else inputs,
+                    outputs=outputs,
+                    device=self.device,
+                    record_cmd=True,
+                )
+                for start, n in chunks
+            ]
+            self._recorded[key] = commands
+        return commands
+
+    def launch_rows(self, kernel, dim: int, inputs: list, outputs: list):
+        """Launch a ``row_kernel`` over ``dim`` rows (``index_offset`` is supplied here)."""
         if id(kernel) not in _ROW_KERNELS:
             raise ValueError(f"kernel {kernel.key} is not declared with row_kernel and must not be split")
         dim = int(dim)
         if dim == 0:
             return
-        if self._pool is None or dim < 2 * self.threads:
+        if self.device.is_cuda:
             wp.launch(kernel, dim=dim, inputs=[0, *inputs], outputs=outputs, device=self.device)
             return
-        chunk = (dim + self.threads - 1) // self.threads
-        futures = [
-            self._pool.submit(
-                wp.launch,
-                kernel,
-                dim=min(chunk, dim - start),
-                inputs=[start, *inputs],
-                outputs=outputs,
-                device=self.device,
-            )
-            for start in range(0, dim, chunk)
-        ]
+        first, *rest = self._commands(kernel, self._chunks(dim), inputs, outputs, offset=True)
+        futures = [self._pool.submit(c.launch) for c in rest]
+        first.launch()
         for f in futures:
             f.result()
+
+    def launch_whole(self, kernel, dim: int, inputs: list, outputs: list):
+        """Launch any kernel over ``dim`` threads as one launch (scatters, counters)."""
+        dim = int(dim)
+        if dim == 0:
+            return
+        if self.device.is_cuda:
+            wp.launch(kernel, dim=dim, inputs=inputs, outputs=outputs, device=self.device)
+            return
+        self._commands(kernel, [(0, dim)], inputs, outputs, offset=False)[0].launch()
 
     def close(self):
         if self._pool is not None:
             self._pool.shutdown(wait=True)
             self._pool = None
+        self._recorded.clear()

@@ -13,7 +13,7 @@ import sys
 import numpy as np
 import warp as wp
 
-from .cloth.mass_spring import eval_cloth_spring_forces, integrate_cloth
+from .cloth.mass_spring import integrate_cloth
 from .coupling.harada2007 import (
     compute_closest_triangle,
     compute_cloth_bounds,
@@ -31,9 +31,9 @@ from .fluid.wcsph import (
     eval_fluid_forces,
     integrate_fluid,
 )
-from .grid import UniformGrid
+from .grid import UniformGrid, apply_point_order
 from .model import Model, State
-from .parallel import RowLauncher, row_kernel
+from .parallel import StepLauncher, row_kernel
 
 for _kernel in (
     compute_fluid_density,
@@ -43,7 +43,6 @@ for _kernel in (
     compute_cloth_centroids,
     compute_closest_triangle,
     eval_fluid_cloth_forces,
-    eval_cloth_spring_forces,
     integrate_cloth,
 ):
     row_kernel(_kernel)
@@ -82,14 +81,18 @@ class Simulator:
         # recorder threads (seen: a resumed run hung with a worker in Module.load while USD and VTK imported)
         for module in KERNEL_MODULES:
             wp.load_module(module, device=d)
-        self.launcher = RowLauncher(d, threads)
+        self.launcher = StepLauncher(d, threads)
         self.params = self._fluid_params()
         active = wp.array([model.fluid_initial_count], dtype=int, device=d)
         step_index = wp.zeros(1, dtype=int, device=d)
         self.state_0 = self._new_state(active, step_index, initial=True)
         self.state_1 = self._new_state(active, step_index, initial=False)
         self.fluid_grid = UniformGrid(model.domain_lower, model.domain_upper, model.fluid_smoothing_length, n, d)
-        self.cloth_grid = UniformGrid(model.domain_lower, model.domain_upper, model.cloth_grid_cell_size, nt, d)
+        # the centroid grid's table may be as large as the fluid's (its memory counts per fluid particle): a sagging
+        # sheet then shares keys only across Pz >= 8 cells
+        self.cloth_grid = UniformGrid(
+            model.domain_lower, model.domain_upper, model.cloth_grid_cell_size, nt, d, dense_limit=4 * max(n, nt)
+        )
         self.cloth_tri_count_array = wp.array([nt], dtype=int, device=d)
         self.fluid_density = wp.zeros(n, dtype=float, device=d)
         self.fluid_pressure = wp.zeros(n, dtype=float, device=d)
@@ -100,9 +103,10 @@ class Simulator:
         self.fluid_cloth_normal = wp.zeros(n, dtype=wp.vec3, device=d)
         self.fluid_cloth_leak = wp.zeros(n, dtype=int, device=d)
         self.cloth_tri_centroid = wp.zeros(nt, dtype=wp.vec3, device=d)
+        self.cloth_tri_centroid_sorted = wp.zeros(nt, dtype=wp.vec3, device=d)
         self.cloth_bounds = wp.zeros(6, dtype=float, device=d)
         self.cloth_bounds_reset = wp.array([1e30] * 3 + [-1e30] * 3, dtype=float, device=d)
-        self.cloth_force = wp.zeros(nv, dtype=wp.vec3, device=d)
+        self.cloth_fluid_force = wp.zeros(nv, dtype=wp.vec3, device=d)
         self.cloth_contact_count = wp.zeros(nv, dtype=int, device=d)
         self.emitter_emitted = [wp.zeros(1, dtype=int, device=d) for _ in model.emitters]
         self.stat_near_count = wp.zeros(1, dtype=int, device=d)
@@ -167,8 +171,8 @@ class Simulator:
         self.compute_fluid_density(t)
         self.eval_coupling_forces(t, s)
         self.eval_fluid_forces(t)
-        self.eval_cloth_forces(s)
-        self.integrate(s, t)
+        self.integrate_cloth(s, t)
+        self.integrate_fluid(t)
         self.state_0, self.state_1 = t, s
         self.step_count += 1
 
@@ -181,9 +185,9 @@ class Simulator:
         for e, offsets, emitted in zip(m.emitters, m.emitter_disc_offsets, self.emitter_emitted, strict=True):
             common = [s.step_index, m.dt]
             timing = [e.start, e.stop, e.layer_spacing / e.speed, e.capacity, m.fluid_particle_capacity]
-            wp.launch(
+            self.launcher.launch_whole(
                 apply_emitter,
-                dim=len(e.disc_offsets),
+                len(e.disc_offsets),
                 inputs=[
                     *common,
                     wp.vec3(*e.position),
@@ -195,22 +199,20 @@ class Simulator:
                     s.fluid_active_count,
                 ],
                 outputs=[s.fluid_x, s.fluid_v, s.fluid_cloth_side],
-                device=self.device,
             )
-            wp.launch(
+            self.launcher.launch_whole(
                 apply_emitter_count,
-                dim=1,
+                1,
                 inputs=[*common, *timing, len(e.disc_offsets)],
                 outputs=[emitted, s.fluid_active_count],
-                device=self.device,
             )
-        wp.launch(apply_step_count, dim=1, inputs=[], outputs=[s.step_index], device=self.device)
+        self.launcher.launch_whole(apply_step_count, 1, inputs=[], outputs=[s.step_index])
 
     def build_fluid_grid(self, s: State, t: State):
         """Sort the fluid by cell and write it, cell-ordered, into ``t``."""
         self._phase("fluid_grid")
         self.fluid_grid.build(s.fluid_x, s.fluid_active_count, self.launcher)
-        self.launcher.launch(
+        self.launcher.launch_rows(
             apply_cell_order,
             self.model.fluid_particle_capacity,
             inputs=[self.fluid_grid.sorted_index, s.fluid_x, s.fluid_v, s.fluid_id, s.fluid_cloth_side],
@@ -221,20 +223,25 @@ class Simulator:
         self._phase("cloth_grid")
         if self.model.cloth_tri_count == 0:
             return
-        self.launcher.launch(
+        self.launcher.launch_rows(
             compute_cloth_centroids,
             self.model.cloth_tri_count,
             inputs=[s.cloth_x, self.model.cloth_tri],
             outputs=[self.cloth_tri_centroid],
         )
         self.cloth_grid.build(self.cloth_tri_centroid, self.cloth_tri_count_array, self.launcher)
+        self.launcher.launch_rows(
+            apply_point_order,
+            self.model.cloth_tri_count,
+            inputs=[self.cloth_grid.sorted_index, self.cloth_tri_centroid],
+            outputs=[self.cloth_tri_centroid_sorted],
+        )
         wp.copy(self.cloth_bounds, self.cloth_bounds_reset)
-        wp.launch(
+        self.launcher.launch_whole(
             compute_cloth_bounds,
-            dim=self.model.cloth_tri_count,
+            self.model.cloth_tri_count,
             inputs=[self.cloth_tri_centroid],
             outputs=[self.cloth_bounds],
-            device=self.device,
         )
 
     def compute_cloth_distance(self, t: State, s: State):
@@ -243,7 +250,7 @@ class Simulator:
         m = self.model
         if m.cloth_tri_count == 0:
             return
-        self.launcher.launch(
+        self.launcher.launch_rows(
             compute_closest_triangle,
             m.fluid_particle_capacity,
             inputs=[
@@ -251,7 +258,7 @@ class Simulator:
                 self.cloth_grid.params,
                 self.cloth_grid.cell_start,
                 self.cloth_grid.sorted_index,
-                self.cloth_tri_centroid,
+                self.cloth_tri_centroid_sorted,
                 s.cloth_x,
                 m.cloth_tri,
                 m.cloth_tri_sheet,
@@ -266,7 +273,7 @@ class Simulator:
 
     def compute_fluid_density(self, t: State):
         self._phase("density")
-        self.launcher.launch(
+        self.launcher.launch_rows(
             compute_fluid_density,
             self.model.fluid_particle_capacity,
             inputs=[
@@ -288,9 +295,9 @@ class Simulator:
         if m.cloth_tri_count == 0:
             return
         self.cloth_contact_count.zero_()
-        wp.launch(
+        self.launcher.launch_whole(
             compute_cloth_contact_count,
-            dim=m.fluid_particle_capacity,
+            m.fluid_particle_capacity,
             inputs=[
                 m.fluid_spacing,
                 t.fluid_active_count,
@@ -299,9 +306,8 @@ class Simulator:
                 m.cloth_tri,
             ],
             outputs=[self.cloth_contact_count],
-            device=self.device,
         )
-        self.launcher.launch(
+        self.launcher.launch_rows(
             eval_fluid_cloth_forces,
             m.fluid_particle_capacity,
             inputs=[
@@ -323,19 +329,18 @@ class Simulator:
             ],
             outputs=[self.fluid_coupling_force],
         )
-        self.cloth_force.zero_()
-        wp.launch(
+        self.cloth_fluid_force.zero_()
+        self.launcher.launch_whole(
             eval_cloth_reaction,
-            dim=m.fluid_particle_capacity,
+            m.fluid_particle_capacity,
             inputs=[t.fluid_active_count, self.fluid_closest_tri, self.fluid_coupling_force, m.cloth_tri],
-            outputs=[self.cloth_force],
-            device=self.device,
+            outputs=[self.cloth_fluid_force],
         )
         self.stat_near_count.zero_()
         self.stat_force_on_cloth.zero_()
-        wp.launch(
+        self.launcher.launch_whole(
             compute_coupling_stats,
-            dim=m.fluid_particle_capacity,
+            m.fluid_particle_capacity,
             inputs=[
                 m.fluid_spacing,
                 t.fluid_active_count,
@@ -344,11 +349,10 @@ class Simulator:
                 self.fluid_cloth_leak,
             ],
             outputs=[self.stat_near_count, self.stat_leak_count, self.stat_force_on_cloth],
-            device=self.device,
         )
 
     def eval_fluid_forces(self, t: State):
-        self.launcher.launch(
+        self.launcher.launch_rows(
             eval_fluid_forces,
             self.model.fluid_particle_capacity,
             inputs=[
@@ -367,49 +371,39 @@ class Simulator:
             outputs=[self.fluid_acceleration],
         )
 
-    def eval_cloth_forces(self, s: State):
-        """Eq. 4 springs added to the fluid reaction already in ``cloth_force``."""
+    def integrate_cloth(self, s: State, t: State):
+        """Damped Verlet (eq. 3) of the cloth, ``s`` -> ``t``, with the springs (eq. 4) and the fluid's reaction."""
         self._phase("cloth")
-        m = self.model
-        self.launcher.launch(
-            eval_cloth_spring_forces,
-            m.cloth_vertex_count,
-            inputs=[
-                s.cloth_x,
-                m.cloth_vertex_spring_start,
-                m.cloth_spring_neighbor,
-                m.cloth_spring_rest_length,
-                m.cloth_spring_stiffness,
-            ],
-            outputs=[self.cloth_force],
-        )
-
-    def integrate(self, s: State, t: State):
-        """Symplectic Euler for the fluid (in place in ``t``), damped Verlet (eq. 3) for the cloth, ``s`` -> ``t``."""
-        self._phase("integrate")
-        m = self.model
-        self.launcher.launch(
-            integrate_fluid,
-            m.fluid_particle_capacity,
-            inputs=[t.fluid_active_count, self.fluid_acceleration, m.dt],
-            outputs=[t.fluid_x, t.fluid_v],
-        )
-        p = self.params
-        self.launcher.launch(
+        m, p = self.model, self.params
+        self.launcher.launch_rows(
             integrate_cloth,
             m.cloth_vertex_count,
             inputs=[
                 s.cloth_x,
                 s.cloth_x_prev,
-                self.cloth_force,
+                self.cloth_fluid_force,
                 m.cloth_inv_mass,
                 m.cloth_damping,
+                m.cloth_vertex_spring_start,
+                m.cloth_spring_neighbor,
+                m.cloth_spring_rest_length,
+                m.cloth_spring_stiffness,
                 p.gravity,
                 p.domain_lower,
                 p.domain_upper,
                 m.dt,
             ],
             outputs=[t.cloth_x, t.cloth_x_prev],
+        )
+
+    def integrate_fluid(self, t: State):
+        """Symplectic Euler for the fluid, in place in ``t``."""
+        self._phase("integrate")
+        self.launcher.launch_rows(
+            integrate_fluid,
+            self.model.fluid_particle_capacity,
+            inputs=[t.fluid_active_count, self.fluid_acceleration, self.model.dt],
+            outputs=[t.fluid_x, t.fluid_v],
         )
 
     def close(self):

@@ -5,24 +5,24 @@
                  + sum_diag k_diag (|x_ij| - l_diag) x_ij / |x_ij|                                  (eq. 4)
 
 with F = m g + F_spring + F_fluid. The paper's damping factor is d = exp(-damping * dt), so ``damping`` [1/s] is a
-rate independent of the step. Springs are gathered per vertex from a CSR list holding each spring twice, so the
-spring kernel writes only its own vertex and may be split over CPU threads.
+rate independent of the step. Springs are gathered per vertex from a CSR list holding each spring twice, inside the
+integration kernel (one pass over the vertices), which reads the old positions and writes only its own vertex's new
+one, so it may be split over CPU threads.
 """
 
 import warp as wp
 
 
-@wp.kernel
-def eval_cloth_spring_forces(
-    index_offset: int,
+@wp.func
+def eval_cloth_spring_force(
+    i: int,
     cloth_x: wp.array(dtype=wp.vec3),
     vertex_spring_start: wp.array(dtype=int),
     spring_neighbor: wp.array(dtype=int),
     spring_rest_length: wp.array(dtype=float),
     spring_stiffness: wp.array(dtype=float),
-    cloth_force: wp.array(dtype=wp.vec3),
 ):
-    i = wp.tid() + index_offset
+    """Eq. 4: the force [N] of vertex i's adjacent and diagonal springs on it."""
     xi = cloth_x[i]
     f = wp.vec3(0.0)
     for s in range(vertex_spring_start[i], vertex_spring_start[i + 1]):
@@ -30,7 +30,7 @@ def eval_cloth_spring_forces(
         length = wp.length(xij)
         if length > 1.0e-12:
             f += (spring_stiffness[s] * (length - spring_rest_length[s]) / length) * xij
-    cloth_force[i] = cloth_force[i] + f
+    return f
 
 
 @wp.kernel
@@ -38,9 +38,13 @@ def integrate_cloth(
     index_offset: int,
     cloth_x: wp.array(dtype=wp.vec3),
     cloth_x_prev: wp.array(dtype=wp.vec3),
-    cloth_force: wp.array(dtype=wp.vec3),
+    cloth_fluid_force: wp.array(dtype=wp.vec3),
     cloth_inv_mass: wp.array(dtype=float),
     cloth_damping: wp.array(dtype=float),
+    vertex_spring_start: wp.array(dtype=int),
+    spring_neighbor: wp.array(dtype=int),
+    spring_rest_length: wp.array(dtype=float),
+    spring_stiffness: wp.array(dtype=float),
     gravity: wp.vec3,
     domain_lower: wp.vec3,
     domain_upper: wp.vec3,
@@ -48,6 +52,7 @@ def integrate_cloth(
     cloth_x_out: wp.array(dtype=wp.vec3),
     cloth_x_prev_out: wp.array(dtype=wp.vec3),
 ):
+    """Eq. 3 with F = m g + springs (eq. 4, gathered here) + the fluid's reaction (``cloth_fluid_force``, eq. 10)."""
     i = wp.tid() + index_offset
     x = cloth_x[i]
     w = cloth_inv_mass[i]
@@ -55,8 +60,11 @@ def integrate_cloth(
     if w == 0.0:
         cloth_x_out[i] = x
         return
+    f = cloth_fluid_force[i] + eval_cloth_spring_force(
+        i, cloth_x, vertex_spring_start, spring_neighbor, spring_rest_length, spring_stiffness
+    )
     d = wp.exp(-cloth_damping[i] * dt)
-    a = gravity + cloth_force[i] * w
+    a = gravity + f * w
     x_new = x + d * (x - cloth_x_prev[i]) + a * (dt * dt)
     # the box walls hold the cloth too; the paper has no cloth-wall contact, this only keeps it in the domain
     cloth_x_out[i] = wp.vec3(

@@ -32,7 +32,7 @@ past the edges of a sheet. The paper leaves this edge discontinuity alone.
 import warp as wp
 
 from ..fluid.wcsph import FluidParams, wall_penalty, wall_pressure, wall_viscosity
-from ..grid import GridParams, grid_cell_coord, grid_row_end, grid_row_start
+from ..grid import GridParams, grid_cell_coord, grid_row_range
 
 NO_SIDE = -1
 FAR = 1.0e9
@@ -73,27 +73,29 @@ def find_closest_triangle(
     grid: GridParams,
     cell_start: wp.array(dtype=int),
     sorted_tri: wp.array(dtype=int),
-    centroid: wp.array(dtype=wp.vec3),
+    sorted_centroid: wp.array(dtype=wp.vec3),
     x: wp.vec3,
 ):
-    """Eq. 5: the triangle whose centroid is closest to x among the 27 voxels around it, or -1."""
+    """Eq. 5: the triangle whose centroid is closest to x among the 27 voxels around it, or -1.
+
+    ``sorted_centroid`` holds the centroids in grid order, so the candidates of a row are read contiguously.
+    """
     c = grid_cell_coord(grid, x)
     best = int(-1)
-    best_d2 = float(FAR)
+    best_d2 = grid.unshared_distance2  # nearer than this, a centroid is one of the 27 voxels' (see grid)
     for dz in range(-1, 2):
         for dy in range(-1, 2):
-            row = grid_row_start(grid, c, dy, dz)
-            if row < 0:
-                continue
-            for s in range(cell_start[row], cell_start[grid_row_end(grid, c, dy, dz)]):
-                t = sorted_tri[s]
-                r = x - centroid[t]
+            span = grid_row_range(grid, cell_start, c, dy, dz)
+            for s in range(span[0], span[1]):
+                r = x - sorted_centroid[s]
                 d2 = wp.dot(r, r)
-                # ties go to the lower index so the result does not depend on the sort
-                if d2 < best_d2 or (d2 == best_d2 and t < best):
+                # an exact tie goes to the first in grid order, which is deterministic
+                if d2 < best_d2:
                     best_d2 = d2
-                    best = t
-    return best
+                    best = s
+    if best < 0:
+        return -1
+    return sorted_tri[best]
 
 
 @wp.func
@@ -120,7 +122,7 @@ def compute_closest_triangle(
     grid: GridParams,
     cell_start: wp.array(dtype=int),
     sorted_tri: wp.array(dtype=int),
-    cloth_tri_centroid: wp.array(dtype=wp.vec3),
+    sorted_centroid: wp.array(dtype=wp.vec3),
     cloth_x: wp.array(dtype=wp.vec3),
     cloth_tri: wp.array(dtype=wp.vec3i),
     cloth_tri_sheet: wp.array(dtype=int),
@@ -144,7 +146,7 @@ def compute_closest_triangle(
     t = int(-1)
     # the 27 voxels reach at most two cells from the particle: beyond that from every centroid, none is found
     if near_cloth_bounds(cloth_bounds, x, 2.0 / grid.inv_cell_size):
-        t = find_closest_triangle(grid, cell_start, sorted_tri, cloth_tri_centroid, x)
+        t = find_closest_triangle(grid, cell_start, sorted_tri, sorted_centroid, x)
     if t < 0:
         fluid_cloth_side[i] = NO_SIDE
         return
@@ -253,7 +255,7 @@ def eval_cloth_reaction(
     fluid_closest_tri: wp.array(dtype=int),
     fluid_coupling_force: wp.array(dtype=wp.vec3),
     cloth_tri: wp.array(dtype=wp.vec3i),
-    cloth_force: wp.array(dtype=wp.vec3),
+    cloth_fluid_force: wp.array(dtype=wp.vec3),
 ):
     """Eq. 10-11; threads of different particles add into shared vertices, so this kernel is never split."""
     i = wp.tid()
@@ -264,9 +266,9 @@ def eval_cloth_reaction(
         return
     f = fluid_coupling_force[i] * (-1.0 / 3.0)
     v = cloth_tri[t]
-    wp.atomic_add(cloth_force, v[0], f)
-    wp.atomic_add(cloth_force, v[1], f)
-    wp.atomic_add(cloth_force, v[2], f)
+    wp.atomic_add(cloth_fluid_force, v[0], f)
+    wp.atomic_add(cloth_fluid_force, v[1], f)
+    wp.atomic_add(cloth_fluid_force, v[2], f)
 
 
 @wp.kernel

@@ -23,7 +23,7 @@ rest stands on its pressure and not on the penalty. Kernels whose threads write 
 
 import warp as wp
 
-from ..grid import GridParams, grid_cell_coord, grid_row_end, grid_row_start
+from ..grid import GridParams, grid_cell_coord, grid_row_range
 from ..sph_kernels import poly6, spiky_gradient, viscosity_laplacian
 from ..wall_tables import lookup_wall_table
 
@@ -143,10 +143,8 @@ def compute_fluid_density(
     kernel_sum = float(0.0)
     for dz in range(-1, 2):
         for dy in range(-1, 2):
-            row = grid_row_start(grid, c, dy, dz)
-            if row < 0:
-                continue
-            for j in range(cell_start[row], cell_start[grid_row_end(grid, c, dy, dz)]):
+            span = grid_row_range(grid, cell_start, c, dy, dz)
+            for j in range(span[0], span[1]):
                 r = xi - fluid_x[j]
                 kernel_sum += poly6(wp.dot(r, r), h2, p.poly6_coefficient)
     rho = p.particle_mass * kernel_sum + box_wall_density(p, xi, wall_density_table)
@@ -184,10 +182,8 @@ def eval_fluid_forces(
     a_viscous = wp.vec3(0.0)
     for dz in range(-1, 2):
         for dy in range(-1, 2):
-            row = grid_row_start(grid, c, dy, dz)
-            if row < 0:
-                continue
-            for j in range(cell_start[row], cell_start[grid_row_end(grid, c, dy, dz)]):
+            span = grid_row_range(grid, cell_start, c, dy, dz)
+            for j in range(span[0], span[1]):
                 r = xi - fluid_x[j]
                 r2 = wp.dot(r, r)
                 if r2 >= h2 or j == i:
