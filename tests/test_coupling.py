@@ -74,6 +74,15 @@ def test_approximate_distance_on_flat_and_curved_sheets():
     assert sim.cloth_grid.wrapped
     sim.state_0.fluid_cloth_side.fill_(-1)
     np.testing.assert_array_equal(closest_triangles(sim)[0], brute)
+    # the remembered triangle (fluid_cloth_side // 2) seeds the search as a bound; any seed, the right one, a
+    # neighbour's, a far one or none, must give the same answer
+    nt = m.cloth_tri_count
+    seeds = np.stack([brute, np.roll(brute, 1), rng.integers(0, nt, len(pts)), np.full(len(pts), -1)], 1)
+    seeds = seeds[np.arange(len(pts)), rng.integers(0, 4, len(pts))]
+    side = np.full(m.fluid_particle_capacity, -1, np.int32)
+    side[: len(pts)] = np.where(seeds >= 0, 2 * seeds + rng.integers(0, 2, len(pts)), -1)
+    sim.state_0.fluid_cloth_side.assign(side)
+    np.testing.assert_array_equal(closest_triangles(sim)[0], brute)
 
     # curved sheet (a cylinder of radius R): the plane of the nearest triangle misses the exact distance by at most
     # the sagitta of a triangle, ~ (triangle size)^2 / (2 R), the error the paper accepts for small polygons

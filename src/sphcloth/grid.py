@@ -61,14 +61,20 @@ def grid_row_base(grid: GridParams, y: int, z: int):
 
 
 @wp.func
-def grid_row_range(grid: GridParams, cell_start: wp.array(dtype=int), c: wp.vec3i, dy: int, dz: int):
-    """Sorted positions [begin, end) of the points keyed like cells (c.x - 1 .. c.x + 1, c.y + dy, c.z + dz)."""
+def grid_row_span(grid: GridParams, cell_start: wp.array(dtype=int), c: wp.vec3i, lo: int, hi: int, dy: int, dz: int):
+    """Sorted positions [begin, end) of the points keyed like cells (c.x + lo .. c.x + hi, c.y + dy, c.z + dz)."""
     y = c[1] + dy
     z = c[2] + dz
     if y < 0 or y >= grid.dims[1] or z < 0 or z >= grid.dims[2]:
         return wp.vec2i(0, 0)
     base = grid_row_base(grid, y, z)
-    return wp.vec2i(cell_start[base + wp.max(c[0] - 1, 0)], cell_start[base + wp.min(c[0] + 1, grid.dims[0] - 1) + 1])
+    return wp.vec2i(cell_start[base + wp.max(c[0] + lo, 0)], cell_start[base + wp.min(c[0] + hi, grid.dims[0] - 1) + 1])
+
+
+@wp.func
+def grid_row_range(grid: GridParams, cell_start: wp.array(dtype=int), c: wp.vec3i, dy: int, dz: int):
+    """Sorted positions [begin, end) of the points keyed like cells (c.x - 1 .. c.x + 1, c.y + dy, c.z + dz)."""
+    return grid_row_span(grid, cell_start, c, -1, 1, dy, dz)
 
 
 @wp.kernel
@@ -96,10 +102,16 @@ def compute_cell_start(
     keys: wp.array(dtype=int),
     active_count: wp.array(dtype=int),
     key_count: int,
+    sorted_index: wp.array(dtype=int),
+    points: wp.array(dtype=wp.vec3),
     cell_start: wp.array(dtype=int),
+    sorted_points: wp.array(dtype=wp.vec3),
 ):
+    """The prefix table and, when ``sorted_points`` is given (not empty), the points in sorted order."""
     i = wp.tid() + index_offset
     n = active_count[0]
+    if i < n and sorted_points.shape[0] > 0:
+        sorted_points[i] = points[sorted_index[i]]
     if n == 0:
         if i == 0:
             for k in range(key_count + 1):
@@ -118,20 +130,8 @@ def compute_cell_start(
             cell_start[j] = n
 
 
-@wp.kernel
-def apply_point_order(
-    index_offset: int,
-    sorted_index: wp.array(dtype=int),
-    points: wp.array(dtype=wp.vec3),
-    points_sorted: wp.array(dtype=wp.vec3),
-):
-    i = wp.tid() + index_offset
-    points_sorted[i] = points[sorted_index[i]]
-
-
 row_kernel(compute_cell_keys)
 row_kernel(compute_cell_start)
-row_kernel(apply_point_order)
 
 
 def _wrap_period(cells: int, most: int) -> int:
@@ -194,8 +194,9 @@ class UniformGrid:
         self.sorted_index = wp.zeros(2 * n, dtype=int, device=device)
         self.cell_start = wp.zeros(self.key_count + 1, dtype=int, device=device)
 
-    def build(self, points: wp.array, active_count: wp.array, launcher: StepLauncher):
-        """Sort ``points[:active_count]`` by cell key and fill ``cell_start``; no host synchronisation.
+    def build(self, points: wp.array, active_count: wp.array, launcher: StepLauncher, sorted_points=None):
+        """Sort ``points[:active_count]`` by cell key and fill ``cell_start`` (and ``sorted_points`` if given, with the
+        points in sorted order); no host synchronisation.
 
         Both kernels are row kernels: a thread writes its own key, and each table entry is written by the one thread
         whose key range covers it, so the launcher may split them over CPU threads.
@@ -212,8 +213,8 @@ class UniformGrid:
         launcher.launch_rows(
             compute_cell_start,
             n,
-            inputs=[self.keys, active_count, self.key_count],
-            outputs=[self.cell_start],
+            inputs=[self.keys, active_count, self.key_count, self.sorted_index, points],
+            outputs=[self.cell_start, sorted_points],
         )
 
     @property

@@ -62,7 +62,7 @@ class StepLauncher:
         min_split_rows: a row launch is split only into chunks of at least this many rows.
     """
 
-    def __init__(self, device, threads: int | None = None, min_split_rows: int = 4096):
+    def __init__(self, device, threads: int | None = None, min_split_rows: int = 2048):
         self.device = wp.get_device(device)
         self.threads = 1 if self.device.is_cuda else max(1, int(threads or default_thread_count()))
         self.min_split_rows = max(1, int(min_split_rows))

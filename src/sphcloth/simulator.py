@@ -31,7 +31,7 @@ from .fluid.wcsph import (
     eval_fluid_forces,
     integrate_fluid,
 )
-from .grid import UniformGrid, apply_point_order
+from .grid import UniformGrid
 from .model import Model, State
 from .parallel import StepLauncher, row_kernel
 
@@ -229,12 +229,8 @@ class Simulator:
             inputs=[s.cloth_x, self.model.cloth_tri],
             outputs=[self.cloth_tri_centroid],
         )
-        self.cloth_grid.build(self.cloth_tri_centroid, self.cloth_tri_count_array, self.launcher)
-        self.launcher.launch_rows(
-            apply_point_order,
-            self.model.cloth_tri_count,
-            inputs=[self.cloth_grid.sorted_index, self.cloth_tri_centroid],
-            outputs=[self.cloth_tri_centroid_sorted],
+        self.cloth_grid.build(
+            self.cloth_tri_centroid, self.cloth_tri_count_array, self.launcher, self.cloth_tri_centroid_sorted
         )
         wp.copy(self.cloth_bounds, self.cloth_bounds_reset)
         self.launcher.launch_whole(
@@ -259,6 +255,7 @@ class Simulator:
                 self.cloth_grid.cell_start,
                 self.cloth_grid.sorted_index,
                 self.cloth_tri_centroid_sorted,
+                self.cloth_tri_centroid,
                 s.cloth_x,
                 m.cloth_tri,
                 m.cloth_tri_sheet,

@@ -17,12 +17,14 @@ has w_t = 0 and gets eq. 7 exactly; the force on the fluid and its reaction stay
 4. Cloth reaction (5.4): the negative of each particle's coupling force goes to its triangle, a third to each vertex
    (eq. 10-11), accumulated with atomics (the paper scatters point sprites for the same purpose).
 
-Keeping the side. Each particle remembers which side of which sheet it was on (``fluid_cloth_side``). The side is
-observed (taken from the sign of the plane distance) only while the particle is farther than h from the sheet or
-beyond its border, where no force acts; while it is within h and inside the sheet's footprint the remembered side is
-kept, and the penalty always pushes towards it, so a particle that was pushed slightly past the plane is pushed back
-rather than adopted by the other side. A particle found inside the footprint on the other side of the plane from its
-remembered side has leaked; such events are counted (``fluid_cloth_leak``).
+Keeping the side. Each particle remembers which side of which sheet it was on (``fluid_cloth_side``: 2 t + 1 on the
+side the normal of its last nearest triangle t points to, 2 t on the other, or -1; t also seeds the next step's
+search, see ``find_closest_triangle``). The side is observed (taken from the sign of the plane distance) only while
+the particle is farther than h from the sheet or beyond its border, where no force acts; while it is within h and
+inside the sheet's footprint the remembered side is kept, and the penalty always pushes towards it, so a particle that
+was pushed slightly past the plane is pushed back rather than adopted by the other side. A particle found inside the
+footprint on the other side of the plane from its remembered side has leaked; such events are counted
+(``fluid_cloth_leak``).
 
 Footprint. Beyond a sheet's border the plane of the closest (border) triangle extends into empty space; a particle
 there whose projection falls outside a border edge of its closest triangle feels no force, so fluid falls freely
@@ -32,7 +34,7 @@ past the edges of a sheet. The paper leaves this edge discontinuity alone.
 import warp as wp
 
 from ..fluid.wcsph import FluidParams, wall_penalty, wall_pressure, wall_viscosity
-from ..grid import GridParams, grid_cell_coord, grid_row_range
+from ..grid import GridParams, grid_cell_coord, grid_row_span
 
 NO_SIDE = -1
 FAR = 1.0e9
@@ -69,33 +71,71 @@ def near_cloth_bounds(cloth_bounds: wp.array(dtype=float), x: wp.vec3, margin: f
 
 
 @wp.func
+def cell_gap(f: float, d: int):
+    """Distance [cells] from a point at fraction f of its cell to the neighbour cell d (-1, 0, 1) along one axis."""
+    if d < 0:
+        return wp.max(f, 0.0)
+    if d > 0:
+        return wp.max(1.0 - f, 0.0)
+    return 0.0
+
+
+@wp.func
 def find_closest_triangle(
     grid: GridParams,
     cell_start: wp.array(dtype=int),
     sorted_tri: wp.array(dtype=int),
     sorted_centroid: wp.array(dtype=wp.vec3),
+    centroid: wp.array(dtype=wp.vec3),
+    hint: int,
     x: wp.vec3,
 ):
     """Eq. 5: the triangle whose centroid is closest to x among the 27 voxels around it, or -1.
 
-    ``sorted_centroid`` holds the centroids in grid order, so the candidates of a row are read contiguously.
+    ``sorted_centroid`` holds the centroids in grid order, so the candidates of a row are read contiguously. ``hint``
+    (any value; the last step's answer) bounds the search when its centroid lies in the 27 voxels: a row, or an end
+    cell of a row, that lies farther from x than the best centroid so far cannot hold a closer one and is skipped. The
+    answer does not depend on the hint, except for exact ties.
     """
     c = grid_cell_coord(grid, x)
+    f = (x - grid.origin) * grid.inv_cell_size - wp.vec3(float(c[0]), float(c[1]), float(c[2]))
+    cell2 = 1.0 / (grid.inv_cell_size * grid.inv_cell_size)
     best = int(-1)
     best_d2 = grid.unshared_distance2  # nearer than this, a centroid is one of the 27 voxels' (see grid)
-    for dz in range(-1, 2):
-        for dy in range(-1, 2):
-            span = grid_row_range(grid, cell_start, c, dy, dz)
+    if hint >= 0 and hint < centroid.shape[0]:
+        q = centroid[hint]
+        qc = grid_cell_coord(grid, q) - c
+        if wp.abs(qc[0]) <= 1 and wp.abs(qc[1]) <= 1 and wp.abs(qc[2]) <= 1:
+            r = x - q
+            best_d2 = wp.min(best_d2, wp.dot(r, r))
+            best = hint
+    gx_lo = cell_gap(f[0], -1)
+    gx_hi = cell_gap(f[0], 1)
+    # the particle's own row first, then its neighbours: the nearest centroid is found early and bounds the rest
+    for kz in range(3):
+        dz = (kz + 1) % 3 - 1
+        gz = cell_gap(f[2], dz)
+        for ky in range(3):
+            dy = (ky + 1) % 3 - 1
+            gy = cell_gap(f[1], dy)
+            row_d2 = (gy * gy + gz * gz) * cell2
+            if row_d2 >= best_d2:
+                continue
+            # an end cell of the row beyond the bound is left out of the range
+            lo = int(-1)
+            if row_d2 + gx_lo * gx_lo * cell2 >= best_d2:
+                lo = 0
+            hi = int(1)
+            if row_d2 + gx_hi * gx_hi * cell2 >= best_d2:
+                hi = 0
+            span = grid_row_span(grid, cell_start, c, lo, hi, dy, dz)
             for s in range(span[0], span[1]):
                 r = x - sorted_centroid[s]
                 d2 = wp.dot(r, r)
-                # an exact tie goes to the first in grid order, which is deterministic
                 if d2 < best_d2:
                     best_d2 = d2
-                    best = s
-    if best < 0:
-        return -1
-    return sorted_tri[best]
+                    best = sorted_tri[s]
+    return best
 
 
 @wp.func
@@ -123,6 +163,7 @@ def compute_closest_triangle(
     cell_start: wp.array(dtype=int),
     sorted_tri: wp.array(dtype=int),
     sorted_centroid: wp.array(dtype=wp.vec3),
+    cloth_tri_centroid: wp.array(dtype=wp.vec3),
     cloth_x: wp.array(dtype=wp.vec3),
     cloth_tri: wp.array(dtype=wp.vec3i),
     cloth_tri_sheet: wp.array(dtype=int),
@@ -143,10 +184,14 @@ def compute_closest_triangle(
     if i >= active_count[0]:
         return
     x = fluid_x[i]
+    kept = fluid_cloth_side[i]  # 2 * triangle + side bit, or NO_SIDE
     t = int(-1)
     # the 27 voxels reach at most two cells from the particle: beyond that from every centroid, none is found
     if near_cloth_bounds(cloth_bounds, x, 2.0 / grid.inv_cell_size):
-        t = find_closest_triangle(grid, cell_start, sorted_tri, sorted_centroid, x)
+        hint = int(-1)
+        if kept >= 0:
+            hint = kept / 2
+        t = find_closest_triangle(grid, cell_start, sorted_tri, sorted_centroid, cloth_tri_centroid, hint, x)
     if t < 0:
         fluid_cloth_side[i] = NO_SIDE
         return
@@ -160,20 +205,20 @@ def compute_closest_triangle(
         return
     n = n / n_len
     d_signed = wp.dot(n, x - a)  # eq. 6 with a unit normal
-    observed = 2 * cloth_tri_sheet[t]
+    observed = int(0)
     if d_signed >= 0.0:
-        observed += 1
+        observed = 1
     if wp.abs(d_signed) >= h or outside_border(a, b, c, n, x - d_signed * n, cloth_tri_boundary[t]):
-        fluid_cloth_side[i] = observed
+        fluid_cloth_side[i] = 2 * t + observed
         return
-    side = fluid_cloth_side[i]
-    if side < 0 or side / 2 != cloth_tri_sheet[t]:
-        side = observed
-    elif side != observed:
-        fluid_cloth_leak[i] = 1
-    fluid_cloth_side[i] = side
+    side = observed
+    if kept >= 0 and cloth_tri_sheet[kept / 2] == cloth_tri_sheet[t]:
+        side = kept % 2
+        if side != observed:
+            fluid_cloth_leak[i] = 1
+    fluid_cloth_side[i] = 2 * t + side
     sign = float(-1.0)
-    if side % 2 == 1:
+    if side == 1:
         sign = 1.0
     fluid_closest_tri[i] = t
     fluid_cloth_distance[i] = sign * d_signed
