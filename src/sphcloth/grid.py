@@ -10,7 +10,7 @@ Cell keys. The key of cell (x, y, z) is ``((z mod Pz) Py + (y mod Py)) nx + x``,
 a row have consecutive keys and a 27-cell neighbour search is nine contiguous ranges (``grid_row_range``). While the
 box has few cells, Py = ny and Pz = nz: the dense index, one table entry per cell. A dense table over a large box with
 small cells costs more memory than the points (the 1.6 x 1.6 x 1 m pour box at h = 1.2 cm has 1.5 M cells, 92 B per
-particle of 65,536) and time to fill every step; so above ``dense_limit`` cells (default 4 per point) z wraps with a
+particle of 65,536) and time to fill every step; so above ``dense_limit`` cells (default 8 per point) z wraps with a
 period Pz < nz, a power of two, and the table has at most ``dense_limit`` entries (y wraps too only if a layer of
 cells alone is over the limit). Cells Pz apart in z (or Py in y) then share keys, so a range may hold points of a
 distant cell, which a search rejects by distance: by a kernel's support, or (the nearest-centroid search) by
@@ -148,7 +148,7 @@ class UniformGrid:
         cell_size: edge of a cubic cell [m].
         capacity: most points.
         device: the Warp device.
-        dense_limit: the most cells a dense table may have (default ``4 * capacity``); above it keys wrap.
+        dense_limit: the most cells a dense table may have (default ``8 * capacity``); above it keys wrap.
 
     Attributes:
         params: grid geometry passed to kernels.
@@ -166,7 +166,7 @@ class UniformGrid:
         self.capacity = int(capacity)
         self.device = device
         n = max(self.capacity, 1)
-        limit = 4 * n if dense_limit is None else int(dense_limit)
+        limit = 8 * n if dense_limit is None else int(dense_limit)
         nx, ny, nz = self.dims
         period = [ny, nz]
         if self.cell_count > limit:

@@ -89,9 +89,9 @@ class Simulator:
         self.state_1 = self._new_state(active, step_index, initial=False)
         self.fluid_grid = UniformGrid(model.domain_lower, model.domain_upper, model.fluid_smoothing_length, n, d)
         # the centroid grid's table may be as large as the fluid's (its memory counts per fluid particle): a sagging
-        # sheet then shares keys only across Pz >= 8 cells
+        # sheet then shares keys only across Pz >= 16 cells
         self.cloth_grid = UniformGrid(
-            model.domain_lower, model.domain_upper, model.cloth_grid_cell_size, nt, d, dense_limit=4 * max(n, nt)
+            model.domain_lower, model.domain_upper, model.cloth_grid_cell_size, nt, d, dense_limit=8 * max(n, nt)
         )
         self.cloth_tri_count_array = wp.array([nt], dtype=int, device=d)
         self.fluid_density = wp.zeros(n, dtype=float, device=d)
@@ -100,7 +100,6 @@ class Simulator:
         self.fluid_coupling_force = wp.zeros(n, dtype=wp.vec3, device=d)
         self.fluid_closest_tri = wp.full(n, -1, dtype=int, device=d)
         self.fluid_cloth_distance = wp.full(n, 1.0e9, dtype=float, device=d)
-        self.fluid_cloth_normal = wp.zeros(n, dtype=wp.vec3, device=d)
         self.fluid_cloth_leak = wp.zeros(n, dtype=int, device=d)
         self.cloth_tri_centroid = wp.zeros(nt, dtype=wp.vec3, device=d)
         self.cloth_tri_centroid_sorted = wp.zeros(nt, dtype=wp.vec3, device=d)
@@ -265,7 +264,7 @@ class Simulator:
                 t.fluid_x,
                 t.fluid_cloth_side,
             ],
-            outputs=[self.fluid_closest_tri, self.fluid_cloth_distance, self.fluid_cloth_normal, self.fluid_cloth_leak],
+            outputs=[self.fluid_closest_tri, self.fluid_cloth_distance, self.fluid_cloth_leak],
         )
 
     def compute_fluid_density(self, t: State):
@@ -315,7 +314,7 @@ class Simulator:
                 self.fluid_pressure,
                 self.fluid_closest_tri,
                 self.fluid_cloth_distance,
-                self.fluid_cloth_normal,
+                t.fluid_cloth_side,
                 s.cloth_x,
                 s.cloth_x_prev,
                 m.cloth_tri,

@@ -139,6 +139,13 @@ def find_closest_triangle(
 
 
 @wp.func
+def triangle_normal(a: wp.vec3, b: wp.vec3, c: wp.vec3):
+    """Unit normal of triangle abc (right-handed); the same bits wherever it is evaluated."""
+    n = wp.cross(b - a, c - a)
+    return n / wp.length(n)
+
+
+@wp.func
 def outside_border(a: wp.vec3, b: wp.vec3, c: wp.vec3, n: wp.vec3, p: wp.vec3, border: int):
     """True when p (in the triangle's plane) lies beyond one of the triangle's border edges."""
     # barycentric coordinate of vertex k is the signed area of the sub-triangle opposite it
@@ -174,7 +181,6 @@ def compute_closest_triangle(
     fluid_cloth_side: wp.array(dtype=int),
     fluid_closest_tri: wp.array(dtype=int),
     fluid_cloth_distance: wp.array(dtype=float),
-    fluid_cloth_normal: wp.array(dtype=wp.vec3),
     fluid_cloth_leak: wp.array(dtype=int),
 ):
     i = wp.tid() + index_offset
@@ -199,11 +205,10 @@ def compute_closest_triangle(
     a = cloth_x[v[0]]
     b = cloth_x[v[1]]
     c = cloth_x[v[2]]
-    n = wp.cross(b - a, c - a)
-    n_len = wp.length(n)
-    if n_len < 1.0e-20:
+    n_area = wp.cross(b - a, c - a)
+    if wp.length(n_area) < 1.0e-20:
         return
-    n = n / n_len
+    n = triangle_normal(a, b, c)
     d_signed = wp.dot(n, x - a)  # eq. 6 with a unit normal
     observed = int(0)
     if d_signed >= 0.0:
@@ -222,7 +227,6 @@ def compute_closest_triangle(
         sign = 1.0
     fluid_closest_tri[i] = t
     fluid_cloth_distance[i] = sign * d_signed
-    fluid_cloth_normal[i] = sign * n
 
 
 @wp.kernel
@@ -235,7 +239,7 @@ def eval_fluid_cloth_forces(
     fluid_pressure: wp.array(dtype=float),
     fluid_closest_tri: wp.array(dtype=int),
     fluid_cloth_distance: wp.array(dtype=float),
-    fluid_cloth_normal: wp.array(dtype=wp.vec3),
+    fluid_cloth_side: wp.array(dtype=int),
     cloth_x: wp.array(dtype=wp.vec3),
     cloth_x_prev: wp.array(dtype=wp.vec3),
     cloth_tri: wp.array(dtype=wp.vec3i),
@@ -262,7 +266,10 @@ def eval_fluid_cloth_forces(
     for k in range(3):
         w += cloth_inv_mass[v[k]] * float(wp.max(cloth_contact_count[v[k]], 1))
     reduced_mass = p.particle_mass / (1.0 + p.particle_mass * w / 9.0)
-    n = fluid_cloth_normal[i]
+    # the unit normal towards the kept side, recomputed rather than stored (12 B per particle)
+    n = triangle_normal(cloth_x[v[0]], cloth_x[v[1]], cloth_x[v[2]])
+    if fluid_cloth_side[i] % 2 == 0:
+        n = -n
     relative_v = cloth_v - fluid_v[i]
     f = reduced_mass * wall_penalty(p, d, n, wp.dot(relative_v, n))
     rho = fluid_density[i]
