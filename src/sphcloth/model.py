@@ -334,5 +334,7 @@ class ModelBuilder:
             np.concatenate([stiff, stiff])[order].astype(np.float32), dtype=float, device=device
         )
         centroid_spacing = max((b.centroid_spacing for b in built), default=m.fluid_smoothing_length)
-        # a particle within h of a flat sheet has its closest centroid within sqrt(h^2 + spacing^2): one voxel
-        m.cloth_grid_cell_size = math.sqrt(m.fluid_smoothing_length**2 + centroid_spacing**2)
+        # a particle within h of a flat sheet has its closest centroid within sqrt(h^2 + r^2), r the farthest a point
+        # of the sheet lies from every centroid: 0.527 of a square quad's side for two triangles per quad (sampled);
+        # 0.75 leaves 40 % for stretch and shear. That distance is one voxel, so the 27 voxels hold the centroid.
+        m.cloth_grid_cell_size = math.sqrt(m.fluid_smoothing_length**2 + (0.75 * centroid_spacing) ** 2)

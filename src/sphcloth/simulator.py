@@ -88,10 +88,11 @@ class Simulator:
         self.state_0 = self._new_state(active, step_index, initial=True)
         self.state_1 = self._new_state(active, step_index, initial=False)
         self.fluid_grid = UniformGrid(model.domain_lower, model.domain_upper, model.fluid_smoothing_length, n, d)
-        # the centroid grid's table may be as large as the fluid's (its memory counts per fluid particle): a sagging
-        # sheet then shares keys only across Pz >= 16 cells
+        # a sheet is thin, so its centroid table wraps at 16 keys per triangle (a sheet sagging deeper than Pz cells
+        # shares a few keys) rather than at the fluid's 8 per particle: 8,192 triangles over the pour box need 1.4 MB
+        # dense, 21 B per particle of 65,536
         self.cloth_grid = UniformGrid(
-            model.domain_lower, model.domain_upper, model.cloth_grid_cell_size, nt, d, dense_limit=8 * max(n, nt)
+            model.domain_lower, model.domain_upper, model.cloth_grid_cell_size, nt, d, dense_limit=16 * nt
         )
         self.cloth_tri_count_array = wp.array([nt], dtype=int, device=d)
         self.fluid_density = wp.zeros(n, dtype=float, device=d)
