@@ -34,29 +34,33 @@ def per_call_us(fn, repeats: int) -> float:
     return statistics.median(batches)
 
 
+def measure(n: int, repeats: int, pool: ThreadPoolExecutor) -> str:
+    a = wp.zeros(n, dtype=float, device="cpu")
+    half = max(n // 2, 1)
+    whole = wp.launch(apply_increment, dim=n, inputs=[0], outputs=[a], device="cpu", record_cmd=True)
+    first = wp.launch(apply_increment, dim=half, inputs=[0], outputs=[a], device="cpu", record_cmd=True)
+    second = wp.launch(apply_increment, dim=n - half, inputs=[half], outputs=[a], device="cpu", record_cmd=True)
+
+    def split():
+        f = pool.submit(second.launch)
+        first.launch()
+        f.result()
+
+    launcher = StepLauncher("cpu", 2, min_split_rows=1)
+    plain = per_call_us(lambda: wp.launch(apply_increment, dim=n, inputs=[0], outputs=[a], device="cpu"), repeats)
+    replay = per_call_us(whole.launch, repeats)
+    halves = per_call_us(split, repeats) if n > 1 else float("nan")
+    rows = per_call_us(lambda: launcher.launch_rows(apply_increment, n, [], [a]), repeats)
+    launcher.close()
+    return f"{n:<9} {plain:15.1f}  {replay:8.1f}  {halves:20.1f}  {rows:20.1f}"
+
+
 def main(repeats: int) -> None:
     wp.init()
     pool = ThreadPoolExecutor(1)
     print("rows      plain wp.launch  recorded  recorded, split in 2  StepLauncher.launch_rows (2 threads)")
     for n in (2, 4096, 16384, 65536):
-        a = wp.zeros(n, dtype=float, device="cpu")
-        half = max(n // 2, 1)
-        whole = wp.launch(apply_increment, dim=n, inputs=[0], outputs=[a], device="cpu", record_cmd=True)
-        first = wp.launch(apply_increment, dim=half, inputs=[0], outputs=[a], device="cpu", record_cmd=True)
-        second = wp.launch(apply_increment, dim=n - half, inputs=[half], outputs=[a], device="cpu", record_cmd=True)
-
-        def split():
-            f = pool.submit(second.launch)
-            first.launch()
-            f.result()
-
-        launcher = StepLauncher("cpu", 2, min_split_rows=1)
-        plain = per_call_us(lambda: wp.launch(apply_increment, dim=n, inputs=[0], outputs=[a], device="cpu"), repeats)
-        replay = per_call_us(whole.launch, repeats)
-        halves = per_call_us(split, repeats) if n > 1 else float("nan")
-        rows = per_call_us(lambda: launcher.launch_rows(apply_increment, n, [], [a]), repeats)
-        print(f"{n:<9} {plain:15.1f}  {replay:8.1f}  {halves:20.1f}  {rows:20.1f}")
-        launcher.close()
+        print(measure(n, repeats, pool))
     pool.shutdown()
 
 

@@ -67,9 +67,10 @@ class Simulator:
     Args:
         model: the finalized Model.
         threads: CPU worker threads for row kernels (default: the cores available; ignored on CUDA).
+        cell_table_limit: most entries of the fluid grid's dense cell table per particle (default 32; see ``grid``).
     """
 
-    def __init__(self, model: Model, *, threads: int | None = None):
+    def __init__(self, model: Model, *, threads: int | None = None, cell_table_limit: int | None = None):
         self.model = model
         self.device = model.device
         d = self.device
@@ -87,7 +88,10 @@ class Simulator:
         step_index = wp.zeros(1, dtype=int, device=d)
         self.state_0 = self._new_state(active, step_index, initial=True)
         self.state_1 = self._new_state(active, step_index, initial=False)
-        self.fluid_grid = UniformGrid(model.domain_lower, model.domain_upper, model.fluid_smoothing_length, n, d)
+        limit = None if cell_table_limit is None else int(cell_table_limit) * n
+        self.fluid_grid = UniformGrid(
+            model.domain_lower, model.domain_upper, model.fluid_smoothing_length, n, d, dense_limit=limit
+        )
         # a sheet is thin, so its centroid table wraps at 16 keys per triangle (a sheet sagging deeper than Pz cells
         # shares a few keys) rather than at the fluid's 8 per particle: 8,192 triangles over the pour box need 1.4 MB
         # dense, 21 B per particle of 65,536
