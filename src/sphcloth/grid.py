@@ -11,15 +11,15 @@ a row have consecutive keys and a 27-cell neighbour search is nine contiguous ra
 box has at most ``dense_limit`` cells (default 32 per point), Py = ny and Pz = nz: the dense index, one table entry
 per cell (the 1.6 x 1.6 x 1 m pour box at h = 1.2 cm has 1.5 M cells, 92 B per particle of 65,536). Above that, z
 wraps with a period Pz < nz, a power of two, and the table has at most ``dense_limit`` entries (y wraps too only if a
-layer of cells alone is over the limit), so a box much larger than its fluid does not cost memory in proportion.
-Cells Pz apart in z (or Py in y) then share keys, so a range may hold points of a distant cell, which a search
-rejects by distance: by a kernel's support, or (the nearest-centroid search) by ``unshared_distance2``, since such a
-cell is at least P - 2 cells away and the 27 cells reach at most 2 sqrt(3). The periods are at least 8, so the nine
-rows around a cell never share keys and no point is visited twice. Shared keys cost time where fluid lies Pz cells
-apart in z: after 20 frames of the pour scene (38,233 particles, a jet over a pool), a table of 8 keys per point
-(Pz = 16, 165 B per particle in all) took 78.9 ms a step against 60.3 ms dense (239 B; ``benchmarks/cell_table.py``),
-so the default keeps the shipped scenes dense. Hashing cells by 3 x 3 x 3 blocks instead (tried: no shared keys among the 27 cells, but a row split in up to
-two ranges) made the fluid-only step about 20 % slower.
+layer of cells alone is over the limit), so a box much larger than its fluid does not cost memory in proportion. Cells
+Pz apart in z (or Py in y) then share keys, so a range may hold points of a distant cell, which a search rejects by
+distance: by a kernel's support, or (the nearest-centroid search) by ``unshared_distance2``, since such a cell is at
+least P - 2 cells away and the 27 cells reach at most 2 sqrt(3). The periods are at least 8, so the nine rows around a
+cell never share keys and no point is visited twice. Shared keys cost time where fluid lies Pz cells apart in z: after
+20 frames of the pour scene (38,233 particles, a jet over a pool), a table of 8 keys per point (Pz = 16, 165 B per
+particle in all) took 78.9 ms a step against 60.3 ms dense (239 B; ``benchmarks/cell_table.py``), so the default keeps
+the shipped scenes dense. Hashing cells by 3 x 3 x 3 blocks instead (tried: no shared keys among the 27 cells, but a
+row split in up to two ranges) made the fluid-only step about 20 % slower.
 """
 
 import math
