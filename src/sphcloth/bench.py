@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import warp as wp
 
+from .cloth.sheet import rotation_matrix
 from .model import ModelBuilder
 from .parallel import default_thread_count
 from .scene import build_model_builder, load_scene
@@ -29,9 +30,16 @@ def bench_builder(scene, particles: int) -> ModelBuilder:
     """The scene at ``particles`` with its fluid already on the cloth (see the module notes)."""
     builder = build_model_builder(scene, particles=particles)
     s = builder.spacing
-    floor = builder.domain_lower[2] + s
-    top_sheet = max((sh.center[2] for sh in builder.sheets), default=None)
-    rest_z = floor if top_sheet is None else top_sheet + s  # at the wall rest distance eps = s, in contact
+    top = max(builder.sheets, key=lambda sh: sh.center[2], default=None)
+
+    def rest_height(xy: np.ndarray) -> np.ndarray:
+        """Height [m] at which fluid rests at the wall distance eps = s: on the top sheet's plane, else the floor."""
+        if top is None:
+            return np.full(len(xy), builder.domain_lower[2] + s)
+        n = rotation_matrix(top.rotation) @ np.array([0.0, 0.0, 1.0])
+        c = np.asarray(top.center, float)
+        return c[2] - ((xy[:, 0] - c[0]) * n[0] + (xy[:, 1] - c[1]) * n[1]) / n[2] + s / n[2]
+
     if builder.emitters:
         budget = sum(e.capacity for e in builder.emitters)
         e = builder.emitters[0]
@@ -41,12 +49,14 @@ def bench_builder(scene, particles: int) -> ModelBuilder:
         center = e.position[:2]
         x0 = center - 0.5 * side * s
         ii, jj, kk = np.meshgrid(np.arange(side), np.arange(side), np.arange(layers), indexing="ij")
-        pts = np.stack([x0[0] + (ii.ravel() + 0.5) * s, x0[1] + (jj.ravel() + 0.5) * s, rest_z + kk.ravel() * s], 1)
+        xy = np.stack([x0[0] + (ii.ravel() + 0.5) * s, x0[1] + (jj.ravel() + 0.5) * s], 1)
+        # each column stands on the (possibly tilted) sheet
+        pts = np.c_[xy, rest_height(xy) + kk.ravel() * s]
         builder.emitters = []
         builder._add_points(pts[:budget], (0.0, 0.0, 0.0))
-    elif top_sheet is not None and builder.fluid_points:
-        lowest = min(p[:, 2].min() for p in builder.fluid_points)
-        builder.fluid_points = [p - np.array([0.0, 0.0, lowest - rest_z]) for p in builder.fluid_points]
+    elif top is not None and builder.fluid_points:
+        clearance = min((p[:, 2] - rest_height(p[:, :2])).min() for p in builder.fluid_points)
+        builder.fluid_points = [p - np.array([0.0, 0.0, clearance]) for p in builder.fluid_points]
     return builder
 
 
