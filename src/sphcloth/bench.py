@@ -1,9 +1,10 @@
 """``sphcloth bench``: the paper's Table 1 (steps/s of each scene at 16,384 and 65,536 particles) on any device.
 
 Each scene is benchmarked in a state where the fluid is already on the cloth, so coupling is really exercised: an
-emitter's particles start as one block resting on the first sheet under the nozzle (on the floor without cloth) and
-balls of fluid are lowered onto the sheet. After a warm-up (kernel compilation excluded) K steps are timed, several
-times; the median, minimum and maximum are reported, with a per-phase breakdown from a separate, synchronised pass.
+emitter's particles start as one block under the nozzle, each column resting on the top sheet's plane (tilted or not;
+on the floor without cloth), and balls of fluid are lowered until the lowest touches that plane. After a warm-up
+(kernel compilation excluded) K steps are timed, several times; the median, minimum and maximum are reported, with a
+per-phase breakdown from a separate, synchronised pass.
 """
 
 from __future__ import annotations
