@@ -99,42 +99,68 @@ def compute_cell_keys(
     values[i] = i
 
 
+CELL_START_CHUNKS = 256
+
+
 @wp.kernel
 def compute_cell_start(
     index_offset: int,
     keys: wp.array(dtype=int),
     active_count: wp.array(dtype=int),
     key_count: int,
+    chunk_size: int,
+    cell_start: wp.array(dtype=int),
+):
+    """Entries [c chunk_size, (c + 1) chunk_size) of the prefix table for thread c: a binary search for the first
+    point, then the points whose keys fall in the chunk.
+
+    Split by entries rather than by points, so the threads share the work however the points fill the table (a
+    point-driven fill leaves the empty table above the fluid, most of it, to the thread of the last point).
+    """
+    chunk = wp.tid() + index_offset
+    n = active_count[0]
+    begin = chunk * chunk_size
+    end = wp.min(begin + chunk_size, key_count + 1)
+    lo = int(0)
+    hi = n
+    while lo < hi:
+        mid = (lo + hi) / 2
+        if keys[mid] < begin:
+            lo = mid + 1
+        else:
+            hi = mid
+    # entries up to each point's key, and from the last, get that point's sorted position: plain store loops
+    k = begin
+    j = lo
+    while j < n:
+        key = keys[j]
+        if key >= end:
+            break
+        for e in range(k, key + 1):
+            cell_start[e] = j
+        k = key + 1
+        while j < n:
+            if keys[j] != key:
+                break
+            j += 1
+    for e in range(k, end):
+        cell_start[e] = j
+
+
+@wp.kernel
+def apply_point_order(
+    index_offset: int,
     sorted_index: wp.array(dtype=int),
     points: wp.array(dtype=wp.vec3),
-    cell_start: wp.array(dtype=int),
     sorted_points: wp.array(dtype=wp.vec3),
 ):
-    """The prefix table and, when ``sorted_points`` is given (not empty), the points in sorted order."""
     i = wp.tid() + index_offset
-    n = active_count[0]
-    if i < n and sorted_points.shape[0] > 0:
-        sorted_points[i] = points[sorted_index[i]]
-    if n == 0:
-        if i == 0:
-            for k in range(key_count + 1):
-                cell_start[k] = 0
-        return
-    if i >= n:
-        return
-    k = keys[i]
-    previous = -1
-    if i > 0:
-        previous = keys[i - 1]
-    for j in range(previous + 1, k + 1):
-        cell_start[j] = i
-    if i == n - 1:
-        for j in range(k + 1, key_count + 1):
-            cell_start[j] = n
+    sorted_points[i] = points[sorted_index[i]]
 
 
 row_kernel(compute_cell_keys)
-row_kernel(compute_cell_start)
+row_kernel(compute_cell_start, min_split_rows=1)  # thread c writes the entries of chunk c only
+row_kernel(apply_point_order)
 
 
 def _wrap_period(cells: int, most: int) -> int:
@@ -183,6 +209,8 @@ class UniformGrid:
         self.wrapped = self.period != (ny, nz)
         self.key_count = nx * period[0] * period[1]
         self.key_bits = max(1, int(self.key_count).bit_length())
+        # a few hundred chunks: enough to share among threads, few enough that their binary searches cost nothing
+        self.chunk_size = max(64, -(-(self.key_count + 1) // CELL_START_CHUNKS))
         self.params = GridParams()
         self.params.origin = wp.vec3(*lower.tolist())
         self.params.inv_cell_size = 1.0 / self.cell_size
@@ -201,8 +229,8 @@ class UniformGrid:
         """Sort ``points[:active_count]`` by cell key and fill ``cell_start`` (and ``sorted_points`` if given, with the
         points in sorted order); no host synchronisation.
 
-        Both kernels are row kernels: a thread writes its own key, and each table entry is written by the one thread
-        whose key range covers it, so the launcher may split them over CPU threads.
+        All are row kernels: a thread writes its own key, its own chunk of the table, or its own sorted point, so the
+        launcher may split them over CPU threads.
         """
         n = max(self.capacity, 1)
         launcher.launch_rows(
@@ -215,10 +243,14 @@ class UniformGrid:
         wp.utils.radix_sort_pairs(self.keys, self.sorted_index, n, 0, self.key_bits)
         launcher.launch_rows(
             compute_cell_start,
-            n,
-            inputs=[self.keys, active_count, self.key_count, self.sorted_index, points],
-            outputs=[self.cell_start, sorted_points],
+            (self.key_count + self.chunk_size) // self.chunk_size,
+            inputs=[self.keys, active_count, self.key_count, self.chunk_size],
+            outputs=[self.cell_start],
         )
+        if sorted_points is not None:
+            launcher.launch_rows(
+                apply_point_order, self.capacity, inputs=[self.sorted_index, points], outputs=[sorted_points]
+            )
 
     @property
     def nbytes(self) -> int:

@@ -23,16 +23,19 @@ from concurrent.futures import ThreadPoolExecutor
 
 import warp as wp
 
-_ROW_KERNELS: set[int] = set()
+_ROW_KERNELS: dict[int, int | None] = {}
 _MAX_RECORDED = 512
 
 
-def row_kernel(kernel):
-    """Declare ``kernel`` safe to split by rows: its thread i writes only row i of its outputs."""
+def row_kernel(kernel, min_split_rows: int | None = None):
+    """Declare ``kernel`` safe to split by rows: its thread i writes only row i of its outputs (or rows of its own).
+
+    ``min_split_rows`` overrides the launcher's for a kernel whose rows are each much more work than usual.
+    """
     args = list(kernel.adj.args)
     if not args or args[0].label != "index_offset":
         raise TypeError(f"row kernel {kernel.key} must take 'index_offset: int' as its first argument")
-    _ROW_KERNELS.add(id(kernel))
+    _ROW_KERNELS[id(kernel)] = min_split_rows
     return kernel
 
 
@@ -69,8 +72,8 @@ class StepLauncher:
         self._pool = ThreadPoolExecutor(self.threads - 1) if self.threads > 1 else None
         self._recorded: dict[tuple, list] = {}
 
-    def _chunks(self, dim: int) -> list[tuple[int, int]]:
-        parts = max(1, min(self.threads, dim // self.min_split_rows))
+    def _chunks(self, dim: int, min_rows: int) -> list[tuple[int, int]]:
+        parts = max(1, min(self.threads, dim // min_rows))
         size = (dim + parts - 1) // parts
         return [(start, min(size, dim - start)) for start in range(0, dim, size)]
 
@@ -104,7 +107,8 @@ class StepLauncher:
         if self.device.is_cuda:
             wp.launch(kernel, dim=dim, inputs=[0, *inputs], outputs=outputs, device=self.device)
             return
-        first, *rest = self._commands(kernel, self._chunks(dim), inputs, outputs, offset=True)
+        min_rows = _ROW_KERNELS[id(kernel)] or self.min_split_rows
+        first, *rest = self._commands(kernel, self._chunks(dim, min_rows), inputs, outputs, offset=True)
         futures = [self._pool.submit(c.launch) for c in rest]
         first.launch()
         for f in futures:
