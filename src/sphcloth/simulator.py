@@ -93,8 +93,8 @@ class Simulator:
             model.domain_lower, model.domain_upper, model.fluid_smoothing_length, n, d, dense_limit=limit
         )
         # a sheet is thin, so its centroid table wraps at 16 keys per triangle (a sheet sagging deeper than Pz cells
-        # shares a few keys) rather than at the fluid's 8 per particle: 8,192 triangles over the pour box need 1.4 MB
-        # dense, 21 B per particle of 65,536
+        # shares a few keys) rather than staying dense like the fluid's: 8,192 triangles over the pour box need
+        # 1.4 MB dense, 21 B per particle of 65,536
         self.cloth_grid = UniformGrid(
             model.domain_lower, model.domain_upper, model.cloth_grid_cell_size, nt, d, dense_limit=16 * nt
         )

@@ -205,10 +205,12 @@ def compute_closest_triangle(
     a = cloth_x[v[0]]
     b = cloth_x[v[1]]
     c = cloth_x[v[2]]
-    n_area = wp.cross(b - a, c - a)
-    if wp.length(n_area) < 1.0e-20:
+    # triangle_normal's two steps, split to catch a degenerate triangle before the division: the same bits
+    n = wp.cross(b - a, c - a)
+    n_len = wp.length(n)
+    if n_len < 1.0e-20:
         return
-    n = triangle_normal(a, b, c)
+    n = n / n_len
     d_signed = wp.dot(n, x - a)  # eq. 6 with a unit normal
     observed = int(0)
     if d_signed >= 0.0:

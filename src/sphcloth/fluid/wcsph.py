@@ -18,7 +18,7 @@ made inelastic (see ``wall_penalty``), the tables of eq. 8 and 9 looked up by di
 pressure term that goes with the wall density of eq. 9: the particle's own half of the symmetric pressure force,
 -(p_i / rho_i^2) grad rho_wall, which balances the push of its fluid neighbours toward the wall so that a column at
 rest stands on its pressure and not on the penalty. Kernels whose threads write only their own row take
-``index_offset`` first, so ``parallel.launch_rows`` may split them over CPU threads.
+``index_offset`` first, so ``parallel.StepLauncher.launch_rows`` may split them over CPU threads.
 """
 
 import warp as wp
