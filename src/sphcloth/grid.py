@@ -27,7 +27,7 @@ import math
 import numpy as np
 import warp as wp
 
-from .parallel import StepLauncher, row_kernel
+from .parallel import LIGHT_SPLIT_ROWS, StepLauncher, row_kernel
 
 
 @wp.struct
@@ -158,9 +158,9 @@ def apply_point_order(
     sorted_points[i] = points[sorted_index[i]]
 
 
-row_kernel(compute_cell_keys)
-row_kernel(compute_cell_start, min_split_rows=1)  # thread c writes the entries of chunk c only
-row_kernel(apply_point_order)
+row_kernel(compute_cell_keys, min_split_rows=LIGHT_SPLIT_ROWS, uniform=True)
+row_kernel(compute_cell_start, min_split_rows=1, uniform=True)  # thread c writes the entries of chunk c only
+row_kernel(apply_point_order, min_split_rows=LIGHT_SPLIT_ROWS, uniform=True)
 
 
 def _wrap_period(cells: int, most: int) -> int:

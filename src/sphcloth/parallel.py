@@ -9,8 +9,14 @@ read-modify-writes are not atomic on CPU, cannot be split by mistake; scatters g
 Overheads, measured on this project's 2-core CPU machine (``benchmarks/launch_overhead.py``): a plain ``wp.launch``
 costs about 28 us of Python argument packing, a replayed ``wp.Launch`` command about 5 us, and handing one chunk to a
 worker thread (submit, wake, join) about 80-100 us. So on CPU every launch is recorded once per distinct argument list
-and replayed, the calling thread runs the first chunk itself, and a launch is split only when it has at least
-``min_split_rows`` rows per thread. The key of a recorded command holds each array's data pointer and shape and each
+and replayed, the calling thread runs its share itself, and a launch is split only into chunks of at least
+``min_split_rows`` rows (a kernel of a few nanoseconds a row declares ``LIGHT_SPLIT_ROWS``: the cloth grid's
+8,192-row launches measured 0.14 ms split against 0.10 whole). A split launch has up to ``CHUNKS_PER_THREAD`` chunks
+per thread, dealt round-robin: rows in order are cells in order, and the work of a row depends on where it lies (the
+fluid near the cloth searches for its triangle, the fluid in the bulk has more neighbours), so contiguous halves left
+one thread the heavy layers (pour at 65,536: the eq. 5 search 3.64 ms in halves, 2.68 dealt in eighths; the density
+27.0 -> 23.2). A kernel declared ``uniform`` (every row the same work) gets one chunk per thread.
+The key of a recorded command holds each array's data pointer and shape and each
 struct's bytes, so a changed parameter struct or a reallocated array records anew. On CUDA each launch is issued
 whole, as ``wp.launch`` (a frame of steps is captured as a CUDA graph there).
 """
@@ -23,19 +29,27 @@ from concurrent.futures import ThreadPoolExecutor
 
 import warp as wp
 
-_ROW_KERNELS: dict[int, int | None] = {}
+_ROW_KERNELS: dict[int, tuple[int | None, bool]] = {}
 _MAX_RECORDED = 512
+CHUNKS_PER_THREAD = 4
+LIGHT_SPLIT_ROWS = 8192
 
 
-def row_kernel(kernel, min_split_rows: int | None = None):
+def _launch_all(commands: list):
+    for command in commands:
+        command.launch()
+
+
+def row_kernel(kernel, min_split_rows: int | None = None, uniform: bool = False):
     """Declare ``kernel`` safe to split by rows: its thread i writes only row i of its outputs (or rows of its own).
 
-    ``min_split_rows`` overrides the launcher's for a kernel whose rows are each much more work than usual.
+    ``min_split_rows`` overrides the launcher's smallest chunk for a kernel whose rows are much more or less work than
+    usual; ``uniform`` says every row costs the same, so the launch is split into one chunk per thread.
     """
     args = list(kernel.adj.args)
     if not args or args[0].label != "index_offset":
         raise TypeError(f"row kernel {kernel.key} must take 'index_offset: int' as its first argument")
-    _ROW_KERNELS[id(kernel)] = min_split_rows
+    _ROW_KERNELS[id(kernel)] = (min_split_rows, bool(uniform))
     return kernel
 
 
@@ -72,8 +86,8 @@ class StepLauncher:
         self._pool = ThreadPoolExecutor(self.threads - 1) if self.threads > 1 else None
         self._recorded: dict[tuple, list] = {}
 
-    def _chunks(self, dim: int, min_rows: int) -> list[tuple[int, int]]:
-        parts = max(1, min(self.threads, dim // min_rows))
+    def _chunks(self, dim: int, min_rows: int, per_thread: int) -> list[tuple[int, int]]:
+        parts = max(1, min(self.threads * per_thread, dim // min_rows))
         size = (dim + parts - 1) // parts
         return [(start, min(size, dim - start)) for start in range(0, dim, size)]
 
@@ -107,10 +121,12 @@ class StepLauncher:
         if self.device.is_cuda:
             wp.launch(kernel, dim=dim, inputs=[0, *inputs], outputs=outputs, device=self.device)
             return
-        min_rows = _ROW_KERNELS[id(kernel)] or self.min_split_rows
-        first, *rest = self._commands(kernel, self._chunks(dim, min_rows), inputs, outputs, offset=True)
-        futures = [self._pool.submit(c.launch) for c in rest]
-        first.launch()
+        min_rows, uniform = _ROW_KERNELS[id(kernel)]
+        chunks = self._chunks(dim, min_rows or self.min_split_rows, 1 if uniform else CHUNKS_PER_THREAD)
+        commands = self._commands(kernel, chunks, inputs, outputs, offset=True)
+        # chunk c to thread c mod threads (see the module notes)
+        futures = [self._pool.submit(_launch_all, commands[j :: self.threads]) for j in range(1, self.threads)]
+        _launch_all(commands[:: self.threads])
         for f in futures:
             f.result()
 

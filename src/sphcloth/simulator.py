@@ -33,19 +33,15 @@ from .fluid.wcsph import (
 )
 from .grid import UniformGrid
 from .model import Model, State
-from .parallel import StepLauncher, row_kernel
+from .parallel import LIGHT_SPLIT_ROWS, StepLauncher, row_kernel
 
-for _kernel in (
-    compute_fluid_density,
-    eval_fluid_forces,
-    integrate_fluid,
-    apply_cell_order,
-    compute_cloth_centroids,
-    compute_closest_triangle,
-    eval_fluid_cloth_forces,
-    integrate_cloth,
-):
+for _kernel in (compute_fluid_density, eval_fluid_forces, compute_closest_triangle):
     row_kernel(_kernel)
+for _kernel in (eval_fluid_cloth_forces, integrate_cloth):
+    row_kernel(_kernel, uniform=True)
+# a few nanoseconds a row: below LIGHT_SPLIT_ROWS a chunk costs less than handing it to a thread (parallel notes)
+for _kernel in (integrate_fluid, apply_cell_order, compute_cloth_centroids):
+    row_kernel(_kernel, min_split_rows=LIGHT_SPLIT_ROWS, uniform=True)
 
 KERNEL_MODULES = tuple(
     sys.modules[name]

@@ -1,0 +1,66 @@
+"""The CPU launcher (``parallel.StepLauncher``): every row exactly once, scatters refused, split steps bit-identical."""
+
+import numpy as np
+import pytest
+import warp as wp
+
+from sphcloth import load_scene, parallel
+from sphcloth.bench import bench_builder
+from sphcloth.parallel import StepLauncher, row_kernel
+from sphcloth.simulator import Simulator
+
+
+@wp.kernel
+def count_row_visits(index_offset: int, visits: wp.array(dtype=int)):
+    i = wp.tid() + index_offset
+    visits[i] = visits[i] + 1
+
+
+@wp.kernel
+def count_all(visits: wp.array(dtype=int)):
+    wp.atomic_add(visits, 0, 1)
+
+
+row_kernel(count_row_visits)
+
+
+@pytest.mark.parametrize("threads", [1, 2, 3])
+@pytest.mark.parametrize("dim", [1, 63, 64, 65, 1000, 4097])
+def test_every_row_launched_once(threads, dim):
+    # chunks dealt round-robin over threads must tile [0, dim) with no gap and no overlap: each row counted once
+    launcher = StepLauncher("cpu", threads, min_split_rows=64)
+    visits = wp.zeros(dim, dtype=int, device="cpu")
+    for _ in range(3):  # the recorded commands are replayed from the second launch on
+        launcher.launch_rows(count_row_visits, dim, inputs=[], outputs=[visits])
+    launcher.close()
+    np.testing.assert_array_equal(visits.numpy(), np.full(dim, 3))
+
+
+def test_scatter_kernel_cannot_be_split():
+    launcher = StepLauncher("cpu", 2)
+    visits = wp.zeros(1, dtype=int, device="cpu")
+    with pytest.raises(ValueError, match="count_all"):
+        launcher.launch_rows(count_all, 10, inputs=[], outputs=[visits])
+    launcher.launch_whole(count_all, 10, inputs=[], outputs=[visits])
+    launcher.close()
+    assert visits.numpy()[0] == 10
+
+
+def test_split_coupled_steps_are_bit_identical(monkeypatch):
+    # every row kernel split into chunks of 64 rows over three threads, against one thread: a gather computes each row
+    # alone, so the frames must agree to the bit (a split scatter or a missed row would not)
+    for kernel_id in list(parallel._ROW_KERNELS):
+        monkeypatch.setitem(parallel._ROW_KERNELS, kernel_id, (64, False))
+    model = bench_builder(load_scene("two-sheets"), 4096).finalize("cpu")
+    states = []
+    for threads in (1, 3):
+        sim = Simulator(model, threads=1)
+        sim.launcher = StepLauncher("cpu", threads, min_split_rows=64)
+        for _ in range(10):
+            sim.step()
+        s = sim.state
+        states.append([a.numpy().copy() for a in (s.fluid_x, s.fluid_v, s.fluid_cloth_side, s.cloth_x)])
+        assert int(sim.stat_near_count.numpy()[0]) > 0  # the fluid is on the cloth: coupling was exercised
+        sim.close()
+    for a, b in zip(*states, strict=True):
+        np.testing.assert_array_equal(a, b)
