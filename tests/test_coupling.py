@@ -46,7 +46,8 @@ def closest_triangles(sim):
     sim.compute_cloth_distance(t, s)
     n = int(t.fluid_active_count.numpy()[0])
     order = np.argsort(t.fluid_id.numpy()[:n])
-    return (sim.fluid_closest_tri.numpy()[:n][order], sim.fluid_cloth_distance.numpy()[:n][order])
+    side = t.fluid_cloth_side.numpy()[:n][order]  # 4 * closest triangle + contact and side bits, or -1 if none found
+    return np.where(side >= 0, side // 4, -1), sim.fluid_cloth_distance.numpy()[:n][order]
 
 
 def test_approximate_distance_on_flat_and_curved_sheets():
@@ -74,13 +75,13 @@ def test_approximate_distance_on_flat_and_curved_sheets():
     assert sim.cloth_grid.wrapped
     sim.state_0.fluid_cloth_side.fill_(-1)
     np.testing.assert_array_equal(closest_triangles(sim)[0], brute)
-    # the remembered triangle (fluid_cloth_side // 2) seeds the search as a bound; any seed, the right one, a
+    # the remembered triangle (fluid_cloth_side // 4) seeds the search as a bound; any seed, the right one, a
     # neighbour's, a far one or none, must give the same answer
     nt = m.cloth_tri_count
     seeds = np.stack([brute, np.roll(brute, 1), rng.integers(0, nt, len(pts)), np.full(len(pts), -1)], 1)
     seeds = seeds[np.arange(len(pts)), rng.integers(0, 4, len(pts))]
     side = np.full(m.fluid_particle_capacity, -1, np.int32)
-    side[: len(pts)] = np.where(seeds >= 0, 2 * seeds + rng.integers(0, 2, len(pts)), -1)
+    side[: len(pts)] = np.where(seeds >= 0, 4 * seeds + rng.integers(0, 4, len(pts)), -1)
     sim.state_0.fluid_cloth_side.assign(side)
     np.testing.assert_array_equal(closest_triangles(sim)[0], brute)
 
@@ -104,6 +105,56 @@ def test_approximate_distance_on_flat_and_curved_sheets():
     assert np.all(np.abs(np.abs(d[near]) - exact[near]) <= edge**2 / (2 * R) + 1e-6)
     brute = np.argmin(((pts_c[:, None, :] - corners.mean(1)[None]) ** 2).sum(-1), axis=1)
     np.testing.assert_array_equal(tri[near], brute[near])
+
+
+def test_side_kept_only_across_the_plane_it_was_kept_against():
+    # a sheet folded along x = 0 into a roof (z = -2 |x|): the planes of the two halves disagree about points near the
+    # ridge. The kept side (fluid_cloth_side = 4 t + 2 in_contact + side, coupling notes) is relative to the kept
+    # triangle's normal; a particle is a leak (signed distance < 0) only if it is past the kept plane itself
+    sheet = ClothSheet(resolution=(17, 17), size=(0.32, 0.32), center=(0.0, 0.0, 0.0), pin="all")
+    pts = np.array([[-0.012, 0.0, -0.018], [-0.004, 0.0, 0.012]])  # under the right half's plane / above both
+    sim = sheet_model(pts, sheet)
+    m = sim.model
+    x = m.cloth_x0.astype(np.float64)
+    x[:, 2] = -2.0 * np.abs(x[:, 0])
+    for st in (sim.state_0, sim.state_1):
+        st.cloth_x.assign(x.astype(np.float32))
+        st.cloth_x_prev.assign(x.astype(np.float32))
+    corners = x[m.cloth_tri_np]
+    normals = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    near = np.argmin(((pts[:, None] - corners.mean(1)[None]) ** 2).sum(-1), axis=1)
+    # the kept triangle: the right-half one nearest the particle's mirror image
+    mirror = pts * np.array([-1.0, 1.0, 1.0])
+    kept = np.argmin(((mirror[:, None] - corners.mean(1)[None]) ** 2).sum(-1), axis=1)
+    assert np.all(corners[near].mean(1)[:, 0] < 0) and np.all(corners[kept].mean(1)[:, 0] > 0)
+
+    def bit(t, p):
+        return int(np.dot(normals[t], p - corners[t, 0]) >= 0)
+
+    observed = [bit(near[k], pts[k]) for k in range(2)]
+    on_kept = [bit(kept[k], pts[k]) for k in range(2)]
+    assert observed[0] != on_kept[0] and observed[1] == on_kept[1]  # point 0 is where the planes disagree
+
+    def step_sides(codes):
+        side = np.full(m.fluid_particle_capacity, -1, np.int32)
+        side[:2] = codes
+        sim.state_0.fluid_cloth_side.assign(side)
+        _, d = closest_triangles(sim)
+        return sim.state_1.fluid_cloth_side.numpy()[np.argsort(sim.state_1.fluid_id.numpy()[:2])], d
+
+    # in contact, on its kept triangle's side: not past that plane, so the new triangle's side is observed, no leak
+    codes, d = step_sides([4 * kept[0] + 2 + on_kept[0], 4 * kept[1] + 2 + on_kept[1]])
+    np.testing.assert_array_equal(codes, 4 * near + 2 + np.array(observed))
+    assert np.all(d >= 0)
+    # in contact and past its kept triangle's plane (point 1, where the planes agree): a crossing, kept and counted
+    codes, d = step_sides([-1, 4 * kept[1] + 2 + 1 - on_kept[1]])
+    assert codes[1] == 4 * near[1] + 2 + 1 - observed[1] and d[1] < 0
+    # the same side bit observed out of contact (beyond a border, or h away) is not kept: observed anew
+    codes, d = step_sides([-1, 4 * kept[1] + 1 - on_kept[1]])
+    assert codes[1] == 4 * near[1] + 2 + observed[1] and d[1] >= 0
+    # and on the same triangle in contact, a side the particle is not on is a leak
+    codes, d = step_sides([-1, 4 * near[1] + 2 + 1 - observed[1]])
+    assert d[1] < 0
 
 
 def falling_pair(pin="none", damping=0.0):
@@ -142,11 +193,12 @@ def test_newtons_third_law_and_free_fall_momentum():
     exchanged = []
 
     def check_exchange(phase):
-        # at the start of the cloth phase the coupling forces on the fluid and their reaction on the cloth are in
-        if phase != "cloth":
+        # at the start of the fluid forces the coupling forces on the fluid (as accelerations) and their reaction on
+        # the cloth are in
+        if phase != "forces":
             return
         n = int(sim.state_0.fluid_active_count.numpy()[0])
-        on_fluid = sim.fluid_coupling_force.numpy()[:n].astype(np.float64)
+        on_fluid = sim.model.fluid_particle_mass * sim.fluid_acceleration.numpy()[:n].astype(np.float64)
         on_cloth = sim.cloth_fluid_force.numpy().astype(np.float64)
         # eq. 10-11: what the cloth receives is minus what the fluid receives, to float32 summation error
         scale = np.abs(on_fluid).sum() + 1e-30

@@ -21,6 +21,7 @@ import numpy as np
 import warp as wp
 
 from .cloth.sheet import rotation_matrix
+from .coupling.harada2007 import FAR
 from .model import ModelBuilder
 from .parallel import default_thread_count
 from .scene import build_model_builder, load_scene
@@ -134,7 +135,7 @@ def bench_case(scene_name: str, particles: int, *, device: str, steps: int, repe
     phases = phase_breakdown(sim, max(2, steps // 2))
     near = int(sim.stat_near_count.numpy()[0])
     force = float(np.linalg.norm(sim.stat_force_on_cloth.numpy()[0]))
-    coupled = int((sim.fluid_closest_tri.numpy()[: model.fluid_particle_capacity] >= 0).sum())
+    coupled = int((sim.fluid_cloth_distance.numpy()[: model.fluid_particle_capacity] < FAR).sum())
     memory = simulator_bytes(sim)
     ms = sorted(1e3 * t for t in times)
     result = {

@@ -44,7 +44,7 @@ __all__ = [
 ]
 
 CHECKPOINT_FOLDER = "checkpoints"
-FORMAT_VERSION = 2  # 2: fluid_cloth_side holds 2 * triangle + side (was 2 * sheet + side)
+FORMAT_VERSION = 3  # 3: fluid_cloth_side holds 4 * triangle + 2 * in contact + side (2: 2 * triangle + side)
 STATE_ARRAYS = ("fluid_x", "fluid_v", "fluid_id", "fluid_cloth_side", "cloth_x", "cloth_x_prev")
 SHARED_ARRAYS = ("fluid_active_count", "step_index")
 _NAME = re.compile(r"^checkpoint_(\d{5,})\.npz$")

@@ -112,8 +112,9 @@ class State:
     fluid_x: positions [m], shape (capacity,), vec3; rows in cell order, see fluid_id.
     fluid_v: velocities [m/s], shape (capacity,), vec3.
     fluid_id: creation index of the particle held in each row, shape (capacity,), int32.
-    fluid_cloth_side: side of the nearest sheet each particle is kept on, 2 * t + (1 if on the side the normal of its
-        last nearest triangle t points to else 0), -1 when no sheet is near, shape (capacity,), int32.
+    fluid_cloth_side: side of the nearest sheet each particle is kept on, 4 * t + 2 * (1 if it was in contact) + (1 if
+        on the side the normal of its last nearest triangle t points to else 0), -1 when no sheet is near, shape
+        (capacity,), int32 (``coupling.harada2007``).
     cloth_x, cloth_x_prev: cloth vertex positions now and one step ago [m] (Verlet), shape (vertex_count,), vec3.
     fluid_active_count: active particles (rows 0..n-1 of every fluid array), shape (1,), int32; shared by the two
         states of a simulator.

@@ -19,7 +19,6 @@ from .coupling.harada2007 import (
     compute_cloth_bounds,
     compute_cloth_centroids,
     compute_cloth_contact_count,
-    compute_coupling_stats,
     eval_cloth_reaction,
     eval_fluid_cloth_forces,
 )
@@ -54,7 +53,7 @@ KERNEL_MODULES = tuple(
     )
 )
 
-PHASES = ("fluid_grid", "cloth_grid", "distance", "density", "forces", "cloth", "integrate")
+PHASES = ("fluid_grid", "cloth_grid", "distance", "density", "coupling", "forces", "cloth", "integrate")
 
 
 class Simulator:
@@ -98,10 +97,7 @@ class Simulator:
         self.fluid_density = wp.zeros(n, dtype=float, device=d)
         self.fluid_pressure = wp.zeros(n, dtype=float, device=d)
         self.fluid_acceleration = wp.zeros(n, dtype=wp.vec3, device=d)
-        self.fluid_coupling_force = wp.zeros(n, dtype=wp.vec3, device=d)
-        self.fluid_closest_tri = wp.full(n, -1, dtype=int, device=d)
         self.fluid_cloth_distance = wp.full(n, 1.0e9, dtype=float, device=d)
-        self.fluid_cloth_leak = wp.zeros(n, dtype=int, device=d)
         self.cloth_tri_centroid = wp.zeros(nt, dtype=wp.vec3, device=d)
         self.cloth_tri_centroid_sorted = wp.zeros(nt, dtype=wp.vec3, device=d)
         self.cloth_bounds = wp.zeros(6, dtype=float, device=d)
@@ -265,7 +261,7 @@ class Simulator:
                 t.fluid_x,
                 t.fluid_cloth_side,
             ],
-            outputs=[self.fluid_closest_tri, self.fluid_cloth_distance, self.fluid_cloth_leak],
+            outputs=[self.fluid_cloth_distance],
         )
 
     def compute_fluid_density(self, t: State):
@@ -286,8 +282,8 @@ class Simulator:
         )
 
     def eval_coupling_forces(self, t: State, s: State):
-        """Eq. 7-8 on the fluid, then eq. 10-11 on the cloth, and the step's coupling counters."""
-        self._phase("forces")
+        """Eq. 7-9 on the fluid (into ``fluid_acceleration``), then eq. 10-11 on the cloth and the step's counters."""
+        self._phase("coupling")
         m = self.model
         if m.cloth_tri_count == 0:
             return
@@ -295,13 +291,7 @@ class Simulator:
         self.launcher.launch_whole(
             compute_cloth_contact_count,
             m.fluid_particle_capacity,
-            inputs=[
-                m.fluid_spacing,
-                t.fluid_active_count,
-                self.fluid_closest_tri,
-                self.fluid_cloth_distance,
-                m.cloth_tri,
-            ],
+            inputs=[m.fluid_spacing, t.fluid_active_count, self.fluid_cloth_distance, t.fluid_cloth_side, m.cloth_tri],
             outputs=[self.cloth_contact_count],
         )
         self.launcher.launch_rows(
@@ -313,7 +303,6 @@ class Simulator:
                 t.fluid_v,
                 self.fluid_density,
                 self.fluid_pressure,
-                self.fluid_closest_tri,
                 self.fluid_cloth_distance,
                 t.fluid_cloth_side,
                 s.cloth_x,
@@ -324,31 +313,29 @@ class Simulator:
                 m.wall_viscosity_table,
                 m.wall_pressure_table,
             ],
-            outputs=[self.fluid_coupling_force],
+            outputs=[self.fluid_acceleration],
         )
         self.cloth_fluid_force.zero_()
-        self.launcher.launch_whole(
-            eval_cloth_reaction,
-            m.fluid_particle_capacity,
-            inputs=[t.fluid_active_count, self.fluid_closest_tri, self.fluid_coupling_force, m.cloth_tri],
-            outputs=[self.cloth_fluid_force],
-        )
         self.stat_near_count.zero_()
         self.stat_force_on_cloth.zero_()
         self.launcher.launch_whole(
-            compute_coupling_stats,
+            eval_cloth_reaction,
             m.fluid_particle_capacity,
             inputs=[
                 m.fluid_spacing,
+                m.fluid_particle_mass,
                 t.fluid_active_count,
                 self.fluid_cloth_distance,
-                self.fluid_coupling_force,
-                self.fluid_cloth_leak,
+                t.fluid_cloth_side,
+                self.fluid_acceleration,
+                m.cloth_tri,
             ],
-            outputs=[self.stat_near_count, self.stat_leak_count, self.stat_force_on_cloth],
+            outputs=[self.cloth_fluid_force, self.stat_near_count, self.stat_leak_count, self.stat_force_on_cloth],
         )
 
     def eval_fluid_forces(self, t: State):
+        """The SPH and box-wall forces (eq. 1-2, 7-9 at the walls), added to the coupling acceleration if any."""
+        self._phase("forces")
         self.launcher.launch_rows(
             eval_fluid_forces,
             self.model.fluid_particle_capacity,
@@ -361,7 +348,7 @@ class Simulator:
                 t.fluid_v,
                 self.fluid_density,
                 self.fluid_pressure,
-                self.fluid_coupling_force,
+                int(self.model.cloth_tri_count > 0),
                 self.model.wall_viscosity_table,
                 self.model.wall_pressure_table,
             ],

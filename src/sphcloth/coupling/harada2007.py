@@ -17,14 +17,28 @@ has w_t = 0 and gets eq. 7 exactly; the force on the fluid and its reaction stay
 4. Cloth reaction (5.4): the negative of each particle's coupling force goes to its triangle, a third to each vertex
    (eq. 10-11), accumulated with atomics (the paper scatters point sprites for the same purpose).
 
-Keeping the side. Each particle remembers which side of which sheet it was on (``fluid_cloth_side``: 2 t + 1 on the
-side the normal of its last nearest triangle t points to, 2 t on the other, or -1; t also seeds the next step's
-search, see ``find_closest_triangle``). The side is observed (taken from the sign of the plane distance) only while
-the particle is farther than h from the sheet or beyond its border, where no force acts; while it is within h and
-inside the sheet's footprint the remembered side is kept, and the penalty always pushes towards it, so a particle that
-was pushed slightly past the plane is pushed back rather than adopted by the other side. A particle found inside the
-footprint on the other side of the plane from its remembered side has leaked; such events are counted
-(``fluid_cloth_leak``).
+Keeping the side. Each particle remembers which side of which sheet it was on (``fluid_cloth_side`` = 4 t + 2 c + s:
+t its last nearest triangle, which also seeds the next step's search (``find_closest_triangle``); s = 1 on the side
+t's normal points to, else 0; c = 1 if it was in contact, within h and inside the sheet's footprint; or -1). The side
+is observed (taken from the sign of the plane distance) while the particle is out of contact, farther than h from the
+sheet or beyond its border, where no force acts, and on the step it comes into contact; while it stays in contact the
+remembered side is kept, and the penalty always pushes towards it, so a particle that was pushed slightly past the
+plane is pushed back rather than adopted by the other side. When its nearest triangle changes, the side is kept only
+if the particle is past the old triangle's plane too: where the sheet folds or bends sharply two neighbouring
+centroids can have planes that disagree by more than h about the particle (measured in the drops scene: +0.9 h above
+one, -0.9 h below the next), and keeping the side would push it through the sheet. A side observed out of contact is
+not kept on entering:
+beyond a border the particle was seen against the extended plane of a border triangle, and a curved sheet's border
+sweeping over it can bring it into contact across the plane of the next triangle from that side, deep (measured in
+the drops scene: -0.9 h), where pushing it to the remembered side drives it through the sheet (to 8 m/s in 15
+steps). A particle cannot cross the band of h around the sheet in one step (at the CFL limit it moves at most 0.4 h
+a step at the speed of sound), so a particle entering contact has not crossed the cloth.
+
+Per particle the step keeps only ``fluid_cloth_distance``: the plane distance of eq. 6 signed towards the kept side
+while in contact (within h, inside the footprint; the triangle is ``fluid_cloth_side // 4``), else ``FAR``. A particle
+in contact at a negative distance lies on the other side of the plane from its remembered side: it has leaked, and
+``eval_cloth_reaction`` counts it. The coupling force is written as an acceleration into ``fluid_acceleration``, to
+which the fluid forces then add: no per-particle array of its own (12 B per particle).
 
 Footprint. Beyond a sheet's border the plane of the closest (border) triangle extends into empty space; a particle
 there whose projection falls outside a border edge of its closest triangle feels no force, so fluid falls freely
@@ -60,6 +74,27 @@ def compute_cloth_bounds(cloth_tri_centroid: wp.array(dtype=wp.vec3), cloth_boun
     for k in range(3):
         wp.atomic_min(cloth_bounds, k, c[k])
         wp.atomic_max(cloth_bounds, 3 + k, c[k])
+
+
+@wp.func
+def side_code(t: int, in_contact: int, side: int):
+    """``fluid_cloth_side`` of a particle whose nearest triangle is t: 4 t + 2 in_contact + side (see the notes)."""
+    return 4 * t + 2 * in_contact + side
+
+
+@wp.func
+def side_triangle(code: int):
+    return code / 4
+
+
+@wp.func
+def side_in_contact(code: int):
+    return (code / 2) % 2
+
+
+@wp.func
+def side_bit(code: int):
+    return code % 2
 
 
 @wp.func
@@ -162,6 +197,30 @@ def outside_border(a: wp.vec3, b: wp.vec3, c: wp.vec3, n: wp.vec3, p: wp.vec3, b
     return False
 
 
+@wp.func
+def kept_side(
+    cloth_x: wp.array(dtype=wp.vec3),
+    cloth_tri: wp.array(dtype=wp.vec3i),
+    kept_tri: int,
+    kept_bit: int,
+    t: int,
+    observed: int,
+    x: wp.vec3,
+):
+    """The side of triangle t a particle in contact with ``kept_tri`` last step is on (see the module notes)."""
+    if kept_tri == t:
+        return kept_bit
+    # the nearest triangle changed: the particle has crossed the cloth only if it is past the kept triangle's plane
+    # too; if not, the planes disagree (a fold, a sharp bend) and the side is observed anew
+    v = cloth_tri[kept_tri]
+    a = cloth_x[v[0]]
+    n = wp.cross(cloth_x[v[1]] - a, cloth_x[v[2]] - a)
+    d = wp.dot(n, x - a)
+    if (d >= 0.0 and kept_bit == 1) or (d < 0.0 and kept_bit == 0):
+        return observed
+    return kept_bit
+
+
 @wp.kernel
 def compute_closest_triangle(
     index_offset: int,
@@ -179,24 +238,20 @@ def compute_closest_triangle(
     active_count: wp.array(dtype=int),
     fluid_x: wp.array(dtype=wp.vec3),
     fluid_cloth_side: wp.array(dtype=int),
-    fluid_closest_tri: wp.array(dtype=int),
     fluid_cloth_distance: wp.array(dtype=float),
-    fluid_cloth_leak: wp.array(dtype=int),
 ):
     i = wp.tid() + index_offset
-    fluid_closest_tri[i] = -1
     fluid_cloth_distance[i] = FAR
-    fluid_cloth_leak[i] = 0
     if i >= active_count[0]:
         return
     x = fluid_x[i]
-    kept = fluid_cloth_side[i]  # 2 * triangle + side bit, or NO_SIDE
+    kept = fluid_cloth_side[i]  # see side_code, or NO_SIDE
     t = int(-1)
     # the 27 voxels reach at most two cells from the particle: beyond that from every centroid, none is found
     if near_cloth_bounds(cloth_bounds, x, 2.0 / grid.inv_cell_size):
         hint = int(-1)
         if kept >= 0:
-            hint = kept / 2
+            hint = side_triangle(kept)
         t = find_closest_triangle(grid, cell_start, sorted_tri, sorted_centroid, cloth_tri_centroid, hint, x)
     if t < 0:
         fluid_cloth_side[i] = NO_SIDE
@@ -216,18 +271,16 @@ def compute_closest_triangle(
     if d_signed >= 0.0:
         observed = 1
     if wp.abs(d_signed) >= h or outside_border(a, b, c, n, x - d_signed * n, cloth_tri_boundary[t]):
-        fluid_cloth_side[i] = 2 * t + observed
+        fluid_cloth_side[i] = side_code(t, 0, observed)
         return
     side = observed
-    if kept >= 0 and cloth_tri_sheet[kept / 2] == cloth_tri_sheet[t]:
-        side = kept % 2
-        if side != observed:
-            fluid_cloth_leak[i] = 1
-    fluid_cloth_side[i] = 2 * t + side
+    if kept >= 0 and side_in_contact(kept) == 1 and cloth_tri_sheet[side_triangle(kept)] == cloth_tri_sheet[t]:
+        side = kept_side(cloth_x, cloth_tri, side_triangle(kept), side_bit(kept), t, observed, x)
+    fluid_cloth_side[i] = side_code(t, 1, side)
     sign = float(-1.0)
     if side == 1:
         sign = 1.0
-    fluid_closest_tri[i] = t
+    # negative on the far side of the plane from the kept side: a leak (see the module notes)
     fluid_cloth_distance[i] = sign * d_signed
 
 
@@ -239,7 +292,6 @@ def eval_fluid_cloth_forces(
     fluid_v: wp.array(dtype=wp.vec3),
     fluid_density: wp.array(dtype=float),
     fluid_pressure: wp.array(dtype=float),
-    fluid_closest_tri: wp.array(dtype=int),
     fluid_cloth_distance: wp.array(dtype=float),
     fluid_cloth_side: wp.array(dtype=int),
     cloth_x: wp.array(dtype=wp.vec3),
@@ -249,20 +301,21 @@ def eval_fluid_cloth_forces(
     cloth_contact_count: wp.array(dtype=int),
     wall_viscosity_table: wp.array(dtype=float),
     wall_pressure_table: wp.array(dtype=float),
-    fluid_coupling_force: wp.array(dtype=wp.vec3),
+    fluid_acceleration: wp.array(dtype=wp.vec3),
 ):
+    """The coupling force on each particle, written as its acceleration [m/s^2] (the fluid forces add to it)."""
     i = wp.tid() + index_offset
-    fluid_coupling_force[i] = wp.vec3(0.0)
+    fluid_acceleration[i] = wp.vec3(0.0)
     if i >= active_count[0]:
         return
-    t = fluid_closest_tri[i]
-    if t < 0:
+    d = fluid_cloth_distance[i]
+    if d >= FAR:
         return
+    t = side_triangle(fluid_cloth_side[i])
     v = cloth_tri[t]
     cloth_v = (
         cloth_x[v[0]] - cloth_x_prev[v[0]] + cloth_x[v[1]] - cloth_x_prev[v[1]] + cloth_x[v[2]] - cloth_x_prev[v[2]]
     ) / (3.0 * p.dt)
-    d = fluid_cloth_distance[i]
     # eq. 7 with the reduced mass of the particle and its share of the triangle (see the module notes)
     w = 0.0
     for k in range(3):
@@ -270,23 +323,22 @@ def eval_fluid_cloth_forces(
     reduced_mass = p.particle_mass / (1.0 + p.particle_mass * w / 9.0)
     # the unit normal towards the kept side, recomputed rather than stored (12 B per particle)
     n = triangle_normal(cloth_x[v[0]], cloth_x[v[1]], cloth_x[v[2]])
-    if fluid_cloth_side[i] % 2 == 0:
+    if side_bit(fluid_cloth_side[i]) == 0:
         n = -n
     relative_v = cloth_v - fluid_v[i]
     f = reduced_mass * wall_penalty(p, d, n, wp.dot(relative_v, n))
     rho = fluid_density[i]
     a = wall_viscosity(p, d, relative_v, rho, wall_viscosity_table)
     a += wall_pressure(p, d, n, rho, fluid_pressure[i], wall_pressure_table)
-    f += p.particle_mass * a
-    fluid_coupling_force[i] = f
+    fluid_acceleration[i] = f / p.particle_mass + a
 
 
 @wp.kernel
 def compute_cloth_contact_count(
     eps: float,
     active_count: wp.array(dtype=int),
-    fluid_closest_tri: wp.array(dtype=int),
     fluid_cloth_distance: wp.array(dtype=float),
+    fluid_cloth_side: wp.array(dtype=int),
     cloth_tri: wp.array(dtype=wp.vec3i),
     cloth_contact_count: wp.array(dtype=int),
 ):
@@ -294,10 +346,9 @@ def compute_cloth_contact_count(
     i = wp.tid()
     if i >= active_count[0]:
         return
-    t = fluid_closest_tri[i]
-    if t < 0 or fluid_cloth_distance[i] >= eps:
+    if fluid_cloth_distance[i] >= eps:
         return
-    v = cloth_tri[t]
+    v = cloth_tri[side_triangle(fluid_cloth_side[i])]
     wp.atomic_add(cloth_contact_count, v[0], 1)
     wp.atomic_add(cloth_contact_count, v[1], 1)
     wp.atomic_add(cloth_contact_count, v[2], 1)
@@ -305,43 +356,36 @@ def compute_cloth_contact_count(
 
 @wp.kernel
 def eval_cloth_reaction(
-    active_count: wp.array(dtype=int),
-    fluid_closest_tri: wp.array(dtype=int),
-    fluid_coupling_force: wp.array(dtype=wp.vec3),
-    cloth_tri: wp.array(dtype=wp.vec3i),
-    cloth_fluid_force: wp.array(dtype=wp.vec3),
-):
-    """Eq. 10-11; threads of different particles add into shared vertices, so this kernel is never split."""
-    i = wp.tid()
-    if i >= active_count[0]:
-        return
-    t = fluid_closest_tri[i]
-    if t < 0:
-        return
-    f = fluid_coupling_force[i] * (-1.0 / 3.0)
-    v = cloth_tri[t]
-    wp.atomic_add(cloth_fluid_force, v[0], f)
-    wp.atomic_add(cloth_fluid_force, v[1], f)
-    wp.atomic_add(cloth_fluid_force, v[2], f)
-
-
-@wp.kernel
-def compute_coupling_stats(
     eps: float,
+    particle_mass: float,
     active_count: wp.array(dtype=int),
     fluid_cloth_distance: wp.array(dtype=float),
-    fluid_coupling_force: wp.array(dtype=wp.vec3),
-    fluid_cloth_leak: wp.array(dtype=int),
+    fluid_cloth_side: wp.array(dtype=int),
+    fluid_acceleration: wp.array(dtype=wp.vec3),
+    cloth_tri: wp.array(dtype=wp.vec3i),
+    cloth_fluid_force: wp.array(dtype=wp.vec3),
     near_count: wp.array(dtype=int),
     leak_count: wp.array(dtype=int),
     force_on_cloth: wp.array(dtype=wp.vec3),
 ):
-    """Counters for the frame statistics; shared accumulators, so never split."""
+    """Eq. 10-11 from the coupling accelerations, and the step's counters (contacts within eps, leaks, total force).
+
+    Threads of different particles add into shared vertices and counters, so this kernel is never split.
+    """
     i = wp.tid()
     if i >= active_count[0]:
         return
-    if fluid_cloth_distance[i] < eps:
+    d = fluid_cloth_distance[i]
+    if d >= FAR:
+        return
+    f = fluid_acceleration[i] * (-particle_mass)
+    v = cloth_tri[side_triangle(fluid_cloth_side[i])]
+    f_vertex = f * (1.0 / 3.0)
+    wp.atomic_add(cloth_fluid_force, v[0], f_vertex)
+    wp.atomic_add(cloth_fluid_force, v[1], f_vertex)
+    wp.atomic_add(cloth_fluid_force, v[2], f_vertex)
+    wp.atomic_add(force_on_cloth, 0, f)
+    if d < eps:
         wp.atomic_add(near_count, 0, 1)
-    if fluid_cloth_leak[i] != 0:
+    if d < 0.0:
         wp.atomic_add(leak_count, 0, 1)
-    wp.atomic_add(force_on_cloth, 0, -fluid_coupling_force[i])

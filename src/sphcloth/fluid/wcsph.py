@@ -164,11 +164,12 @@ def eval_fluid_forces(
     fluid_v: wp.array(dtype=wp.vec3),
     fluid_density: wp.array(dtype=float),
     fluid_pressure: wp.array(dtype=float),
-    fluid_coupling_force: wp.array(dtype=wp.vec3),
+    add_coupling: int,
     wall_viscosity_table: wp.array(dtype=float),
     wall_pressure_table: wp.array(dtype=float),
     fluid_acceleration: wp.array(dtype=wp.vec3),
 ):
+    """Writes each particle's acceleration [m/s^2]; with ``add_coupling`` it adds to the coupling's, already there."""
     i = wp.tid() + index_offset
     if i >= active_count[0]:
         return
@@ -196,7 +197,8 @@ def eval_fluid_forces(
                 a_viscous += (viscosity_laplacian(d, p.h, p.viscosity_coefficient) / rho_j) * (fluid_v[j] - vi)
     a = p.particle_mass * (a_pressure + (p.viscosity / rho_i) * a_viscous) + p.gravity
     a += box_wall_acceleration(p, xi, vi, rho_i, fluid_pressure[i], wall_viscosity_table, wall_pressure_table)
-    a += fluid_coupling_force[i] / p.particle_mass
+    if add_coupling != 0:
+        a += fluid_acceleration[i]
     fluid_acceleration[i] = a
 
 
