@@ -3,9 +3,10 @@
 import math
 
 import numpy as np
+import pytest
 from helpers import fluid_scene
 
-from sphcloth import Run, parse_scene, run_scene
+from sphcloth import Run, SimulationUnstable, parse_scene, run_scene
 
 G = 9.81
 
@@ -80,3 +81,18 @@ def test_same_seed_same_frames(tmp_path):
             # split over threads or not, the same seed gives bit-identical frames
             np.testing.assert_array_equal(fa[key], fb[key], err_msg=key)
         assert not np.array_equal(fa["fluid_x"], fc["fluid_x"])
+
+
+@pytest.mark.parametrize("cause", ["nan", "grid"])
+def test_unstable_run_stops_naming_the_step(cause):
+    run = Run(parse_scene(fluid_scene()), device="cpu")
+    run.advance_frame()
+    if cause == "nan":
+        # a blown-up state (a particle at 100 c is no use: the walls' inelastic penalty stops it within the frame)
+        v = run.sim.state.fluid_v.numpy()
+        v[0] = np.nan
+        run.sim.state.fluid_v.assign(v)
+    else:
+        run.sim.fluid_grid.row_overflow.fill_(1)  # as a build sets it (test_grid: a row of 65,536 points)
+    with pytest.raises(SimulationUnstable, match=r"at step \d+ \(frame 1|by step \d+ \(frame 1"):
+        run.advance_frame()

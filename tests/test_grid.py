@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import warp as wp
 
-from sphcloth.grid import GridParams, UniformGrid, grid_cell_coord, grid_row_range
+from sphcloth.grid import GridParams, UniformGrid, grid_cell_coord, grid_neighbor_spans
 from sphcloth.model import ModelBuilder
 from sphcloth.parallel import StepLauncher
 from sphcloth.simulator import Simulator
@@ -13,7 +13,8 @@ from sphcloth.simulator import Simulator
 @wp.kernel
 def compute_neighbour_signature(
     grid: GridParams,
-    cell_start: wp.array(dtype=int),
+    row_start: wp.array(dtype=int),
+    cell_offset: wp.array(dtype=wp.uint16),
     active_count: wp.array(dtype=int),
     x: wp.array(dtype=wp.vec3),
     ids: wp.array(dtype=int),
@@ -29,15 +30,14 @@ def compute_neighbour_signature(
     n = int(0)
     s = wp.int64(0)
     s2 = wp.int64(0)
-    for dz in range(-1, 2):
-        for dy in range(-1, 2):
-            span = grid_row_range(grid, cell_start, c, dy, dz)
-            for j in range(span[0], span[1]):
-                r = x[i] - x[j]
-                if j != i and wp.dot(r, r) < h * h:
-                    n += 1
-                    s += wp.int64(ids[j])
-                    s2 += wp.int64(ids[j]) * wp.int64(ids[j])
+    begin, end = grid_neighbor_spans(grid, row_start, cell_offset, c)
+    for k in range(9):
+        for j in range(begin[k], end[k]):
+            r = x[i] - x[j]
+            if j != i and wp.dot(r, r) < h * h:
+                n += 1
+                s += wp.int64(ids[j])
+                s2 += wp.int64(ids[j]) * wp.int64(ids[j])
     count[i] = n
     id_sum[i] = s
     id_square_sum[i] = s2
@@ -60,7 +60,7 @@ def signature(grid, pts, n, h, threads):
     wp.launch(
         compute_neighbour_signature,
         len(pts),
-        inputs=[grid.params, grid.cell_start, active, x_sorted, ids_sorted, h],
+        inputs=[grid.params, grid.row_start, grid.cell_offset, active, x_sorted, ids_sorted, h],
         outputs=out,
     )
     order = np.argsort(perm[:n])
@@ -86,9 +86,11 @@ def test_grid_neighbours_equal_all_pairs(threads, dense_limit):
     want = brute_force(pts[:n].astype(np.float64), np.arange(n, dtype=np.int64), h)
     for g, w in zip(got, want, strict=True):
         np.testing.assert_array_equal(g, w)
-    # cell_start is a prefix table: monotone, starting at 0 and ending at the active count
-    cs = grid.cell_start.numpy()
-    assert cs[0] == 0 and cs[-1] == n and np.all(np.diff(cs) >= 0)
+    # the table (row starts + uint16 offsets) is the prefix table of the sorted keys: entry k = number of keys < k
+    sorted_keys = grid.keys.numpy()[:n]
+    want_start = np.searchsorted(sorted_keys, np.arange(grid.key_count + 1), side="left")
+    np.testing.assert_array_equal(grid.cell_start(), want_start)
+    assert grid.row_overflow.numpy()[0] == 0
 
 
 def test_neighbours_survive_cell_reordering():
@@ -113,7 +115,15 @@ def test_neighbours_survive_cell_reordering():
     wp.launch(
         compute_neighbour_signature,
         model.fluid_particle_capacity,
-        inputs=[sim.fluid_grid.params, sim.fluid_grid.cell_start, t.fluid_active_count, t.fluid_x, t.fluid_id, h],
+        inputs=[
+            sim.fluid_grid.params,
+            sim.fluid_grid.row_start,
+            sim.fluid_grid.cell_offset,
+            t.fluid_active_count,
+            t.fluid_x,
+            t.fluid_id,
+            h,
+        ],
         outputs=got,
     )
     order = np.argsort(ids_sorted)
@@ -130,3 +140,18 @@ def test_radix_sort_keeps_inactive_slots_in_creation_order():
     grid.build(x, wp.array([20], dtype=int), StepLauncher("cpu", 2))
     tail = grid.sorted_index.numpy()[20:64]
     np.testing.assert_array_equal(tail, np.arange(20, 64))
+
+
+def test_row_of_more_points_than_uint16_offsets_is_flagged():
+    # the table stores a row's cell boundaries as uint16 offsets from its start: 65,535 points in one row still fit
+    # (the prefix table is exact), one more wraps the row's count and must raise the flag that stops a run
+    lower, upper = np.zeros(3), np.full(3, 0.1)
+    for n, flagged in ((65535, 0), (65536, 1)):
+        grid = UniformGrid(lower, upper, 0.01, n, "cpu")
+        pts = np.full((n, 3), 0.005, np.float32)
+        pts[: n // 2, 0] = 0.055  # two cells of one row
+        grid.build(wp.array(pts, dtype=wp.vec3), wp.array([n], dtype=int), StepLauncher("cpu", 2))
+        assert grid.row_overflow.numpy()[0] == flagged
+        if not flagged:
+            want = np.searchsorted(grid.keys.numpy()[:n], np.arange(grid.key_count + 1), side="left")
+            np.testing.assert_array_equal(grid.cell_start(), want)

@@ -1,23 +1,28 @@
 """Uniform grid built on the device (Harada 2007, sections 5.1 and 6.2), with a compact, wrapped cell table.
 
 Points (fluid particles or cloth triangle centroids) are sorted by the key of the cell they lie in
-(``wp.utils.radix_sort_pairs``, stable), and ``cell_start[k]`` holds the first sorted position whose key is ``>= k``
-for every key ``k`` plus one sentinel: a prefix table, so the points of keys ``a..b`` are the contiguous sorted range
-``[cell_start[a], cell_start[b + 1])``. Every entry of the table is written by exactly one thread, so no clearing pass
-is needed. Points beyond ``active_count`` get the sentinel key and sort, in their original order, to the end.
+(``wp.utils.radix_sort_pairs``, stable). The table is a prefix table, the first sorted position whose key is ``>= k``
+for every key ``k`` plus a sentinel, so the points of keys ``a..b`` are the contiguous sorted range ``[start(a),
+start(b + 1))``. It is stored by rows of cells (fixed y and z): ``row_start[r]`` (int32) and, for each of the row's
+nx + 1 cell boundaries, its ``cell_offset`` from that start (uint16), half the bytes of an int32 per cell; a row may
+then hold at most MAX_ROW_POINTS = 65,535 points (about 500 per cell of a 134-cell row, 60 times the fluid's rest
+density: only a collapsed, unstable run gets there, and a build that finds one sets ``row_overflow`` so the run
+stops). Every entry is written by exactly one thread, so no clearing pass is needed, and a row empty now and at the
+last build is not rewritten. Points beyond ``active_count`` get the sentinel key and sort, in their original order,
+to the end.
 
-Cell keys. The key of cell (x, y, z) is ``((z mod Pz) Py + (y mod Py)) nx + x``, so the three cells x - 1 .. x + 1 of
-a row have consecutive keys and a 27-cell neighbour search is nine contiguous ranges (``grid_row_range``). While the
-box has at most ``dense_limit`` cells (default 32 per point), Py = ny and Pz = nz: the dense index, one table entry
-per cell (the 1.6 x 1.6 x 1 m pour box at h = 1.2 cm has 1.5 M cells, 92 B per particle of 65,536). Above that, z
-wraps with a period Pz < nz, a power of two, and the table has at most ``dense_limit`` entries (y wraps too only if a
-layer of cells alone is over the limit), so a box much larger than its fluid does not cost memory in proportion. Cells
-Pz apart in z (or Py in y) then share keys, so a range may hold points of a distant cell, which a search rejects by
-distance: by a kernel's support, or (the nearest-centroid search) by ``unshared_distance2``, since such a cell is at
-least P - 2 cells away and the 27 cells reach at most 2 sqrt(3). The periods are at least 8, so the nine rows around a
-cell never share keys and no point is visited twice. Shared keys cost time where fluid lies Pz cells apart in z: after
-20 frames of the pour scene (38,233 particles, a jet over a pool), a table of 8 keys per point (Pz = 16, 165 B per
-particle in all) took 78.9 ms a step against 60.3 ms dense (239 B; ``benchmarks/cell_table.py``), so the default keeps
+Cell keys. The key of cell (x, y, z) is ``r nx + x`` with row ``r = (z mod Pz) Py + (y mod Py)``, so the three cells
+x - 1 .. x + 1 of a row are consecutive and a 27-cell neighbour search is nine contiguous ranges (``grid_row_range``).
+While the box has at most ``dense_limit`` cells (default 32 per point), Py = ny and Pz = nz: the dense index, one
+table entry per cell (the 1.6 x 1.6 x 1 m pour box at h = 1.2 cm has 1.5 M cells, 46 B per particle of 65,536). Above
+that, z wraps with a period Pz < nz, a power of two, and the table has at most ``dense_limit`` entries (y wraps too
+only if a layer of cells alone is over the limit), so a box much larger than its fluid does not cost memory in
+proportion. Cells Pz apart in z (or Py in y) then share keys, so a range may hold points of a distant cell, which a
+search rejects by distance: by a kernel's support, or (the nearest-centroid search) by ``unshared_distance2``, since
+such a cell is at least P - 2 cells away and the 27 cells reach at most 2 sqrt(3). The periods are at least 8, so the
+nine rows around a cell never share keys and no point is visited twice. Shared keys cost time where fluid lies Pz
+cells apart in z: after 20 frames of the pour scene (38,233 particles, a jet over a pool), a table of 8 keys per point
+(Pz = 16) took 78.9 ms a step against 60.3 ms dense (``benchmarks/cell_table.py``, int32 table), so the default keeps
 the shipped scenes dense. Hashing cells by 3 x 3 x 3 blocks instead (tried: no shared keys among the 27 cells, but a
 row split in up to two ranges) made the fluid-only step about 20 % slower.
 """
@@ -57,27 +62,70 @@ def grid_cell_coord(grid: GridParams, x: wp.vec3):
 
 
 @wp.func
-def grid_row_base(grid: GridParams, y: int, z: int):
-    """Key of cell (0, y, z)."""
+def grid_row_index(grid: GridParams, y: int, z: int):
+    """Row of cell (0, y, z) in the (wrapped) table: ``(z mod Pz) Py + (y mod Py)``."""
     # a mask, not a modulo: an integer division per row would cost more than the rest of the lookup
-    return (((z & grid.period_mask[1]) * grid.period[0]) + (y & grid.period_mask[0])) * grid.dims[0]
+    return ((z & grid.period_mask[1]) * grid.period[0]) + (y & grid.period_mask[0])
 
 
 @wp.func
-def grid_row_span(grid: GridParams, cell_start: wp.array(dtype=int), c: wp.vec3i, lo: int, hi: int, dy: int, dz: int):
+def grid_row_span(
+    grid: GridParams,
+    row_start: wp.array(dtype=int),
+    cell_offset: wp.array(dtype=wp.uint16),
+    c: wp.vec3i,
+    lo: int,
+    hi: int,
+    dy: int,
+    dz: int,
+):
     """Sorted positions [begin, end) of the points keyed like cells (c.x + lo .. c.x + hi, c.y + dy, c.z + dz)."""
     y = c[1] + dy
     z = c[2] + dz
     if y < 0 or y >= grid.dims[1] or z < 0 or z >= grid.dims[2]:
         return wp.vec2i(0, 0)
-    base = grid_row_base(grid, y, z)
-    return wp.vec2i(cell_start[base + wp.max(c[0] + lo, 0)], cell_start[base + wp.min(c[0] + hi, grid.dims[0] - 1) + 1])
+    r = grid_row_index(grid, y, z)
+    base = row_start[r]
+    o = r * (grid.dims[0] + 1)
+    return wp.vec2i(
+        base + int(cell_offset[o + wp.max(c[0] + lo, 0)]),
+        base + int(cell_offset[o + wp.min(c[0] + hi, grid.dims[0] - 1) + 1]),
+    )
 
 
 @wp.func
-def grid_row_range(grid: GridParams, cell_start: wp.array(dtype=int), c: wp.vec3i, dy: int, dz: int):
+def grid_row_range(
+    grid: GridParams,
+    row_start: wp.array(dtype=int),
+    cell_offset: wp.array(dtype=wp.uint16),
+    c: wp.vec3i,
+    dy: int,
+    dz: int,
+):
     """Sorted positions [begin, end) of the points keyed like cells (c.x - 1 .. c.x + 1, c.y + dy, c.z + dz)."""
-    return grid_row_span(grid, cell_start, c, -1, 1, dy, dz)
+    return grid_row_span(grid, row_start, cell_offset, c, -1, 1, dy, dz)
+
+
+vec9i = wp.types.vector(length=9, dtype=int)
+
+
+@wp.func
+def grid_neighbor_spans(
+    grid: GridParams, row_start: wp.array(dtype=int), cell_offset: wp.array(dtype=wp.uint16), c: wp.vec3i
+):
+    """The nine ``grid_row_range`` spans around cell c, as begin and end vectors (row k: dy = k % 3 - 1, dz = k / 3
+    - 1).
+
+    Gathered before the points are visited, so the table's loads for all nine rows are in flight at once rather than
+    each waiting behind the last row's points (fluid-only at 65,536: forces 33.9 -> 32.7 ms a step).
+    """
+    begin = vec9i()
+    end = vec9i()
+    for k in range(9):
+        span = grid_row_range(grid, row_start, cell_offset, c, k % 3 - 1, k / 3 - 1)
+        begin[k] = span[0]
+        end[k] = span[1]
+    return begin, end
 
 
 @wp.kernel
@@ -93,13 +141,14 @@ def compute_cell_keys(
     i = wp.tid() + index_offset
     if i < active_count[0]:
         c = grid_cell_coord(grid, points[i])
-        keys[i] = grid_row_base(grid, c[1], c[2]) + c[0]
+        keys[i] = grid_row_index(grid, c[1], c[2]) * grid.dims[0] + c[0]
     else:
         keys[i] = key_count
     values[i] = i
 
 
 CELL_START_CHUNKS = 256
+MAX_ROW_POINTS = 65535  # most points a row of cells may hold: cell offsets are uint16
 
 
 @wp.kernel
@@ -107,44 +156,64 @@ def compute_cell_start(
     index_offset: int,
     keys: wp.array(dtype=int),
     active_count: wp.array(dtype=int),
-    key_count: int,
-    chunk_size: int,
-    cell_start: wp.array(dtype=int),
+    row_count: int,
+    nx: int,
+    rows_per_chunk: int,
+    row_start: wp.array(dtype=int),
+    cell_offset: wp.array(dtype=wp.uint16),
+    row_overflow: wp.array(dtype=int),
 ):
-    """Entries [c chunk_size, (c + 1) chunk_size) of the prefix table for thread c: a binary search for the first
-    point, then the points whose keys fall in the chunk.
+    """Rows [c rows_per_chunk, (c + 1) rows_per_chunk) of the table for thread c: a binary search for the row's first
+    point, then for each row its start and the offsets of its nx + 1 cell boundaries.
 
-    Split by entries rather than by points, so the threads share the work however the points fill the table (a
-    point-driven fill leaves the empty table above the fluid, most of it, to the thread of the last point).
+    Split by rows rather than by points, so the threads share the work however the points fill the table (a
+    point-driven fill leaves the empty table above the fluid, most of it, to the thread of the last point). A row of
+    more than MAX_ROW_POINTS points sets ``row_overflow`` (a plain store of 1: racing threads agree).
     """
     chunk = wp.tid() + index_offset
     n = active_count[0]
-    begin = chunk * chunk_size
-    end = wp.min(begin + chunk_size, key_count + 1)
+    r_begin = chunk * rows_per_chunk
+    r_end = wp.min(r_begin + rows_per_chunk, row_count + 1)
     lo = int(0)
     hi = n
     while lo < hi:
         mid = (lo + hi) / 2
-        if keys[mid] < begin:
+        if keys[mid] < r_begin * nx:
             lo = mid + 1
         else:
             hi = mid
-    # entries up to each point's key, and from the last, get that point's sorted position: plain store loops
-    k = begin
     j = lo
-    while j < n:
-        key = keys[j]
-        if key >= end:
+    for r in range(r_begin, r_end):
+        row_start[r] = j
+        if r == row_count:  # the sentinel row: only its start, the active count
             break
-        for e in range(k, key + 1):
-            cell_start[e] = j
-        k = key + 1
+        start = j
+        key_begin = r * nx
+        o = r * (nx + 1)
+        empty = j >= n
+        if not empty:
+            empty = keys[j] >= key_begin + nx
+        # offsets rise from 0 to the row's count, so a row empty now whose stored count is 0 holds zeros already:
+        # most of the table lies in empty space, and reading one entry beats writing nx + 1
+        if empty and cell_offset[o + nx] == wp.uint16(0):
+            continue
+        # boundaries up to each point's cell, and from the last, get that point's offset: plain store loops
+        x = int(0)
         while j < n:
-            if keys[j] != key:
+            cell = keys[j] - key_begin
+            if cell >= nx:
                 break
-            j += 1
-    for e in range(k, end):
-        cell_start[e] = j
+            for e in range(x, cell + 1):
+                cell_offset[o + e] = wp.uint16(j - start)
+            x = cell + 1
+            while j < n:
+                if keys[j] != key_begin + cell:
+                    break
+                j += 1
+        if j - start > MAX_ROW_POINTS:
+            row_overflow[0] = 1
+        for e in range(x, nx + 1):
+            cell_offset[o + e] = wp.uint16(j - start)
 
 
 @wp.kernel
@@ -181,7 +250,12 @@ class UniformGrid:
 
     Attributes:
         params: grid geometry passed to kernels.
-        key_count: number of cell keys; ``cell_start`` has ``key_count + 1`` entries, dtype int32.
+        key_count: number of cell keys, ``row_count * nx``.
+        row_start: first sorted position of each row of the table, shape (row_count + 1,), int32 (the last: the active
+            count).
+        cell_offset: each row's nx + 1 cell boundaries relative to its start, shape (row_count * (nx + 1),), uint16.
+        row_overflow: 1 once a build has found a row of more than MAX_ROW_POINTS points (its offsets wrapped; the
+            caller must stop), shape (1,), int32.
         sorted_index: original index of each sorted point, shape (2 * capacity,) (radix-sort scratch), dtype int32.
     """
 
@@ -207,10 +281,11 @@ class UniformGrid:
         self.period = tuple(period)
         mask = [-1 if p == d else p - 1 for p, d in zip(period, (ny, nz), strict=True)]
         self.wrapped = self.period != (ny, nz)
-        self.key_count = nx * period[0] * period[1]
+        self.row_count = period[0] * period[1]
+        self.key_count = nx * self.row_count
         self.key_bits = max(1, int(self.key_count).bit_length())
         # a few hundred chunks: enough to share among threads, few enough that their binary searches cost nothing
-        self.chunk_size = max(64, -(-(self.key_count + 1) // CELL_START_CHUNKS))
+        self.rows_per_chunk = max(1, -(-(self.row_count + 1) // CELL_START_CHUNKS))
         self.params = GridParams()
         self.params.origin = wp.vec3(*lower.tolist())
         self.params.inv_cell_size = 1.0 / self.cell_size
@@ -223,10 +298,12 @@ class UniformGrid:
         self.params.unshared_distance2 = ((min(shared) - 2) * self.cell_size) ** 2 if shared else 1.0e18
         self.keys = wp.zeros(2 * n, dtype=int, device=device)
         self.sorted_index = wp.zeros(2 * n, dtype=int, device=device)
-        self.cell_start = wp.zeros(self.key_count + 1, dtype=int, device=device)
+        self.row_start = wp.zeros(self.row_count + 1, dtype=int, device=device)
+        self.cell_offset = wp.zeros(self.row_count * (nx + 1), dtype=wp.uint16, device=device)
+        self.row_overflow = wp.zeros(1, dtype=int, device=device)
 
     def build(self, points: wp.array, active_count: wp.array, launcher: StepLauncher, sorted_points=None):
-        """Sort ``points[:active_count]`` by cell key and fill ``cell_start`` (and ``sorted_points`` if given, with the
+        """Sort ``points[:active_count]`` by cell key and fill the table (and ``sorted_points`` if given, with the
         points in sorted order); no host synchronisation.
 
         All are row kernels: a thread writes its own key, its own chunk of the table, or its own sorted point, so the
@@ -243,9 +320,9 @@ class UniformGrid:
         wp.utils.radix_sort_pairs(self.keys, self.sorted_index, n, 0, self.key_bits)
         launcher.launch_rows(
             compute_cell_start,
-            (self.key_count + self.chunk_size) // self.chunk_size,
-            inputs=[self.keys, active_count, self.key_count, self.chunk_size],
-            outputs=[self.cell_start],
+            (self.row_count + self.rows_per_chunk) // self.rows_per_chunk,
+            inputs=[self.keys, active_count, self.row_count, self.dims[0], self.rows_per_chunk],
+            outputs=[self.row_start, self.cell_offset, self.row_overflow],
         )
         if sorted_points is not None:
             launcher.launch_rows(
@@ -254,4 +331,11 @@ class UniformGrid:
 
     @property
     def nbytes(self) -> int:
-        return self.keys.capacity + self.sorted_index.capacity + self.cell_start.capacity
+        return sum(a.capacity for a in (self.keys, self.sorted_index, self.row_start, self.cell_offset))
+
+    def cell_start(self) -> np.ndarray:
+        """The prefix table on the host: first sorted position of each key and a sentinel, shape (key_count + 1,)."""
+        nx = self.dims[0]
+        offsets = self.cell_offset.numpy().reshape(self.row_count, nx + 1).astype(np.int64)
+        starts = self.row_start.numpy().astype(np.int64)
+        return np.append((starts[:-1, None] + offsets[:, :nx]).ravel(), starts[-1])

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import warp as wp
 
+from .grid import MAX_ROW_POINTS
 from .model import Model
 from .recorder import NpzFrameWriter, Recorder, atomic_write_bytes
 from .scene import Scene, build_model_builder
@@ -142,6 +143,12 @@ class Run:
         for key in ("fluid_x", "fluid_v", "cloth_x"):
             if not np.all(np.isfinite(frame[key])):
                 raise SimulationUnstable(f"simulation unstable: non-finite {key} at {where}")
+        for name, grid in (("fluid", self.sim.fluid_grid), ("cloth", self.sim.cloth_grid)):
+            if int(grid.row_overflow.numpy()[0]):
+                raise SimulationUnstable(
+                    f"simulation unstable: more than {MAX_ROW_POINTS} points in one row of the {name} grid's cells "
+                    f"by {where}"
+                )
         v = frame["fluid_v"]
         speed = float(np.sqrt((v * v).sum(1).max())) if len(v) else 0.0
         if speed > self.speed_limit:

@@ -89,7 +89,7 @@ class Simulator:
         )
         # a sheet is thin, so its centroid table wraps at 16 keys per triangle (a sheet sagging deeper than Pz cells
         # shares a few keys) rather than staying dense like the fluid's: 8,192 triangles over the pour box need
-        # 1.4 MB dense, 21 B per particle of 65,536
+        # 0.7 MB dense, 11 B per particle of 65,536
         self.cloth_grid = UniformGrid(
             model.domain_lower, model.domain_upper, model.cloth_grid_cell_size, nt, d, dense_limit=16 * nt
         )
@@ -248,7 +248,8 @@ class Simulator:
             inputs=[
                 m.fluid_smoothing_length,
                 self.cloth_grid.params,
-                self.cloth_grid.cell_start,
+                self.cloth_grid.row_start,
+                self.cloth_grid.cell_offset,
                 self.cloth_grid.sorted_index,
                 self.cloth_tri_centroid_sorted,
                 self.cloth_tri_centroid,
@@ -272,7 +273,8 @@ class Simulator:
             inputs=[
                 self.params,
                 self.fluid_grid.params,
-                self.fluid_grid.cell_start,
+                self.fluid_grid.row_start,
+                self.fluid_grid.cell_offset,
                 t.fluid_active_count,
                 t.fluid_x,
                 self.fluid_cloth_distance,
@@ -342,7 +344,8 @@ class Simulator:
             inputs=[
                 self.params,
                 self.fluid_grid.params,
-                self.fluid_grid.cell_start,
+                self.fluid_grid.row_start,
+                self.fluid_grid.cell_offset,
                 t.fluid_active_count,
                 t.fluid_x,
                 t.fluid_v,

@@ -118,7 +118,8 @@ def cell_gap(f: float, d: int):
 @wp.func
 def find_closest_triangle(
     grid: GridParams,
-    cell_start: wp.array(dtype=int),
+    row_start: wp.array(dtype=int),
+    cell_offset: wp.array(dtype=wp.uint16),
     sorted_tri: wp.array(dtype=int),
     sorted_centroid: wp.array(dtype=wp.vec3),
     centroid: wp.array(dtype=wp.vec3),
@@ -163,7 +164,7 @@ def find_closest_triangle(
             hi = int(1)
             if row_d2 + gx_hi * gx_hi * cell2 >= best_d2:
                 hi = 0
-            span = grid_row_span(grid, cell_start, c, lo, hi, dy, dz)
+            span = grid_row_span(grid, row_start, cell_offset, c, lo, hi, dy, dz)
             for s in range(span[0], span[1]):
                 r = x - sorted_centroid[s]
                 d2 = wp.dot(r, r)
@@ -226,7 +227,8 @@ def compute_closest_triangle(
     index_offset: int,
     h: float,
     grid: GridParams,
-    cell_start: wp.array(dtype=int),
+    row_start: wp.array(dtype=int),
+    cell_offset: wp.array(dtype=wp.uint16),
     sorted_tri: wp.array(dtype=int),
     sorted_centroid: wp.array(dtype=wp.vec3),
     cloth_tri_centroid: wp.array(dtype=wp.vec3),
@@ -252,7 +254,9 @@ def compute_closest_triangle(
         hint = int(-1)
         if kept >= 0:
             hint = side_triangle(kept)
-        t = find_closest_triangle(grid, cell_start, sorted_tri, sorted_centroid, cloth_tri_centroid, hint, x)
+        t = find_closest_triangle(
+            grid, row_start, cell_offset, sorted_tri, sorted_centroid, cloth_tri_centroid, hint, x
+        )
     if t < 0:
         fluid_cloth_side[i] = NO_SIDE
         return

@@ -23,7 +23,7 @@ rest stands on its pressure and not on the penalty. Kernels whose threads write 
 
 import warp as wp
 
-from ..grid import GridParams, grid_cell_coord, grid_row_range
+from ..grid import GridParams, grid_cell_coord, grid_neighbor_spans
 from ..sph_kernels import poly6, spiky_gradient, viscosity_laplacian
 from ..wall_tables import lookup_wall_table
 
@@ -126,7 +126,8 @@ def compute_fluid_density(
     index_offset: int,
     p: FluidParams,
     grid: GridParams,
-    cell_start: wp.array(dtype=int),
+    row_start: wp.array(dtype=int),
+    cell_offset: wp.array(dtype=wp.uint16),
     active_count: wp.array(dtype=int),
     fluid_x: wp.array(dtype=wp.vec3),
     fluid_cloth_distance: wp.array(dtype=float),
@@ -141,12 +142,11 @@ def compute_fluid_density(
     h2 = p.h * p.h
     c = grid_cell_coord(grid, xi)
     kernel_sum = float(0.0)
-    for dz in range(-1, 2):
-        for dy in range(-1, 2):
-            span = grid_row_range(grid, cell_start, c, dy, dz)
-            for j in range(span[0], span[1]):
-                r = xi - fluid_x[j]
-                kernel_sum += poly6(wp.dot(r, r), h2, p.poly6_coefficient)
+    begin, end = grid_neighbor_spans(grid, row_start, cell_offset, c)
+    for k in range(9):
+        for j in range(begin[k], end[k]):
+            r = xi - fluid_x[j]
+            kernel_sum += poly6(wp.dot(r, r), h2, p.poly6_coefficient)
     rho = p.particle_mass * kernel_sum + box_wall_density(p, xi, wall_density_table)
     rho += lookup_wall_table(wall_density_table, fluid_cloth_distance[i], p.wall_table_inv_step)
     fluid_density[i] = rho
@@ -158,7 +158,8 @@ def eval_fluid_forces(
     index_offset: int,
     p: FluidParams,
     grid: GridParams,
-    cell_start: wp.array(dtype=int),
+    row_start: wp.array(dtype=int),
+    cell_offset: wp.array(dtype=wp.uint16),
     active_count: wp.array(dtype=int),
     fluid_x: wp.array(dtype=wp.vec3),
     fluid_v: wp.array(dtype=wp.vec3),
@@ -181,20 +182,19 @@ def eval_fluid_forces(
     c = grid_cell_coord(grid, xi)
     a_pressure = wp.vec3(0.0)
     a_viscous = wp.vec3(0.0)
-    for dz in range(-1, 2):
-        for dy in range(-1, 2):
-            span = grid_row_range(grid, cell_start, c, dy, dz)
-            for j in range(span[0], span[1]):
-                r = xi - fluid_x[j]
-                r2 = wp.dot(r, r)
-                if r2 >= h2 or j == i:
-                    continue
-                d = wp.sqrt(r2)
-                rho_j = fluid_density[j]
-                a_pressure -= (p_i_over_rho2 + fluid_pressure[j] / (rho_j * rho_j)) * spiky_gradient(
-                    r, d, p.h, p.spiky_coefficient
-                )
-                a_viscous += (viscosity_laplacian(d, p.h, p.viscosity_coefficient) / rho_j) * (fluid_v[j] - vi)
+    begin, end = grid_neighbor_spans(grid, row_start, cell_offset, c)
+    for k in range(9):
+        for j in range(begin[k], end[k]):
+            r = xi - fluid_x[j]
+            r2 = wp.dot(r, r)
+            if r2 >= h2 or j == i:
+                continue
+            d = wp.sqrt(r2)
+            rho_j = fluid_density[j]
+            a_pressure -= (p_i_over_rho2 + fluid_pressure[j] / (rho_j * rho_j)) * spiky_gradient(
+                r, d, p.h, p.spiky_coefficient
+            )
+            a_viscous += (viscosity_laplacian(d, p.h, p.viscosity_coefficient) / rho_j) * (fluid_v[j] - vi)
     a = p.particle_mass * (a_pressure + (p.viscosity / rho_i) * a_viscous) + p.gravity
     a += box_wall_acceleration(p, xi, vi, rho_i, fluid_pressure[i], wall_viscosity_table, wall_pressure_table)
     if add_coupling != 0:
