@@ -112,7 +112,7 @@ def test_side_kept_only_across_the_plane_it_was_kept_against():
     # ridge. The kept side (fluid_cloth_side = 4 t + 2 in_contact + side, coupling notes) is relative to the kept
     # triangle's normal; a particle is a leak (signed distance < 0) only if it is past the kept plane itself
     sheet = ClothSheet(resolution=(17, 17), size=(0.32, 0.32), center=(0.0, 0.0, 0.0), pin="all")
-    pts = np.array([[-0.012, 0.0, -0.018], [-0.004, 0.0, 0.012]])  # under the right half's plane / above both
+    pts = np.array([[-0.012, 0.0, -0.018], [-0.002, 0.0, 0.006]])  # under the right half's plane / above both
     sim = sheet_model(pts, sheet)
     m = sim.model
     x = m.cloth_x0.astype(np.float64)

@@ -125,8 +125,10 @@ def find_closest_triangle(
     centroid: wp.array(dtype=wp.vec3),
     hint: int,
     x: wp.vec3,
+    reach2: float,
 ):
-    """Eq. 5: the triangle whose centroid is closest to x among the 27 voxels around it, or -1.
+    """Eq. 5: the triangle whose centroid is closest to x among the 27 voxels around it and nearer than
+    ``sqrt(reach2)`` [m], or -1.
 
     ``sorted_centroid`` holds the centroids in grid order, so the candidates of a row are read contiguously. ``hint``
     (any value; the last step's answer) bounds the search when its centroid lies in the 27 voxels: a row, or an end
@@ -137,13 +139,15 @@ def find_closest_triangle(
     f = (x - grid.origin) * grid.inv_cell_size - wp.vec3(float(c[0]), float(c[1]), float(c[2]))
     cell2 = 1.0 / (grid.inv_cell_size * grid.inv_cell_size)
     best = int(-1)
-    best_d2 = grid.unshared_distance2  # nearer than this, a centroid is one of the 27 voxels' (see grid)
+    # nearer than unshared_distance2, a centroid is one of the 27 voxels' (see grid)
+    best_d2 = wp.min(grid.unshared_distance2, reach2)
     if hint >= 0 and hint < centroid.shape[0]:
         q = centroid[hint]
         qc = grid_cell_coord(grid, q) - c
-        if wp.abs(qc[0]) <= 1 and wp.abs(qc[1]) <= 1 and wp.abs(qc[2]) <= 1:
-            r = x - q
-            best_d2 = wp.min(best_d2, wp.dot(r, r))
+        r = x - q
+        d2 = wp.dot(r, r)
+        if wp.abs(qc[0]) <= 1 and wp.abs(qc[1]) <= 1 and wp.abs(qc[2]) <= 1 and d2 < best_d2:
+            best_d2 = d2
             best = hint
     gx_lo = cell_gap(f[0], -1)
     gx_hi = cell_gap(f[0], 1)
@@ -249,13 +253,16 @@ def compute_closest_triangle(
     x = fluid_x[i]
     kept = fluid_cloth_side[i]  # see side_code, or NO_SIDE
     t = int(-1)
-    # the 27 voxels reach at most two cells from the particle: beyond that from every centroid, none is found
-    if near_cloth_bounds(cloth_bounds, x, 2.0 / grid.inv_cell_size):
+    # a particle within h of the sheet has its closest centroid within one voxel (model: cloth_grid_cell_size), so
+    # no farther one can put it in contact: the search reaches that far only, and not at all from beyond the bounds
+    reach = 1.0 / grid.inv_cell_size
+    if near_cloth_bounds(cloth_bounds, x, reach):
         hint = int(-1)
         if kept >= 0:
             hint = side_triangle(kept)
+        reach2 = reach * reach
         t = find_closest_triangle(
-            grid, row_start, cell_offset, sorted_tri, sorted_centroid, cloth_tri_centroid, hint, x
+            grid, row_start, cell_offset, sorted_tri, sorted_centroid, cloth_tri_centroid, hint, x, reach2
         )
     if t < 0:
         fluid_cloth_side[i] = NO_SIDE
