@@ -64,3 +64,27 @@ def test_split_coupled_steps_are_bit_identical(monkeypatch):
         sim.close()
     for a, b in zip(*states, strict=True):
         np.testing.assert_array_equal(a, b)
+
+
+def test_side_task_runs_beside_without_deadlock():
+    # with two threads the side task holds the only worker: its row launches must run whole (a chunk queued behind
+    # itself would never run), and main's split launches wait for the worker instead of hanging
+    import threading
+
+    launcher = StepLauncher("cpu", 2, min_split_rows=64)
+    a = wp.zeros(10000, dtype=int, device="cpu")
+    b = wp.zeros(10000, dtype=int, device="cpu")
+
+    def main():
+        launcher.launch_rows(count_row_visits, 10000, inputs=[], outputs=[a])
+
+    def side():
+        launcher.launch_rows(count_row_visits, 10000, inputs=[], outputs=[b])
+
+    worker = threading.Thread(target=lambda: [launcher.run_beside(main, side) for _ in range(5)], daemon=True)
+    worker.start()
+    worker.join(60)
+    assert not worker.is_alive(), "run_beside deadlocked"
+    launcher.close()
+    np.testing.assert_array_equal(a.numpy(), np.full(10000, 5))
+    np.testing.assert_array_equal(b.numpy(), np.full(10000, 5))

@@ -302,9 +302,10 @@ class UniformGrid:
         self.cell_offset = wp.zeros(self.row_count * (nx + 1), dtype=wp.uint16, device=device)
         self.row_overflow = wp.zeros(1, dtype=int, device=device)
 
-    def build(self, points: wp.array, active_count: wp.array, launcher: StepLauncher, sorted_points=None):
+    def build(self, points: wp.array, active_count: wp.array, launcher: StepLauncher, sorted_points=None, beside=None):
         """Sort ``points[:active_count]`` by cell key and fill the table (and ``sorted_points`` if given, with the
-        points in sorted order); no host synchronisation.
+        points in sorted order); no host synchronisation. ``beside``, if given, is called while the keys sort, on
+        another CPU thread (``StepLauncher.run_beside``).
 
         All are row kernels: a thread writes its own key, its own chunk of the table, or its own sorted point, so the
         launcher may split them over CPU threads.
@@ -316,8 +317,15 @@ class UniformGrid:
             inputs=[self.params, points, active_count, self.key_count],
             outputs=[self.keys, self.sorted_index],
         )
+
         # keys run up to the sentinel key_count: sorting only the bits that can be set saves radix passes
-        wp.utils.radix_sort_pairs(self.keys, self.sorted_index, n, 0, self.key_bits)
+        def sort():
+            wp.utils.radix_sort_pairs(self.keys, self.sorted_index, n, 0, self.key_bits)
+
+        if beside is None:
+            sort()
+        else:
+            launcher.run_beside(sort, beside)
         launcher.launch_rows(
             compute_cell_start,
             (self.row_count + self.rows_per_chunk) // self.rows_per_chunk,

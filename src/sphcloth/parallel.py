@@ -16,6 +16,8 @@ per thread, dealt round-robin: rows in order are cells in order, and the work of
 fluid near the cloth searches for its triangle, the fluid in the bulk has more neighbours), so contiguous halves left
 one thread the heavy layers (pour at 65,536: the eq. 5 search 3.64 ms in halves, 2.68 dealt in eighths; the density
 27.0 -> 23.2). A kernel declared ``uniform`` (every row the same work) gets one chunk per thread.
+``run_beside`` fills a single-threaded stretch of the step (the fluid's radix sort) with independent work (the cloth
+grid) on a worker thread, whose row launches then run whole.
 The key of a recorded command holds each array's data pointer and shape and each
 struct's bytes, so a changed parameter struct or a reallocated array records anew. On CUDA each launch is issued
 whole, as ``wp.launch`` (a frame of steps is captured as a CUDA graph there).
@@ -25,6 +27,7 @@ from __future__ import annotations
 
 import ctypes
 import os
+import threading
 from concurrent.futures import ThreadPoolExecutor
 
 import warp as wp
@@ -85,6 +88,7 @@ class StepLauncher:
         self.min_split_rows = max(1, int(min_split_rows))
         self._pool = ThreadPoolExecutor(self.threads - 1) if self.threads > 1 else None
         self._recorded: dict[tuple, list] = {}
+        self._local = threading.local()  # .whole: this thread runs a side task, its row launches are not split
 
     def _chunks(self, dim: int, min_rows: int, per_thread: int) -> list[tuple[int, int]]:
         parts = max(1, min(self.threads * per_thread, dim // min_rows))
@@ -122,13 +126,41 @@ class StepLauncher:
             wp.launch(kernel, dim=dim, inputs=[0, *inputs], outputs=outputs, device=self.device)
             return
         min_rows, uniform = _ROW_KERNELS[id(kernel)]
-        chunks = self._chunks(dim, min_rows or self.min_split_rows, 1 if uniform else CHUNKS_PER_THREAD)
+        if getattr(self._local, "whole", False):
+            chunks = [(0, dim)]
+        else:
+            chunks = self._chunks(dim, min_rows or self.min_split_rows, 1 if uniform else CHUNKS_PER_THREAD)
         commands = self._commands(kernel, chunks, inputs, outputs, offset=True)
         # chunk c to thread c mod threads (see the module notes)
-        futures = [self._pool.submit(_launch_all, commands[j :: self.threads]) for j in range(1, self.threads)]
-        _launch_all(commands[:: self.threads])
+        groups = min(self.threads, len(commands))
+        futures = [self._pool.submit(_launch_all, commands[j::groups]) for j in range(1, groups)]
+        _launch_all(commands[::groups])
         for f in futures:
             f.result()
+
+    def run_beside(self, main, side):
+        """Call ``side()`` on a worker thread while ``main()`` runs on this one, and return when both are done.
+
+        For a single-threaded stretch of the step (a radix sort) and independent work to fill the idle cores: the
+        side task's row launches run whole (splitting them would queue chunks behind the task itself), and main's
+        should be unsplit too, or its chunks wait for the side task. Sequential on CUDA or with one thread.
+        """
+        if self._pool is None:
+            main()
+            side()
+            return
+        future = self._pool.submit(self._run_whole, side)
+        try:
+            main()
+        finally:
+            future.result()
+
+    def _run_whole(self, task):
+        self._local.whole = True
+        try:
+            task()
+        finally:
+            self._local.whole = False
 
     def launch_whole(self, kernel, dim: int, inputs: list, outputs: list):
         """Launch any kernel over ``dim`` threads as one launch (scatters, counters)."""

@@ -161,8 +161,7 @@ class Simulator:
         """Advance one time step of ``model.dt`` seconds."""
         s, t = self.state_0, self.state_1
         self.emit_fluid(s)
-        self.build_fluid_grid(s, t)
-        self.build_cloth_grid(s)
+        self.build_grids(s, t)
         self.compute_cloth_distance(t, s)
         self.compute_fluid_density(t)
         self.eval_coupling_forces(t, s)
@@ -204,10 +203,22 @@ class Simulator:
             )
         self.launcher.launch_whole(apply_step_count, 1, inputs=[], outputs=[s.step_index])
 
-    def build_fluid_grid(self, s: State, t: State):
-        """Sort the fluid by cell and write it, cell-ordered, into ``t``."""
+    def build_grids(self, s: State, t: State):
+        """The fluid's grid (``build_fluid_grid``) and the cloth's (``build_cloth_grid``), which is independent of it.
+
+        On CPU the cloth's grid is built on a second thread while the fluid's keys sort, a single-threaded radix sort
+        (pour, 16,384 particles: 0.3 ms against 0.7 for the cloth grid), unless a phase hook is timing the phases.
+        """
+        if self.phase_hook is None and self.model.cloth_tri_count > 0:
+            self.build_fluid_grid(s, t, beside=lambda: self.build_cloth_grid(s))
+        else:
+            self.build_fluid_grid(s, t)
+            self.build_cloth_grid(s)
+
+    def build_fluid_grid(self, s: State, t: State, beside=None):
+        """Sort the fluid by cell and write it, cell-ordered, into ``t`` (``beside``: see ``UniformGrid.build``)."""
         self._phase("fluid_grid")
-        self.fluid_grid.build(s.fluid_x, s.fluid_active_count, self.launcher)
+        self.fluid_grid.build(s.fluid_x, s.fluid_active_count, self.launcher, beside=beside)
         self.launcher.launch_rows(
             apply_cell_order,
             self.model.fluid_particle_capacity,
