@@ -5,6 +5,7 @@ import pytest
 import warp as wp
 
 from sphcloth import ClothSheet, ModelBuilder, Run, Simulator, load_scene
+from sphcloth.cloth.sheet import rotation_matrix
 from sphcloth.grid import UniformGrid
 
 
@@ -105,6 +106,36 @@ def test_approximate_distance_on_flat_and_curved_sheets():
     assert np.all(np.abs(np.abs(d[near]) - exact[near]) <= edge**2 / (2 * R) + 1e-6)
     brute = np.argmin(((pts_c[:, None, :] - corners.mean(1)[None]) ** 2).sum(-1), axis=1)
     np.testing.assert_array_equal(tri[near], brute[near])
+
+
+def test_tilted_and_stacked_sheets_bound_the_search_without_losing_contacts():
+    # the search is skipped beyond a voxel of each sheet's box along its own axes (compute_cloth_bounds): points
+    # within 0.9 h of either sheet, a tilted one and a flat one above it, must still get the brute-force triangle
+    rng = np.random.default_rng(4)
+    h = 0.02
+    tilted = ClothSheet(resolution=(17, 17), size=(0.32, 0.32), center=(0.0, 0.0, 0.0), rotation=(25.0, 10.0, 0.0))
+    flat = ClothSheet(resolution=(17, 17), size=(0.32, 0.32), center=(0.0, 0.0, 0.15))
+    b = ModelBuilder(domain_lower=(-0.5, -0.5, -0.5), domain_upper=(0.5, 0.5, 0.5), spacing=0.01, dt=2e-4)
+    sheets = [tilted, flat]
+    pts = []
+    for sheet in sheets:
+        R = rotation_matrix(sheet.rotation)
+        local = np.c_[rng.uniform(-0.12, 0.12, (300, 2)), rng.uniform(-0.9 * h, 0.9 * h, 300)]
+        pts.append(local @ R.T + np.asarray(sheet.center))
+    pts = np.concatenate(pts)
+    b._add_points(pts, (0.0, 0.0, 0.0))
+    for sheet in sheets:
+        b.add_cloth_sheet(sheet)
+    sim = Simulator(b.finalize("cpu"), threads=1)
+    assert sim.model.cloth_sheet_boxes == 1
+    tri, _ = closest_triangles(sim)
+    centroids = sim.model.cloth_x0[sim.model.cloth_tri_np].astype(np.float64).mean(1)
+    brute = np.argmin(((pts[:, None, :] - centroids[None]) ** 2).sum(-1), axis=1)
+    np.testing.assert_array_equal(tri, brute)
+    # and the sheet boxes are tight: half way between the sheets, beyond a voxel of both, the search is not run
+    bounds = sim.cloth_bounds.numpy().reshape(-1, 6)
+    assert np.all(bounds[1:, 5] - bounds[1:, 2] < 1e-5)  # each sheet is flat along its own normal
+    assert bounds[0, 5] - bounds[0, 2] > 0.2  # while the axis-aligned box of both is tall
 
 
 def test_side_kept_only_across_the_plane_it_was_kept_against():

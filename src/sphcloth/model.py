@@ -309,6 +309,12 @@ class ModelBuilder:
         m.cloth_tri = wp.array(m.cloth_tri_np, dtype=wp.vec3i, device=device)
         m.cloth_tri_sheet = wp.array(cat(tri_sheet, (0,), np.int32), dtype=int, device=device)
         m.cloth_tri_boundary = wp.array(cat(tri_boundary, (0,), np.int32), dtype=int, device=device)
+        # rows: each sheet's local axes (its rest normal last), for bounds along them (coupling.compute_cloth_bounds)
+        axes = [b.axes.T for b in built] or [np.eye(3)]
+        m.cloth_sheet_axes = wp.array(np.array(axes, np.float32), dtype=wp.mat33, device=device)
+        # one sheet along the world axes has the axis-aligned box for its own: its test would only cost time
+        aligned = len(built) == 1 and np.allclose(np.abs(built[0].axes), np.eye(3))
+        m.cloth_sheet_boxes = 0 if aligned else 1
         # springs as a per-vertex gather list (CSR), both directions, so spring forces need no atomics
         if springs:
             si = np.concatenate([s[0] for s in springs])

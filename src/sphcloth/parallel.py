@@ -10,17 +10,17 @@ Overheads, measured on this project's 2-core CPU machine (``benchmarks/launch_ov
 costs about 28 us of Python argument packing, a replayed ``wp.Launch`` command about 5 us, and handing one chunk to a
 worker thread (submit, wake, join) about 80-100 us. So on CPU every launch is recorded once per distinct argument list
 and replayed, the calling thread runs its share itself, and a launch is split only into chunks of at least
-``min_split_rows`` rows (a kernel of a few nanoseconds a row declares ``LIGHT_SPLIT_ROWS``: the cloth grid's
-8,192-row launches measured 0.14 ms split against 0.10 whole). A split launch has up to ``CHUNKS_PER_THREAD`` chunks
-per thread, dealt round-robin: rows in order are cells in order, and the work of a row depends on where it lies (the
-fluid near the cloth searches for its triangle, the fluid in the bulk has more neighbours), so contiguous halves left
-one thread the heavy layers (pour at 65,536: the eq. 5 search 3.64 ms in halves, 2.68 dealt in eighths; the density
-27.0 -> 23.2). A kernel declared ``uniform`` (every row the same work) gets one chunk per thread.
-``run_beside`` fills a single-threaded stretch of the step (the fluid's radix sort) with independent work (the cloth
-grid) on a worker thread, whose row launches then run whole.
-The key of a recorded command holds each array's data pointer and shape and each
-struct's bytes, so a changed parameter struct or a reallocated array records anew. On CUDA each launch is issued
-whole, as ``wp.launch`` (a frame of steps is captured as a CUDA graph there).
+``min_split_rows`` rows (a kernel of a few nanoseconds a row declares ``LIGHT_SPLIT_ROWS``: the fluid's symplectic
+Euler over 65,536 rows took 0.69 ms whole and 0.44 in two halves, over 16,384 rows 0.19 either way). A split launch
+has up to ``CHUNKS_PER_THREAD`` chunks per thread, dealt round-robin: rows in order are cells in order, and the work
+of a row depends on where it lies (the fluid near the cloth searches for its triangle, the fluid in the bulk has more
+neighbours), so contiguous halves left one thread the heavy layers (pour at 65,536: the eq. 5 search 3.64 ms in
+halves, 2.68 dealt in eighths; the density 27.0 -> 23.2). A kernel declared ``uniform`` (every row the same work) gets
+one chunk per thread. ``run_beside`` fills a single-threaded stretch of the step (the fluid's radix sort) with
+independent work (the cloth grid) on a worker thread, whose row launches then run whole. The key of a recorded
+command holds each array's data pointer and shape and each struct's bytes, so a changed parameter struct or a
+reallocated array records anew. On CUDA each launch is issued whole, as ``wp.launch`` (a frame of steps is captured
+as a CUDA graph there).
 """
 
 from __future__ import annotations

@@ -100,8 +100,9 @@ class Simulator:
         self.fluid_cloth_distance = wp.full(n, 1.0e9, dtype=float, device=d)
         self.cloth_tri_centroid = wp.zeros(nt, dtype=wp.vec3, device=d)
         self.cloth_tri_centroid_sorted = wp.zeros(nt, dtype=wp.vec3, device=d)
-        self.cloth_bounds = wp.zeros(6, dtype=float, device=d)
-        self.cloth_bounds_reset = wp.array([1e30] * 3 + [-1e30] * 3, dtype=float, device=d)
+        boxes = 1 + max(model.cloth_sheet_count, 1)  # all the cloth, then each sheet (compute_cloth_bounds)
+        self.cloth_bounds = wp.zeros(6 * boxes, dtype=float, device=d)
+        self.cloth_bounds_reset = wp.array(([1e30] * 3 + [-1e30] * 3) * boxes, dtype=float, device=d)
         self.cloth_fluid_force = wp.zeros(nv, dtype=wp.vec3, device=d)
         self.cloth_contact_count = wp.zeros(nv, dtype=int, device=d)
         self.emitter_emitted = [wp.zeros(1, dtype=int, device=d) for _ in model.emitters]
@@ -243,7 +244,7 @@ class Simulator:
         self.launcher.launch_whole(
             compute_cloth_bounds,
             self.model.cloth_tri_count,
-            inputs=[self.cloth_tri_centroid],
+            inputs=[self.cloth_tri_centroid, self.model.cloth_tri_sheet, self.model.cloth_sheet_axes],
             outputs=[self.cloth_bounds],
         )
 
@@ -269,6 +270,8 @@ class Simulator:
                 m.cloth_tri_sheet,
                 m.cloth_tri_boundary,
                 self.cloth_bounds,
+                m.cloth_sheet_axes,
+                m.cloth_sheet_boxes,
                 t.fluid_active_count,
                 t.fluid_x,
                 t.fluid_cloth_side,

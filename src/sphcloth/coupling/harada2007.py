@@ -67,13 +67,24 @@ def compute_cloth_centroids(
 
 
 @wp.kernel
-def compute_cloth_bounds(cloth_tri_centroid: wp.array(dtype=wp.vec3), cloth_bounds: wp.array(dtype=float)):
-    """Axis-aligned bounds of the centroids (min x, y, z, max x, y, z); reset by the caller. Atomics: never split."""
+def compute_cloth_bounds(
+    cloth_tri_centroid: wp.array(dtype=wp.vec3),
+    cloth_tri_sheet: wp.array(dtype=int),
+    cloth_sheet_axes: wp.array(dtype=wp.mat33),
+    cloth_bounds: wp.array(dtype=float),
+):
+    """Bounds of the centroids: all of them along x, y, z (min x, y, z, max x, y, z), then each sheet's along its own
+    axes (min u, v, w, max u, v, w; w along the sheet's rest normal), so a tilted sheet, or two sheets apart, are
+    bounded by thin boxes rather than by one tall axis-aligned box; reset by the caller. Atomics: never split."""
     t = wp.tid()
     c = cloth_tri_centroid[t]
+    s = cloth_tri_sheet[t]
+    u = cloth_sheet_axes[s] * c
     for k in range(3):
         wp.atomic_min(cloth_bounds, k, c[k])
         wp.atomic_max(cloth_bounds, 3 + k, c[k])
+        wp.atomic_min(cloth_bounds, 6 * (s + 1) + k, u[k])
+        wp.atomic_max(cloth_bounds, 6 * (s + 1) + 3 + k, u[k])
 
 
 @wp.func
@@ -98,11 +109,33 @@ def side_bit(code: int):
 
 
 @wp.func
-def near_cloth_bounds(cloth_bounds: wp.array(dtype=float), x: wp.vec3, margin: float):
+def near_cloth_bounds(
+    cloth_bounds: wp.array(dtype=float),
+    cloth_sheet_axes: wp.array(dtype=wp.mat33),
+    sheet_boxes: int,
+    x: wp.vec3,
+    margin: float,
+):
+    """True when x lies within ``margin`` [m] of the cloth's bounds and, with ``sheet_boxes``, of some sheet's
+    (``compute_cloth_bounds``)."""
+    # the axis-aligned box of all first: six comparisons turn most of the fluid away
     for k in range(3):
         if x[k] < cloth_bounds[k] - margin or x[k] > cloth_bounds[3 + k] + margin:
             return False
-    return True
+    if sheet_boxes == 0:
+        return True
+    for s in range(cloth_sheet_axes.shape[0]):
+        a = cloth_sheet_axes[s]
+        b = 6 * (s + 1)
+        # the normal axis first: a sheet is thin along it, so most points far from it are out at the first test
+        w = a[2, 0] * x[0] + a[2, 1] * x[1] + a[2, 2] * x[2]
+        if w >= cloth_bounds[b + 2] - margin and w <= cloth_bounds[b + 5] + margin:
+            u = a[0, 0] * x[0] + a[0, 1] * x[1] + a[0, 2] * x[2]
+            v = a[1, 0] * x[0] + a[1, 1] * x[1] + a[1, 2] * x[2]
+            if u >= cloth_bounds[b] - margin and u <= cloth_bounds[b + 3] + margin:
+                if v >= cloth_bounds[b + 1] - margin and v <= cloth_bounds[b + 4] + margin:
+                    return True
+    return False
 
 
 @wp.func
@@ -241,6 +274,8 @@ def compute_closest_triangle(
     cloth_tri_sheet: wp.array(dtype=int),
     cloth_tri_boundary: wp.array(dtype=int),
     cloth_bounds: wp.array(dtype=float),
+    cloth_sheet_axes: wp.array(dtype=wp.mat33),
+    sheet_boxes: int,
     active_count: wp.array(dtype=int),
     fluid_x: wp.array(dtype=wp.vec3),
     fluid_cloth_side: wp.array(dtype=int),
@@ -256,7 +291,7 @@ def compute_closest_triangle(
     # a particle within h of the sheet has its closest centroid within one voxel (model: cloth_grid_cell_size), so
     # no farther one can put it in contact: the search reaches that far only, and not at all from beyond the bounds
     reach = 1.0 / grid.inv_cell_size
-    if near_cloth_bounds(cloth_bounds, x, reach):
+    if near_cloth_bounds(cloth_bounds, cloth_sheet_axes, sheet_boxes, x, reach):
         hint = int(-1)
         if kept >= 0:
             hint = side_triangle(kept)
