@@ -88,3 +88,31 @@ def test_side_task_runs_beside_without_deadlock():
     launcher.close()
     np.testing.assert_array_equal(a.numpy(), np.full(10000, 5))
     np.testing.assert_array_equal(b.numpy(), np.full(10000, 5))
+
+
+def test_radix_sorts_on_two_threads_at_once_are_both_right():
+    # run_beside sorts the cloth's centroid keys while the fluid's keys sort on the other thread: Warp's host radix
+    # sort must keep no shared scratch (a shared histogram would mix the two)
+    import threading
+
+    rng = np.random.default_rng(0)
+    cases = []
+    for n, bits in ((65536, 21), (8192, 17)):
+        keys = rng.integers(0, 2**bits, n).astype(np.int32)
+        cases.append((keys, bits, wp.zeros(2 * n, dtype=int, device="cpu"), wp.zeros(2 * n, dtype=int, device="cpu")))
+    for _ in range(40):
+        for keys, _, k, v in cases:
+            k.assign(np.r_[keys, np.zeros_like(keys)])
+            v.assign(np.r_[np.arange(len(keys), dtype=np.int32), np.zeros_like(keys)])
+        threads = [
+            threading.Thread(target=wp.utils.radix_sort_pairs, args=(k, v, len(keys), 0, bits))
+            for keys, bits, k, v in cases
+        ]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        for keys, _, k, v in cases:
+            order = np.argsort(keys, kind="stable")
+            np.testing.assert_array_equal(v.numpy()[: len(keys)], order)
+            np.testing.assert_array_equal(k.numpy()[: len(keys)], keys[order])
