@@ -19,20 +19,20 @@ has w_t = 0 and gets eq. 7 exactly; the force on the fluid and its reaction stay
 
 Keeping the side. Each particle remembers which side of which sheet it was on (``fluid_cloth_side`` = 4 t + 2 c + s:
 t its last nearest triangle, which also seeds the next step's search (``find_closest_triangle``); s = 1 on the side
-t's normal points to, else 0; c = 1 if it was in contact, within h and inside the sheet's footprint; or -1). The side
-is observed (taken from the sign of the plane distance) while the particle is out of contact, farther than h from the
-sheet or beyond its border, where no force acts, and on the step it comes into contact; while it stays in contact the
-remembered side is kept, and the penalty always pushes towards it, so a particle that was pushed slightly past the
-plane is pushed back rather than adopted by the other side. When its nearest triangle changes, the side is kept only
-if the particle is past the old triangle's plane too: where the sheet folds or bends sharply two neighbouring
-centroids can have planes that disagree by more than h about the particle (measured in the drops scene: +0.9 h above
-one, -0.9 h below the next), and keeping the side would push it through the sheet. A side observed out of contact is
-not kept on entering:
-beyond a border the particle was seen against the extended plane of a border triangle, and a curved sheet's border
-sweeping over it can bring it into contact across the plane of the next triangle from that side, deep (measured in
-the drops scene: -0.9 h), where pushing it to the remembered side drives it through the sheet (to 8 m/s in 15
-steps). A particle cannot cross the band of h around the sheet in one step (at the CFL limit it moves at most 0.4 h
-a step at the speed of sound), so a particle entering contact has not crossed the cloth.
+t's normal points to, else 0; c = 1 if it was in contact, within h and inside the sheet's footprint; or -1 when no
+centroid lies within a voxel, too far for contact). The side is observed (taken from the sign of the plane distance)
+while the particle is out of contact, farther than h from the sheet or beyond its border, where no force acts, and on
+the step it comes into contact; while it stays in contact the remembered side is kept, and the penalty always pushes
+towards it, so a particle that was pushed slightly past the plane is pushed back rather than adopted by the other
+side. When its nearest triangle changes, the side is kept only if the particle is past the old triangle's plane too:
+where the sheet folds or bends sharply, two neighbouring centroids can have planes that disagree by more than h about
+the particle, and keeping the side would push it through the sheet (measured in the drops scene at 4,096 particles: a
+particle +0.9 h above one triangle's plane and -0.9 h below the next one's was driven through at up to 8 m/s over 15
+steps). A side observed out of contact is not kept on entering for the same reason: beyond a border the particle was
+seen against the extended plane of a border triangle, which a curved sheet's next triangle need not share. Neither
+lets a real crossing go unseen: a particle cannot cross the band of h around the sheet in one step (at the CFL limit
+it moves at most 0.4 h a step at the speed of sound), so one entering contact has not crossed the cloth, and one that
+crosses while in contact is past both planes.
 
 Per particle the step keeps only ``fluid_cloth_distance``: the plane distance of eq. 6 signed towards the kept side
 while in contact (within h, inside the footprint; the triangle is ``fluid_cloth_side // 4``), else ``FAR``. A particle
