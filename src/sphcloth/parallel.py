@@ -16,11 +16,11 @@ has up to ``CHUNKS_PER_THREAD`` chunks per thread, dealt round-robin: rows in or
 of a row depends on where it lies (the fluid near the cloth searches for its triangle, the fluid in the bulk has more
 neighbours), so contiguous halves left one thread the heavy layers (pour at 65,536: the eq. 5 search 3.64 ms in
 halves, 2.68 dealt in eighths; the density 27.0 -> 23.2). A kernel declared ``uniform`` (every row the same work) gets
-one chunk per thread. ``run_beside`` fills a single-threaded stretch of the step (the fluid's radix sort) with
-independent work (the cloth grid) on a worker thread, whose row launches then run whole. The key of a recorded
-command holds each array's data pointer and shape and each struct's bytes, so a changed parameter struct or a
-reallocated array records anew. On CUDA each launch is issued whole, as ``wp.launch`` (a frame of steps is captured
-as a CUDA graph there).
+one chunk per thread. ``run_beside`` runs two independent stretches of the step side by side, each on one thread (the
+fluid's radix sort beside the cloth's grid; the fluid's and the cloth's integration side by side measured no gain).
+The key of a recorded command holds each array's data pointer and shape and each struct's bytes, so a changed
+parameter struct or a reallocated array records anew. On CUDA each launch is issued whole, as ``wp.launch`` (a frame
+of steps is captured as a CUDA graph there).
 """
 
 from __future__ import annotations
@@ -141,9 +141,9 @@ class StepLauncher:
     def run_beside(self, main, side):
         """Call ``side()`` on a worker thread while ``main()`` runs on this one, and return when both are done.
 
-        For a single-threaded stretch of the step (a radix sort) and independent work to fill the idle cores: the
-        side task's row launches run whole (splitting them would queue chunks behind the task itself), and main's
-        should be unsplit too, or its chunks wait for the side task. Sequential on CUDA or with one thread.
+        For two independent stretches of the step that are each little work or single-threaded (a radix sort): both
+        run their row launches whole (a side task's chunks would queue behind the task itself, main's would wait for
+        it). Sequential on CUDA or with one thread.
         """
         if self._pool is None:
             main()
@@ -151,7 +151,7 @@ class StepLauncher:
             return
         future = self._pool.submit(self._run_whole, side)
         try:
-            main()
+            self._run_whole(main)
         finally:
             future.result()
 
