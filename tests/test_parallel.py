@@ -50,7 +50,7 @@ def test_split_coupled_steps_are_bit_identical(monkeypatch):
     # every row kernel split into chunks of 64 rows over three threads, against one thread: a gather computes each row
     # alone, so the frames must agree to the bit (a split scatter or a missed row would not)
     for kernel_id in list(parallel._ROW_KERNELS):
-        monkeypatch.setitem(parallel._ROW_KERNELS, kernel_id, (64, False))
+        monkeypatch.setitem(parallel._ROW_KERNELS, kernel_id, (64, None))
     model = bench_builder(load_scene("two-sheets"), 4096).finalize("cpu")
     states = []
     for threads in (1, 3):

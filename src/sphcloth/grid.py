@@ -227,9 +227,9 @@ def apply_point_order(
     sorted_points[i] = points[sorted_index[i]]
 
 
-row_kernel(compute_cell_keys, min_split_rows=LIGHT_SPLIT_ROWS, uniform=True)
-row_kernel(compute_cell_start, min_split_rows=1, uniform=True)  # thread c writes the entries of chunk c only
-row_kernel(apply_point_order, min_split_rows=LIGHT_SPLIT_ROWS, uniform=True)
+row_kernel(compute_cell_keys, min_split_rows=LIGHT_SPLIT_ROWS, chunks_per_thread=1)
+row_kernel(compute_cell_start, min_split_rows=1, chunks_per_thread=1)  # thread c writes the entries of chunk c only
+row_kernel(apply_point_order, min_split_rows=LIGHT_SPLIT_ROWS, chunks_per_thread=1)
 
 
 def _wrap_period(cells: int, most: int) -> int:

@@ -12,12 +12,13 @@ worker thread (submit, wake, join) about 80-100 us. So on CPU every launch is re
 and replayed, the calling thread runs its share itself, and a launch is split only into chunks of at least
 ``min_split_rows`` rows (a kernel of a few nanoseconds a row declares ``LIGHT_SPLIT_ROWS``: the fluid's symplectic
 Euler over 65,536 rows took 0.69 ms whole and 0.44 in two halves, over 16,384 rows 0.19 either way). A split launch
-has up to ``CHUNKS_PER_THREAD`` chunks per thread, dealt round-robin: rows in order are cells in order, and the work
-of a row depends on where it lies (the fluid near the cloth searches for its triangle, the fluid in the bulk has more
-neighbours), so contiguous halves left one thread the heavy layers (pour at 65,536: the eq. 5 search 3.64 ms in
-halves, 2.68 dealt in eighths; the density 27.0 -> 23.2). A kernel declared ``uniform`` (every row the same work) gets
-one chunk per thread. ``run_beside`` runs two independent stretches of the step side by side, each on one thread (the
-fluid's radix sort beside the cloth's grid; the fluid's and the cloth's integration side by side measured no gain).
+is dealt round-robin in a few chunks per thread (``CHUNKS_PER_THREAD``, or the kernel's own): rows in order are cells
+in order, and the work of a row depends on where it lies (the fluid near the cloth searches for its triangle, the
+fluid in the bulk has more neighbours), so contiguous halves left one thread the heavy layers (pour at 65,536: the
+eq. 5 search 3.64 ms in halves, 2.68 dealt in eighths; the density 27.0 -> 23.2 in quarters). Each chunk costs a
+replayed launch, so kernels of evenly spread work take one chunk per thread and the neighbour passes two. ``run_beside``
+runs two independent stretches of the step side by side, each on one thread (the fluid's radix sort beside the cloth's
+grid; the fluid's and the cloth's integration side by side measured no gain).
 The key of a recorded command holds each array's data pointer and shape and each struct's bytes, so a changed
 parameter struct or a reallocated array records anew. On CUDA each launch is issued whole, as ``wp.launch`` (a frame
 of steps is captured as a CUDA graph there).
@@ -32,9 +33,9 @@ from concurrent.futures import ThreadPoolExecutor
 
 import warp as wp
 
-_ROW_KERNELS: dict[int, tuple[int | None, bool]] = {}
+_ROW_KERNELS: dict[int, tuple[int | None, int | None]] = {}
 _MAX_RECORDED = 512
-CHUNKS_PER_THREAD = 4
+CHUNKS_PER_THREAD = 2
 LIGHT_SPLIT_ROWS = 8192
 
 
@@ -43,16 +44,17 @@ def _launch_all(commands: list):
         command.launch()
 
 
-def row_kernel(kernel, min_split_rows: int | None = None, uniform: bool = False):
+def row_kernel(kernel, min_split_rows: int | None = None, chunks_per_thread: int | None = None):
     """Declare ``kernel`` safe to split by rows: its thread i writes only row i of its outputs (or rows of its own).
 
     ``min_split_rows`` overrides the launcher's smallest chunk for a kernel whose rows are much more or less work than
-    usual; ``uniform`` says every row costs the same, so the launch is split into one chunk per thread.
+    usual; ``chunks_per_thread`` (default ``CHUNKS_PER_THREAD``) how many chunks each thread is dealt: 1 where every
+    row is the same work, more where the work gathers in a few layers of cells.
     """
     args = list(kernel.adj.args)
     if not args or args[0].label != "index_offset":
         raise TypeError(f"row kernel {kernel.key} must take 'index_offset: int' as its first argument")
-    _ROW_KERNELS[id(kernel)] = (min_split_rows, bool(uniform))
+    _ROW_KERNELS[id(kernel)] = (min_split_rows, chunks_per_thread)
     return kernel
 
 
@@ -125,11 +127,11 @@ class StepLauncher:
         if self.device.is_cuda:
             wp.launch(kernel, dim=dim, inputs=[0, *inputs], outputs=outputs, device=self.device)
             return
-        min_rows, uniform = _ROW_KERNELS[id(kernel)]
+        min_rows, per_thread = _ROW_KERNELS[id(kernel)]
         if getattr(self._local, "whole", False):
             chunks = [(0, dim)]
         else:
-            chunks = self._chunks(dim, min_rows or self.min_split_rows, 1 if uniform else CHUNKS_PER_THREAD)
+            chunks = self._chunks(dim, min_rows or self.min_split_rows, per_thread or CHUNKS_PER_THREAD)
         commands = self._commands(kernel, chunks, inputs, outputs, offset=True)
         # chunk c to thread c mod threads (see the module notes)
         groups = min(self.threads, len(commands))

@@ -34,13 +34,15 @@ from .grid import UniformGrid
 from .model import Model, State
 from .parallel import LIGHT_SPLIT_ROWS, StepLauncher, row_kernel
 
-for _kernel in (compute_fluid_density, eval_fluid_forces, compute_closest_triangle):
+for _kernel in (compute_fluid_density, eval_fluid_forces):
     row_kernel(_kernel)
+# eq. 5's work is in the few layers of fluid within a voxel of the cloth: dealt finer
+row_kernel(compute_closest_triangle, chunks_per_thread=4)
 for _kernel in (eval_fluid_cloth_forces, integrate_cloth):
-    row_kernel(_kernel, uniform=True)
+    row_kernel(_kernel, chunks_per_thread=1)
 # a few nanoseconds a row: below LIGHT_SPLIT_ROWS a chunk costs less than handing it to a thread (parallel notes)
 for _kernel in (integrate_fluid, apply_cell_order, compute_cloth_centroids):
-    row_kernel(_kernel, min_split_rows=LIGHT_SPLIT_ROWS, uniform=True)
+    row_kernel(_kernel, min_split_rows=LIGHT_SPLIT_ROWS, chunks_per_thread=1)
 
 KERNEL_MODULES = tuple(
     sys.modules[name]
