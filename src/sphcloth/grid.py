@@ -14,7 +14,7 @@ to the end.
 Cell keys. The key of cell (x, y, z) is ``r nx + x`` with row ``r = (z mod Pz) Py + (y mod Py)``, so the three cells
 x - 1 .. x + 1 of a row are consecutive and a 27-cell neighbour search is nine contiguous ranges (``grid_row_range``).
 While the box has at most ``dense_limit`` cells (default 32 per point), Py = ny and Pz = nz: the dense index, one
-table entry per cell (the 1.6 x 1.6 x 1 m pour box at h = 1.2 cm has 1.5 M cells, 46 B per particle of 65,536). Above
+table entry per cell (the 1.6 x 1.6 x 1 m pour box at h = 1.2 cm has 1.5 M cells, 47 B per particle of 65,536). Above
 that, z wraps with a period Pz < nz, a power of two, and the table has at most ``dense_limit`` entries (y wraps too
 only if a layer of cells alone is over the limit), so a box much larger than its fluid does not cost memory in
 proportion. Cells Pz apart in z (or Py in y) then share keys, so a range may hold points of a distant cell, which a
