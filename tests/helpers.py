@@ -1,8 +1,23 @@
 """Small scene dictionaries for tests (SI units)."""
 
 import copy
+import os
 import re
 from pathlib import Path
+
+import pytest
+
+
+def require_program(path: Path, install: str) -> Path:
+    """``path`` if it exists; else skip the test with the reason, or fail it under CI (``CI=true``), where .ci/run
+    installs every program the tests need and a missing one is a broken CI, not a reason to skip."""
+    path = Path(path)
+    if not path.exists():
+        message = f"needs {path} ({install})"
+        if os.environ.get("CI", "").lower() == "true":
+            pytest.fail(f"{message}: missing under CI=true, where .ci/run installs it")
+        pytest.skip(message)
+    return path
 
 
 def fluid_scene(**overrides) -> dict:

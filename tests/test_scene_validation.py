@@ -88,7 +88,7 @@ BAD = [
                 {"center": [0.06, 0.06, 0.25], "size": [0.1, 0.1], "resolution": [11, 11], "stretch_stiffness": 1.0e6}
             ]
         },
-        "set by cloth[0]",
+        "set by the springs of cloth.0",
     ),
 ]
 

@@ -10,7 +10,7 @@ import urllib.request
 from pathlib import Path
 
 import pytest
-from helpers import viscous_copy
+from helpers import require_program, viscous_copy
 
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMIUM_FLAGS = [
@@ -107,9 +107,12 @@ def test_viewer_binds_localhost_by_default():
     assert args.host == "127.0.0.1" and args.scene == "pour"
 
 
-@pytest.mark.skipif(
-    not CHROMIUM.exists(), reason="needs Debian's chromium at /usr/bin/chromium (apt-get install -y chromium)"
-)
+@pytest.fixture
+def chromium() -> Path:
+    """Debian's Chromium: the test skips without it, except under CI (CI=true), where .ci/run installs it."""
+    return require_program(CHROMIUM, "apt-get install -y chromium")
+
+
 def screenshot(url: str, shot: Path, profile: Path, budget_ms: int):
     browser = subprocess.Popen(
         [
@@ -143,7 +146,7 @@ def scene_pixels(image):
     return float(view.var()), int(cloth.sum()), int(fluid.sum())
 
 
-def test_chromium_screenshot_shows_the_scene(viewer_url, tmp_path):
+def test_chromium_screenshot_shows_the_scene(chromium, viewer_url, tmp_path):
     import imageio.v3 as iio
 
     url, viewer = viewer_url

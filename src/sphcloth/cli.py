@@ -7,6 +7,8 @@ import sys
 
 EXIT_BAD_INPUT = 2
 EXIT_UNSTABLE = 3
+EXIT_STALLED = 4  # watchdog.EXIT_STALLED
+MAX_THREADS = 1024
 
 
 class ArgumentParser(argparse.ArgumentParser):
@@ -24,7 +26,33 @@ def positive_int(text: str) -> int:
     return value
 
 
+def thread_count(text: str) -> int:
+    value = positive_int(text)
+    if value > MAX_THREADS:
+        raise argparse.ArgumentTypeError(f"{value} is more than {MAX_THREADS} threads")
+    return value
+
+
+def port_number(text: str) -> int:
+    value = positive_int(text)
+    if value > 65535:
+        raise argparse.ArgumentTypeError(f"{value} is not a TCP port (1..65535)")
+    return value
+
+
+def seconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not a number of seconds") from None
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"{text} must be a positive, finite number of seconds")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--verbose", action="store_true", help="show Warp's banner, module loads and warnings")
     parser = ArgumentParser(
         prog="sphcloth",
         description="SPH fluid two-way coupled with mass-spring cloth (Harada, Koshizuka, Kawaguchi 2007), on NVIDIA "
@@ -32,15 +60,26 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", required=True, parser_class=ArgumentParser)
 
-    run = sub.add_parser("run", help="run a scene and write frames, stats.json and a summary")
+    def add_parser(name, **kwargs):
+        return sub.add_parser(name, parents=[common], **kwargs)
+
+    run = add_parser("run", help="run a scene and write frames, stats.json and a summary")
     run.add_argument("scene", nargs="?", default=None, help="shipped scene name or TOML path (default: pour)")
     run.add_argument("--frames", type=positive_int, help="output frames (default: the scene's simulation.frames)")
     run.add_argument("--out", default=None, help="output folder (default: runs/<scene>)")
     run.add_argument("--device", default="auto", help="auto (CUDA if available, else CPU), cpu, cuda or cuda:N")
     run.add_argument("--particles", type=positive_int, help="fluid particle count (rescales spacing and time step)")
     run.add_argument("--seed", type=int, help="seed of the initial jitter (default: the scene's simulation.seed)")
-    run.add_argument("--threads", type=positive_int, help="CPU worker threads (default: all cores)")
+    run.add_argument("--threads", type=thread_count, help="CPU worker threads (default: all cores)")
     run.add_argument("--no-progress", action="store_true", help="no progress bar")
+    run.add_argument(
+        "--stall-timeout",
+        type=seconds,
+        default=60.0,
+        metavar="S",
+        help="end the run, printing every thread's stack, when no step or frame completes for the larger of S "
+        "seconds and 20 x the slowest step or frame (default: 60)",
+    )
     # -- preview (sphcloth.render) --
     run.add_argument("--no-video", action="store_true", help="write no preview.mp4 / preview.png")
     run.add_argument("--surface", action="store_true", help="render the fluid surface; save surface/surface_NNNNN.ply")
@@ -52,29 +91,29 @@ def build_parser() -> argparse.ArgumentParser:
     # -- end exports and checkpoints --
 
     # -- live viewer (sphcloth.viewer) --
-    view = sub.add_parser("view", help="simulate a scene live in the browser (viser)")
+    view = add_parser("view", help="simulate a scene live in the browser (viser)")
     view.add_argument("scene", nargs="?", default="pour", help="shipped scene name or TOML path (default: pour)")
-    view.add_argument("--port", type=positive_int, default=8080, help="HTTP port (default: 8080)")
+    view.add_argument("--port", type=port_number, default=8080, help="HTTP port (default: 8080)")
     view.add_argument("--host", default="127.0.0.1", help="address to bind (default: 127.0.0.1)")
     view.add_argument("--particles", type=positive_int, help="fluid particle count (rescales spacing and time step)")
     view.add_argument("--device", default="auto", help="auto (CUDA if available, else CPU), cpu, cuda or cuda:N")
-    view.add_argument("--threads", type=positive_int, help="CPU worker threads (default: all cores)")
+    view.add_argument("--threads", type=thread_count, help="CPU worker threads (default: all cores)")
     view.add_argument("--paused", action="store_true", help="start paused")
     # -- end live viewer --
 
-    sub.add_parser("scenes", help="list the shipped scenes")
+    add_parser("scenes", help="list the shipped scenes")
 
-    validate = sub.add_parser("validate", help="check a scene file and print what it would build")
+    validate = add_parser("validate", help="check a scene file and print what it would build")
     validate.add_argument("scene", help="shipped scene name or TOML path")
     validate.add_argument("--particles", type=positive_int, help="check at this particle count")
 
-    bench = sub.add_parser("bench", help="time the paper's scenes (Table 1) and print ms/step per phase")
+    bench = add_parser("bench", help="time the paper's scenes (Table 1) and print ms/step per phase")
     bench.add_argument("--device", default="auto", help="auto, cpu, cuda or cuda:N")
     bench.add_argument("--particles", default="16384,65536", help="comma-separated particle counts")
     bench.add_argument("--scenes", default="pour,two-sheets,drops,fluid-only", help="comma-separated scene names")
     bench.add_argument("--steps", type=positive_int, default=20, help="timed steps per repeat")
     bench.add_argument("--repeats", type=positive_int, default=3, help="repeats (median, min and max reported)")
-    bench.add_argument("--threads", type=positive_int, help="CPU worker threads (default: all cores)")
+    bench.add_argument("--threads", type=thread_count, help="CPU worker threads (default: all cores)")
     bench.add_argument("--json", default=None, help="also write the results as JSON to this file")
     return parser
 
@@ -138,8 +177,9 @@ def cmd_run(args) -> int:
     # -- exports and checkpoints: the run options, from the flags or the checkpoint resumed --
     from .checkpoint import CheckpointError, read_checkpoint, resume_options
     from .export import make_exporters, parse_export_formats
+    from .model import resolve_device
     from .run import run_scene, summarize
-    from .scene import load_scene
+    from .scene import check_scene, load_scene
 
     scene_arg = args.scene
     if scene_arg is not None and Path(scene_arg).is_file():
@@ -163,8 +203,15 @@ def cmd_run(args) -> int:
     else:
         options = {**given, "scene": given["scene"] or "pour"}
     scene = load_scene(options["scene"])
+    # every input checked before anything heavy loads or is built
+    check_scene(scene, particles=options["particles"])
+    resolve_device(args.device)
     out = Path(args.resume or args.out or Path("runs") / scene.name)
+    check_output_folder(out, "--resume" if args.resume else "--out")
     previews = preview_recorders(args)
+    from .watchdog import Watchdog
+
+    watchdog = Watchdog(floor_s=args.stall_timeout, what=f"sphcloth run {scene.name}")
     stats = run_scene(
         scene,
         out,
@@ -178,6 +225,7 @@ def cmd_run(args) -> int:
         checkpoint_every=options["checkpoint_every"],
         resume=checkpoint,
         options=options,
+        watchdog=watchdog,
     )
     # -- end exports and checkpoints --
     print(summarize(stats))
@@ -185,6 +233,24 @@ def cmd_run(args) -> int:
         print(r.summary())
     print(f"wrote {stats['frames_written']} frames to {out / 'frames'} and {out / 'stats.json'}")
     return 0
+
+
+class UsageError(ValueError):
+    """A flag whose value cannot be used; one line naming the flag and the value."""
+
+
+def check_output_folder(out, flag: str):
+    """The output folder exists or can be made, and is writable: else one line, before anything is built."""
+    import os
+    from pathlib import Path
+
+    out = Path(out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise UsageError(f"{flag}: '{out}' cannot be made: {e.strerror or e}") from None
+    if not out.is_dir() or not os.access(out, os.W_OK | os.X_OK):
+        raise UsageError(f"{flag}: '{out}' is not a writable folder")
 
 
 def cmd_bench(args) -> int:
@@ -199,13 +265,19 @@ def main(argv: list[str] | None = None) -> int:
     from .model import ModelError
     from .scene import SceneError
 
+    from .runtime import init_warp
+
     args = build_parser().parse_args(argv)
+    init_warp(verbose=args.verbose)
     commands = {"run": cmd_run, "scenes": cmd_scenes, "validate": cmd_validate, "bench": cmd_bench, "view": cmd_view}
     try:
         return commands[args.command](args)
-    except (SceneError, ModelError, CheckpointError, ExportError) as e:
+    except (SceneError, ModelError, CheckpointError, ExportError, UsageError) as e:
         print(f"sphcloth: error: {e}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print("sphcloth: interrupted; files written so far are kept", file=sys.stderr)
+        return 130
     except Exception as e:
         from .run import SimulationUnstable
 

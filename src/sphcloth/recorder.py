@@ -8,11 +8,14 @@ failure, so what was written stays valid). ``frame`` is a dict of numpy arrays w
 
 plus ``frame_index`` (int). ``run_info`` is a dict with ``out_dir`` (Path or None), ``scene`` (name), ``frame_rate``,
 ``frames``, ``spacing`` [m], ``domain_lower``, ``domain_upper`` and ``cloth_sheets`` (list of vertex/tri ranges).
-A new output format is one new Recorder.
+A new output format is one new Recorder. ``prepare()`` comes first, on the main thread, before the run starts any
+thread: a recorder names the modules its threads import in ``modules`` (a first import on a writer thread can
+deadlock against one on the main thread, see ``sphcloth.runtime``).
 """
 
 from __future__ import annotations
 
+import io
 import os
 from pathlib import Path
 
@@ -20,6 +23,15 @@ import numpy as np
 
 
 class Recorder:
+    modules: tuple[str, ...] = ()
+    """Modules this recorder uses on any thread; ``prepare`` imports them on the main thread (``sphcloth.runtime``)."""
+
+    def prepare(self):
+        """Called on the main thread before the run starts any thread: load what this recorder's threads will use."""
+        from .runtime import load_modules
+
+        load_modules(self.modules)
+
     def begin(self, run_info: dict):
         pass
 
@@ -49,8 +61,6 @@ class NpzFrameWriter(Recorder):
         self.folder.mkdir(parents=True, exist_ok=True)
 
     def log_frame(self, frame: dict):
-        import io
-
         buffer = io.BytesIO()
         np.savez_compressed(buffer, **{k: v for k, v in frame.items() if k != "frame_index"})
         atomic_write_bytes(self.folder / f"frame_{frame['frame_index']:05d}.npz", buffer.getvalue())

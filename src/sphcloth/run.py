@@ -13,6 +13,7 @@ import warp as wp
 from .grid import MAX_ROW_POINTS
 from .model import Model
 from .recorder import NpzFrameWriter, Recorder, atomic_write_bytes
+from .runtime import RUN_MODULES, load_modules
 from .scene import Scene, build_model_builder
 from .simulator import Simulator
 
@@ -82,6 +83,8 @@ class Run:
         self.substeps = max(1, int(round(self.frame_dt / self.model.dt)))
         self.speed_limit = self.model.fluid_speed_of_sound
         self.frames_done = 0
+        self.heartbeat = None
+        """Called after every step (every frame under a CUDA graph): ``watchdog.Watchdog.beat``."""
         # an even count of substeps leaves the two double-buffered states where they began, as a replayed graph needs
         self._use_graph = wp.get_device(self.model.device).is_cuda and self.substeps % 2 == 0
         self._frame_graph = None
@@ -131,12 +134,18 @@ class Run:
                 self.stats["cuda_graph_error"] = str(e)
             # the capture recorded the steps without running them
             sim.state_0, sim.state_1, sim.step_count = before
+        beat = self.heartbeat
         if self._frame_graph is not None:
             wp.capture_launch(self._frame_graph)
             sim.step_count += self.substeps
+            if beat is not None:
+                wp.synchronize_device(self.model.device)
+                beat()
         else:
             for _ in range(self.substeps):
                 sim.step()
+                if beat is not None:
+                    beat()
 
     def _check(self, frame: dict):
         where = f"step {self.sim.step_count} (frame {self.frames_done}, t = {float(frame['time']):.4f} s)"
@@ -201,45 +210,54 @@ def run_scene(
     checkpoint_every: int | None = None,
     resume=None,
     options: dict | None = None,
+    watchdog=None,
 ) -> dict:
     """Run ``scene`` for ``frames`` output frames, writing frames and stats.json under ``out_dir``.
 
     Returns the statistics. On instability raises SimulationUnstable after the recorders have closed and stats.json
     holds the frames completed. ``checkpoint_every`` N saves a checkpoint every N frames (with ``options``, the run
     options a resume needs); ``resume`` (a ``checkpoint.Checkpoint``) continues from it (see ``sphcloth.checkpoint``).
+    ``watchdog`` (a ``watchdog.Watchdog``) is started once the model is built and beaten after every step and frame.
+
+    Every module that a recorder's threads, the launcher's workers or the loop itself will use is loaded here, on the
+    calling thread, before any of them starts (``sphcloth.runtime``).
     """
     out_dir = Path(out_dir)
     frames = scene.simulation.frames if frames is None else int(frames)
-    run = Run(scene, device=device, particles=particles, seed=seed, threads=threads)
-    # -- checkpoints: restore (sphcloth.checkpoint) --
-    if resume is not None:
-        from .checkpoint import restore_checkpoint
-
-        try:
-            restore_checkpoint(run, resume)
-        except BaseException:
-            run.close()
-            raise
-    # -- end checkpoints --
-    out_dir.mkdir(parents=True, exist_ok=True)
     recorders = [NpzFrameWriter(), *(recorders or [])]
-    info = run_info(scene, run.model, out_dir, frames)
-    info["start_frame"] = run.frames_done
+    load_modules(RUN_MODULES)
     for r in recorders:
-        r.begin(info)
-    bar = None
+        r.prepare()
     if progress:
         from tqdm import tqdm
-
-        bar = tqdm(
-            total=frames * run.substeps,
-            initial=run.frames_done * run.substeps,
-            unit="step",
-            desc=scene.name,
-            dynamic_ncols=True,
-        )
+    run = Run(scene, device=device, particles=particles, seed=seed, threads=threads)
+    bar = None
+    begun: list[Recorder] = []
     started = time.perf_counter()
     try:
+        # -- checkpoints: restore (sphcloth.checkpoint) --
+        if resume is not None:
+            from .checkpoint import restore_checkpoint
+
+            restore_checkpoint(run, resume)
+        # -- end checkpoints --
+        out_dir.mkdir(parents=True, exist_ok=True)
+        if watchdog is not None:
+            watchdog.start()
+            run.heartbeat = watchdog.beat
+        info = run_info(scene, run.model, out_dir, frames)
+        info["start_frame"] = run.frames_done
+        for r in recorders:
+            r.begin(info)
+            begun.append(r)
+        if progress:
+            bar = tqdm(
+                total=frames * run.substeps,
+                initial=run.frames_done * run.substeps,
+                unit="step",
+                desc=scene.name,
+                dynamic_ncols=True,
+            )
         for _ in range(run.frames_done, frames):
             frame = run.advance_frame()
             for r in recorders:
@@ -251,6 +269,8 @@ def run_scene(
 
                 save_checkpoint(run, out_dir, options=options, recorders=recorders)
             # -- end checkpoints --
+            if watchdog is not None:
+                watchdog.beat()
             if bar is not None:
                 last = run.stats["frames"][-1]
                 bar.update(run.substeps)
@@ -258,12 +278,15 @@ def run_scene(
     finally:
         if bar is not None:
             bar.close()
-        for r in recorders:
+        for r in begun:
             r.end()
-        run.stats["wall_time_s"] = time.perf_counter() - started
-        run.stats["frames_written"] = run.frames_done
-        write_stats(out_dir, run.stats)
+        if out_dir.is_dir():
+            run.stats["wall_time_s"] = time.perf_counter() - started
+            run.stats["frames_written"] = run.frames_done
+            write_stats(out_dir, run.stats)
         run.close()
+        if watchdog is not None:
+            watchdog.stop()
     return run.stats
 
 

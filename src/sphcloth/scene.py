@@ -9,6 +9,7 @@ CFL limit 0.4 h / c scales with the spacing.
 from __future__ import annotations
 
 import math
+import os
 import tomllib
 from importlib import resources
 from pathlib import Path
@@ -17,7 +18,7 @@ from typing import Annotated, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from .cloth.sheet import PIN_NAMES, ClothSheet, max_stable_dt
+from .cloth.sheet import PIN_NAMES, ClothSheet, max_stable_dt, pinned_mask, sheet_corners
 from .model import ModelBuilder
 
 PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
@@ -26,6 +27,14 @@ FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 Vec3 = Annotated[list[FiniteFloat], Field(min_length=3, max_length=3)]
 Vec2 = Annotated[list[PositiveFloat], Field(min_length=2, max_length=2)]
 CFL_NUMBER = 0.4
+MAX_SCENE_FILE_BYTES = 1 << 20
+MAX_SHEET_VERTICES = 1 << 20
+"""A sheet's vertex limit: 1024 x 1024 builds in about 7 s on one core, 2048 x 2048 in 36 s (measured)."""
+BYTES_PER_PARTICLE = 1200
+"""Host memory a fluid particle costs a run at its peak [B], measured with margin: the builder's float64 lattices,
+the model's and two states' arrays, the grid and the frame snapshots the writers copy."""
+BYTES_PER_CLOTH_VERTEX = 2000
+"""Host memory per cloth vertex [B] while building a sheet (edges sorted in int64) and running it, with margin."""
 # measured on a column at rest (h = 2 cm, c = 15 m/s): stable at mu = 1 Pa s (0.0033 rho0 c h), violent at 0.2
 MIN_VISCOSITY_NUMBER = 0.002
 
@@ -161,11 +170,28 @@ def load_scene(name_or_path: str | Path) -> Scene:
         raise SceneError(
             f"scene: '{name_or_path}' is neither a file nor a shipped scene ({', '.join(sorted(shipped))})"
         )
+    data = parse_toml(path)
+    return parse_scene(data, source=str(path))
+
+
+def parse_toml(path: Path) -> dict:
+    """The TOML table in ``path``; a file that cannot be read, is not UTF-8 text or not TOML raises SceneError."""
     try:
-        data = tomllib.loads(path.read_text())
+        raw = path.read_bytes()
+    except OSError as e:
+        raise SceneError(f"scene: '{path}' cannot be read: {e.strerror or e}") from None
+    if len(raw) > MAX_SCENE_FILE_BYTES:
+        raise SceneError(f"scene: '{path}' is {len(raw):,} bytes, more than a scene file's {MAX_SCENE_FILE_BYTES:,}")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise SceneError(
+            f"scene: '{path}' is not UTF-8 text (byte 0x{raw[e.start]:02x} at offset {e.start}); a scene is a TOML file"
+        ) from None
+    try:
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise SceneError(f"{path}: not valid TOML: {e}") from None
-    return parse_scene(data, source=str(path))
 
 
 def parse_scene(data: dict, source: str = "scene") -> Scene:
@@ -225,6 +251,13 @@ def _spacing_for_count(scene: Scene, n: int, guess: float) -> float:
     return best[1]
 
 
+LIMIT_WORDS = {
+    "speed_of_sound": "the speed of sound (0.4 h / c)",
+    "gravity": "gravity (0.25 sqrt(h / g))",
+    "viscosity": "the viscosity (0.125 h^2 rho0 / mu)",
+}
+
+
 def stable_dt_limits(scene: Scene, spacing: float) -> dict[str, float]:
     """Upper bounds on the time step [s]: CFL on the speed of sound, gravity, viscosity and each sheet's springs."""
     f = scene.fluid
@@ -236,7 +269,7 @@ def stable_dt_limits(scene: Scene, spacing: float) -> dict[str, float]:
     if f.viscosity > 0:
         limits["viscosity"] = 0.125 * h * h * f.rest_density / f.viscosity
     for k, c in enumerate(scene.cloth):
-        limits[f"cloth[{k}]"] = max_stable_dt(_sheet(c))
+        limits[f"cloth.{k}"] = max_stable_dt(_sheet(c))
     return limits
 
 
@@ -250,6 +283,14 @@ def check_scene(scene: Scene, source: str = "scene", particles: int | None = Non
         raise SceneError(f"particles: {particles} must be a positive count")
     lo, hi = scene.domain.lower, scene.domain.upper
     f = scene.fluid
+    for k, c in enumerate(scene.cloth):
+        nx, ny = c.resolution
+        if nx * ny > MAX_SHEET_VERTICES:
+            raise SceneError(
+                f"{source}: cloth.{k}.resolution: {c.resolution} is {nx * ny:,} vertices, more than a sheet's "
+                f"{MAX_SHEET_VERTICES:,} (1024 x 1024 takes seconds to build, 2048 x 2048 over half a minute)"
+            )
+    check_memory(scene, source, particles)
     for k, b in enumerate(f.blocks):
         for name, p in (("lower", b.lower), ("upper", b.upper)):
             if not _inside(p, lo, hi):
@@ -265,14 +306,11 @@ def check_scene(scene: Scene, source: str = "scene", particles: int | None = Non
         if not _inside(e.position, lo, hi):
             raise SceneError(f"{source}: fluid.emitters.{k}.position: {list(e.position)} is outside the domain")
     for k, c in enumerate(scene.cloth):
-        sheet = _sheet(c)
         try:
-            from .cloth.sheet import build_sheet
-
-            x = build_sheet(sheet).x
+            pinned_mask(c.pin, *c.resolution)
         except ValueError as e:
             raise SceneError(f"{source}: cloth.{k}.{e}") from None
-        outside = [p for p in x[[0, c.resolution[1] - 1, -c.resolution[1], -1]] if not _inside(p, lo, hi)]
+        outside = [p for p in sheet_corners(_sheet(c)) if not _inside(p, lo, hi)]
         if outside:
             raise SceneError(f"{source}: cloth.{k}: corner {np.round(outside[0], 4).tolist()} is outside the domain")
     n, spacing, dt = resolution(scene, particles)
@@ -287,12 +325,82 @@ def check_scene(scene: Scene, source: str = "scene", particles: int | None = Non
     for name, limit in stable_dt_limits(scene, spacing).items():
         if dt > limit * (1.0 + 1e-9):
             scaled = "" if dt == scene.simulation.dt else f" ({dt:.4g} s at {n} particles, spacing {spacing:.4g} m)"
+            words = LIMIT_WORDS.get(name) or f"the springs of {name}"
             raise SceneError(
-                f"{source}: simulation.dt: {scene.simulation.dt:.4g} s{scaled} exceeds the stable limit "
-                f"{limit:.4g} s set by {name}"
+                f"{source}: simulation.dt: {scene.simulation.dt:.4g} s{scaled} exceeds {limit:.4g} s, the stable "
+                f"limit set by {words}"
             )
     if not f.blocks and not f.spheres and not f.emitters:
         raise SceneError(f"{source}: fluid: no blocks, spheres or emitters (got none)")
+    check_speeds(scene, source, h, dt)
+
+
+def check_speeds(scene: Scene, source: str, h: float, dt: float):
+    """Initial and emitter speeds the time step can carry: |v| dt <= 0.4 h (CFL) and |v| below the speed of sound
+    (above it the run stops as unstable); and fluid falling the domain's height stays below the speed of sound."""
+    f = scene.fluid
+    limit = min(CFL_NUMBER * h / dt, f.speed_of_sound)
+    why = (
+        f"the most the time step carries: min(0.4 h / dt, c) = min({CFL_NUMBER * h / dt:.4g}, {f.speed_of_sound:.4g})"
+        " m/s"
+    )
+    speeds = [(f"fluid.blocks.{k}.velocity", float(np.linalg.norm(b.velocity))) for k, b in enumerate(f.blocks)]
+    speeds += [(f"fluid.spheres.{k}.velocity", float(np.linalg.norm(s.velocity))) for k, s in enumerate(f.spheres)]
+    speeds += [(f"fluid.emitters.{k}.speed", float(e.speed)) for k, e in enumerate(f.emitters)]
+    for name, speed in speeds:
+        if speed > limit:
+            raise SceneError(f"{source}: {name}: {speed:.4g} m/s is above {why}")
+    g = float(np.linalg.norm(f.gravity))
+    height = scene.domain.upper[2] - scene.domain.lower[2]
+    fastest = max((s for _, s in speeds), default=0.0)
+    falling = math.sqrt(fastest**2 + 2.0 * g * height)
+    if falling >= f.speed_of_sound:
+        raise SceneError(
+            f"{source}: fluid.speed_of_sound: {f.speed_of_sound:.4g} m/s is below {falling:.4g} m/s, the speed of "
+            f"fluid falling the domain's height {height:.4g} m from {fastest:.4g} m/s; the run would stop as unstable"
+        )
+
+
+def estimated_bytes(scene: Scene, particles: int | None = None) -> int:
+    """Host memory a run of ``scene`` needs at its peak [B], from its particle and cloth vertex counts."""
+    n = scene.fluid.particle_count if particles is None else int(particles)
+    vertices = sum(c.resolution[0] * c.resolution[1] for c in scene.cloth)
+    return n * BYTES_PER_PARTICLE + vertices * BYTES_PER_CLOTH_VERTEX
+
+
+def available_bytes() -> int:
+    """Memory this process may still use [B]: MemAvailable where Linux tells it, else the free physical pages."""
+    try:
+        with open("/proc/meminfo") as meminfo:
+            for line in meminfo:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return 1 << 62
+
+
+def _size(n: float) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB", "PiB"):
+        if n < 1024 or unit == "PiB":
+            return f"{n:.3g} {unit}"
+        n /= 1024
+    return f"{n:.3g} PiB"
+
+
+def check_memory(scene: Scene, source: str, particles: int | None = None):
+    """Refuse a run whose estimated memory exceeds what the machine has available, before allocating any of it."""
+    need, have = estimated_bytes(scene, particles), available_bytes()
+    if need > have:
+        n = scene.fluid.particle_count if particles is None else particles
+        field = "--particles" if particles is not None else f"{source}: fluid.particle_count"
+        raise SceneError(
+            f"{field}: {n:,} particles and {sum(c.resolution[0] * c.resolution[1] for c in scene.cloth):,} cloth "
+            f"vertices need about {_size(need)}, more than the {_size(have)} of memory available"
+        )
 
 
 def _sheet(c: ClothConfig) -> ClothSheet:

@@ -119,7 +119,11 @@ class LiveViewer:
     ):
         import viser
 
+        from .runtime import RUN_MODULES, load_modules
         from .scene import load_scene
+
+        # what the methods below import lazily, loaded before viser's server starts its threads (``runtime``)
+        load_modules(("sphcloth.run", "sphcloth.render.video", *RUN_MODULES))
 
         self.scene = load_scene(scene) if isinstance(scene, str) else scene
         self.particles, self.device, self.threads = particles, device, threads

@@ -155,6 +155,13 @@ def build_sheet(sheet: ClothSheet) -> BuiltSheet:
     )
 
 
+def sheet_corners(sheet: ClothSheet) -> np.ndarray:
+    """The four corners of a sheet [m], (4, 3), in vertex order 0, ny - 1, nx * ny - ny, nx * ny - 1."""
+    lx, ly = (float(s) for s in sheet.size)
+    local = np.array([[-lx / 2, -ly / 2, 0.0], [-lx / 2, ly / 2, 0.0], [lx / 2, -ly / 2, 0.0], [lx / 2, ly / 2, 0.0]])
+    return local @ rotation_matrix(sheet.rotation).T + np.asarray(sheet.center, float)
+
+
 def max_stable_dt(sheet: ClothSheet) -> float:
     """Largest stable step [s] of a sheet in contact with fluid.
 

@@ -36,6 +36,13 @@ class BackgroundRecorder(Recorder):
     def __repr__(self):
         return f"BackgroundRecorder({self.inner!r})"
 
+    @property
+    def modules(self):
+        return self.inner.modules
+
+    def prepare(self):
+        self.inner.prepare()
+
     def begin(self, run_info: dict):
         name = f"writer-{type(self.inner).__name__}"
         self.thread = threading.Thread(target=self._work, name=name, daemon=True)

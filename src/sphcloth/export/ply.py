@@ -60,6 +60,8 @@ def cloth_ply(points, velocities, tri, pinned) -> bytes:
 class PlyExporter(Recorder):
     """Writes ``out_dir/ply/*.ply`` (see the module docstring)."""
 
+    modules = ("plyfile",)
+
     def begin(self, run_info: dict):
         self.info = run_info
         self.folder = Path(run_info["out_dir"]) / "ply"

@@ -39,6 +39,8 @@ def _extent(points: np.ndarray):
 class UsdExporter(Recorder):
     """Writes the run as one USD stage (see the module docstring)."""
 
+    modules = ("pxr.Tf", "pxr.Sdf", "pxr.Usd", "pxr.UsdGeom", "pxr.Vt", "pxr.Gf")
+
     def begin(self, run_info: dict):
         from pxr import Sdf, Usd, UsdGeom
 

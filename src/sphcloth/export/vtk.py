@@ -49,6 +49,8 @@ def read_pvd(path: Path) -> list[tuple[float, str]]:
 class VtkExporter(Recorder):
     """Writes ``out_dir/vtk`` (see the module docstring)."""
 
+    modules = ("meshio", "meshio.vtu", "meshio._cxml", "meshio._cxml.etree", "xml.etree.ElementTree")
+
     def begin(self, run_info: dict):
         self.info = run_info
         self.folder = Path(run_info["out_dir"]) / "vtk"

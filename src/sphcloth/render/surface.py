@@ -142,8 +142,22 @@ def surface_path(out_dir, frame_index: int) -> Path:
     return Path(out_dir) / "surface" / f"surface_{frame_index:05d}.ply"
 
 
+def load_surface_kernels(device: str = "cpu"):
+    """Load (compile if needed) the colour-field and marching-cubes kernels on this thread, the main one: a Warp
+    module first loaded on a renderer's thread could deadlock against an import on the main thread (``runtime``).
+
+    Warp's marching cubes lives in a module ``wp.load_module`` does not list, so a tiny surface is extracted instead.
+    """
+    spacing = 0.01
+    cube = np.stack(np.meshgrid(*[np.arange(3) * spacing] * 3, indexing="ij"), -1).reshape(-1, 3)
+    SurfaceMesher(spacing, device=device).extract(cube)
+
+
 class SurfaceWriter(Recorder):
     """Writes the fluid surface of every frame as ``out_dir/surface/surface_00000.ply`` ... (binary PLY, metres)."""
+
+    def prepare(self):
+        load_surface_kernels()
 
     def begin(self, run_info: dict):
         self.out_dir = Path(run_info["out_dir"])

@@ -226,6 +226,17 @@ class VideoRecorder(Recorder):
         self.error: BaseException | None = None
 
     # -- Recorder ---------------------------------------------------------------------------------------------------
+    modules = ("pyvista", "pyvista.plotting", "vtk", "imageio", "imageio.v2", "imageio.v3", "imageio_ffmpeg")
+
+    def prepare(self):
+        super().prepare()
+        use_headless_gl()
+        encode_png(np.zeros((16, 16, 3), np.uint8))  # Pillow imports its image plugins on the first encode
+        if self.surface or self.save_surface:
+            from .surface import load_surface_kernels
+
+            load_surface_kernels()
+
     def begin(self, run_info: dict):
         self.run_info = run_info
         self.out_dir = Path(run_info["out_dir"])
