@@ -228,7 +228,7 @@ def test_killed_at_random_moments_then_resumed_matches_an_uninterrupted_run(tmp_
     out = tmp_path / "killed"
     rng = random.Random(11)
     kills = 0
-    for attempt in range(8):
+    for _ in range(8):
         has_checkpoint = (out / "checkpoints").is_dir() and any((out / "checkpoints").glob("checkpoint_*.npz"))
         argv = ["run", "--resume", out, "--no-video", "--no-progress"] if has_checkpoint else [*base, "--out", out]
         process = subprocess.Popen(

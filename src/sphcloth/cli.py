@@ -263,9 +263,8 @@ def main(argv: list[str] | None = None) -> int:
     from .checkpoint import CheckpointError
     from .export import ExportError
     from .model import ModelError
-    from .scene import SceneError
-
     from .runtime import init_warp
+    from .scene import SceneError
 
     args = build_parser().parse_args(argv)
     init_warp(verbose=args.verbose)
