@@ -26,6 +26,16 @@ def positive_int(text: str) -> int:
     return value
 
 
+def seed_value(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not an integer") from None
+    if not 0 <= value < 2**63:
+        raise argparse.ArgumentTypeError(f"{value} is not a seed in 0..2^63-1")
+    return value
+
+
 def thread_count(text: str) -> int:
     value = positive_int(text)
     if value > MAX_THREADS:
@@ -69,7 +79,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--out", default=None, help="output folder (default: runs/<scene>)")
     run.add_argument("--device", default="auto", help="auto (CUDA if available, else CPU), cpu, cuda or cuda:N")
     run.add_argument("--particles", type=positive_int, help="fluid particle count (rescales spacing and time step)")
-    run.add_argument("--seed", type=int, help="seed of the initial jitter (default: the scene's simulation.seed)")
+    run.add_argument(
+        "--seed", type=seed_value, help="seed of the initial jitter (default: the scene's simulation.seed)"
+    )
     run.add_argument("--threads", type=thread_count, help="CPU worker threads (default: all cores)")
     run.add_argument("--no-progress", action="store_true", help="no progress bar")
     run.add_argument(

@@ -51,7 +51,7 @@ class SimulationConfig(Strict):
     dt: PositiveFloat = Field(description="time step [s] at fluid.particle_count particles")
     frame_rate: PositiveFloat = Field(30.0, description="output frames per second of simulated time [1/s]")
     frames: Annotated[int, Field(gt=0)] = Field(150, description="output frames of a run")
-    seed: int = Field(0, description="seed of the initial position jitter")
+    seed: Annotated[int, Field(ge=0, lt=2**63)] = Field(0, description="seed of the initial position jitter")
     jitter: Annotated[float, Field(ge=0, le=0.5)] = Field(0.0, description="initial jitter, fraction of the spacing")
 
 
@@ -291,6 +291,7 @@ def check_scene(scene: Scene, source: str = "scene", particles: int | None = Non
                 f"{MAX_SHEET_VERTICES:,} (1024 x 1024 takes seconds to build, 2048 x 2048 over half a minute)"
             )
     check_memory(scene, source, particles)
+    check_fill(scene, source)
     for k, b in enumerate(f.blocks):
         for name, p in (("lower", b.lower), ("upper", b.upper)):
             if not _inside(p, lo, hi):
@@ -358,6 +359,27 @@ def check_speeds(scene: Scene, source: str, h: float, dt: float):
         raise SceneError(
             f"{source}: fluid.speed_of_sound: {f.speed_of_sound:.4g} m/s is below {falling:.4g} m/s, the speed of "
             f"fluid falling the domain's height {height:.4g} m from {fastest:.4g} m/s; the run would stop as unstable"
+        )
+
+
+FILL_FACTOR = 4.0
+"""How far the particles that blocks and spheres hold at fluid.spacing may be from fluid.particle_count."""
+
+
+def check_fill(scene: Scene, source: str):
+    """``fluid.particle_count`` and ``fluid.spacing`` describe the same fluid: the blocks and spheres hold about that
+    many particles at that spacing (by volume, before any lattice is built: a wrong spacing could ask for 10^20)."""
+    f = scene.fluid
+    volume = sum(float(np.prod(np.subtract(b.upper, b.lower))) for b in f.blocks)
+    volume += sum(4.0 / 3.0 * math.pi * s.radius**3 for s in f.spheres)
+    fill = volume / f.spacing**3
+    n = f.particle_count
+    too_many = fill > FILL_FACTOR * n + 1000
+    too_few = not f.emitters and fill < n / FILL_FACTOR
+    if too_many or too_few:
+        raise SceneError(
+            f"{source}: fluid.spacing: {f.spacing:.4g} m puts about {fill:.3g} particles in the blocks and spheres, "
+            f"not the {n:,} of fluid.particle_count (they must agree within a factor of {FILL_FACTOR:g})"
         )
 
 
