@@ -275,13 +275,22 @@ def test_sheet_held_flat_carries_the_weight_of_the_fluid_on_it():
 
 
 def vertex_border_margin(model):
-    """Per cloth vertex, how many quads it lies from its sheet's border."""
-    margin = []
-    for sheet in model.cloth_sheets:
-        nx, ny = sheet.resolution
-        i, j = np.divmod(np.arange(nx * ny), ny)  # vertex index i * ny + j
-        margin.append(np.minimum.reduce([i, nx - 1 - i, j, ny - 1 - j]))
-    return np.concatenate(margin)
+    """Per cloth vertex, how many edges it lies from its cloth's border (breadth-first over the triangles' edges; on
+    a grid sheet this is min(i, nx - 1 - i, j, ny - 1 - j), the quads to the border)."""
+    tri = model.cloth_tri_np
+    edges = np.sort(np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]]), axis=1)
+    unique, counts = np.unique(edges, axis=0, return_counts=True)
+    margin = np.full(model.cloth_vertex_count, -1)
+    frontier = np.unique(unique[counts == 1])
+    margin[frontier] = 0
+    both = np.concatenate([unique, unique[:, ::-1]])
+    step = 0
+    while len(frontier):
+        step += 1
+        reached = both[np.isin(both[:, 0], frontier), 1]
+        frontier = np.unique(reached[margin[reached] < 0])
+        margin[frontier] = step
+    return margin
 
 
 def brute_force_sides(frame, model, margin):
@@ -302,7 +311,7 @@ def brute_force_sides(frame, model, margin):
     return np.where(near & inside, np.sign(d) * (1 + model.cloth_tri_sheet.numpy()[k]), 0)
 
 
-@pytest.mark.parametrize("name,frames", [("pour", 36), ("two-sheets", 40), ("drops", 24)])
+@pytest.mark.parametrize("name,frames", [("pour", 36), ("two-sheets", 40), ("drops", 24), ("drape", 36)])
 def test_no_fluid_leaks_through_the_cloth(name, frames):
     # 4096 particles: the coarsest size at which a particle (1.5 cm) is still no wider than a cloth quad (1.56 cm)
     run = Run(load_scene(name), device="cpu", particles=4096)
@@ -328,7 +337,7 @@ def test_no_fluid_leaks_through_the_cloth(name, frames):
     assert frame["cloth_x"][:, 2].min() < run.model.cloth_x0[:, 2].min() - 0.05
 
 
-@pytest.mark.parametrize("name", ["pour", "two-sheets", "drops", "fluid-only", "dam-break"])
+@pytest.mark.parametrize("name", ["pour", "two-sheets", "drops", "fluid-only", "dam-break", "drape"])
 def test_every_shipped_scene_runs_a_few_frames(name):
     run = Run(load_scene(name), device="cpu", particles=2048)
     for _ in range(2):

@@ -69,7 +69,11 @@ BAD = [
         },
         "fluid.emitters.0.position: [1.0, 0.0, 0.0] is outside the domain",
     ),
-    ("time step above CFL", {"simulation": {"dt": 1.0e-3}}, "simulation.dt: 0.001 s exceeds the stable limit"),
+    (
+        "time step above CFL",
+        {"simulation": {"dt": 1.0e-3}},
+        "simulation.dt: 0.001 s exceeds 0.0005333 s, the stable limit set by the speed of sound",
+    ),
     ("viscosity too low", {"fluid": {"viscosity": 0.01}}, "fluid.viscosity: 0.01 Pa s is below"),
     (
         "unknown pin",
@@ -119,7 +123,7 @@ def test_bad_arguments_exit_2(tmp_path, capsys):
 
 def test_shipped_scenes_validate():
     names = set(shipped_scenes())
-    assert {"pour", "two-sheets", "drops", "fluid-only", "dam-break"} <= names
+    assert {"pour", "two-sheets", "drops", "fluid-only", "dam-break", "drape"} <= names
     for name in names:
         scene = load_scene(name)
         assert scene.name == name

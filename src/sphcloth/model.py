@@ -13,6 +13,7 @@ import math
 import numpy as np
 import warp as wp
 
+from .cloth.mesh import ClothMesh, build_mesh
 from .cloth.sheet import ClothSheet, build_sheet
 from .sph_kernels import kernel_coefficients
 from .wall_tables import compute_wall_tables, lattice_kernel_sum
@@ -216,8 +217,9 @@ class ModelBuilder:
         self.emitters.append(emitter)
         return emitter
 
-    def add_cloth_sheet(self, sheet: ClothSheet):
-        """Add a rectangular mass-spring sheet (see ``cloth.sheet.ClothSheet``)."""
+    def add_cloth_sheet(self, sheet: ClothSheet | ClothMesh):
+        """Add a rectangular mass-spring sheet (``cloth.sheet.ClothSheet``) or a cloth from a triangle mesh file
+        (``cloth.mesh.ClothMesh``); both become the same springs, masses and triangles."""
         self.sheets.append(sheet)
 
     @property
@@ -278,7 +280,7 @@ class ModelBuilder:
         return m
 
     def _finalize_cloth(self, m: Model, device):
-        built = [build_sheet(sheet) for sheet in self.sheets]
+        built = [build_mesh(s) if isinstance(s, ClothMesh) else build_sheet(s) for s in self.sheets]
         vertex_offset = 0
         x, mass, pinned, tri, tri_sheet, tri_boundary, damping = [], [], [], [], [], [], []
         springs = []

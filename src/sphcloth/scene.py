@@ -18,6 +18,7 @@ from typing import Annotated, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from .cloth.mesh import ClothMesh, build_mesh, max_stable_dt_mesh
 from .cloth.sheet import PIN_NAMES, ClothSheet, max_stable_dt, pinned_mask, sheet_corners
 from .model import ModelBuilder
 
@@ -30,11 +31,14 @@ CFL_NUMBER = 0.4
 MAX_SCENE_FILE_BYTES = 1 << 20
 MAX_SHEET_VERTICES = 1 << 20
 """A sheet's vertex limit: 1024 x 1024 builds in about 7 s on one core, 2048 x 2048 in 36 s (measured)."""
-BYTES_PER_PARTICLE = 1200
-"""Host memory a fluid particle costs a run at its peak [B], measured with margin: the builder's float64 lattices,
-the model's and two states' arrays, the grid and the frame snapshots the writers copy."""
-BYTES_PER_CLOTH_VERTEX = 2000
-"""Host memory per cloth vertex [B] while building a sheet (edges sorted in int64) and running it, with margin."""
+BYTES_PER_PARTICLE = 4096
+"""Host memory a fluid particle costs a run at its peak [B]: measured 3.2 KB (peak RSS of ``sphcloth run drops
+--frames 1 --export usd,ply,vtk`` 256 MB at 65,536 particles, 890 MB at 262,144), rounded up."""
+BYTES_PER_CLOTH_VERTEX = 2048
+"""Host memory per cloth vertex [B]: building a sheet peaks at 582 B per vertex (512 x 512, measured), the model's
+and the states' arrays come on top."""
+BASE_BYTES = 256 << 20
+"""What a run costs before its first particle [B]: Python, Warp, VTK."""
 # measured on a column at rest (h = 2 cm, c = 15 m/s): stable at mu = 1 Pa s (0.0033 rho0 c h), violent at 0.2
 MIN_VISCOSITY_NUMBER = 0.002
 
@@ -114,7 +118,18 @@ class FluidConfig(Strict):
     pressure: Literal["wcsph"] = "wcsph"
 
 
+MESH_ONLY = ("mesh", "scale", "pin_vertices", "pin_box")
+SHEET_ONLY = ("resolution", "size", "pin")
+
+
 class ClothConfig(Strict):
+    """A rectangular sheet (``resolution``, ``size``, ``pin``) or a triangle mesh from a file (``mesh``, ``scale``,
+    ``pin_vertices``, ``pin_box``); the rest applies to both. ``mesh`` is relative to the scene file."""
+
+    mesh: str | None = None
+    scale: PositiveFloat | Annotated[list[PositiveFloat], Field(min_length=3, max_length=3)] = 1.0
+    pin_vertices: list[Annotated[int, Field(ge=0)]] = []
+    pin_box: Box | None = None
     resolution: Annotated[list[Annotated[int, Field(ge=2, le=4096)]], Field(min_length=2, max_length=2)] = [65, 65]
     size: Vec2 = [1.0, 1.0]
     center: Vec3
@@ -131,6 +146,15 @@ class ClothConfig(Strict):
         if isinstance(v, str) and v not in PIN_NAMES:
             raise ValueError(f"'{v}' is not one of {', '.join(PIN_NAMES)} or a list of [i, j]")
         return v
+
+    @model_validator(mode="after")
+    def _sheet_or_mesh(self):
+        given = self.model_fields_set
+        wrong = [k for k in (SHEET_ONLY if self.mesh is not None else MESH_ONLY[1:]) if k in given]
+        if wrong:
+            kind = "a mesh cloth (mesh = ...)" if self.mesh is not None else "a sheet (no mesh)"
+            raise ValueError(f"{wrong[0]} does not apply to {kind}")
+        return self
 
 
 class Scene(Strict):
@@ -151,6 +175,8 @@ def _format_validation_error(err: ValidationError, source: str) -> str:
         return f"{source}: unknown key '{loc}'"
     if e["type"] == "missing":
         return f"{source}: missing key '{loc}'"
+    if isinstance(value, dict):  # a check across a table's fields: the message names them
+        return f"{source}: {loc}: {msg}"
     return f"{source}: {loc}: {msg} (got {value!r})"
 
 
@@ -171,7 +197,7 @@ def load_scene(name_or_path: str | Path) -> Scene:
             f"scene: '{name_or_path}' is neither a file nor a shipped scene ({', '.join(sorted(shipped))})"
         )
     data = parse_toml(path)
-    return parse_scene(data, source=str(path))
+    return parse_scene(data, source=str(path), base_dir=path.resolve().parent)
 
 
 def parse_toml(path: Path) -> dict:
@@ -194,11 +220,16 @@ def parse_toml(path: Path) -> dict:
         raise SceneError(f"{path}: not valid TOML: {e}") from None
 
 
-def parse_scene(data: dict, source: str = "scene") -> Scene:
+def parse_scene(data: dict, source: str = "scene", base_dir=None) -> Scene:
+    """Validate a scene table; cloth mesh paths are taken relative to ``base_dir`` (default: the current folder)."""
     try:
         scene = Scene.model_validate(data)
     except ValidationError as e:
         raise SceneError(_format_validation_error(e, source)) from None
+    base = Path(base_dir) if base_dir is not None else Path.cwd()
+    for c in scene.cloth:
+        if c.mesh is not None:
+            c.mesh = str((base / c.mesh).resolve())
     check_scene(scene, source)
     return scene
 
@@ -218,7 +249,7 @@ def resolution(scene: Scene, particles: int | None = None) -> tuple[int, float, 
     scale = spacing / scene.fluid.spacing
     dt = scene.simulation.dt * scale
     if scale > 1.0 and scene.cloth:
-        cloth_limit = 0.9 * min(max_stable_dt(_sheet(c)) for c in scene.cloth)
+        cloth_limit = 0.9 * min(cloth_stable_dt(c) for c in scene.cloth)
         dt = max(scene.simulation.dt, min(dt, cloth_limit))
     return n, spacing, dt
 
@@ -269,7 +300,7 @@ def stable_dt_limits(scene: Scene, spacing: float) -> dict[str, float]:
     if f.viscosity > 0:
         limits["viscosity"] = 0.125 * h * h * f.rest_density / f.viscosity
     for k, c in enumerate(scene.cloth):
-        limits[f"cloth.{k}"] = max_stable_dt(_sheet(c))
+        limits[f"cloth.{k}"] = cloth_stable_dt(c)
     return limits
 
 
@@ -285,7 +316,7 @@ def check_scene(scene: Scene, source: str = "scene", particles: int | None = Non
     f = scene.fluid
     for k, c in enumerate(scene.cloth):
         nx, ny = c.resolution
-        if nx * ny > MAX_SHEET_VERTICES:
+        if c.mesh is None and nx * ny > MAX_SHEET_VERTICES:
             raise SceneError(
                 f"{source}: cloth.{k}.resolution: {c.resolution} is {nx * ny:,} vertices, more than a sheet's "
                 f"{MAX_SHEET_VERTICES:,} (1024 x 1024 takes seconds to build, 2048 x 2048 over half a minute)"
@@ -308,10 +339,15 @@ def check_scene(scene: Scene, source: str = "scene", particles: int | None = Non
             raise SceneError(f"{source}: fluid.emitters.{k}.position: {list(e.position)} is outside the domain")
     for k, c in enumerate(scene.cloth):
         try:
-            pinned_mask(c.pin, *c.resolution)
+            if c.mesh is None:
+                pinned_mask(c.pin, *c.resolution)
+                corners = sheet_corners(_sheet(c))
+            else:
+                x = build_mesh(_sheet(c)).x
+                corners = np.array([x.min(0), x.max(0)])
         except ValueError as e:
             raise SceneError(f"{source}: cloth.{k}.{e}") from None
-        outside = [p for p in sheet_corners(_sheet(c)) if not _inside(p, lo, hi)]
+        outside = [p for p in corners if not _inside(p, lo, hi)]
         if outside:
             raise SceneError(f"{source}: cloth.{k}: corner {np.round(outside[0], 4).tolist()} is outside the domain")
     n, spacing, dt = resolution(scene, particles)
@@ -383,11 +419,16 @@ def check_fill(scene: Scene, source: str):
         )
 
 
+def sheet_vertex_count(scene: Scene) -> int:
+    """Vertices of the scene's grid sheets (a mesh's count is known once read; ``cloth.mesh`` bounds it)."""
+    return sum(c.resolution[0] * c.resolution[1] for c in scene.cloth if c.mesh is None)
+
+
 def estimated_bytes(scene: Scene, particles: int | None = None) -> int:
     """Host memory a run of ``scene`` needs at its peak [B], from its particle and cloth vertex counts."""
     n = scene.fluid.particle_count if particles is None else int(particles)
-    vertices = sum(c.resolution[0] * c.resolution[1] for c in scene.cloth)
-    return n * BYTES_PER_PARTICLE + vertices * BYTES_PER_CLOTH_VERTEX
+    vertices = sheet_vertex_count(scene)
+    return BASE_BYTES + n * BYTES_PER_PARTICLE + vertices * BYTES_PER_CLOTH_VERTEX
 
 
 def available_bytes() -> int:
@@ -420,12 +461,33 @@ def check_memory(scene: Scene, source: str, particles: int | None = None):
         n = scene.fluid.particle_count if particles is None else particles
         field = "--particles" if particles is not None else f"{source}: fluid.particle_count"
         raise SceneError(
-            f"{field}: {n:,} particles and {sum(c.resolution[0] * c.resolution[1] for c in scene.cloth):,} cloth "
+            f"{field}: {n:,} particles and {sheet_vertex_count(scene):,} cloth "
             f"vertices need about {_size(need)}, more than the {_size(have)} of memory available"
         )
 
 
-def _sheet(c: ClothConfig) -> ClothSheet:
+def cloth_stable_dt(c: ClothConfig) -> float:
+    """The largest stable time step [s] of one cloth's springs (``cloth.sheet.max_stable_dt`` or its mesh form)."""
+    if c.mesh is None:
+        return max_stable_dt(_sheet(c))
+    return max_stable_dt_mesh(build_mesh(_sheet(c)))
+
+
+def _sheet(c: ClothConfig) -> ClothSheet | ClothMesh:
+    if c.mesh is not None:
+        box = None if c.pin_box is None else (list(c.pin_box.lower), list(c.pin_box.upper))
+        return ClothMesh(
+            path=c.mesh,
+            scale=c.scale if isinstance(c.scale, float) else tuple(c.scale),
+            center=c.center,
+            rotation=c.rotation,
+            areal_density=c.areal_density,
+            stretch_stiffness=c.stretch_stiffness,
+            shear_stiffness=c.shear_stiffness,
+            damping=c.damping,
+            pin_vertices=list(c.pin_vertices),
+            pin_box=box,
+        )
     return ClothSheet(
         resolution=c.resolution,
         size=c.size,
