@@ -125,7 +125,7 @@ def test_checkpoint_holds_both_states_and_counters(killed):
     out, done = killed
     c = read_checkpoint(out)
     assert c.meta["frames_done"] == done and c.meta["step_count"] == c.arrays["step_index"][0]
-    assert {"state0_fluid_x", "state1_fluid_x", "state0_cloth_x_prev", "state1_fluid_cloth_side"} <= set(c.arrays)
+    assert {"state0_fluid_x", "state1_fluid_x", "state0_cloth_v", "state1_fluid_cloth_side"} <= set(c.arrays)
     assert c.arrays["emitter0_emitted"][0] > 0
     assert c.meta["fingerprint"]["scene"] == SCENE and c.meta["fingerprint"]["device_kind"] == "cpu"
     assert len(c.meta["stats"]["frames"]) == done

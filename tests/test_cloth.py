@@ -39,7 +39,7 @@ def test_single_spring_period_matches_harmonic_oscillator():
     x = sim.state.cloth_x.numpy()
     x[3, 0] += 1e-3
     sim.state.cloth_x.assign(x)
-    sim.state.cloth_x_prev.assign(x)
+    sim.state.cloth_v.zero_()
     xs = []
     for _ in range(int(5 * 2 * math.pi / (omega * dt))):
         sim.step()
@@ -55,7 +55,7 @@ def test_single_spring_period_matches_harmonic_oscillator():
 
 def kinetic_energy(sim):
     m = sim.model.cloth_vertex_mass_np
-    v = (sim.state.cloth_x.numpy() - sim.state.cloth_x_prev.numpy()) / sim.model.dt
+    v = sim.state.cloth_v.numpy()
     return 0.5 * float((m * (v * v).sum(1)).sum())
 
 

@@ -72,8 +72,10 @@ def test_approximate_distance_on_flat_and_curved_sheets():
     # the same with the centroid grid wrapped at periods of 8 cells in y and z (the sheet is 11 cells wide, so rows
     # 8 cells apart share keys): shared keys must not change the result
     m = sim.model
-    sim.cloth_grid = UniformGrid(m.domain_lower, m.domain_upper, m.cloth_grid_cell_size, m.cloth_tri_count, "cpu", 16)
-    assert sim.cloth_grid.wrapped
+    sim.coupling.cloth_grid = UniformGrid(
+        m.domain_lower, m.domain_upper, m.cloth_grid_cell_size, m.cloth_tri_count, "cpu", 16
+    )
+    assert sim.coupling.cloth_grid.wrapped
     sim.state_0.fluid_cloth_side.fill_(-1)
     np.testing.assert_array_equal(closest_triangles(sim)[0], brute)
     # the remembered triangle (fluid_cloth_side // 4) seeds the search as a bound; any seed, the right one, a
@@ -96,7 +98,7 @@ def test_approximate_distance_on_flat_and_curved_sheets():
     pts_c[:, 2] = surface_z + np.abs(pts[:, 2])
     sim = sheet_model(pts_c, sheet)
     sim.state.cloth_x.assign(bent.astype(np.float32))
-    sim.state.cloth_x_prev.assign(bent.astype(np.float32))
+    sim.state.cloth_v.zero_()
     tri, d = closest_triangles(sim)
     corners = bent[sim.model.cloth_tri_np]
     exact = np.min([point_triangle_distance(pts_c, *corners[k]) for k in range(len(corners))], axis=0)
@@ -133,7 +135,7 @@ def test_tilted_and_stacked_sheets_bound_the_search_without_losing_contacts():
     brute = np.argmin(((pts[:, None, :] - centroids[None]) ** 2).sum(-1), axis=1)
     np.testing.assert_array_equal(tri, brute)
     # and the sheet boxes are tight: half way between the sheets, beyond a voxel of both, the search is not run
-    bounds = sim.cloth_bounds.numpy().reshape(-1, 6)
+    bounds = sim.coupling.cloth_bounds.numpy().reshape(-1, 6)
     assert np.all(bounds[1:, 5] - bounds[1:, 2] < 1e-5)  # each sheet is flat along its own normal
     assert bounds[0, 5] - bounds[0, 2] > 0.2  # while the axis-aligned box of both is tall
 
@@ -150,7 +152,7 @@ def test_side_kept_only_across_the_plane_it_was_kept_against():
     x[:, 2] = -2.0 * np.abs(x[:, 0])
     for st in (sim.state_0, sim.state_1):
         st.cloth_x.assign(x.astype(np.float32))
-        st.cloth_x_prev.assign(x.astype(np.float32))
+        st.cloth_v.zero_()
     corners = x[m.cloth_tri_np]
     normals = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
     near = np.argmin(((pts[:, None] - corners.mean(1)[None]) ** 2).sum(-1), axis=1)
@@ -213,7 +215,7 @@ def momentum(sim):
     m = sim.model
     n = int(sim.state.fluid_active_count.numpy()[0])
     p_fluid = m.fluid_particle_mass * sim.state.fluid_v.numpy()[:n].astype(np.float64).sum(0)
-    v_cloth = (sim.state.cloth_x.numpy().astype(np.float64) - sim.state.cloth_x_prev.numpy()) / m.dt
+    v_cloth = sim.state.cloth_v.numpy().astype(np.float64)
     p_cloth = (m.cloth_vertex_mass_np[:, None] * v_cloth).sum(0)
     return p_fluid + p_cloth, n * m.fluid_particle_mass + m.cloth_vertex_mass_np.sum()
 

@@ -73,10 +73,11 @@ def array_bytes(obj) -> int:
 
 
 def simulator_bytes(sim: Simulator) -> int:
-    grids = sum(g.nbytes for g in (sim.fluid_grid, sim.cloth_grid))
+    grids = sum(g.nbytes for g in (sim.fluid_grid, getattr(sim.coupling, "cloth_grid", None)) if g is not None)
     shared = sim.state_0.fluid_active_count.capacity + sim.state_0.step_index.capacity
     states = array_bytes(sim.state_0) + array_bytes(sim.state_1) - shared
-    return array_bytes(sim.model) + array_bytes(sim) + states + grids
+    coupling = array_bytes(sim.coupling) if sim.coupling is not None else 0
+    return array_bytes(sim.model) + array_bytes(sim) + states + grids + coupling
 
 
 def time_steps(sim: Simulator, steps: int, graph) -> float:

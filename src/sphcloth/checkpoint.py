@@ -3,7 +3,7 @@
 A checkpoint is ``out_dir/checkpoints/checkpoint_<frames_done:05d>.npz`` (uncompressed ``np.savez``) holding
 
     state0_* / state1_*: every array of both double-buffered States (fluid_x, fluid_v, fluid_id, fluid_cloth_side,
-        cloth_x, cloth_x_prev) as they are, rows in cell order; the shared fluid_active_count and step_index;
+        cloth_x, cloth_v) as they are, rows in cell order; the shared fluid_active_count and step_index;
     emitter<k>_emitted: each emitter's counter;
     meta: JSON with sim.step_count, run.frames_done, the fluid parameters that a viewer may change (viscosity,
         gravity), the statistics so far, the run options (scene source, particles, seed, frames, exports,
@@ -44,8 +44,8 @@ __all__ = [
 ]
 
 CHECKPOINT_FOLDER = "checkpoints"
-FORMAT_VERSION = 3  # 3: fluid_cloth_side holds 4 * triangle + 2 * in contact + side (2: 2 * triangle + side)
-STATE_ARRAYS = ("fluid_x", "fluid_v", "fluid_id", "fluid_cloth_side", "cloth_x", "cloth_x_prev")
+FORMAT_VERSION = 4  # 4: cloth_v for cloth_x_prev; 3: fluid_cloth_side = 4 t + 2 c + side (2: 2 t + side)
+STATE_ARRAYS = ("fluid_x", "fluid_v", "fluid_id", "fluid_cloth_side", "cloth_x", "cloth_v")
 SHARED_ARRAYS = ("fluid_active_count", "step_index")
 _NAME = re.compile(r"^checkpoint_(\d{5,})\.npz$")
 

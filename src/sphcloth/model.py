@@ -18,6 +18,9 @@ from .cloth.sheet import ClothSheet, build_sheet
 from .sph_kernels import kernel_coefficients
 from .wall_tables import compute_wall_tables, lattice_kernel_sum
 
+COUPLING_NAMES = ("harada2007", "exact")
+"""Particle-cloth coupling methods (``coupling/<name>.py``): the paper's approximate distance, or the exact one."""
+
 
 class ModelError(ValueError):
     """Invalid model input; the message names the field and the value."""
@@ -101,6 +104,7 @@ class Model:
             ``wall_tables``.
         domain_lower, domain_upper [m]: the box walls.
     Cloth (mass-spring, section 4): see ``cloth_*`` attributes, all empty when the scene has no cloth.
+    coupling: the particle-cloth coupling method, one of COUPLING_NAMES.
     """
 
     def __init__(self):
@@ -116,7 +120,8 @@ class State:
     fluid_cloth_side: side of the nearest sheet each particle is kept on, 4 * t + 2 * (1 if it was in contact) + (1 if
         on the side the normal of its last nearest triangle t points to else 0), -1 when no sheet is near, shape
         (capacity,), int32 (``coupling.harada2007``).
-    cloth_x, cloth_x_prev: cloth vertex positions now and one step ago [m] (Verlet), shape (vertex_count,), vec3.
+    cloth_x, cloth_v: cloth vertex positions [m] and velocities [m/s] (eq. 3 in velocity form), shape (vertex_count,),
+        vec3.
     fluid_active_count: active particles (rows 0..n-1 of every fluid array), shape (1,), int32; shared by the two
         states of a simulator.
     step_index: steps taken, shape (1,), int32; shared like fluid_active_count.
@@ -127,7 +132,7 @@ class State:
     fluid_id: wp.array
     fluid_cloth_side: wp.array
     cloth_x: wp.array
-    cloth_x_prev: wp.array
+    cloth_v: wp.array
     fluid_active_count: wp.array
     step_index: wp.array
 
@@ -149,6 +154,7 @@ class ModelBuilder:
         dt: float,
         seed: int = 0,
         jitter: float = 0.0,
+        coupling: str = "harada2007",
     ):
         self.domain_lower = np.asarray(domain_lower, dtype=np.float64)
         self.domain_upper = np.asarray(domain_upper, dtype=np.float64)
@@ -161,6 +167,9 @@ class ModelBuilder:
         self.dt = float(dt)
         self.seed = int(seed)
         self.jitter = float(jitter)
+        if coupling not in COUPLING_NAMES:
+            raise ModelError(f"coupling: '{coupling}' is not one of {', '.join(COUPLING_NAMES)}")
+        self.coupling = coupling
         self.fluid_points: list[np.ndarray] = []
         self.fluid_velocities: list[np.ndarray] = []
         self.emitters: list[Emitter] = []
@@ -245,6 +254,7 @@ class ModelBuilder:
         m.fluid_viscosity = self.viscosity
         m.gravity = self.gravity.copy()
         m.dt = self.dt
+        m.coupling = self.coupling
         m.domain_lower = self.domain_lower.copy()
         m.domain_upper = self.domain_upper.copy()
         m.kernel_coefficients = kernel_coefficients(h)

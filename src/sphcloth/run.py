@@ -37,7 +37,7 @@ def frame_snapshot(sim: Simulator, frame_index: int) -> dict:
         "fluid_rho": sim.fluid_density.numpy()[:n][order],
         "fluid_mass": np.full(n, m.fluid_particle_mass, dtype=np.float32),
         "cloth_x": cloth_x,
-        "cloth_v": ((cloth_x - s.cloth_x_prev.numpy()) / m.dt).astype(np.float32),
+        "cloth_v": s.cloth_v.numpy().copy(),
         "cloth_mass": m.cloth_vertex_mass_np.astype(np.float32),
         "cloth_pinned": m.cloth_pinned_np.copy(),
         "cloth_tri": m.cloth_tri_np.copy(),
@@ -108,6 +108,7 @@ class Run:
         """Run one output frame of substeps; return its snapshot (raises SimulationUnstable)."""
         sim = self.sim
         sim.stat_leak_count.zero_()
+        sim.stat_crossing_count.zero_()
         start = time.perf_counter()
         self._step_frame()
         wp.synchronize_device(self.model.device)
@@ -152,7 +153,10 @@ class Run:
         for key in ("fluid_x", "fluid_v", "cloth_x"):
             if not np.all(np.isfinite(frame[key])):
                 raise SimulationUnstable(f"simulation unstable: non-finite {key} at {where}")
-        for name, grid in (("fluid", self.sim.fluid_grid), ("cloth", self.sim.cloth_grid)):
+        grids = [("fluid", self.sim.fluid_grid)]
+        if getattr(self.sim.coupling, "cloth_grid", None) is not None:
+            grids.append(("cloth", self.sim.coupling.cloth_grid))
+        for name, grid in grids:
             if int(grid.row_overflow.numpy()[0]):
                 raise SimulationUnstable(
                     f"simulation unstable: more than {MAX_ROW_POINTS} points in one row of the {name} grid's cells "
@@ -186,6 +190,7 @@ class Run:
             "force_on_cloth": [float(c) for c in force],
             "force_on_cloth_norm": float(np.linalg.norm(force)),
             "leak_count": int(sim.stat_leak_count.numpy()[0]),
+            "crossings_stopped": int(sim.stat_crossing_count.numpy()[0]),
         }
 
     def close(self):

@@ -57,6 +57,9 @@ class SimulationConfig(Strict):
     frames: Annotated[int, Field(gt=0)] = Field(150, description="output frames of a run")
     seed: Annotated[int, Field(ge=0, lt=2**63)] = Field(0, description="seed of the initial position jitter")
     jitter: Annotated[float, Field(ge=0, le=0.5)] = Field(0.0, description="initial jitter, fraction of the spacing")
+    coupling: Literal["harada2007", "exact"] = Field(
+        "harada2007", description="particle-cloth coupling: the paper's approximate distance or the exact one"
+    )
 
 
 class Box(Strict):
@@ -190,7 +193,7 @@ def load_scene(name_or_path: str | Path) -> Scene:
     """Load a shipped scene by name, or a TOML file by path, and validate it (raises SceneError)."""
     path = Path(name_or_path)
     shipped = shipped_scenes()
-    if not path.exists() and str(name_or_path) in shipped:
+    if not path.is_file() and str(name_or_path) in shipped:
         path = shipped[str(name_or_path)]
     if not path.exists():
         raise SceneError(
@@ -518,6 +521,7 @@ def build_model_builder(scene: Scene, *, particles: int | None = None, seed: int
         dt=dt,
         seed=scene.simulation.seed if seed is None else seed,
         jitter=scene.simulation.jitter,
+        coupling=scene.simulation.coupling,
     )
     for b in f.blocks:
         builder.add_fluid_block(b.lower, b.upper, b.velocity)

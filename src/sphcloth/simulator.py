@@ -14,12 +14,15 @@ import numpy as np
 import warp as wp
 
 from .cloth.mass_spring import integrate_cloth
+from .coupling.exact import (
+    ExactCoupling,
+    compute_closest_cloth_point,
+    eval_fluid_cloth_forces_exact,
+)
 from .coupling.harada2007 import (
+    Harada2007Coupling,
     compute_closest_triangle,
-    compute_cloth_bounds,
     compute_cloth_centroids,
-    compute_cloth_contact_count,
-    eval_cloth_reaction,
     eval_fluid_cloth_forces,
 )
 from .fluid.emitter import apply_emitter, apply_emitter_count, apply_step_count
@@ -38,7 +41,8 @@ for _kernel in (compute_fluid_density, eval_fluid_forces):
     row_kernel(_kernel)
 # eq. 5's work is in the few layers of fluid within a voxel of the cloth: dealt finer
 row_kernel(compute_closest_triangle, chunks_per_thread=4)
-for _kernel in (eval_fluid_cloth_forces, integrate_cloth):
+row_kernel(compute_closest_cloth_point, chunks_per_thread=4)
+for _kernel in (eval_fluid_cloth_forces, eval_fluid_cloth_forces_exact, integrate_cloth):
     row_kernel(_kernel, chunks_per_thread=1)
 # a few nanoseconds a row: below LIGHT_SPLIT_ROWS a chunk costs less than handing it to a thread (parallel notes)
 for _kernel in (integrate_fluid, apply_cell_order, compute_cloth_centroids):
@@ -51,11 +55,14 @@ KERNEL_MODULES = tuple(
         "sphcloth.fluid.wcsph",
         "sphcloth.fluid.emitter",
         "sphcloth.coupling.harada2007",
+        "sphcloth.coupling.exact",
         "sphcloth.cloth.mass_spring",
     )
 )
 
-PHASES = ("fluid_grid", "cloth_grid", "distance", "density", "coupling", "forces", "cloth", "integrate")
+PHASES = ("fluid_grid", "cloth_grid", "distance", "density", "coupling", "forces", "cloth", "integrate", "crossings")
+COUPLINGS = {"harada2007": Harada2007Coupling, "exact": ExactCoupling}
+"""Particle-cloth coupling methods by the name a scene gives (``simulation.coupling``), a file each in ``coupling``."""
 
 
 class Simulator:
@@ -89,30 +96,22 @@ class Simulator:
         self.fluid_grid = UniformGrid(
             model.domain_lower, model.domain_upper, model.fluid_smoothing_length, n, d, dense_limit=limit
         )
-        # a sheet is thin, so its centroid table wraps at 16 keys per triangle (a sheet sagging deeper than Pz cells
-        # shares a few keys) rather than staying dense like the fluid's: 8,192 triangles over the pour box need
-        # 0.7 MB dense, 11 B per particle of 65,536
-        self.cloth_grid = UniformGrid(
-            model.domain_lower, model.domain_upper, model.cloth_grid_cell_size, nt, d, dense_limit=16 * nt
-        )
-        self.cloth_tri_count_array = wp.array([nt], dtype=int, device=d)
         self.fluid_density = wp.zeros(n, dtype=float, device=d)
         self.fluid_pressure = wp.zeros(n, dtype=float, device=d)
         self.fluid_acceleration = wp.zeros(n, dtype=wp.vec3, device=d)
         self.fluid_cloth_distance = wp.full(n, 1.0e9, dtype=float, device=d)
-        self.cloth_tri_centroid = wp.zeros(nt, dtype=wp.vec3, device=d)
-        self.cloth_tri_centroid_sorted = wp.zeros(nt, dtype=wp.vec3, device=d)
-        boxes = 1 + max(model.cloth_sheet_count, 1)  # all the cloth, then each sheet (compute_cloth_bounds)
-        self.cloth_bounds = wp.zeros(6 * boxes, dtype=float, device=d)
-        self.cloth_bounds_reset = wp.array(([1e30] * 3 + [-1e30] * 3) * boxes, dtype=float, device=d)
         self.cloth_fluid_force = wp.zeros(nv, dtype=wp.vec3, device=d)
         self.cloth_contact_count = wp.zeros(nv, dtype=int, device=d)
         self.emitter_emitted = [wp.zeros(1, dtype=int, device=d) for _ in model.emitters]
         self.stat_near_count = wp.zeros(1, dtype=int, device=d)
         self.stat_leak_count = wp.zeros(1, dtype=int, device=d)
+        self.stat_crossing_count = wp.zeros(1, dtype=int, device=d)
+        """Particles stopped at the cloth by the continuous contact (exact coupling) since the counter was zeroed."""
         self.stat_force_on_cloth = wp.zeros(1, dtype=wp.vec3, device=d)
         self.step_count = 0
         self.phase_hook = None
+        self.coupling = COUPLINGS[model.coupling](self) if nt > 0 else None
+        """The particle-cloth coupling method (``coupling.harada2007`` or ``coupling.exact``), None without cloth."""
 
     # -- construction -------------------------------------------------------------------------------------------
     def _fluid_params(self) -> FluidParams:
@@ -142,7 +141,7 @@ class Simulator:
         s.fluid_id = wp.array(np.arange(n, dtype=np.int32), dtype=int, device=d)
         s.fluid_cloth_side = wp.full(n, -1, dtype=int, device=d)
         s.cloth_x = wp.array(m.cloth_x0, dtype=wp.vec3, device=d)
-        s.cloth_x_prev = wp.array(m.cloth_x0, dtype=wp.vec3, device=d)
+        s.cloth_v = wp.zeros(m.cloth_vertex_count, dtype=wp.vec3, device=d)
         s.fluid_active_count = active
         s.step_index = step_index
         return s
@@ -171,6 +170,7 @@ class Simulator:
         self.eval_fluid_forces(t)
         self.integrate_cloth(s, t)
         self.integrate_fluid(t)
+        self.solve_cloth_crossings(s, t)
         self.state_0, self.state_1 = t, s
         self.step_count += 1
 
@@ -230,56 +230,16 @@ class Simulator:
         )
 
     def build_cloth_grid(self, s: State):
+        """The coupling's structure over the cloth in ``s``: the centroid grid (harada2007) or the BVH (exact)."""
         self._phase("cloth_grid")
-        if self.model.cloth_tri_count == 0:
-            return
-        self.launcher.launch_rows(
-            compute_cloth_centroids,
-            self.model.cloth_tri_count,
-            inputs=[s.cloth_x, self.model.cloth_tri],
-            outputs=[self.cloth_tri_centroid],
-        )
-        self.cloth_grid.build(
-            self.cloth_tri_centroid, self.cloth_tri_count_array, self.launcher, self.cloth_tri_centroid_sorted
-        )
-        wp.copy(self.cloth_bounds, self.cloth_bounds_reset)
-        self.launcher.launch_whole(
-            compute_cloth_bounds,
-            self.model.cloth_tri_count,
-            inputs=[self.cloth_tri_centroid, self.model.cloth_tri_sheet, self.model.cloth_sheet_axes],
-            outputs=[self.cloth_bounds],
-        )
+        if self.coupling is not None:
+            self.coupling.build(s)
 
     def compute_cloth_distance(self, t: State, s: State):
-        """Eq. 5-6 for the cell-ordered fluid in ``t`` against the cloth in ``s``."""
+        """Each particle of the cell-ordered fluid in ``t``: its closest cloth triangle in ``s``, distance and side."""
         self._phase("distance")
-        m = self.model
-        if m.cloth_tri_count == 0:
-            return
-        self.launcher.launch_rows(
-            compute_closest_triangle,
-            m.fluid_particle_capacity,
-            inputs=[
-                m.fluid_smoothing_length,
-                self.cloth_grid.params,
-                self.cloth_grid.row_start,
-                self.cloth_grid.cell_offset,
-                self.cloth_grid.sorted_index,
-                self.cloth_tri_centroid_sorted,
-                self.cloth_tri_centroid,
-                s.cloth_x,
-                m.cloth_tri,
-                m.cloth_tri_sheet,
-                m.cloth_tri_boundary,
-                self.cloth_bounds,
-                m.cloth_sheet_axes,
-                m.cloth_sheet_boxes,
-                t.fluid_active_count,
-                t.fluid_x,
-                t.fluid_cloth_side,
-            ],
-            outputs=[self.fluid_cloth_distance],
-        )
+        if self.coupling is not None:
+            self.coupling.compute_distance(t, s)
 
     def compute_fluid_density(self, t: State):
         self._phase("density")
@@ -302,54 +262,14 @@ class Simulator:
     def eval_coupling_forces(self, t: State, s: State):
         """Eq. 7-9 on the fluid (into ``fluid_acceleration``), then eq. 10-11 on the cloth and the step's counters."""
         self._phase("coupling")
-        m = self.model
-        if m.cloth_tri_count == 0:
-            return
-        self.cloth_contact_count.zero_()
-        self.launcher.launch_whole(
-            compute_cloth_contact_count,
-            m.fluid_particle_capacity,
-            inputs=[m.fluid_spacing, t.fluid_active_count, self.fluid_cloth_distance, t.fluid_cloth_side, m.cloth_tri],
-            outputs=[self.cloth_contact_count],
-        )
-        self.launcher.launch_rows(
-            eval_fluid_cloth_forces,
-            m.fluid_particle_capacity,
-            inputs=[
-                self.params,
-                t.fluid_active_count,
-                t.fluid_v,
-                self.fluid_density,
-                self.fluid_pressure,
-                self.fluid_cloth_distance,
-                t.fluid_cloth_side,
-                s.cloth_x,
-                s.cloth_x_prev,
-                m.cloth_tri,
-                m.cloth_inv_mass,
-                self.cloth_contact_count,
-                m.wall_viscosity_table,
-                m.wall_pressure_table,
-            ],
-            outputs=[self.fluid_acceleration],
-        )
+        if self.coupling is not None:
+            self.coupling.eval_forces(t, s)
+
+    def zero_coupling_counters(self):
+        """Before a coupling's reaction scatter: the cloth's fluid force and the step's contact counters."""
         self.cloth_fluid_force.zero_()
         self.stat_near_count.zero_()
         self.stat_force_on_cloth.zero_()
-        self.launcher.launch_whole(
-            eval_cloth_reaction,
-            m.fluid_particle_capacity,
-            inputs=[
-                m.fluid_spacing,
-                m.fluid_particle_mass,
-                t.fluid_active_count,
-                self.fluid_cloth_distance,
-                t.fluid_cloth_side,
-                self.fluid_acceleration,
-                m.cloth_tri,
-            ],
-            outputs=[self.cloth_fluid_force, self.stat_near_count, self.stat_leak_count, self.stat_force_on_cloth],
-        )
 
     def eval_fluid_forces(self, t: State):
         """The SPH and box-wall forces (eq. 1-2, 7-9 at the walls), added to the coupling acceleration if any."""
@@ -383,7 +303,7 @@ class Simulator:
             m.cloth_vertex_count,
             inputs=[
                 s.cloth_x,
-                s.cloth_x_prev,
+                s.cloth_v,
                 self.cloth_fluid_force,
                 m.cloth_inv_mass,
                 m.cloth_damping,
@@ -396,7 +316,7 @@ class Simulator:
                 p.domain_upper,
                 m.dt,
             ],
-            outputs=[t.cloth_x, t.cloth_x_prev],
+            outputs=[t.cloth_x, t.cloth_v],
         )
 
     def integrate_fluid(self, t: State):
@@ -408,6 +328,12 @@ class Simulator:
             inputs=[t.fluid_active_count, self.fluid_acceleration, self.model.dt],
             outputs=[t.fluid_x, t.fluid_v],
         )
+
+    def solve_cloth_crossings(self, s: State, t: State):
+        """Continuous contact (exact coupling): no particle passes through the cloth within the step."""
+        self._phase("crossings")
+        if self.coupling is not None:
+            self.coupling.solve_crossings(s, t)
 
     def close(self):
         self.launcher.close()

@@ -37,7 +37,7 @@ def eval_cloth_spring_force(
 def integrate_cloth(
     index_offset: int,
     cloth_x: wp.array(dtype=wp.vec3),
-    cloth_x_prev: wp.array(dtype=wp.vec3),
+    cloth_v: wp.array(dtype=wp.vec3),
     cloth_fluid_force: wp.array(dtype=wp.vec3),
     cloth_inv_mass: wp.array(dtype=float),
     cloth_damping: wp.array(dtype=float),
@@ -50,25 +50,30 @@ def integrate_cloth(
     domain_upper: wp.vec3,
     dt: float,
     cloth_x_out: wp.array(dtype=wp.vec3),
-    cloth_x_prev_out: wp.array(dtype=wp.vec3),
+    cloth_v_out: wp.array(dtype=wp.vec3),
 ):
     """Eq. 3 with F = m g + springs (eq. 4, gathered here) + the fluid's reaction (``cloth_fluid_force``, eq. 10)."""
     i = wp.tid() + index_offset
     x = cloth_x[i]
     w = cloth_inv_mass[i]
-    cloth_x_prev_out[i] = x
     if w == 0.0:
         cloth_x_out[i] = x
+        cloth_v_out[i] = wp.vec3(0.0)
         return
     f = cloth_fluid_force[i] + eval_cloth_spring_force(
         i, cloth_x, vertex_spring_start, spring_neighbor, spring_rest_length, spring_stiffness
     )
     d = wp.exp(-cloth_damping[i] * dt)
     a = gravity + f * w
-    x_new = x + d * (x - cloth_x_prev[i]) + a * (dt * dt)
+    # eq. 3 with v = (x(t) - x(t-dt)) / dt kept instead of x(t-dt): the same update, but float32 positions 1.5 m
+    # from the origin cannot hold a step's g dt^2 = 0.4 um (their spacing is 0.12 um): 9 % of gravity was lost there
+    v_new = d * cloth_v[i] + a * dt
+    x_new = x + v_new * dt
     # the box walls hold the cloth too; the paper has no cloth-wall contact, this only keeps it in the domain
-    cloth_x_out[i] = wp.vec3(
+    x_box = wp.vec3(
         wp.clamp(x_new[0], domain_lower[0], domain_upper[0]),
         wp.clamp(x_new[1], domain_lower[1], domain_upper[1]),
         wp.clamp(x_new[2], domain_lower[2], domain_upper[2]),
     )
+    cloth_x_out[i] = x_box
+    cloth_v_out[i] = v_new + (x_box - x_new) / dt  # a wall stops the motion into it

@@ -341,7 +341,7 @@ def eval_fluid_cloth_forces(
     fluid_cloth_distance: wp.array(dtype=float),
     fluid_cloth_side: wp.array(dtype=int),
     cloth_x: wp.array(dtype=wp.vec3),
-    cloth_x_prev: wp.array(dtype=wp.vec3),
+    cloth_v: wp.array(dtype=wp.vec3),
     cloth_tri: wp.array(dtype=wp.vec3i),
     cloth_inv_mass: wp.array(dtype=float),
     cloth_contact_count: wp.array(dtype=int),
@@ -359,9 +359,7 @@ def eval_fluid_cloth_forces(
         return
     t = side_triangle(fluid_cloth_side[i])
     v = cloth_tri[t]
-    cloth_v = (
-        cloth_x[v[0]] - cloth_x_prev[v[0]] + cloth_x[v[1]] - cloth_x_prev[v[1]] + cloth_x[v[2]] - cloth_x_prev[v[2]]
-    ) / (3.0 * p.dt)
+    triangle_v = (cloth_v[v[0]] + cloth_v[v[1]] + cloth_v[v[2]]) / 3.0
     # eq. 7 with the reduced mass of the particle and its share of the triangle (see the module notes)
     w = 0.0
     for k in range(3):
@@ -371,7 +369,7 @@ def eval_fluid_cloth_forces(
     n = triangle_normal(cloth_x[v[0]], cloth_x[v[1]], cloth_x[v[2]])
     if side_bit(fluid_cloth_side[i]) == 0:
         n = -n
-    relative_v = cloth_v - fluid_v[i]
+    relative_v = triangle_v - fluid_v[i]
     f = reduced_mass * wall_penalty(p, d, n, wp.dot(relative_v, n))
     rho = fluid_density[i]
     a = wall_viscosity(p, d, relative_v, rho, wall_viscosity_table)
@@ -435,3 +433,126 @@ def eval_cloth_reaction(
         wp.atomic_add(near_count, 0, 1)
     if d < 0.0:
         wp.atomic_add(leak_count, 0, 1)
+
+
+class Harada2007Coupling:
+    """The paper's coupling for a ``Simulator`` (``sim``): the centroid grid, eq. 5-11 launches, no crossing phase."""
+
+    name = "harada2007"
+
+    def __init__(self, sim):
+        from ..grid import UniformGrid
+
+        self.sim = sim
+        m, d = sim.model, sim.device
+        nt = m.cloth_tri_count
+        # a sheet is thin, so its centroid table wraps at 16 keys per triangle (a sheet sagging deeper than Pz cells
+        # shares a few keys) rather than staying dense like the fluid's: 8,192 triangles over the pour box need
+        # 0.7 MB dense, 11 B per particle of 65,536
+        self.cloth_grid = UniformGrid(
+            m.domain_lower, m.domain_upper, m.cloth_grid_cell_size, nt, d, dense_limit=16 * nt
+        )
+        self.cloth_tri_count_array = wp.array([nt], dtype=int, device=d)
+        self.cloth_tri_centroid = wp.zeros(nt, dtype=wp.vec3, device=d)
+        self.cloth_tri_centroid_sorted = wp.zeros(nt, dtype=wp.vec3, device=d)
+        boxes = 1 + max(m.cloth_sheet_count, 1)  # all the cloth, then each sheet (compute_cloth_bounds)
+        self.cloth_bounds = wp.zeros(6 * boxes, dtype=float, device=d)
+        self.cloth_bounds_reset = wp.array(([1e30] * 3 + [-1e30] * 3) * boxes, dtype=float, device=d)
+
+    def build(self, s):
+        """The cloth grid over the triangle centroids of ``s`` (5.1) and the cloth's bounds."""
+        sim, m = self.sim, self.sim.model
+        sim.launcher.launch_rows(
+            compute_cloth_centroids,
+            m.cloth_tri_count,
+            inputs=[s.cloth_x, m.cloth_tri],
+            outputs=[self.cloth_tri_centroid],
+        )
+        self.cloth_grid.build(
+            self.cloth_tri_centroid, self.cloth_tri_count_array, sim.launcher, self.cloth_tri_centroid_sorted
+        )
+        wp.copy(self.cloth_bounds, self.cloth_bounds_reset)
+        sim.launcher.launch_whole(
+            compute_cloth_bounds,
+            m.cloth_tri_count,
+            inputs=[self.cloth_tri_centroid, m.cloth_tri_sheet, m.cloth_sheet_axes],
+            outputs=[self.cloth_bounds],
+        )
+
+    def compute_distance(self, t, s):
+        """Eq. 5-6 for the cell-ordered fluid in ``t`` against the cloth in ``s``."""
+        sim, m = self.sim, self.sim.model
+        sim.launcher.launch_rows(
+            compute_closest_triangle,
+            m.fluid_particle_capacity,
+            inputs=[
+                m.fluid_smoothing_length,
+                self.cloth_grid.params,
+                self.cloth_grid.row_start,
+                self.cloth_grid.cell_offset,
+                self.cloth_grid.sorted_index,
+                self.cloth_tri_centroid_sorted,
+                self.cloth_tri_centroid,
+                s.cloth_x,
+                m.cloth_tri,
+                m.cloth_tri_sheet,
+                m.cloth_tri_boundary,
+                self.cloth_bounds,
+                m.cloth_sheet_axes,
+                m.cloth_sheet_boxes,
+                t.fluid_active_count,
+                t.fluid_x,
+                t.fluid_cloth_side,
+            ],
+            outputs=[sim.fluid_cloth_distance],
+        )
+
+    def eval_forces(self, t, s):
+        """Eq. 7-9 on the fluid (into ``fluid_acceleration``), then eq. 10-11 on the cloth and the step's counters."""
+        sim, m = self.sim, self.sim.model
+        sim.cloth_contact_count.zero_()
+        sim.launcher.launch_whole(
+            compute_cloth_contact_count,
+            m.fluid_particle_capacity,
+            inputs=[m.fluid_spacing, t.fluid_active_count, sim.fluid_cloth_distance, t.fluid_cloth_side, m.cloth_tri],
+            outputs=[sim.cloth_contact_count],
+        )
+        sim.launcher.launch_rows(
+            eval_fluid_cloth_forces,
+            m.fluid_particle_capacity,
+            inputs=[
+                sim.params,
+                t.fluid_active_count,
+                t.fluid_v,
+                sim.fluid_density,
+                sim.fluid_pressure,
+                sim.fluid_cloth_distance,
+                t.fluid_cloth_side,
+                s.cloth_x,
+                s.cloth_v,
+                m.cloth_tri,
+                m.cloth_inv_mass,
+                sim.cloth_contact_count,
+                m.wall_viscosity_table,
+                m.wall_pressure_table,
+            ],
+            outputs=[sim.fluid_acceleration],
+        )
+        sim.zero_coupling_counters()
+        sim.launcher.launch_whole(
+            eval_cloth_reaction,
+            m.fluid_particle_capacity,
+            inputs=[
+                m.fluid_spacing,
+                m.fluid_particle_mass,
+                t.fluid_active_count,
+                sim.fluid_cloth_distance,
+                t.fluid_cloth_side,
+                sim.fluid_acceleration,
+                m.cloth_tri,
+            ],
+            outputs=[sim.cloth_fluid_force, sim.stat_near_count, sim.stat_leak_count, sim.stat_force_on_cloth],
+        )
+
+    def solve_crossings(self, s, t):
+        """The paper has no such phase: its side keeping and penalty are all that stop a crossing."""

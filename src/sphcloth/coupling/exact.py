@@ -1,0 +1,447 @@
+"""Exact particle-cloth coupling: the closest point of the cloth surface, forces at that point, and no crossing.
+
+The method of Harada 2007 (``harada2007.py``) approximates a particle's distance to the cloth by the plane of the
+triangle whose centroid is nearest (eq. 5-6), which assumes small, nearly uniform triangles. Here:
+
+1. Distance. Warp's BVH over the cloth's current triangles (a ``wp.Mesh`` per state, refit every step) gives the
+   closest triangle within h (``wp.mesh_query_point_no_sign``); the closest point q of that triangle to the particle
+   x, on its face, an edge or a vertex, and its barycentric weights w come from ``closest_point_weights`` (Ericson,
+   *Real-Time Collision Detection*, 2005, 5.1.5). The distance is |x - q|, signed towards the particle's kept side.
+2. Forces. Eq. 7-9 act along n = (x - q) / |x - q| (the face normal where x lies on the face), oriented towards the
+   kept side; the cloth's velocity at q is sum_k w_k v_k. The reaction -f goes to the triangle's vertices by the same
+   weights (eq. 10-11 with w_k instead of a third each), so linear momentum is exchanged exactly and the normal force
+   acts along the line from q to x (no torque). The penalty uses the reduced mass of the particle and the point q,
+   whose inverse mass is sum_k w_k^2 / m_k (each vertex shared among its contacts, as in ``harada2007``).
+3. No crossing. After the fluid's integration, each particle that had a triangle within h moves, in the frame of the
+   cloth, from x_old + (cloth displacement at q) to x_new; a ray cast along that segment against the cloth at its new
+   positions finds any triangle the particle would pass through within the step. Such a particle is stopped just
+   short of the surface on its side (``CROSSING_GAP`` of the spacing) and its velocity into the surface, relative to
+   the cloth there, is removed by an inelastic impulse whose opposite goes to the hit triangle's vertices. A particle
+   farther than h cannot reach the cloth in one step (CFL: |v| dt <= 0.4 h). Crossings back towards the kept side (a
+   particle that leaked being pushed home) are let through.
+
+Sides (``fluid_cloth_side`` = 4 t + 2 c + s, as in ``harada2007``): the side is observed from the angle-weighted
+pseudo-normal at q (right on faces, edges and vertices alike, where one face's plane may disagree at a fold), and kept
+while the particle stays in contact, across any change of closest triangle: a mesh made consistently oriented
+(``cloth.mesh``) has two sides as a whole, and the swept test keeps particles from crossing. A particle observed on
+the other side than its kept one has leaked (negative distance, counted). As in ``harada2007`` a particle whose
+projection falls beyond a border edge of its closest triangle feels no force (fluid falls past a sheet's edges).
+Both methods give the same per-particle outputs (``fluid_cloth_distance``, ``fluid_cloth_side``) to the density and
+the fluid forces.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+from ..fluid.wcsph import FluidParams, wall_penalty, wall_pressure, wall_viscosity
+from .harada2007 import (
+    FAR,
+    NO_SIDE,
+    compute_cloth_contact_count,
+    outside_border,
+    side_bit,
+    side_code,
+    side_in_contact,
+    side_triangle,
+)
+
+CROSSING_GAP = 0.05
+"""How far short of the surface a particle stopped at the cloth is left, as a fraction of the spacing."""
+
+
+@wp.func
+def closest_point_weights(a: wp.vec3, b: wp.vec3, c: wp.vec3, p: wp.vec3):
+    """Barycentric weights (wa, wb, wc) of the point of triangle abc closest to p (Ericson 2005, 5.1.5)."""
+    ab = b - a
+    ac = c - a
+    ap = p - a
+    d1 = wp.dot(ab, ap)
+    d2 = wp.dot(ac, ap)
+    if d1 <= 0.0 and d2 <= 0.0:
+        return wp.vec3(1.0, 0.0, 0.0)
+    bp = p - b
+    d3 = wp.dot(ab, bp)
+    d4 = wp.dot(ac, bp)
+    if d3 >= 0.0 and d4 <= d3:
+        return wp.vec3(0.0, 1.0, 0.0)
+    vc = d1 * d4 - d3 * d2
+    if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
+        v = d1 / (d1 - d3)
+        return wp.vec3(1.0 - v, v, 0.0)
+    cp = p - c
+    d5 = wp.dot(ab, cp)
+    d6 = wp.dot(ac, cp)
+    if d6 >= 0.0 and d5 <= d6:
+        return wp.vec3(0.0, 0.0, 1.0)
+    vb = d5 * d2 - d1 * d6
+    if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
+        w = d2 / (d2 - d6)
+        return wp.vec3(1.0 - w, 0.0, w)
+    va = d3 * d6 - d5 * d4
+    if va <= 0.0 and (d4 - d3) >= 0.0 and (d5 - d6) >= 0.0:
+        w = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+        return wp.vec3(0.0, 1.0 - w, w)
+    denom = 1.0 / (va + vb + vc)
+    v = vb * denom
+    w = vc * denom
+    return wp.vec3(1.0 - v - w, v, w)
+
+
+@wp.func
+def weighted(w: wp.vec3, a: wp.vec3, b: wp.vec3, c: wp.vec3):
+    return w[0] * a + w[1] * b + w[2] * c
+
+
+@wp.func
+def contact_normal(x: wp.vec3, q: wp.vec3, d: float, n_side: wp.vec3, h: float):
+    """Unit direction from the cloth point q towards the kept side: from q to the particle x while it is on that side
+    (d >= 0), the reverse when it has leaked (d < 0), and the face normal turned to that side (``n_side``) where x
+    lies on the surface."""
+    r = x - q
+    length = wp.length(r)
+    if length < 1.0e-6 * h:
+        return n_side
+    if d < 0.0:
+        return -r / length
+    return r / length
+
+
+@wp.kernel
+def compute_closest_cloth_point(
+    index_offset: int,
+    h: float,
+    mesh: wp.uint64,
+    cloth_x: wp.array(dtype=wp.vec3),
+    cloth_tri: wp.array(dtype=wp.vec3i),
+    cloth_tri_sheet: wp.array(dtype=int),
+    cloth_tri_boundary: wp.array(dtype=int),
+    active_count: wp.array(dtype=int),
+    fluid_x: wp.array(dtype=wp.vec3),
+    fluid_cloth_side: wp.array(dtype=int),
+    fluid_cloth_distance: wp.array(dtype=float),
+):
+    """Closest cloth triangle within h, the exact distance [m] signed towards the kept side, and the side code."""
+    i = wp.tid() + index_offset
+    fluid_cloth_distance[i] = FAR
+    if i >= active_count[0]:
+        return
+    x = fluid_x[i]
+    kept = fluid_cloth_side[i]
+    # the side from the angle-weighted pseudo-normal at the closest point (Baerentzen and Aanaes 2005): right at edges
+    # and vertices too, where one face's normal can disagree with the other side of a fold
+    query = wp.mesh_query_point_sign_normal(mesh, x, h)
+    if not query.result:
+        fluid_cloth_side[i] = NO_SIDE
+        return
+    t = query.face
+    v = cloth_tri[t]
+    a = cloth_x[v[0]]
+    b = cloth_x[v[1]]
+    c = cloth_x[v[2]]
+    n = wp.cross(b - a, c - a)
+    n_len = wp.length(n)
+    if n_len < 1.0e-20:
+        return
+    n = n / n_len
+    q = weighted(closest_point_weights(a, b, c, x), a, b, c)
+    r = x - q
+    observed = int(0)
+    if query.sign >= 0.0:
+        observed = 1
+    if wp.length(r) >= h or outside_border(a, b, c, n, x - wp.dot(n, x - a) * n, cloth_tri_boundary[t]):
+        fluid_cloth_side[i] = side_code(t, 0, observed)
+        return
+    # the mesh is consistently oriented, so a side is a side of the whole sheet, not of one triangle: while the
+    # particle stays in contact it keeps its side across any change of closest triangle (the swept test stops it
+    # crossing), and a particle observed on the other side has leaked
+    side = observed
+    if kept >= 0 and side_in_contact(kept) == 1 and cloth_tri_sheet[side_triangle(kept)] == cloth_tri_sheet[t]:
+        side = side_bit(kept)
+    fluid_cloth_side[i] = side_code(t, 1, side)
+    d = wp.length(r)
+    if side != observed:
+        d = -d  # on the far side from the kept one: a leak
+    fluid_cloth_distance[i] = d
+
+
+@wp.func
+def side_normal(cloth_x: wp.array(dtype=wp.vec3), v: wp.vec3i, code: int):
+    a = cloth_x[v[0]]
+    n = wp.normalize(wp.cross(cloth_x[v[1]] - a, cloth_x[v[2]] - a))
+    if side_bit(code) == 0:
+        n = -n
+    return n
+
+
+@wp.kernel
+def eval_fluid_cloth_forces_exact(
+    index_offset: int,
+    p: FluidParams,
+    active_count: wp.array(dtype=int),
+    fluid_x: wp.array(dtype=wp.vec3),
+    fluid_v: wp.array(dtype=wp.vec3),
+    fluid_density: wp.array(dtype=float),
+    fluid_pressure: wp.array(dtype=float),
+    fluid_cloth_distance: wp.array(dtype=float),
+    fluid_cloth_side: wp.array(dtype=int),
+    cloth_x: wp.array(dtype=wp.vec3),
+    cloth_v: wp.array(dtype=wp.vec3),
+    cloth_tri: wp.array(dtype=wp.vec3i),
+    cloth_inv_mass: wp.array(dtype=float),
+    cloth_contact_count: wp.array(dtype=int),
+    wall_viscosity_table: wp.array(dtype=float),
+    wall_pressure_table: wp.array(dtype=float),
+    fluid_acceleration: wp.array(dtype=wp.vec3),
+):
+    """Eq. 7-9 at the closest point, written as the particle's acceleration [m/s^2] (the fluid forces add to it)."""
+    i = wp.tid() + index_offset
+    fluid_acceleration[i] = wp.vec3(0.0)
+    if i >= active_count[0]:
+        return
+    d = fluid_cloth_distance[i]
+    if d >= FAR:
+        return
+    code = fluid_cloth_side[i]
+    v = cloth_tri[side_triangle(code)]
+    a = cloth_x[v[0]]
+    b = cloth_x[v[1]]
+    c = cloth_x[v[2]]
+    x = fluid_x[i]
+    w = closest_point_weights(a, b, c, x)
+    point_v = weighted(w, cloth_v[v[0]], cloth_v[v[1]], cloth_v[v[2]])
+    inv_mass = float(0.0)
+    for k in range(3):
+        inv_mass += w[k] * w[k] * cloth_inv_mass[v[k]] * float(wp.max(cloth_contact_count[v[k]], 1))
+    reduced_mass = p.particle_mass / (1.0 + p.particle_mass * inv_mass)
+    n = contact_normal(x, weighted(w, a, b, c), d, side_normal(cloth_x, v, code), p.h)
+    relative_v = point_v - fluid_v[i]
+    f = reduced_mass * wall_penalty(p, d, n, wp.dot(relative_v, n))
+    rho = fluid_density[i]
+    acc = wall_viscosity(p, d, relative_v, rho, wall_viscosity_table)
+    acc += wall_pressure(p, d, n, rho, fluid_pressure[i], wall_pressure_table)
+    fluid_acceleration[i] = f / p.particle_mass + acc
+
+
+@wp.kernel
+def eval_cloth_reaction_exact(
+    eps: float,
+    particle_mass: float,
+    active_count: wp.array(dtype=int),
+    fluid_x: wp.array(dtype=wp.vec3),
+    fluid_cloth_distance: wp.array(dtype=float),
+    fluid_cloth_side: wp.array(dtype=int),
+    fluid_acceleration: wp.array(dtype=wp.vec3),
+    cloth_x: wp.array(dtype=wp.vec3),
+    cloth_tri: wp.array(dtype=wp.vec3i),
+    cloth_fluid_force: wp.array(dtype=wp.vec3),
+    near_count: wp.array(dtype=int),
+    leak_count: wp.array(dtype=int),
+    force_on_cloth: wp.array(dtype=wp.vec3),
+):
+    """Eq. 10-11 by the closest point's weights, and the step's counters; a scatter: never split."""
+    i = wp.tid()
+    if i >= active_count[0]:
+        return
+    d = fluid_cloth_distance[i]
+    if d >= FAR:
+        return
+    f = fluid_acceleration[i] * (-particle_mass)
+    v = cloth_tri[side_triangle(fluid_cloth_side[i])]
+    w = closest_point_weights(cloth_x[v[0]], cloth_x[v[1]], cloth_x[v[2]], fluid_x[i])
+    for k in range(3):
+        wp.atomic_add(cloth_fluid_force, v[k], f * w[k])
+    wp.atomic_add(force_on_cloth, 0, f)
+    if d < eps:
+        wp.atomic_add(near_count, 0, 1)
+    if d < 0.0:
+        wp.atomic_add(leak_count, 0, 1)
+
+
+@wp.kernel
+def solve_fluid_cloth_crossing(
+    dt: float,
+    gap: float,
+    particle_mass: float,
+    mesh: wp.uint64,
+    active_count: wp.array(dtype=int),
+    fluid_cloth_side: wp.array(dtype=int),
+    cloth_x_old: wp.array(dtype=wp.vec3),
+    cloth_x_new: wp.array(dtype=wp.vec3),
+    cloth_tri: wp.array(dtype=wp.vec3i),
+    cloth_inv_mass: wp.array(dtype=float),
+    fluid_x: wp.array(dtype=wp.vec3),
+    fluid_v: wp.array(dtype=wp.vec3),
+    cloth_v_new: wp.array(dtype=wp.vec3),
+    crossing_count: wp.array(dtype=int),
+):
+    """Stop each particle that would pass through the cloth within the step just short of it, on its side; the
+    momentum its velocity loses goes to the hit triangle's vertices by the hit point's weights, so the exchange
+    conserves momentum. A scatter into shared vertices: never split."""
+    i = wp.tid()
+    if i >= active_count[0]:
+        return
+    code = fluid_cloth_side[i]
+    if code < 0:
+        return
+    x_new = fluid_x[i]
+    vel = fluid_v[i]
+    x_old = x_new - vel * dt  # symplectic Euler moved it by v dt
+    v = cloth_tri[side_triangle(code)]
+    a0 = cloth_x_old[v[0]]
+    b0 = cloth_x_old[v[1]]
+    c0 = cloth_x_old[v[2]]
+    w = closest_point_weights(a0, b0, c0, x_old)
+    moved = weighted(w, cloth_x_new[v[0]] - a0, cloth_x_new[v[1]] - b0, cloth_x_new[v[2]] - c0)
+    start = x_old + moved  # where the particle would be had it moved with the cloth
+    segment = x_new - start
+    length = wp.length(segment)
+    if length < 1.0e-12:
+        return
+    direction = segment / length
+    hit = wp.mesh_query_ray(mesh, start, direction, length)
+    if not hit.result:
+        return
+    # which side of the hit face the particle comes from; crossings towards the kept side are let through
+    from_side = wp.sign(-wp.dot(direction, hit.normal))
+    n_from = hit.normal * from_side
+    kept = wp.normalize(wp.cross(b0 - a0, c0 - a0))
+    if side_bit(code) == 0:
+        kept = -kept
+    if wp.dot(n_from, kept) < 0.0:
+        return
+    f = cloth_tri[hit.face]
+    p0 = cloth_x_new[f[0]]
+    p1 = cloth_x_new[f[1]]
+    p2 = cloth_x_new[f[2]]
+    hit_w = closest_point_weights(p0, p1, p2, start + hit.t * direction)
+    surface = weighted(hit_w, p0, p1, p2)
+    point_v = weighted(hit_w, cloth_v_new[f[0]], cloth_v_new[f[1]], cloth_v_new[f[2]])
+    fluid_x[i] = surface + n_from * gap
+    wp.atomic_add(crossing_count, 0, 1)
+    approach = wp.dot(vel - point_v, n_from)
+    if approach < 0.0:
+        # an inelastic impact of the particle on the point of the cloth it hits: the impulse [kg m/s] that stops the
+        # approach, through the pair's reduced mass (the point's inverse mass is sum_k w_k^2 / m_k)
+        point_inv_mass = float(0.0)
+        for k in range(3):
+            point_inv_mass += hit_w[k] * hit_w[k] * cloth_inv_mass[f[k]]
+        impulse = (-approach / (1.0 / particle_mass + point_inv_mass)) * n_from
+        fluid_v[i] = vel + impulse / particle_mass
+        for k in range(3):
+            wp.atomic_sub(cloth_v_new, f[k], impulse * (hit_w[k] * cloth_inv_mass[f[k]]))
+
+
+class ExactCoupling:
+    """The exact coupling's arrays and launches for a ``Simulator`` (``sim``): the BVHs, distance, forces, crossings.
+
+    One ``wp.Mesh`` per state, over that state's cloth positions (no copy): each is refit when its positions are read.
+    """
+
+    name = "exact"
+
+    def __init__(self, sim):
+        self.sim = sim
+        m = sim.model
+        indices = wp.array(m.cloth_tri_np.reshape(-1).astype(np.int32), dtype=int, device=sim.device)
+        self.meshes = {id(s): wp.Mesh(points=s.cloth_x, indices=indices) for s in (sim.state_0, sim.state_1)}
+        self._indices = indices
+
+    def mesh(self, state) -> wp.Mesh:
+        return self.meshes[id(state)]
+
+    def build(self, s):
+        """Refit the BVH of the cloth in ``s`` (after a restore or a viewer's reset it may have moved)."""
+        self.mesh(s).refit()
+
+    def compute_distance(self, t, s):
+        sim, m = self.sim, self.sim.model
+        sim.launcher.launch_rows(
+            compute_closest_cloth_point,
+            m.fluid_particle_capacity,
+            inputs=[
+                m.fluid_smoothing_length,
+                self.mesh(s).id,
+                s.cloth_x,
+                m.cloth_tri,
+                m.cloth_tri_sheet,
+                m.cloth_tri_boundary,
+                t.fluid_active_count,
+                t.fluid_x,
+                t.fluid_cloth_side,
+            ],
+            outputs=[sim.fluid_cloth_distance],
+        )
+
+    def eval_forces(self, t, s):
+        sim, m = self.sim, self.sim.model
+        sim.cloth_contact_count.zero_()
+        sim.launcher.launch_whole(
+            compute_cloth_contact_count,
+            m.fluid_particle_capacity,
+            inputs=[m.fluid_spacing, t.fluid_active_count, sim.fluid_cloth_distance, t.fluid_cloth_side, m.cloth_tri],
+            outputs=[sim.cloth_contact_count],
+        )
+        sim.launcher.launch_rows(
+            eval_fluid_cloth_forces_exact,
+            m.fluid_particle_capacity,
+            inputs=[
+                sim.params,
+                t.fluid_active_count,
+                t.fluid_x,
+                t.fluid_v,
+                sim.fluid_density,
+                sim.fluid_pressure,
+                sim.fluid_cloth_distance,
+                t.fluid_cloth_side,
+                s.cloth_x,
+                s.cloth_v,
+                m.cloth_tri,
+                m.cloth_inv_mass,
+                sim.cloth_contact_count,
+                m.wall_viscosity_table,
+                m.wall_pressure_table,
+            ],
+            outputs=[sim.fluid_acceleration],
+        )
+        sim.zero_coupling_counters()
+        sim.launcher.launch_whole(
+            eval_cloth_reaction_exact,
+            m.fluid_particle_capacity,
+            inputs=[
+                m.fluid_spacing,
+                m.fluid_particle_mass,
+                t.fluid_active_count,
+                t.fluid_x,
+                sim.fluid_cloth_distance,
+                t.fluid_cloth_side,
+                sim.fluid_acceleration,
+                s.cloth_x,
+                m.cloth_tri,
+            ],
+            outputs=[sim.cloth_fluid_force, sim.stat_near_count, sim.stat_leak_count, sim.stat_force_on_cloth],
+        )
+
+    def solve_crossings(self, s, t):
+        """After the fluid's integration: no particle of ``t`` passes through the cloth moved from ``s`` to ``t``."""
+        sim, m = self.sim, self.sim.model
+        mesh = self.mesh(t)
+        mesh.refit()
+        sim.launcher.launch_whole(
+            solve_fluid_cloth_crossing,
+            m.fluid_particle_capacity,
+            inputs=[
+                m.dt,
+                CROSSING_GAP * m.fluid_spacing,
+                m.fluid_particle_mass,
+                mesh.id,
+                t.fluid_active_count,
+                t.fluid_cloth_side,
+                s.cloth_x,
+                t.cloth_x,
+                m.cloth_tri,
+                m.cloth_inv_mass,
+            ],
+            outputs=[t.fluid_x, t.fluid_v, t.cloth_v, sim.stat_crossing_count],
+        )

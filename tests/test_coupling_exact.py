@@ -1,0 +1,227 @@
+"""The exact coupling (``coupling/exact.py``): closest points against brute force, no crossing, exact momentum."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import warp as wp
+from test_coupling import point_triangle_distance
+
+from sphcloth import Run, Simulator, parse_scene
+from sphcloth.cloth.mesh import ClothMesh
+from sphcloth.coupling.exact import closest_point_weights
+from sphcloth.coupling.harada2007 import FAR
+from sphcloth.model import ModelBuilder
+from sphcloth.scene import shipped_scenes
+
+TABLECLOTH = str(shipped_scenes()["drape"].parent / "meshes" / "tablecloth.obj")
+
+
+@wp.kernel
+def eval_weights(
+    a: wp.array(dtype=wp.vec3), b: wp.array(dtype=wp.vec3), c: wp.array(dtype=wp.vec3), p: wp.array(dtype=wp.vec3),
+    w: wp.array(dtype=wp.vec3),
+):  # fmt: skip
+    i = wp.tid()
+    w[i] = closest_point_weights(a[i], b[i], c[i], p[i])
+
+
+def test_closest_point_weights_against_brute_force():
+    # random triangles, thin and obtuse among them, and points in every Voronoi region (face, edges, vertices):
+    # the point the weights give is in the triangle and as close to p as the brute-force minimum over face and edges
+    rng = np.random.default_rng(5)
+    n = 4000
+    a, b, c = (rng.normal(size=(n, 3)) for _ in range(3))
+    c[: n // 4] = a[: n // 4] + 0.02 * (c[: n // 4] - a[: n // 4]) + (b[: n // 4] - a[: n // 4]) * 0.5  # thin
+    p = (a + b + c) / 3 + rng.normal(scale=1.5, size=(n, 3))
+    a, b, c, p = (v.astype(np.float32).astype(np.float64) for v in (a, b, c, p))
+    arrays = [wp.array(v.astype(np.float32), dtype=wp.vec3) for v in (a, b, c, p)]
+    w = wp.zeros(n, dtype=wp.vec3)
+    wp.launch(eval_weights, n, inputs=arrays, outputs=[w])
+    w = w.numpy().astype(np.float64)
+    assert np.all(w >= -1e-6) and np.allclose(w.sum(1), 1.0, atol=1e-5)
+    q = w[:, :1] * a + w[:, 1:2] * b + w[:, 2:] * c
+    brute = np.array([point_triangle_distance(p[k : k + 1], a[k], b[k], c[k])[0] for k in range(n)])
+    error = np.abs(np.linalg.norm(p - q, axis=1) - brute)
+    assert np.all(error <= 2e-5 * (1.0 + brute)), error.max()
+
+
+def mesh_sim(points, fold: bool, h_ratio=2.0):
+    b = ModelBuilder(
+        domain_lower=(-0.5, -0.5, -0.5), domain_upper=(0.5, 0.5, 0.5), spacing=0.01, dt=2e-4, coupling="exact"
+    )
+    b._add_points(np.asarray(points, float), (0.0, 0.0, 0.0))
+    b.add_cloth_sheet(ClothMesh(path=TABLECLOTH, pin_vertices=[0]))
+    sim = Simulator(b.finalize("cpu"), threads=1)
+    x = sim.model.cloth_x0.astype(np.float64)
+    if fold:
+        # fold the cloth along x = 0.05 by 120 degrees: a sharp crease, the case where nearest planes disagree
+        angle = np.radians(120.0)
+        right = x[:, 0] > 0.05
+        u = x[right, 0] - 0.05
+        x[right, 0] = 0.05 + u * np.cos(angle)
+        x[right, 2] = u * np.sin(angle)
+    for state in (sim.state_0, sim.state_1):
+        state.cloth_x.assign(x.astype(np.float32))
+        state.cloth_v.zero_()
+    return sim, x
+
+
+@pytest.mark.parametrize("fold", [False, True], ids=["flat", "folded"])
+def test_exact_distance_against_every_triangle(fold):
+    rng = np.random.default_rng(7 + fold)
+    h = 0.02
+    # points near the irregular tablecloth (triangle areas 66:1), flat or folded
+    sim, _ = mesh_sim(np.zeros((1, 3)), fold)
+    x = sim.state.cloth_x.numpy().astype(np.float64)
+    tri = sim.model.cloth_tri_np
+    faces = x[tri]
+    pick = rng.integers(0, len(tri), 600)
+    w = rng.dirichlet([1, 1, 1], 600)
+    normals = np.cross(faces[:, 1] - faces[:, 0], faces[:, 2] - faces[:, 0])
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    pts = (w[:, :, None] * faces[pick]).sum(1) + normals[pick] * rng.uniform(-0.9 * h, 0.9 * h, (600, 1))
+    sim, _ = mesh_sim(pts, fold)
+    s, t = sim.state_0, sim.state_1
+    sim.build_fluid_grid(s, t)
+    sim.build_cloth_grid(s)
+    sim.compute_cloth_distance(t, s)
+    n = int(t.fluid_active_count.numpy()[0])
+    order = np.argsort(t.fluid_id.numpy()[:n])
+    side = t.fluid_cloth_side.numpy()[:n][order]
+    d = sim.fluid_cloth_distance.numpy()[:n][order].astype(np.float64)
+    brute = np.min([point_triangle_distance(pts, *faces[k]) for k in range(len(tri))], axis=0)
+    contact = d < FAR
+    # every point within h of the surface and over it (not beyond the rim) is in contact
+    assert contact.sum() > 0.9 * len(pts)
+    np.testing.assert_allclose(np.abs(d[contact]), brute[contact], atol=2e-6)
+    # the triangle kept is a closest one (ties between neighbours allowed): its own distance is the minimum
+    t_kept = side[contact] // 4
+    own = np.array(
+        [
+            point_triangle_distance(pts[k : k + 1], *faces[j])[0]
+            for k, j in zip(np.flatnonzero(contact), t_kept, strict=True)
+        ]
+    )
+    np.testing.assert_allclose(own, brute[contact], atol=2e-6)
+
+
+def ball_scene(speed: float, coupling: str = "exact") -> dict:
+    """A ball of fluid thrown down at ``speed`` [m/s] onto a 0.6 m sheet pinned on all four edges."""
+    return {
+        "name": "fast-ball",
+        "simulation": {"dt": 2e-4, "frame_rate": 60.0, "frames": 12, "coupling": coupling},
+        "domain": {"lower": [-0.4, -0.4, 0.0], "upper": [0.4, 0.4, 0.8]},
+        "fluid": {
+            "particle_count": 4169,
+            "spacing": 0.008,
+            "speed_of_sound": 20.0,
+            "viscosity": 2.0,
+            "spheres": [{"center": [0.0, 0.0, 0.45], "radius": 0.08, "velocity": [0.0, 0.0, -speed]}],
+        },
+        "cloth": [
+            {
+                "resolution": [41, 41],
+                "size": [0.6, 0.6],
+                "center": [0.0, 0.0, 0.3],
+                "stretch_stiffness": 2000.0,
+                "shear_stiffness": 1000.0,
+                "damping": 2.0,
+                "pin": "edges",
+            }
+        ],
+    }
+
+
+def below_sheet(x, cloth_x, nx, ny, size, margin):
+    """Particles over the inner 90 % of a grid sheet that lie below its surface, along the vertical through them
+    (found among the triangles of the quads around the particle's rest cell): independent of the coupling code."""
+    g = cloth_x.reshape(nx, ny, 3)
+    dx, dy = size[0] / (nx - 1), size[1] / (ny - 1)
+    x = x[(np.abs(x[:, 0]) < 0.45 * size[0]) & (np.abs(x[:, 1]) < 0.45 * size[1])]
+    i0 = np.floor((x[:, 0] + size[0] / 2) / dx).astype(int)
+    j0 = np.floor((x[:, 1] + size[1] / 2) / dy).astype(int)
+    surface = np.full(len(x), np.nan)
+    for di in range(-3, 4):
+        for dj in range(-3, 4):
+            i, j = np.clip(i0 + di, 0, nx - 2), np.clip(j0 + dj, 0, ny - 2)
+            for corners in (((0, 0), (1, 0), (1, 1)), ((0, 0), (1, 1), (0, 1))):
+                a, b, c = (g[i + p, j + q] for p, q in corners)
+                e0, e1, r = b[:, :2] - a[:, :2], c[:, :2] - a[:, :2], x[:, :2] - a[:, :2]
+                det = e0[:, 0] * e1[:, 1] - e1[:, 0] * e0[:, 1]
+                wb = (r[:, 0] * e1[:, 1] - e1[:, 0] * r[:, 1]) / det
+                wc = (e0[:, 0] * r[:, 1] - r[:, 0] * e0[:, 1]) / det
+                wa = 1.0 - wb - wc
+                hit = (wa >= 0) & (wb >= 0) & (wc >= 0) & np.isnan(surface)
+                surface[hit] = (wa * a[:, 2] + wb * b[:, 2] + wc * c[:, 2])[hit]
+    return int(np.sum(~np.isnan(surface) & (x[:, 2] < surface - margin)))
+
+
+def test_fast_ball_onto_an_edge_pinned_sheet_does_not_leak():
+    # 6 m/s, 7.5 mm a step: the paper's method lets fluid through here (leak counts in the hundreds at 16,384
+    # particles and 8 m/s); with the closest point and the swept test no particle ends below the sheet
+    run = Run(parse_scene(ball_scene(6.0)), device="cpu", threads=2)
+    try:
+        worst = 0
+        for _ in range(12):
+            frame = run.advance_frame()
+            worst = max(worst, below_sheet(frame["fluid_x"], frame["cloth_x"], 41, 41, (0.6, 0.6), 0.002))
+        stats = run.stats["frames"]
+        assert max(f["near_cloth_count"] for f in stats) > 100, "the ball must hit the sheet"
+        assert worst == 0
+        assert sum(f["leak_count"] for f in stats) == 0
+    finally:
+        run.close()
+
+
+def test_mid_air_collision_conserves_momentum():
+    # a ball of fluid thrown at a free tablecloth (no pins, no damping), both falling, far from every wall: the
+    # coupling's forces and the swept test's impulses act in equal and opposite pairs, so the total momentum follows
+    # P(t) = P0 + M g t; float32 sums over ~3,000 bodies and 1,500 steps keep it to 1e-4 of M g t
+    scene = {
+        "name": "mid-air",
+        "simulation": {"dt": 2e-4, "frame_rate": 50.0, "frames": 6, "coupling": "exact"},
+        "domain": {"lower": [-0.5, -0.5, 0.0], "upper": [0.5, 0.5, 2.0]},
+        "fluid": {
+            "particle_count": 2109,
+            "spacing": 0.008,
+            "speed_of_sound": 20.0,
+            "viscosity": 2.0,
+            "spheres": [{"center": [0.0, 0.0, 1.62], "radius": 0.064, "velocity": [0.3, 0.0, -1.5]}],
+        },
+        "cloth": [
+            {
+                "mesh": TABLECLOTH,
+                "scale": 0.5,
+                "center": [0.0, 0.0, 1.5],
+                "areal_density": 10.0,
+                "stretch_stiffness": 200.0,
+                "shear_stiffness": 100.0,
+                "damping": 0.0,
+            }
+        ],
+    }
+    run = Run(parse_scene(scene), device="cpu", threads=2)
+    try:
+        m = run.model
+        mass_f = m.fluid_particle_mass
+        mass_c = m.cloth_vertex_mass_np
+        total = mass_f * m.fluid_initial_count + mass_c.sum()
+        g = np.asarray(m.gravity)
+
+        def momentum(frame):
+            return mass_f * frame["fluid_v"].astype(np.float64).sum(0) + (
+                mass_c[:, None] * frame["cloth_v"].astype(np.float64)
+            ).sum(0)
+
+        frame = run.advance_frame()
+        p0, t0 = momentum(frame), float(frame["time"])
+        for _ in range(5):
+            frame = run.advance_frame()
+            elapsed = float(frame["time"]) - t0
+            error = momentum(frame) - (p0 + total * g * elapsed)
+            assert np.linalg.norm(error) < 1e-4 * total * 9.81 * elapsed, (error, elapsed)
+        assert max(f["near_cloth_count"] for f in run.stats["frames"]) > 50, "the ball must hit the cloth"
+        assert frame["fluid_x"][:, 2].min() > 0.5 and frame["cloth_x"][:, 2].min() > 0.5, "far from the floor"
+    finally:
+        run.close()
