@@ -5,6 +5,7 @@ import os
 import re
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 
@@ -57,3 +58,54 @@ def viscous_copy(folder, name: str, viscosity: float = 3.0) -> Path:
     path = Path(folder) / f"{name}.toml"
     path.write_text(re.sub(pattern, f"viscosity = {viscosity}", text, flags=re.M))
     return path
+
+
+def ball_scene(speed: float, coupling: str = "exact") -> dict:
+    """A ball of fluid thrown down at ``speed`` [m/s] onto a 0.6 m sheet pinned on all four edges."""
+    return {
+        "name": "fast-ball",
+        "simulation": {"dt": 2e-4, "frame_rate": 60.0, "frames": 12, "coupling": coupling},
+        "domain": {"lower": [-0.4, -0.4, 0.0], "upper": [0.4, 0.4, 0.8]},
+        "fluid": {
+            "particle_count": 4169,
+            "spacing": 0.008,
+            "speed_of_sound": 20.0,
+            "viscosity": 2.0,
+            "spheres": [{"center": [0.0, 0.0, 0.45], "radius": 0.08, "velocity": [0.0, 0.0, -speed]}],
+        },
+        "cloth": [
+            {
+                "resolution": [41, 41],
+                "size": [0.6, 0.6],
+                "center": [0.0, 0.0, 0.3],
+                "stretch_stiffness": 2000.0,
+                "shear_stiffness": 1000.0,
+                "damping": 2.0,
+                "pin": "edges",
+            }
+        ],
+    }
+
+
+def below_sheet(x, cloth_x, nx, ny, size, margin):
+    """Particles over the inner 90 % of a grid sheet that lie below its surface, along the vertical through them
+    (found among the triangles of the quads around the particle's rest cell): independent of the coupling code."""
+    g = cloth_x.reshape(nx, ny, 3)
+    dx, dy = size[0] / (nx - 1), size[1] / (ny - 1)
+    x = x[(np.abs(x[:, 0]) < 0.45 * size[0]) & (np.abs(x[:, 1]) < 0.45 * size[1])]
+    i0 = np.floor((x[:, 0] + size[0] / 2) / dx).astype(int)
+    j0 = np.floor((x[:, 1] + size[1] / 2) / dy).astype(int)
+    surface = np.full(len(x), np.nan)
+    for di in range(-3, 4):
+        for dj in range(-3, 4):
+            i, j = np.clip(i0 + di, 0, nx - 2), np.clip(j0 + dj, 0, ny - 2)
+            for corners in (((0, 0), (1, 0), (1, 1)), ((0, 0), (1, 1), (0, 1))):
+                a, b, c = (g[i + p, j + q] for p, q in corners)
+                e0, e1, r = b[:, :2] - a[:, :2], c[:, :2] - a[:, :2], x[:, :2] - a[:, :2]
+                det = e0[:, 0] * e1[:, 1] - e1[:, 0] * e0[:, 1]
+                wb = (r[:, 0] * e1[:, 1] - e1[:, 0] * r[:, 1]) / det
+                wc = (e0[:, 0] * r[:, 1] - r[:, 0] * e0[:, 1]) / det
+                wa = 1.0 - wb - wc
+                hit = (wa >= 0) & (wb >= 0) & (wc >= 0) & np.isnan(surface)
+                surface[hit] = (wa * a[:, 2] + wb * b[:, 2] + wc * c[:, 2])[hit]
+    return int(np.sum(~np.isnan(surface) & (x[:, 2] < surface - margin)))

@@ -1,5 +1,7 @@
 """Fluid-cloth coupling of Harada 2007 (sections 5-6): distance, Newton's third law, momentum, weight, leaks."""
 
+import os
+
 import numpy as np
 import pytest
 import warp as wp
@@ -313,10 +315,36 @@ def brute_force_sides(frame, model, margin):
     return np.where(near & inside, np.sign(d) * (1 + model.cloth_tri_sheet.numpy()[k]), 0)
 
 
-@pytest.mark.parametrize("name,frames", [("pour", 36), ("two-sheets", 40), ("drops", 24), ("drape", 36)])
-def test_no_fluid_leaks_through_the_cloth(name, frames):
-    # 4096 particles: the coarsest size at which a particle (1.5 cm) is still no wider than a cloth quad (1.56 cm)
-    run = Run(load_scene(name), device="cpu", particles=4096)
+LEAK_CASES = [
+    # the paper's coupling at 4096 particles: the coarsest size at which a particle (1.5 cm) is still no wider than a
+    # cloth quad (1.56 cm), its method's limit
+    ("pour", "harada2007", 4096, 36),
+    ("two-sheets", "harada2007", 4096, 40),
+    # the exact coupling: particles 2.4 cm wide on 1.56 cm quads (1,024), and the irregular tablecloth
+    ("pour", "exact", 1024, 36),
+    ("pour", "exact", 4096, 36),
+    ("drops", "exact", 4096, 24),
+    ("drape", "exact", 4096, 36),
+    # 262,144 particles (2.4 mm) on the same sheet: 100-340 s on 2 cores, so only with SPHCLOTH_SLOW_TESTS=1
+    pytest.param(
+        "pour",
+        "exact",
+        262144,
+        9,
+        marks=pytest.mark.skipif(not os.environ.get("SPHCLOTH_SLOW_TESTS"), reason="slow: set SPHCLOTH_SLOW_TESTS=1"),
+    ),
+]
+
+
+@pytest.mark.parametrize(
+    "name,coupling,particles,frames",
+    LEAK_CASES,
+    ids=[f"{c[0]}-{c[1]}-{c[2]}" if isinstance(c, tuple) else "pour-exact-262144" for c in LEAK_CASES],
+)
+def test_no_fluid_leaks_through_the_cloth(name, coupling, particles, frames):
+    scene = load_scene(name)
+    scene = scene.model_copy(update={"simulation": scene.simulation.model_copy(update={"coupling": coupling})})
+    run = Run(scene, device="cpu", particles=particles)
     margin = vertex_border_margin(run.model)
     previous = np.zeros(run.model.fluid_particle_capacity)
     flips = 0
@@ -335,8 +363,9 @@ def test_no_fluid_leaks_through_the_cloth(name, frames):
     # frame later (falling from rest it drops 0.5 g t^2 = 5 mm < h in 1/30 s); one that goes round the border, as
     # fluid may, takes longer or is seen over the border rows.
     assert flips == 0
-    # and the cloth visibly sags under the fluid
-    assert frame["cloth_x"][:, 2].min() < run.model.cloth_x0[:, 2].min() - 0.05
+    # and the cloth visibly sags under the fluid (the 262,144 run stops as the jet lands)
+    sag = 0.05 if frames > 9 else 0.002
+    assert frame["cloth_x"][:, 2].min() < run.model.cloth_x0[:, 2].min() - sag
 
 
 @pytest.mark.parametrize("name", ["pour", "two-sheets", "drops", "fluid-only", "dam-break", "drape"])

@@ -125,8 +125,11 @@ def phase_breakdown(sim: Simulator, steps: int) -> dict:
     return {k: 1e3 * v / steps for k, v in totals.items()}
 
 
-def bench_case(scene_name: str, particles: int, *, device: str, steps: int, repeats: int, threads) -> dict:
+def bench_case(
+    scene_name: str, particles: int, *, device: str, steps: int, repeats: int, threads, coupling: str = "harada2007"
+) -> dict:
     scene = load_scene(scene_name)
+    scene = scene.model_copy(update={"simulation": scene.simulation.model_copy(update={"coupling": coupling})})
     model = bench_builder(scene, particles).finalize(device)
     sim = Simulator(model, threads=threads)
     for _ in range(max(4, steps // 4)):  # compile and settle the first contacts
@@ -141,6 +144,8 @@ def bench_case(scene_name: str, particles: int, *, device: str, steps: int, repe
     ms = sorted(1e3 * t for t in times)
     result = {
         "scene": scene_name,
+        "coupling": coupling if model.cloth_tri_count else None,
+        "label": scene_name if coupling == "harada2007" or not model.cloth_tri_count else f"{scene_name}/{coupling}",
         "particles": int(model.fluid_particle_capacity),
         "cloth_triangles": int(model.cloth_tri_count),
         "steps": steps,
@@ -183,12 +188,12 @@ def environment(device: str) -> dict:
 
 
 def format_table(results: list[dict], counts: list[int]) -> str:
-    scenes = list(dict.fromkeys(r["scene"] for r in results))
-    by = {(r["scene"], r["requested_particles"]): r for r in results}
-    head = f"{'scene':12s}" + "".join(f" | {n:>10,d} particles: steps/s  ms/step (min-max)" for n in counts)
+    scenes = list(dict.fromkeys(r["label"] for r in results))
+    by = {(r["label"], r["requested_particles"]): r for r in results}
+    head = f"{'scene':16s}" + "".join(f" | {n:>10,d} particles: steps/s  ms/step (min-max)" for n in counts)
     lines = [head, "-" * len(head)]
     for s in scenes:
-        row = f"{s:12s}"
+        row = f"{s:16s}"
         for n in counts:
             r = by.get((s, n))
             row += (
@@ -212,7 +217,7 @@ def format_table(results: list[dict], counts: list[int]) -> str:
     lines.append("per-phase ms/step (synchronised pass): " + ", ".join(PHASES))
     for r in results:
         lines.append(
-            f"  {r['scene']:12s} {r['particles']:>7d}: "
+            f"  {r['label']:16s} {r['particles']:>7d}: "
             + "  ".join(f"{k} {v:.2f}" for k, v in r["phases_ms"].items())
             + f"  | {r['device_bytes_per_particle']:.0f} B/particle, "
             f"{r['coupled_particle_count']} particles within h of the cloth, {r['force_on_cloth_n']:.1f} N on it"
@@ -221,7 +226,7 @@ def format_table(results: list[dict], counts: list[int]) -> str:
 
 
 def main(args) -> int:
-    from .model import ModelError, resolve_device
+    from .model import COUPLING_NAMES, ModelError, resolve_device
 
     device = resolve_device(args.device)
     try:
@@ -233,13 +238,21 @@ def main(args) -> int:
     scenes = [s.strip() for s in str(args.scenes).split(",") if s.strip()]
     for s in scenes:
         load_scene(s)  # validates names before any timing
+    couplings = [c.strip() for c in str(args.coupling).split(",") if c.strip()]
+    for c in couplings:
+        if c not in COUPLING_NAMES:
+            raise ModelError(f"--coupling: '{c}' is not one of {', '.join(COUPLING_NAMES)}")
     results = []
     for s in scenes:
-        for n in counts:
-            r = bench_case(s, n, device=device, steps=args.steps, repeats=args.repeats, threads=args.threads)
-            r["requested_particles"] = n
-            results.append(r)
-            print(f"  {s} at {n}: {r['ms_per_step_median']:.2f} ms/step", file=sys.stderr, flush=True)
+        # Table 1 is the paper's method; the other couplings are reported beside it (fluid-only has no cloth)
+        for c in couplings if load_scene(s).cloth else couplings[:1]:
+            for n in counts:
+                r = bench_case(
+                    s, n, device=device, steps=args.steps, repeats=args.repeats, threads=args.threads, coupling=c
+                )
+                r["requested_particles"] = n
+                results.append(r)
+                print(f"  {r['label']} at {n}: {r['ms_per_step_median']:.2f} ms/step", file=sys.stderr, flush=True)
     env = environment(device)
     env["threads"] = 1 if wp.get_device(device).is_cuda else (args.threads or default_thread_count())
     if wp.get_device(device).is_cuda:

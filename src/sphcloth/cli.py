@@ -123,6 +123,11 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--device", default="auto", help="auto, cpu, cuda or cuda:N")
     bench.add_argument("--particles", default="16384,65536", help="comma-separated particle counts")
     bench.add_argument("--scenes", default="pour,two-sheets,drops,fluid-only", help="comma-separated scene names")
+    bench.add_argument(
+        "--coupling",
+        default="harada2007,exact",
+        help="comma-separated coupling methods: harada2007 (the paper's, Table 1) and exact (default: both)",
+    )
     bench.add_argument("--steps", type=positive_int, default=20, help="timed steps per repeat")
     bench.add_argument("--repeats", type=positive_int, default=3, help="repeats (median, min and max reported)")
     bench.add_argument("--threads", type=thread_count, help="CPU worker threads (default: all cores)")

@@ -57,8 +57,8 @@ class SimulationConfig(Strict):
     frames: Annotated[int, Field(gt=0)] = Field(150, description="output frames of a run")
     seed: Annotated[int, Field(ge=0, lt=2**63)] = Field(0, description="seed of the initial position jitter")
     jitter: Annotated[float, Field(ge=0, le=0.5)] = Field(0.0, description="initial jitter, fraction of the spacing")
-    coupling: Literal["harada2007", "exact"] = Field(
-        "harada2007", description="particle-cloth coupling: the paper's approximate distance or the exact one"
+    coupling: Literal["exact", "harada2007"] = Field(
+        "exact", description="particle-cloth coupling: the exact closest point (default) or the paper's approximation"
     )
 
 
