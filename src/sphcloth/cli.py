@@ -16,38 +16,31 @@ class ArgumentParser(argparse.ArgumentParser):
         self.exit(EXIT_BAD_INPUT, f"sphcloth: error: {message}\n")
 
 
-def positive_int(text: str) -> int:
+def integer_in(text: str, lowest: int, highest: int, what: str) -> int:
+    """``text`` as an integer in lowest..highest, else argparse's one-line error naming ``what`` is allowed."""
     try:
         value = int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"'{text}' is not an integer") from None
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"{value} must be positive")
+    if not lowest <= value <= highest:
+        raise argparse.ArgumentTypeError(f"{value} is not {what}")
     return value
+
+
+def positive_int(text: str) -> int:
+    return integer_in(text, 1, 2**63 - 1, "positive")
 
 
 def seed_value(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"'{text}' is not an integer") from None
-    if not 0 <= value < 2**63:
-        raise argparse.ArgumentTypeError(f"{value} is not a seed in 0..2^63-1")
-    return value
+    return integer_in(text, 0, 2**63 - 1, "a seed in 0..2^63-1")
 
 
 def thread_count(text: str) -> int:
-    value = positive_int(text)
-    if value > MAX_THREADS:
-        raise argparse.ArgumentTypeError(f"{value} is more than {MAX_THREADS} threads")
-    return value
+    return integer_in(text, 1, MAX_THREADS, f"a thread count in 1..{MAX_THREADS}")
 
 
 def port_number(text: str) -> int:
-    value = positive_int(text)
-    if value > 65535:
-        raise argparse.ArgumentTypeError(f"{value} is not a TCP port (1..65535)")
-    return value
+    return integer_in(text, 1, 65535, "a TCP port (1..65535)")
 
 
 def seconds(text: str) -> float:
