@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import warp as wp
 from helpers import ball_scene, below_sheet
-from test_coupling import point_triangle_distance
+from test_coupling import closest_triangles, point_triangle_distance
 
 from sphcloth import Run, Simulator, parse_scene
 from sphcloth.cloth.mesh import ClothMesh
@@ -83,21 +83,15 @@ def test_exact_distance_against_every_triangle(fold):
     normals /= np.linalg.norm(normals, axis=1, keepdims=True)
     pts = (w[:, :, None] * faces[pick]).sum(1) + normals[pick] * rng.uniform(-0.9 * h, 0.9 * h, (600, 1))
     sim, _ = mesh_sim(pts, fold)
-    s, t = sim.state_0, sim.state_1
-    sim.build_fluid_grid(s, t)
-    sim.build_cloth_grid(s)
-    sim.compute_cloth_distance(t, s)
-    n = int(t.fluid_active_count.numpy()[0])
-    order = np.argsort(t.fluid_id.numpy()[:n])
-    side = t.fluid_cloth_side.numpy()[:n][order]
-    d = sim.fluid_cloth_distance.numpy()[:n][order].astype(np.float64)
+    closest, d = closest_triangles(sim)
+    d = d.astype(np.float64)
     brute = np.min([point_triangle_distance(pts, *faces[k]) for k in range(len(tri))], axis=0)
     contact = d < FAR
     # every point within h of the surface and over it (not beyond the rim) is in contact
     assert contact.sum() > 0.9 * len(pts)
     np.testing.assert_allclose(np.abs(d[contact]), brute[contact], atol=2e-6)
     # the triangle kept is a closest one (ties between neighbours allowed): its own distance is the minimum
-    t_kept = side[contact] // 4
+    t_kept = closest[contact]
     own = np.array(
         [
             point_triangle_distance(pts[k : k + 1], *faces[j])[0]
