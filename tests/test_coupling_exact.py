@@ -169,3 +169,35 @@ def test_mid_air_collision_conserves_momentum():
         assert frame["fluid_x"][:, 2].min() > 0.5 and frame["cloth_x"][:, 2].min() > 0.5, "far from the floor"
     finally:
         run.close()
+
+
+def test_fluid_slides_off_a_tilted_sheet_without_leaking():
+    # a 0.6 m sheet tilted 35 degrees about y, pinned on its edges, with a ball of fluid dropped onto its upper half:
+    # the fluid runs down the slope and off the low edge. Leaks are counted in the sheet's own frame (positions turned
+    # back by the tilt, where the sheet is nearly the plane z = 0) by ``below_sheet``, which does not use the
+    # coupling's code, among particles within 5 cm of the sheet (a leaked particle at <= 3 m/s is still there a
+    # frame later; fluid that has fallen off the low edge onto the floor, 18 cm below it, is not counted)
+    from sphcloth.cloth.sheet import rotation_matrix
+
+    scene = ball_scene(1.0)
+    scene["domain"] = {"lower": [-0.4, -0.4, 0.0], "upper": [0.8, 0.4, 0.8]}
+    scene["simulation"]["frames"] = 24
+    scene["fluid"]["particle_count"] = 1767
+    scene["fluid"]["spheres"] = [{"center": [-0.05, 0.0, 0.5], "radius": 0.06, "velocity": [0.0, 0.0, -1.0]}]
+    scene["cloth"][0].update(center=[0.0, 0.0, 0.35], rotation=[0.0, 35.0, 0.0])
+    run = Run(parse_scene(scene), device="cpu", threads=2)
+    R, center = rotation_matrix((0.0, 35.0, 0.0)), np.array([0.0, 0.0, 0.35])
+    try:
+        worst, off_edge = 0, 0
+        for _ in range(24):
+            frame = run.advance_frame()
+            x = (frame["fluid_x"] - center) @ R
+            cloth = (frame["cloth_x"] - center) @ R
+            worst = max(worst, below_sheet(x[x[:, 2] > -0.05], cloth, 41, 41, (0.6, 0.6), 0.002))
+        off_edge = int(np.sum(x[:, 0] > 0.3))
+        stats = run.stats["frames"]
+        assert max(f["near_cloth_count"] for f in stats) > 100, "the ball must land on the sheet"
+        assert (worst, off_edge > 100) == (0, True), f"{worst} below the sheet, {off_edge} off its low edge"
+        assert sum(f["leak_count"] for f in stats) == 0
+    finally:
+        run.close()
