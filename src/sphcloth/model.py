@@ -15,6 +15,7 @@ import warp as wp
 
 from .cloth.mesh import ClothMesh, build_mesh
 from .cloth.sheet import ClothSheet, build_sheet
+from .cloth.solver import ClothSolverModel, spec_of
 from .sph_kernels import kernel_coefficients
 from .wall_tables import compute_wall_tables, lattice_kernel_sum
 
@@ -103,7 +104,8 @@ class Model:
         wall_density_table [kg/m^3], wall_viscosity_table [1/m^2]: eq. 9 and eq. 8, shape (TABLE_SIZE,), see
             ``wall_tables``.
         domain_lower, domain_upper [m]: the box walls.
-    Cloth (mass-spring, section 4): see ``cloth_*`` attributes, all empty when the scene has no cloth.
+    Cloth (mass-spring, section 4): see ``cloth_*`` attributes, all empty when the scene has no cloth; the springs
+        of mass-spring cloths only. cloth_solver: the XPBD, bending and strain-limit lists (``cloth.solver``).
     coupling: the particle-cloth coupling method, one of COUPLING_NAMES.
     """
 
@@ -293,8 +295,10 @@ class ModelBuilder:
         built = [build_mesh(s) if isinstance(s, ClothMesh) else build_sheet(s) for s in self.sheets]
         vertex_offset = 0
         x, mass, pinned, tri, tri_sheet, tri_boundary, damping = [], [], [], [], [], [], []
-        springs = []
+        springs, offsets = [], []
+        specs = [spec_of(s) for s in self.sheets]
         for k, b in enumerate(built):
+            offsets.append(vertex_offset)
             x.append(b.x)
             mass.append(b.mass)
             pinned.append(b.pinned)
@@ -302,7 +306,8 @@ class ModelBuilder:
             tri_sheet.append(np.full(len(b.tri), k))
             tri_boundary.append(b.tri_boundary)
             damping.append(np.full(len(b.x), b.damping))
-            springs.append((b.spring_i + vertex_offset, b.spring_j + vertex_offset, b.spring_rest, b.spring_k))
+            if specs[k].solver == "mass-spring":  # an XPBD cloth's springs are constraints (cloth.solver)
+                springs.append((b.spring_i + vertex_offset, b.spring_j + vertex_offset, b.spring_rest, b.spring_k))
             vertex_offset += len(b.x)
         m.cloth_sheet_count = len(built)
         m.cloth_sheets = built
@@ -352,6 +357,7 @@ class ModelBuilder:
         m.cloth_spring_stiffness = wp.array(
             np.concatenate([stiff, stiff])[order].astype(np.float32), dtype=float, device=device
         )
+        m.cloth_solver = ClothSolverModel(built, specs, offsets, m.cloth_vertex_count, device)
         centroid_spacing = max((b.centroid_spacing for b in built), default=m.fluid_smoothing_length)
         # a particle within h of a flat sheet has its closest centroid within sqrt(h^2 + r^2), r the farthest a point
         # of the sheet lies from every centroid: 0.527 of a square quad's side for two triangles per quad (sampled);

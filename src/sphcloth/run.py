@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import warp as wp
 
+from .cloth.solver import edge_strain
 from .grid import MAX_ROW_POINTS
 from .model import Model
 from .recorder import NpzFrameWriter, Recorder, atomic_write_bytes
@@ -176,6 +177,8 @@ class Run:
         rho = frame["fluid_rho"]
         rho0 = self.model.fluid_rest_density
         force = sim.stat_force_on_cloth.numpy()[0]
+        cs = self.model.cloth_solver
+        strain = edge_strain(frame["cloth_x"], cs.stat_edges, cs.stat_rest) if len(cs.stat_edges) else np.zeros(1)
         return {
             "frame": self.frames_done,
             "time": float(frame["time"]),
@@ -191,6 +194,9 @@ class Run:
             "force_on_cloth_norm": float(np.linalg.norm(force)),
             "leak_count": int(sim.stat_leak_count.numpy()[0]),
             "crossings_stopped": int(sim.stat_crossing_count.numpy()[0]),
+            # edge length / rest - 1 over every triangle edge (cloth.solver.edge_strain)
+            "cloth_strain_max": float(strain.max()),
+            "cloth_strain_mean": float(strain.mean()),
         }
 
     def close(self):

@@ -18,8 +18,11 @@ from typing import Annotated, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from .cloth.bending import bending_stencils
+from .cloth.materials import MATERIAL_NAMES, MATERIALS
 from .cloth.mesh import ClothMesh, build_mesh, max_stable_dt_mesh
-from .cloth.sheet import PIN_NAMES, ClothSheet, max_stable_dt, pinned_mask, sheet_corners
+from .cloth.sheet import PIN_NAMES, ClothSheet, build_sheet, max_stable_dt, pinned_mask, sheet_corners
+from .cloth.solver import CLOTH_SOLVERS
 from .model import ModelBuilder
 
 PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
@@ -29,6 +32,8 @@ Vec3 = Annotated[list[FiniteFloat], Field(min_length=3, max_length=3)]
 Vec2 = Annotated[list[PositiveFloat], Field(min_length=2, max_length=2)]
 CFL_NUMBER = 0.4
 MAX_SCENE_FILE_BYTES = 1 << 20
+DEFAULT_CLOTH_SOLVER = "mass-spring"
+DEFAULT_MAX_STRAIN = math.inf
 MAX_SHEET_VERTICES = 1 << 20
 """A sheet's vertex limit: 1024 x 1024 builds in about 7 s on one core, 2048 x 2048 in 36 s (measured)."""
 BYTES_PER_PARTICLE = 4096
@@ -142,6 +147,21 @@ class ClothConfig(Strict):
     shear_stiffness: PositiveFloat = 1000.0
     damping: NonNegativeFloat = 1.0
     pin: str | list[Annotated[list[int], Field(min_length=2, max_length=2)]] = "corners"
+    material: Literal[MATERIAL_NAMES] | None = None
+    solver: Literal[CLOTH_SOLVERS] = DEFAULT_CLOTH_SOLVER
+    bend_stiffness: NonNegativeFloat = 0.0
+    max_strain: Annotated[float, Field(gt=0.0)] = DEFAULT_MAX_STRAIN
+    max_compression: Annotated[float, Field(gt=0.0)] = math.inf
+    iterations: Annotated[int, Field(ge=1, le=200)] = 10
+    strain_iterations: Annotated[int, Field(ge=0, le=200)] = 4
+
+    @model_validator(mode="before")
+    @classmethod
+    def _material(cls, data):
+        # a preset fills the keys the table does not set (cloth.materials)
+        if isinstance(data, dict) and data.get("material") in MATERIALS:
+            data = {**MATERIALS[data["material"]], **data}
+        return data
 
     @field_validator("pin")
     @classmethod
@@ -470,10 +490,31 @@ def check_memory(scene: Scene, source: str, particles: int | None = None):
 
 
 def cloth_stable_dt(c: ClothConfig) -> float:
-    """The largest stable time step [s] of one cloth's springs (``cloth.sheet.max_stable_dt`` or its mesh form)."""
+    """The largest stable time step [s] of one cloth's explicit forces: springs (``cloth.sheet.max_stable_dt`` or
+    its mesh form) and bending, which add in quadrature. An XPBD cloth has no such limit (inf)."""
+    if c.solver == "xpbd":
+        return math.inf
     if c.mesh is None:
-        return max_stable_dt(_sheet(c))
-    return max_stable_dt_mesh(build_mesh(_sheet(c)))
+        springs, built = max_stable_dt(_sheet(c)), None
+    else:
+        built = build_mesh(_sheet(c))
+        springs = max_stable_dt_mesh(built)
+    if c.bend_stiffness == 0.0:
+        return springs
+    built = built or build_sheet(_sheet(c))
+    st = bending_stencils(built.x, built.tri, c.bend_stiffness)
+    if not len(st):
+        return springs
+    # Gershgorin over the bending Hessian sum_s k_s w_s w_s^T: row j sums k_s |w_sj| sum_i |w_si|
+    size = np.diff(st.start)
+    row = np.repeat(st.stiffness * np.add.reduceat(np.abs(st.weight), st.start[:-1]), size) * np.abs(st.weight)
+    bound = np.bincount(st.vertex, weights=row, minlength=len(built.x))
+    free = ~built.pinned
+    omega2 = float(np.max(bound[free] / built.mass[free])) if free.any() else 0.0
+    if omega2 <= 0.0:
+        return springs
+    bend = math.sqrt(3.0 / omega2)
+    return 1.0 / math.sqrt(1.0 / springs**2 + 1.0 / bend**2)
 
 
 def _sheet(c: ClothConfig) -> ClothSheet | ClothMesh:
@@ -490,6 +531,12 @@ def _sheet(c: ClothConfig) -> ClothSheet | ClothMesh:
             damping=c.damping,
             pin_vertices=list(c.pin_vertices),
             pin_box=box,
+            solver=c.solver,
+            bend_stiffness=c.bend_stiffness,
+            max_strain=c.max_strain,
+            max_compression=c.max_compression,
+            iterations=c.iterations,
+            strain_iterations=c.strain_iterations,
         )
     return ClothSheet(
         resolution=c.resolution,
@@ -501,6 +548,12 @@ def _sheet(c: ClothConfig) -> ClothSheet | ClothMesh:
         shear_stiffness=c.shear_stiffness,
         damping=c.damping,
         pin=c.pin if isinstance(c.pin, str) else [list(p) for p in c.pin],
+        solver=c.solver,
+        bend_stiffness=c.bend_stiffness,
+        max_strain=c.max_strain,
+        max_compression=c.max_compression,
+        iterations=c.iterations,
+        strain_iterations=c.strain_iterations,
     )
 
 

@@ -13,7 +13,16 @@ import sys
 import numpy as np
 import warp as wp
 
+from .cloth.bending import compute_cloth_bending_vector, eval_cloth_bending_force, solve_cloth_bending
 from .cloth.mass_spring import integrate_cloth
+from .cloth.solver import ClothSolver
+from .cloth.xpbd import (
+    apply_cloth_displacement,
+    compute_cloth_displacement,
+    solve_cloth_distance,
+    solve_cloth_strain_limit,
+    solve_cloth_tethers,
+)
 from .coupling.exact import (
     ExactCoupling,
     compute_closest_cloth_point,
@@ -42,10 +51,25 @@ for _kernel in (compute_fluid_density, eval_fluid_forces):
 # eq. 5's work is in the few layers of fluid within a voxel of the cloth: dealt finer
 row_kernel(compute_closest_triangle, chunks_per_thread=4)
 row_kernel(compute_closest_cloth_point, chunks_per_thread=4)
-for _kernel in (eval_fluid_cloth_forces, eval_fluid_cloth_forces_exact, integrate_cloth):
+for _kernel in (
+    eval_fluid_cloth_forces,
+    eval_fluid_cloth_forces_exact,
+    integrate_cloth,
+    eval_cloth_bending_force,
+    solve_cloth_tethers,
+):
     row_kernel(_kernel, chunks_per_thread=1)
+# a cloth colour holds a few hundred to a few thousand constraints: split only when large
+for _kernel in (solve_cloth_distance, solve_cloth_bending, solve_cloth_strain_limit, compute_cloth_bending_vector):
+    row_kernel(_kernel, min_split_rows=LIGHT_SPLIT_ROWS, chunks_per_thread=1)
 # a few nanoseconds a row: below LIGHT_SPLIT_ROWS a chunk costs less than handing it to a thread (parallel notes)
-for _kernel in (integrate_fluid, apply_cell_order, compute_cloth_centroids):
+for _kernel in (
+    integrate_fluid,
+    apply_cell_order,
+    compute_cloth_centroids,
+    compute_cloth_displacement,
+    apply_cloth_displacement,
+):
     row_kernel(_kernel, min_split_rows=LIGHT_SPLIT_ROWS, chunks_per_thread=1)
 
 KERNEL_MODULES = tuple(
@@ -57,10 +81,23 @@ KERNEL_MODULES = tuple(
         "sphcloth.coupling.harada2007",
         "sphcloth.coupling.exact",
         "sphcloth.cloth.mass_spring",
+        "sphcloth.cloth.bending",
+        "sphcloth.cloth.xpbd",
     )
 )
 
-PHASES = ("fluid_grid", "cloth_grid", "distance", "density", "coupling", "forces", "cloth", "integrate", "crossings")
+PHASES = (
+    "fluid_grid",
+    "cloth_grid",
+    "distance",
+    "density",
+    "coupling",
+    "forces",
+    "cloth",
+    "cloth_constraints",
+    "integrate",
+    "crossings",
+)
 COUPLINGS = {"harada2007": Harada2007Coupling, "exact": ExactCoupling}
 """Particle-cloth coupling methods by the name a scene gives (``simulation.coupling``), a file each in ``coupling``."""
 
@@ -101,6 +138,8 @@ class Simulator:
         self.fluid_acceleration = wp.zeros(n, dtype=wp.vec3, device=d)
         self.fluid_cloth_distance = wp.full(n, 1.0e9, dtype=float, device=d)
         self.cloth_fluid_force = wp.zeros(nv, dtype=wp.vec3, device=d)
+        self.cloth_no_force = wp.zeros(nv, dtype=wp.vec3, device=d)
+        self.cloth_solver = ClothSolver(model.cloth_solver, self.launcher, d)
         self.cloth_contact_count = wp.zeros(nv, dtype=int, device=d)
         self.emitter_emitted = [wp.zeros(1, dtype=int, device=d) for _ in model.emitters]
         self.stat_near_count = wp.zeros(1, dtype=int, device=d)
@@ -169,6 +208,7 @@ class Simulator:
         self.eval_coupling_forces(t, s)
         self.eval_fluid_forces(t)
         self.integrate_cloth(s, t)
+        self.solve_cloth_constraints(s, t)
         self.integrate_fluid(t)
         self.solve_cloth_crossings(s, t)
         self.state_0, self.state_1 = t, s
@@ -295,9 +335,12 @@ class Simulator:
         )
 
     def integrate_cloth(self, s: State, t: State):
-        """Damped Verlet (eq. 3) of the cloth, ``s`` -> ``t``, with the springs (eq. 4) and the fluid's reaction."""
+        """Damped Verlet (eq. 3) of the cloth, ``s`` -> ``t``, with the springs (eq. 4), bending and the fluid's
+        reaction; for an XPBD cloth (no springs here) the prediction that its constraints then correct."""
         self._phase("cloth")
         m, p = self.model, self.params
+        bending = self.cloth_solver.eval_bending_forces(s.cloth_x)
+        extra = self.cloth_solver.cloth_bending_force if bending else self.cloth_no_force
         self.launcher.launch_rows(
             integrate_cloth,
             m.cloth_vertex_count,
@@ -305,6 +348,7 @@ class Simulator:
                 s.cloth_x,
                 s.cloth_v,
                 self.cloth_fluid_force,
+                extra,
                 m.cloth_inv_mass,
                 m.cloth_damping,
                 m.cloth_vertex_spring_start,
@@ -317,6 +361,14 @@ class Simulator:
                 m.dt,
             ],
             outputs=[t.cloth_x, t.cloth_v],
+        )
+
+    def solve_cloth_constraints(self, s: State, t: State):
+        """XPBD springs and bending, then strain limiting (``cloth.xpbd``), on the integrated cloth in ``t``."""
+        self._phase("cloth_constraints")
+        p = self.params
+        self.cloth_solver.solve_constraints(
+            s, t, self.model.cloth_inv_mass, p.domain_lower, p.domain_upper, self.model.dt
         )
 
     def integrate_fluid(self, t: State):

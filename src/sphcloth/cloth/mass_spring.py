@@ -39,6 +39,7 @@ def integrate_cloth(
     cloth_x: wp.array(dtype=wp.vec3),
     cloth_v: wp.array(dtype=wp.vec3),
     cloth_fluid_force: wp.array(dtype=wp.vec3),
+    cloth_extra_force: wp.array(dtype=wp.vec3),
     cloth_inv_mass: wp.array(dtype=float),
     cloth_damping: wp.array(dtype=float),
     vertex_spring_start: wp.array(dtype=int),
@@ -52,7 +53,8 @@ def integrate_cloth(
     cloth_x_out: wp.array(dtype=wp.vec3),
     cloth_v_out: wp.array(dtype=wp.vec3),
 ):
-    """Eq. 3 with F = m g + springs (eq. 4, gathered here) + the fluid's reaction (``cloth_fluid_force``, eq. 10)."""
+    """Eq. 3 with F = m g + springs (eq. 4, gathered here) + the fluid's reaction (``cloth_fluid_force``, eq. 10)
+    + ``cloth_extra_force`` (bending, zero without it) [N]."""
     i = wp.tid() + index_offset
     x = cloth_x[i]
     w = cloth_inv_mass[i]
@@ -60,7 +62,7 @@ def integrate_cloth(
         cloth_x_out[i] = x
         cloth_v_out[i] = wp.vec3(0.0)
         return
-    f = cloth_fluid_force[i] + eval_cloth_spring_force(
+    f = (cloth_fluid_force[i] + cloth_extra_force[i]) + eval_cloth_spring_force(
         i, cloth_x, vertex_spring_start, spring_neighbor, spring_rest_length, spring_stiffness
     )
     d = wp.exp(-cloth_damping[i] * dt)

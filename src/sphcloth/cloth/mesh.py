@@ -36,7 +36,7 @@ class ClothMesh:
     [m]. ``areal_density`` [kg/m^2] sets the lumped vertex masses; ``stretch_stiffness`` and ``shear_stiffness`` [N/m]
     are k_adj and k_diag of eq. 4 (along the edges / across the interior edges); ``damping`` [1/s] as in ClothSheet.
     ``pin_vertices`` are indices into the file's vertices; ``pin_box`` = (lower, upper) [m], applied after placement,
-    pins every vertex inside it (bounds included).
+    pins every vertex inside it (bounds included). The cloth model's fields as in ClothSheet.
     """
 
     path: str | Path
@@ -49,6 +49,12 @@ class ClothMesh:
     damping: float = 1.0
     pin_vertices: list[int] = dataclasses.field(default_factory=list)
     pin_box: tuple | None = None
+    solver: str = "mass-spring"
+    bend_stiffness: float = 0.0
+    max_strain: float = math.inf
+    max_compression: float = math.inf
+    iterations: int = 10
+    strain_iterations: int = 4
 
 
 class _Unreadable(Exception):

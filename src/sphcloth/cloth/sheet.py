@@ -18,7 +18,8 @@ class ClothSheet:
     degrees); unrotated, its normal is +z. ``areal_density`` [kg/m^2] sets the vertex masses; ``stretch_stiffness``
     and ``shear_stiffness`` [N/m] are k_adj and k_diag of eq. 4; ``damping`` [1/s] is the rate of eq. 3's velocity
     damping (the paper's factor d = exp(-damping * dt)). ``pin`` is one of PIN_NAMES or a list of [i, j] vertex
-    indices.
+    indices. ``solver``, ``bend_stiffness`` [N m], ``max_strain``, ``max_compression``, ``iterations`` and
+    ``strain_iterations``: the cloth model (``cloth.solver.ClothModelSpec``); the defaults are the paper's.
     """
 
     resolution: tuple[int, int] = (65, 65)
@@ -30,6 +31,12 @@ class ClothSheet:
     shear_stiffness: float = 500.0
     damping: float = 1.0
     pin: str | list = "corners"
+    solver: str = "mass-spring"
+    bend_stiffness: float = 0.0
+    max_strain: float = math.inf
+    max_compression: float = math.inf
+    iterations: int = 10
+    strain_iterations: int = 4
 
 
 @dataclasses.dataclass
