@@ -151,7 +151,7 @@ def test_material_presets_fill_what_the_table_leaves_out():
     assert (c.areal_density, c.bend_stiffness, c.stretch_stiffness, c.max_strain) == (0.40, 3.0e-4, 5.0e4, 0.03)
     # the paper's explicit springs cannot hold denim at this step, and the error says so
     with pytest.raises(SceneError, match="stable limit set by the springs of cloth.0"):
-        parse_scene(scene_with_cloth(material="denim", solver="mass-spring"))
+        parse_scene(scene_with_cloth(material="denim", solver="mass-spring", resolution=[33, 33]))
     with pytest.raises(SceneError, match="material"):
         parse_scene(scene_with_cloth(material="tweed"))
     with pytest.raises(SceneError, match="solver"):
