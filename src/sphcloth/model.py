@@ -15,6 +15,7 @@ import warp as wp
 
 from .cloth.mesh import ClothMesh, build_mesh
 from .cloth.sheet import ClothSheet, build_sheet
+from .collision.cloth import default_thickness
 from .sph_kernels import kernel_coefficients
 from .wall_tables import compute_wall_tables, lattice_kernel_sum
 
@@ -104,6 +105,9 @@ class Model:
             ``wall_tables``.
         domain_lower, domain_upper [m]: the box walls.
     Cloth (mass-spring, section 4): see ``cloth_*`` attributes, all empty when the scene has no cloth.
+    Cloth collision (``collision.cloth``): cloth_thickness [m] and cloth_friction (Coulomb) per vertex, shape
+        (vertex_count,), float32; cloth_vertex_sheet, the cloth each vertex belongs to, int32;
+        cloth_sheet_self_collision, 1 where a cloth collides with itself, shape (sheet_count,), int32.
     coupling: the particle-cloth coupling method, one of COUPLING_NAMES.
     """
 
@@ -321,6 +325,7 @@ class ModelBuilder:
         m.cloth_tri = wp.array(m.cloth_tri_np, dtype=wp.vec3i, device=device)
         m.cloth_tri_sheet = wp.array(cat(tri_sheet, (0,), np.int32), dtype=int, device=device)
         m.cloth_tri_boundary = wp.array(cat(tri_boundary, (0,), np.int32), dtype=int, device=device)
+        self._finalize_cloth_collision(m, built, device)
         # rows: each sheet's local axes (its rest normal last), for bounds along them (coupling.compute_cloth_bounds)
         axes = [b.axes.T for b in built] or [np.eye(3)]
         m.cloth_sheet_axes = wp.array(np.array(axes, np.float32), dtype=wp.mat33, device=device)
@@ -357,3 +362,26 @@ class ModelBuilder:
         # of the sheet lies from every centroid: 0.527 of a square quad's side for two triangles per quad (sampled);
         # 0.75 leaves 40 % for stretch and shear. That distance is one voxel, so the 27 voxels hold the centroid.
         m.cloth_grid_cell_size = math.sqrt(m.fluid_smoothing_length**2 + (0.75 * centroid_spacing) ** 2)
+
+    def _finalize_cloth_collision(self, m: Model, built, device):
+        """Per-vertex thickness [m], friction and cloth index, per-cloth self-collision (``collision.cloth``)."""
+        thickness, friction, flags = [], [], []
+        for k, (sheet, b) in enumerate(zip(self.sheets, built, strict=True)):
+            h = sheet.thickness if sheet.thickness is not None else default_thickness(b.x, b.tri)
+            if not (math.isfinite(h) and h > 0.0):
+                raise ModelError(f"cloth.{k}.thickness: {h} must be a positive length [m]")
+            if not (math.isfinite(sheet.friction) and sheet.friction >= 0.0):
+                raise ModelError(f"cloth.{k}.friction: {sheet.friction} must be a non-negative coefficient")
+            thickness.append(np.full(len(b.x), h))
+            friction.append(np.full(len(b.x), sheet.friction))
+            flags.append(int(bool(sheet.self_collision)))
+        cat = lambda a, dt: np.concatenate(a).astype(dt) if a else np.zeros(0, dt)  # noqa: E731
+        sheet_of_vertex = [np.full(len(b.x), k) for k, b in enumerate(built)]
+        m.cloth_thickness_np = cat(thickness, np.float32)
+        m.cloth_sheet_self_collision_np = np.array(flags, np.int32)
+        m.cloth_vertex_sheet = wp.array(cat(sheet_of_vertex, np.int32), dtype=int, device=device)
+        m.cloth_thickness = wp.array(m.cloth_thickness_np, dtype=float, device=device)
+        m.cloth_friction = wp.array(cat(friction, np.float32), dtype=float, device=device)
+        m.cloth_sheet_self_collision = wp.array(
+            m.cloth_sheet_self_collision_np if flags else np.zeros(1, np.int32), dtype=int, device=device
+        )

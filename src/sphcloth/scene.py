@@ -142,6 +142,9 @@ class ClothConfig(Strict):
     shear_stiffness: PositiveFloat = 1000.0
     damping: NonNegativeFloat = 1.0
     pin: str | list[Annotated[list[int], Field(min_length=2, max_length=2)]] = "corners"
+    self_collision: bool = Field(True, description="collide with itself (other cloths are always collided with)")
+    thickness: PositiveFloat | None = Field(None, description="collision thickness [m]; default half the mean edge")
+    friction: NonNegativeFloat = Field(0.3, description="Coulomb friction coefficient of cloth-cloth contact")
 
     @field_validator("pin")
     @classmethod
@@ -490,6 +493,7 @@ def _sheet(c: ClothConfig) -> ClothSheet | ClothMesh:
             damping=c.damping,
             pin_vertices=list(c.pin_vertices),
             pin_box=box,
+            **_collision_keys(c),
         )
     return ClothSheet(
         resolution=c.resolution,
@@ -501,7 +505,12 @@ def _sheet(c: ClothConfig) -> ClothSheet | ClothMesh:
         shear_stiffness=c.shear_stiffness,
         damping=c.damping,
         pin=c.pin if isinstance(c.pin, str) else [list(p) for p in c.pin],
+        **_collision_keys(c),
     )
+
+
+def _collision_keys(c: ClothConfig) -> dict:
+    return {"self_collision": c.self_collision, "thickness": c.thickness, "friction": c.friction}
 
 
 def build_model_builder(scene: Scene, *, particles: int | None = None, seed: int | None = None) -> ModelBuilder:

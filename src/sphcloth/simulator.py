@@ -14,6 +14,7 @@ import numpy as np
 import warp as wp
 
 from .cloth.mass_spring import integrate_cloth
+from .collision.cloth import ClothCollision, needs_cloth_collision
 from .coupling.exact import (
     ExactCoupling,
     compute_closest_cloth_point,
@@ -57,10 +58,22 @@ KERNEL_MODULES = tuple(
         "sphcloth.coupling.harada2007",
         "sphcloth.coupling.exact",
         "sphcloth.cloth.mass_spring",
+        "sphcloth.collision.cloth",
     )
 )
 
-PHASES = ("fluid_grid", "cloth_grid", "distance", "density", "coupling", "forces", "cloth", "integrate", "crossings")
+PHASES = (
+    "fluid_grid",
+    "cloth_grid",
+    "distance",
+    "density",
+    "coupling",
+    "forces",
+    "cloth",
+    "self_collision",
+    "integrate",
+    "crossings",
+)
 COUPLINGS = {"harada2007": Harada2007Coupling, "exact": ExactCoupling}
 """Particle-cloth coupling methods by the name a scene gives (``simulation.coupling``), a file each in ``coupling``."""
 
@@ -112,6 +125,8 @@ class Simulator:
         self.phase_hook = None
         self.coupling = COUPLINGS[model.coupling](self) if nt > 0 else None
         """The particle-cloth coupling method (``coupling.harada2007`` or ``coupling.exact``), None without cloth."""
+        self.cloth_collision = ClothCollision(self) if nt > 0 and needs_cloth_collision(model) else None
+        """Cloth self- and cloth-cloth collision (``collision.cloth``), None where no cloth pair can meet."""
 
     # -- construction -------------------------------------------------------------------------------------------
     def _fluid_params(self) -> FluidParams:
@@ -169,6 +184,7 @@ class Simulator:
         self.eval_coupling_forces(t, s)
         self.eval_fluid_forces(t)
         self.integrate_cloth(s, t)
+        self.solve_cloth_collisions(s, t)
         self.integrate_fluid(t)
         self.solve_cloth_crossings(s, t)
         self.state_0, self.state_1 = t, s
@@ -318,6 +334,12 @@ class Simulator:
             ],
             outputs=[t.cloth_x, t.cloth_v],
         )
+
+    def solve_cloth_collisions(self, s: State, t: State):
+        """Cloth against itself and other cloth: the cloth moved from ``s`` to ``t`` keeps its thickness, uncrossed."""
+        self._phase("self_collision")
+        if self.cloth_collision is not None:
+            self.cloth_collision.solve(s, t)
 
     def integrate_fluid(self, t: State):
         """Symplectic Euler for the fluid, in place in ``t``."""

@@ -36,7 +36,8 @@ class ClothMesh:
     [m]. ``areal_density`` [kg/m^2] sets the lumped vertex masses; ``stretch_stiffness`` and ``shear_stiffness`` [N/m]
     are k_adj and k_diag of eq. 4 (along the edges / across the interior edges); ``damping`` [1/s] as in ClothSheet.
     ``pin_vertices`` are indices into the file's vertices; ``pin_box`` = (lower, upper) [m], applied after placement,
-    pins every vertex inside it (bounds included).
+    pins every vertex inside it (bounds included). ``self_collision``, ``thickness`` [m] and ``friction`` as in
+    ClothSheet.
     """
 
     path: str | Path
@@ -49,6 +50,9 @@ class ClothMesh:
     damping: float = 1.0
     pin_vertices: list[int] = dataclasses.field(default_factory=list)
     pin_box: tuple | None = None
+    self_collision: bool = True
+    thickness: float | None = None
+    friction: float = 0.3
 
 
 class _Unreadable(Exception):

@@ -18,7 +18,8 @@ class ClothSheet:
     degrees); unrotated, its normal is +z. ``areal_density`` [kg/m^2] sets the vertex masses; ``stretch_stiffness``
     and ``shear_stiffness`` [N/m] are k_adj and k_diag of eq. 4; ``damping`` [1/s] is the rate of eq. 3's velocity
     damping (the paper's factor d = exp(-damping * dt)). ``pin`` is one of PIN_NAMES or a list of [i, j] vertex
-    indices.
+    indices. ``self_collision``, ``thickness`` [m] (None: half the mean edge length) and ``friction`` (Coulomb's
+    coefficient) set its collision with itself and with other cloth (``collision.cloth``).
     """
 
     resolution: tuple[int, int] = (65, 65)
@@ -30,6 +31,9 @@ class ClothSheet:
     shear_stiffness: float = 500.0
     damping: float = 1.0
     pin: str | list = "corners"
+    self_collision: bool = True
+    thickness: float | None = None
+    friction: float = 0.3
 
 
 @dataclasses.dataclass

@@ -1,0 +1,541 @@
+"""Cloth self-collision and cloth-cloth collision: proximity within a thickness, repulsion, friction, no crossing.
+
+One query covers both: every cloth's vertices and triangles sit in one array (``Model.cloth_x``, ``cloth_tri``), so a
+layer of a sheet folding onto itself and a sheet falling onto another are the same vertex-triangle and edge-edge
+pairs over one BVH of all cloth triangles. The phase runs after the cloth's integration, whatever the integrator: its
+inputs are the start positions x0 (state s), the predicted end positions x1 and velocities v1 (state t), the inverse
+masses and the triangles, and it moves x1 (and v1 with it) so that no pair ends closer than its thickness h and none
+passes through another within the step.
+
+Method (a conservative, displacement-limited form of Bridson, Fedkiw and Anderson, *Robust treatment of collisions,
+contact and friction for cloth animation*, SIGGRAPH 2002, resolved in position-based form as in Müller et al.,
+*Position based dynamics*, 2007):
+
+1. Step limit. Every vertex moves at most ``STEP_LIMIT`` h_i within a step (prediction and corrections together), with
+   h_i its cloth's thickness. A point of a triangle is a convex combination of its vertices, so no point of any pair
+   moves more than that: a pair farther apart than h + 2 STEP_LIMIT h at the start cannot come within h of each other
+   at any time of the step, nor cross. This is why the test is continuous although it looks only at the two ends:
+   it needs no root finding of the cubic coplanarity equation (fragile in float32), and the limit (0.25 h per step,
+   e.g. 8.9 m/s for pour's cloth at its 2.2e-4 s step) lies far above the speeds these scenes reach; where it bites,
+   a vertex is slowed, which is counted as changed momentum, not as a crossing.
+2. Candidates (broad phase). Warp's BVH over the triangles at the start positions (``wp.Mesh`` over x0, refit every
+   step) gives, for each vertex and each edge, the triangles whose boxes lie within that reach; the exact start
+   distance filters them. Each vertex and edge keeps its candidates in its own slots, so this pass is a gather. Pairs
+   that share a vertex, and pairs of one cloth closer than the reach in the cloth's rest shape (neighbours within a
+   sheet's plane, whose distance the springs keep), are never pairs; ``self_collision = false`` drops all pairs of
+   that cloth with itself; pairs of different cloths are always tested.
+3. Side. Each pair's side is taken at the start of the step, where the cloth does not intersect itself: a vertex's
+   side of a triangle's plane, an edge's direction from the other edge's closest point. At the end a pair is in
+   contact when it is closer than its target distance on that side, or on the other side (it crossed).
+4. Repulsion. A pair in contact is pushed apart along the (end) normal to its target distance, min(h, d0 +
+   ``SEPARATION_SPEED`` dt) with d0 the start distance: a pair that starts closer than h is parted at a bounded speed
+   instead of being fired apart. The correction lambda is shared between the vertex and the triangle's three vertices
+   (or the two edges' four) by barycentric weights b_k and inverse masses w_k: dx_p = lambda w_p n, dx_k = -lambda b_k
+   w_k n, so m_p dx_p + sum_k m_k dx_k = 0 and, since v1 changes by dx / dt, linear momentum is conserved. Pinned
+   vertices (w = 0) never move.
+5. Friction. Coulomb: the pair's relative tangential displacement over the step is removed up to ``friction`` times
+   the normal correction, with the same weights.
+6. Iteration. ``ITERATIONS`` Jacobi sweeps over the candidates at the current end positions; a vertex in c contacts
+   counts its inverse mass c times when lambda is computed (as the coupling does for shared vertices), which keeps
+   the sum of its corrections from overshooting and keeps every pair's exchange equal and opposite.
+
+Thickness h [m] is per cloth (``[[cloth]] thickness``), by default half its mean edge length (below the 0.71 of an edge
+at which a grid's non-adjacent features lie in its plane); a pair of two cloths uses the mean of theirs.
+Limitations: a fold tighter than the reach in the rest shape (a crease within about one edge) is not tested; fluid
+caught between two layers is kept by the fluid coupling, not by this phase.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+from ..coupling.exact import closest_point_weights
+from ..parallel import row_kernel
+
+STEP_LIMIT = 0.25
+"""The most a vertex moves in a step, as a fraction of its cloth's thickness (see step 1 of the module notes)."""
+REACH = 1.0 + 2.0 * STEP_LIMIT
+"""Candidate pairs lie within REACH h at the start of the step: farther ones cannot come within h in the step."""
+ITERATIONS = 4
+SEPARATION_SPEED = 0.2
+"""The fastest a pair found closer than its thickness is parted [m/s]."""
+DEFAULT_FRICTION = 0.3
+VERTEX_SLOTS = 16
+"""Candidate triangles kept per vertex."""
+EDGE_SLOTS = 24
+"""Candidate edges kept per edge."""
+BARY_MARGIN = 0.01
+"""How far outside its triangle (in barycentric weight) a vertex's projection may lie and still be a contact."""
+
+
+def default_thickness(x: np.ndarray, tri: np.ndarray) -> float:
+    """Half the mean edge length [m] of the triangles ``tri`` over the points ``x``."""
+    edges = np.unique(np.sort(np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]]), axis=1), axis=0)
+    return 0.5 * float(np.linalg.norm(x[edges[:, 0]] - x[edges[:, 1]], axis=1).mean())
+
+
+def cloth_edges(tri: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The unique edges (E, 2) of ``tri`` and, per triangle, the edges it owns (T, 3): slot k holds the index of its
+    edge from vertex k to vertex k + 1 if this is the first triangle that has that edge, else -1 (so each edge is
+    reached through one triangle)."""
+    t = len(tri)
+    all_edges = np.sort(np.stack([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]], axis=1).reshape(-1, 2), axis=1)
+    edges, first = np.unique(all_edges, axis=0, return_index=True)
+    owned = np.full(3 * t, -1, np.int32)
+    owned[first] = np.arange(len(edges), dtype=np.int32)
+    return edges.astype(np.int32), owned.reshape(t, 3)
+
+
+def needs_cloth_collision(model) -> bool:
+    """Whether a model has any pair to test: two cloths or more, or one with ``self_collision``."""
+    return model.cloth_sheet_count > 1 or bool(np.any(model.cloth_sheet_self_collision_np))
+
+
+@wp.func
+def segment_closest_params(p1: wp.vec3, q1: wp.vec3, p2: wp.vec3, q2: wp.vec3):
+    """Parameters (s, t) in [0, 1] of the closest points of segments p1q1 and p2q2 (Ericson 2005, 5.1.9)."""
+    d1 = q1 - p1
+    d2 = q2 - p2
+    r = p1 - p2
+    a = wp.dot(d1, d1)
+    e = wp.dot(d2, d2)
+    f = wp.dot(d2, r)
+    s = float(0.0)
+    t = float(0.0)
+    if a <= 1.0e-20 and e <= 1.0e-20:
+        return s, t
+    if a <= 1.0e-20:
+        t = wp.clamp(f / e, 0.0, 1.0)
+        return s, t
+    c = wp.dot(d1, r)
+    if e <= 1.0e-20:
+        s = wp.clamp(-c / a, 0.0, 1.0)
+        return s, t
+    b = wp.dot(d1, d2)
+    denom = a * e - b * b
+    if denom > 1.0e-12 * a * e:
+        s = wp.clamp((b * f - c * e) / denom, 0.0, 1.0)
+    t = (b * s + f) / e
+    if t < 0.0:
+        t = 0.0
+        s = wp.clamp(-c / a, 0.0, 1.0)
+    elif t > 1.0:
+        t = 1.0
+        s = wp.clamp((b - c) / a, 0.0, 1.0)
+    return s, t
+
+
+@wp.func
+def segment_distance(p1: wp.vec3, q1: wp.vec3, p2: wp.vec3, q2: wp.vec3):
+    st = segment_closest_params(p1, q1, p2, q2)
+    return wp.length(p1 + st[0] * (q1 - p1) - p2 - st[1] * (q2 - p2))
+
+
+@wp.func
+def triangle_distance(p: wp.vec3, a: wp.vec3, b: wp.vec3, c: wp.vec3):
+    w = closest_point_weights(a, b, c, p)
+    return wp.length(p - (w[0] * a + w[1] * b + w[2] * c))
+
+
+@wp.func
+def pair_is_excluded(
+    sheet_a: int, sheet_b: int, rest_distance: float, reach: float, sheet_self_collision: wp.array(dtype=int)
+):
+    """Pairs of one cloth: none without self-collision, and none that lie within the reach in the rest shape."""
+    if sheet_a != sheet_b:
+        return False
+    if sheet_self_collision[sheet_a] == 0:
+        return True
+    return rest_distance < reach
+
+
+@wp.kernel
+def compute_vertex_triangle_candidates(
+    index_offset: int,
+    mesh: wp.uint64,
+    query_reach: float,
+    cloth_x: wp.array(dtype=wp.vec3),
+    cloth_rest_x: wp.array(dtype=wp.vec3),
+    cloth_tri: wp.array(dtype=wp.vec3i),
+    cloth_tri_sheet: wp.array(dtype=int),
+    cloth_vertex_sheet: wp.array(dtype=int),
+    cloth_thickness: wp.array(dtype=float),
+    sheet_self_collision: wp.array(dtype=int),
+    vertex_candidate_count: wp.array(dtype=int),
+    vertex_candidate_tri: wp.array(dtype=int),
+):
+    """The triangles each vertex may meet within the step (start distance within REACH h), in its own slots."""
+    i = wp.tid() + index_offset
+    p = cloth_x[i]
+    r = wp.vec3(query_reach)
+    query = wp.mesh_query_aabb(mesh, p - r, p + r)
+    t = int(0)
+    found = int(0)
+    while wp.mesh_query_aabb_next(query, t):
+        v = cloth_tri[t]
+        if v[0] == i or v[1] == i or v[2] == i:
+            continue
+        reach = REACH * 0.5 * (cloth_thickness[i] + cloth_thickness[v[0]])
+        rest = triangle_distance(cloth_rest_x[i], cloth_rest_x[v[0]], cloth_rest_x[v[1]], cloth_rest_x[v[2]])
+        if pair_is_excluded(cloth_vertex_sheet[i], cloth_tri_sheet[t], rest, reach, sheet_self_collision):
+            continue
+        if triangle_distance(p, cloth_x[v[0]], cloth_x[v[1]], cloth_x[v[2]]) > reach:
+            continue
+        if found < VERTEX_SLOTS:
+            vertex_candidate_tri[i * VERTEX_SLOTS + found] = t
+        found += 1
+    vertex_candidate_count[i] = found
+
+
+@wp.kernel
+def compute_edge_edge_candidates(
+    index_offset: int,
+    mesh: wp.uint64,
+    query_reach: float,
+    cloth_x: wp.array(dtype=wp.vec3),
+    cloth_rest_x: wp.array(dtype=wp.vec3),
+    cloth_edge: wp.array(dtype=wp.vec2i),
+    cloth_tri_edge: wp.array(dtype=wp.vec3i),
+    cloth_vertex_sheet: wp.array(dtype=int),
+    cloth_thickness: wp.array(dtype=float),
+    sheet_self_collision: wp.array(dtype=int),
+    edge_candidate_count: wp.array(dtype=int),
+    edge_candidate_edge: wp.array(dtype=int),
+):
+    """The edges of higher index each edge may meet within the step, found through the triangles that own them."""
+    e = wp.tid() + index_offset
+    ev = cloth_edge[e]
+    p0 = cloth_x[ev[0]]
+    p1 = cloth_x[ev[1]]
+    r = wp.vec3(query_reach)
+    query = wp.mesh_query_aabb(mesh, wp.min(p0, p1) - r, wp.max(p0, p1) + r)
+    t = int(0)
+    found = int(0)
+    while wp.mesh_query_aabb_next(query, t):
+        owned = cloth_tri_edge[t]
+        for k in range(3):
+            f = owned[k]
+            if f <= e:
+                continue
+            fv = cloth_edge[f]
+            if fv[0] == ev[0] or fv[0] == ev[1] or fv[1] == ev[0] or fv[1] == ev[1]:
+                continue
+            reach = REACH * 0.5 * (cloth_thickness[ev[0]] + cloth_thickness[fv[0]])
+            rest = segment_distance(cloth_rest_x[ev[0]], cloth_rest_x[ev[1]], cloth_rest_x[fv[0]], cloth_rest_x[fv[1]])
+            sheet_a = cloth_vertex_sheet[ev[0]]
+            if pair_is_excluded(sheet_a, cloth_vertex_sheet[fv[0]], rest, reach, sheet_self_collision):
+                continue
+            if segment_distance(p0, p1, cloth_x[fv[0]], cloth_x[fv[1]]) > reach:
+                continue
+            if found < EDGE_SLOTS:
+                edge_candidate_edge[e * EDGE_SLOTS + found] = f
+            found += 1
+    edge_candidate_count[e] = found
+
+
+@wp.func
+def projection_weights(p: wp.vec3, a: wp.vec3, b: wp.vec3, c: wp.vec3):
+    """Barycentric weights of p's projection on the plane of triangle abc (unclamped)."""
+    v0 = b - a
+    v1 = c - a
+    v2 = p - a
+    d00 = wp.dot(v0, v0)
+    d01 = wp.dot(v0, v1)
+    d11 = wp.dot(v1, v1)
+    d20 = wp.dot(v2, v0)
+    d21 = wp.dot(v2, v1)
+    denom = d00 * d11 - d01 * d01
+    if denom <= 0.0:
+        return wp.vec3(-1.0)
+    wb = (d11 * d20 - d01 * d21) / denom
+    wc = (d00 * d21 - d01 * d20) / denom
+    return wp.vec3(1.0 - wb - wc, wb, wc)
+
+
+@wp.func
+def pair_lambda(depth: float, inv_mass_sum: float):
+    if inv_mass_sum <= 0.0:
+        return 0.0
+    return depth / inv_mass_sum
+
+
+@wp.func
+def friction_lambda(relative_move: wp.vec3, n: wp.vec3, inv_mass_sum: float, normal_lambda: float, mu: float):
+    """The tangential correction (direction, lambda) that removes a pair's sliding up to mu times the normal one."""
+    tangential = relative_move - wp.dot(relative_move, n) * n
+    length = wp.length(tangential)
+    if length < 1.0e-12 or inv_mass_sum <= 0.0:
+        return wp.vec3(0.0), 0.0
+    return tangential / length, wp.min(length / inv_mass_sum, mu * normal_lambda)
+
+
+@wp.func
+def shared_inv_mass(w: float, count: int):
+    return w * float(wp.max(count, 1))
+
+
+@wp.kernel
+def solve_vertex_triangle_contacts(
+    count_only: int,
+    dt: float,
+    separation_speed: float,
+    cloth_x0: wp.array(dtype=wp.vec3),
+    cloth_x1: wp.array(dtype=wp.vec3),
+    cloth_inv_mass: wp.array(dtype=float),
+    cloth_tri: wp.array(dtype=wp.vec3i),
+    cloth_thickness: wp.array(dtype=float),
+    cloth_friction: wp.array(dtype=float),
+    vertex_candidate_count: wp.array(dtype=int),
+    vertex_candidate_tri: wp.array(dtype=int),
+    contact_count: wp.array(dtype=int),
+    correction: wp.array(dtype=wp.vec3),
+):
+    """Vertex-triangle contacts at the end positions, on the start side: counted (``count_only``) or corrected.
+    A scatter into shared vertices: never split."""
+    i = wp.tid()
+    n_found = wp.min(vertex_candidate_count[i], VERTEX_SLOTS)
+    p0 = cloth_x0[i]
+    p1 = cloth_x1[i]
+    for slot in range(n_found):
+        v = cloth_tri[vertex_candidate_tri[i * VERTEX_SLOTS + slot]]
+        a0 = cloth_x0[v[0]]
+        a1 = cloth_x1[v[0]]
+        b1 = cloth_x1[v[1]]
+        c1 = cloth_x1[v[2]]
+        n0 = wp.cross(cloth_x0[v[1]] - a0, cloth_x0[v[2]] - a0)
+        n1 = wp.cross(b1 - a1, c1 - a1)
+        if wp.length(n0) < 1.0e-20 or wp.length(n1) < 1.0e-20:
+            continue
+        n0 = wp.normalize(n0)
+        start = wp.dot(p0 - a0, n0)
+        n = wp.normalize(n1)
+        if start < 0.0:
+            n = -n
+        w = projection_weights(p1, a1, b1, c1)
+        if wp.min(w[0], wp.min(w[1], w[2])) < -BARY_MARGIN:
+            continue
+        h = 0.5 * (cloth_thickness[i] + cloth_thickness[v[0]])
+        target = wp.min(h, wp.abs(start) + separation_speed * dt)
+        depth = target - wp.dot(p1 - a1, n)
+        if depth <= 0.0:
+            continue
+        if count_only != 0:
+            for k in range(3):
+                if cloth_inv_mass[v[k]] > 0.0:
+                    wp.atomic_add(contact_count, v[k], 1)
+            if cloth_inv_mass[i] > 0.0:
+                wp.atomic_add(contact_count, i, 1)
+            continue
+        w = wp.vec3(wp.max(w[0], 0.0), wp.max(w[1], 0.0), wp.max(w[2], 0.0))
+        w = w / (w[0] + w[1] + w[2])
+        wp_ = cloth_inv_mass[i]
+        inv_sum = shared_inv_mass(wp_, contact_count[i])
+        for k in range(3):
+            inv_sum += w[k] * w[k] * shared_inv_mass(cloth_inv_mass[v[k]], contact_count[v[k]])
+        lam = pair_lambda(depth, inv_sum)
+        move = p1 - p0
+        for k in range(3):
+            move -= w[k] * (cloth_x1[v[k]] - cloth_x0[v[k]])
+        mu = 0.5 * (cloth_friction[i] + cloth_friction[v[0]])
+        tangent, lam_t = friction_lambda(move, n, inv_sum, lam, mu)
+        dx = lam * n - lam_t * tangent
+        wp.atomic_add(correction, i, wp_ * dx)
+        for k in range(3):
+            wp.atomic_sub(correction, v[k], (w[k] * cloth_inv_mass[v[k]]) * dx)
+
+
+@wp.kernel
+def solve_edge_edge_contacts(
+    count_only: int,
+    dt: float,
+    separation_speed: float,
+    cloth_x0: wp.array(dtype=wp.vec3),
+    cloth_x1: wp.array(dtype=wp.vec3),
+    cloth_inv_mass: wp.array(dtype=float),
+    cloth_edge: wp.array(dtype=wp.vec2i),
+    cloth_thickness: wp.array(dtype=float),
+    cloth_friction: wp.array(dtype=float),
+    edge_candidate_count: wp.array(dtype=int),
+    edge_candidate_edge: wp.array(dtype=int),
+    contact_count: wp.array(dtype=int),
+    correction: wp.array(dtype=wp.vec3),
+):
+    """Edge-edge contacts at the end positions, on the start side: counted (``count_only``) or corrected.
+    A scatter into shared vertices: never split."""
+    e = wp.tid()
+    n_found = wp.min(edge_candidate_count[e], EDGE_SLOTS)
+    ev = cloth_edge[e]
+    for slot in range(n_found):
+        fv = cloth_edge[edge_candidate_edge[e * EDGE_SLOTS + slot]]
+        idx = wp.vec4i(ev[0], ev[1], fv[0], fv[1])
+        st0 = segment_closest_params(cloth_x0[idx[0]], cloth_x0[idx[1]], cloth_x0[idx[2]], cloth_x0[idx[3]])
+        r0 = wp.lerp(cloth_x0[idx[0]], cloth_x0[idx[1]], st0[0]) - wp.lerp(cloth_x0[idx[2]], cloth_x0[idx[3]], st0[1])
+        d0 = wp.length(r0)
+        if d0 < 1.0e-12:
+            continue
+        st = segment_closest_params(cloth_x1[idx[0]], cloth_x1[idx[1]], cloth_x1[idx[2]], cloth_x1[idx[3]])
+        r1 = wp.lerp(cloth_x1[idx[0]], cloth_x1[idx[1]], st[0]) - wp.lerp(cloth_x1[idx[2]], cloth_x1[idx[3]], st[1])
+        n = r0 / d0
+        d1 = wp.dot(r1, n)
+        if d1 > 0.0:
+            n = wp.normalize(r1)
+            d1 = wp.length(r1)
+        h = 0.5 * (cloth_thickness[idx[0]] + cloth_thickness[idx[2]])
+        depth = wp.min(h, d0 + separation_speed * dt) - d1
+        if depth <= 0.0:
+            continue
+        if count_only != 0:
+            for k in range(4):
+                if cloth_inv_mass[idx[k]] > 0.0:
+                    wp.atomic_add(contact_count, idx[k], 1)
+            continue
+        # signed weights: +(1 - s), +s on the first edge, -(1 - t), -t on the second
+        w = wp.vec4(1.0 - st[0], st[0], -(1.0 - st[1]), -st[1])
+        inv_sum = float(0.0)
+        move = wp.vec3(0.0)
+        for k in range(4):
+            inv_sum += w[k] * w[k] * shared_inv_mass(cloth_inv_mass[idx[k]], contact_count[idx[k]])
+            move += w[k] * (cloth_x1[idx[k]] - cloth_x0[idx[k]])
+        lam = pair_lambda(depth, inv_sum)
+        mu = 0.5 * (cloth_friction[idx[0]] + cloth_friction[idx[2]])
+        tangent, lam_t = friction_lambda(move, n, inv_sum, lam, mu)
+        dx = lam * n - lam_t * tangent
+        for k in range(4):
+            wp.atomic_add(correction, idx[k], (w[k] * cloth_inv_mass[idx[k]]) * dx)
+
+
+@wp.kernel
+def apply_cloth_collision_correction(
+    index_offset: int,
+    dt: float,
+    domain_lower: wp.vec3,
+    domain_upper: wp.vec3,
+    cloth_x0: wp.array(dtype=wp.vec3),
+    cloth_inv_mass: wp.array(dtype=float),
+    cloth_thickness: wp.array(dtype=float),
+    correction: wp.array(dtype=wp.vec3),
+    contact_count: wp.array(dtype=int),
+    cloth_x1: wp.array(dtype=wp.vec3),
+    cloth_v1: wp.array(dtype=wp.vec3),
+):
+    """x1 += correction, the step's displacement kept within STEP_LIMIT h and the box; v1 changes by the move / dt."""
+    i = wp.tid() + index_offset
+    dx = correction[i]
+    correction[i] = wp.vec3(0.0)
+    contact_count[i] = 0
+    if cloth_inv_mass[i] == 0.0:
+        return
+    x = cloth_x1[i]
+    x0 = cloth_x0[i]
+    moved = x + dx - x0
+    limit = STEP_LIMIT * cloth_thickness[i]
+    length = wp.length(moved)
+    if length > limit:
+        moved = moved * (limit / length)
+    x_new = x0 + moved
+    x_new = wp.vec3(
+        wp.clamp(x_new[0], domain_lower[0], domain_upper[0]),
+        wp.clamp(x_new[1], domain_lower[1], domain_upper[1]),
+        wp.clamp(x_new[2], domain_lower[2], domain_upper[2]),
+    )
+    cloth_x1[i] = x_new
+    cloth_v1[i] = cloth_v1[i] + (x_new - x) / dt
+
+
+row_kernel(compute_vertex_triangle_candidates, chunks_per_thread=4)
+row_kernel(compute_edge_edge_candidates, chunks_per_thread=4)
+row_kernel(apply_cloth_collision_correction, chunks_per_thread=1)
+
+
+class ClothCollision:
+    """The arrays and launches of cloth self- and cloth-cloth collision for a ``Simulator`` (``sim``).
+
+    One ``wp.Mesh`` per state over that state's cloth positions (no copy), refit when it is the start of a step.
+    """
+
+    def __init__(self, sim):
+        self.sim = sim
+        m, d = sim.model, sim.device
+        edges, tri_edge = cloth_edges(m.cloth_tri_np)
+        self.edge_count = len(edges)
+        self.cloth_edge = wp.array(edges, dtype=wp.vec2i, device=d)
+        self.cloth_tri_edge = wp.array(tri_edge, dtype=wp.vec3i, device=d)
+        self.cloth_rest_x = wp.array(m.cloth_x0, dtype=wp.vec3, device=d)
+        indices = wp.array(m.cloth_tri_np.reshape(-1).astype(np.int32), dtype=int, device=d)
+        self._indices = indices
+        self.meshes = {id(s): wp.Mesh(points=s.cloth_x, indices=indices) for s in (sim.state_0, sim.state_1)}
+        nv = m.cloth_vertex_count
+        self.vertex_candidate_count = wp.zeros(nv, dtype=int, device=d)
+        self.vertex_candidate_tri = wp.zeros(nv * VERTEX_SLOTS, dtype=int, device=d)
+        self.edge_candidate_count = wp.zeros(self.edge_count, dtype=int, device=d)
+        self.edge_candidate_edge = wp.zeros(self.edge_count * EDGE_SLOTS, dtype=int, device=d)
+        self.contact_count = wp.zeros(nv, dtype=int, device=d)
+        self.correction = wp.zeros(nv, dtype=wp.vec3, device=d)
+        self.query_reach = REACH * float(m.cloth_thickness_np.max())
+
+    def solve(self, s, t):
+        """Move the cloth of ``t`` (predicted from ``s``) so that no pair ends within its thickness or crossed."""
+        sim, m = self.sim, self.sim.model
+        launcher = sim.launcher
+        mesh = self.meshes[id(s)]
+        mesh.refit()
+        common = [m.cloth_vertex_sheet, m.cloth_thickness, m.cloth_sheet_self_collision]
+        launcher.launch_rows(
+            compute_vertex_triangle_candidates,
+            m.cloth_vertex_count,
+            inputs=[mesh.id, self.query_reach, s.cloth_x, self.cloth_rest_x, m.cloth_tri, m.cloth_tri_sheet, *common],
+            outputs=[self.vertex_candidate_count, self.vertex_candidate_tri],
+        )
+        launcher.launch_rows(
+            compute_edge_edge_candidates,
+            self.edge_count,
+            inputs=[
+                mesh.id,
+                self.query_reach,
+                s.cloth_x,
+                self.cloth_rest_x,
+                self.cloth_edge,
+                self.cloth_tri_edge,
+                *common,
+            ],
+            outputs=[self.edge_candidate_count, self.edge_candidate_edge],
+        )
+        self._apply(s, t)  # the step limit on the prediction itself
+        for _ in range(ITERATIONS):
+            for count_only in (1, 0):
+                self._contacts(s, t, count_only)
+            self._apply(s, t)
+
+    def _contacts(self, s, t, count_only: int):
+        sim, m = self.sim, self.sim.model
+        head = [count_only, m.dt, SEPARATION_SPEED, s.cloth_x, t.cloth_x, m.cloth_inv_mass]
+        tail = [m.cloth_thickness, m.cloth_friction]
+        sim.launcher.launch_whole(
+            solve_vertex_triangle_contacts,
+            m.cloth_vertex_count,
+            inputs=[*head, m.cloth_tri, *tail, self.vertex_candidate_count, self.vertex_candidate_tri],
+            outputs=[self.contact_count, self.correction],
+        )
+        sim.launcher.launch_whole(
+            solve_edge_edge_contacts,
+            self.edge_count,
+            inputs=[*head, self.cloth_edge, *tail, self.edge_candidate_count, self.edge_candidate_edge],
+            outputs=[self.contact_count, self.correction],
+        )
+
+    def _apply(self, s, t):
+        sim, m = self.sim, self.sim.model
+        sim.launcher.launch_rows(
+            apply_cloth_collision_correction,
+            m.cloth_vertex_count,
+            inputs=[
+                m.dt,
+                sim.params.domain_lower,
+                sim.params.domain_upper,
+                s.cloth_x,
+                m.cloth_inv_mass,
+                m.cloth_thickness,
+            ],
+            outputs=[self.correction, self.contact_count, t.cloth_x, t.cloth_v],
+        )
