@@ -163,6 +163,10 @@ class ClothConfig(Strict):
             data = {**MATERIALS[data["material"]], **data}
         return data
 
+    self_collision: bool = Field(True, description="collide with itself (other cloths are always collided with)")
+    thickness: PositiveFloat | None = Field(None, description="collision thickness [m]; default half the mean edge")
+    friction: NonNegativeFloat = Field(0.3, description="Coulomb friction coefficient of cloth-cloth contact")
+
     @field_validator("pin")
     @classmethod
     def _pin(cls, v):
@@ -537,6 +541,7 @@ def _sheet(c: ClothConfig) -> ClothSheet | ClothMesh:
             max_compression=c.max_compression,
             iterations=c.iterations,
             strain_iterations=c.strain_iterations,
+            **_collision_keys(c),
         )
     return ClothSheet(
         resolution=c.resolution,
@@ -554,7 +559,12 @@ def _sheet(c: ClothConfig) -> ClothSheet | ClothMesh:
         max_compression=c.max_compression,
         iterations=c.iterations,
         strain_iterations=c.strain_iterations,
+        **_collision_keys(c),
     )
+
+
+def _collision_keys(c: ClothConfig) -> dict:
+    return {"self_collision": c.self_collision, "thickness": c.thickness, "friction": c.friction}
 
 
 def build_model_builder(scene: Scene, *, particles: int | None = None, seed: int | None = None) -> ModelBuilder:

@@ -23,6 +23,7 @@ from .cloth.xpbd import (
     solve_cloth_strain_limit,
     solve_cloth_tethers,
 )
+from .collision.cloth import ClothCollision, needs_cloth_collision
 from .coupling.exact import (
     ExactCoupling,
     compute_closest_cloth_point,
@@ -83,6 +84,7 @@ KERNEL_MODULES = tuple(
         "sphcloth.cloth.mass_spring",
         "sphcloth.cloth.bending",
         "sphcloth.cloth.xpbd",
+        "sphcloth.collision.cloth",
     )
 )
 
@@ -95,6 +97,7 @@ PHASES = (
     "forces",
     "cloth",
     "cloth_constraints",
+    "self_collision",
     "integrate",
     "crossings",
 )
@@ -151,6 +154,8 @@ class Simulator:
         self.phase_hook = None
         self.coupling = COUPLINGS[model.coupling](self) if nt > 0 else None
         """The particle-cloth coupling method (``coupling.harada2007`` or ``coupling.exact``), None without cloth."""
+        self.cloth_collision = ClothCollision(self) if nt > 0 and needs_cloth_collision(model) else None
+        """Cloth self- and cloth-cloth collision (``collision.cloth``), None where no cloth pair can meet."""
 
     # -- construction -------------------------------------------------------------------------------------------
     def _fluid_params(self) -> FluidParams:
@@ -209,6 +214,7 @@ class Simulator:
         self.eval_fluid_forces(t)
         self.integrate_cloth(s, t)
         self.solve_cloth_constraints(s, t)
+        self.solve_cloth_collisions(s, t)
         self.integrate_fluid(t)
         self.solve_cloth_crossings(s, t)
         self.state_0, self.state_1 = t, s
@@ -370,6 +376,12 @@ class Simulator:
         self.cloth_solver.solve_constraints(
             s, t, self.model.cloth_inv_mass, p.domain_lower, p.domain_upper, self.model.dt
         )
+
+    def solve_cloth_collisions(self, s: State, t: State):
+        """Cloth against itself and other cloth: the cloth moved from ``s`` to ``t`` keeps its thickness, uncrossed."""
+        self._phase("self_collision")
+        if self.cloth_collision is not None:
+            self.cloth_collision.solve(s, t)
 
     def integrate_fluid(self, t: State):
         """Symplectic Euler for the fluid, in place in ``t``."""

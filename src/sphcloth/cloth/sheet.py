@@ -20,6 +20,8 @@ class ClothSheet:
     damping (the paper's factor d = exp(-damping * dt)). ``pin`` is one of PIN_NAMES or a list of [i, j] vertex
     indices. ``solver``, ``bend_stiffness`` [N m], ``max_strain``, ``max_compression``, ``iterations`` and
     ``strain_iterations``: the cloth model (``cloth.solver.ClothModelSpec``); the defaults are the paper's.
+    ``self_collision``, ``thickness`` [m] (None: half the mean edge length) and ``friction`` (Coulomb's
+    coefficient) set its collision with itself and with other cloth (``collision.cloth``).
     """
 
     resolution: tuple[int, int] = (65, 65)
@@ -37,6 +39,9 @@ class ClothSheet:
     max_compression: float = math.inf
     iterations: int = 10
     strain_iterations: int = 4
+    self_collision: bool = True
+    thickness: float | None = None
+    friction: float = 0.3
 
 
 @dataclasses.dataclass
