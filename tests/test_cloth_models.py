@@ -52,8 +52,15 @@ def test_strain_limiting_conserves_linear_momentum():
     # a free sheet (no pins) in free fall, started 30 % stretched and at rest: strain limiting moves each edge's two
     # vertices against each other in proportion to their inverse masses, m_a dx_a + m_b dx_b = 0, so the momentum
     # follows P(t) = P0 + M g t (float32 sums over 441 vertices: 1e-5 of M g t), while the strain is brought down
+    # (self-collision off: its per-step displacement cap would slow the fast recoil, collision.cloth)
     sheet = ClothSheet(
-        resolution=(21, 21), size=(0.4, 0.4), pin="none", damping=0.0, max_strain=0.1, strain_iterations=8
+        resolution=(21, 21),
+        size=(0.4, 0.4),
+        pin="none",
+        damping=0.0,
+        max_strain=0.1,
+        strain_iterations=8,
+        self_collision=False,
     )
     sim = cloth_only(sheet, dt=2e-4)
     x0 = sim.state.cloth_x.numpy()
