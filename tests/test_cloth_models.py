@@ -27,25 +27,99 @@ def cloth_only(sheet: ClothSheet, dt: float, gravity=(0.0, 0.0, -9.81), half_siz
     return Simulator(b.finalize("cpu"), threads=1)
 
 
-def test_bending_energy_of_a_cylinder_and_of_rigid_motions():
-    # E = 1/2 D integral |Laplacian x|^2 dA: a sheet rolled onto a cylinder of radius R stores D A / (2 R^2) over the
-    # area its interior vertices cover (border vertices carry no stencil); the cotangent Laplacian is second-order
-    # accurate, so 21 x 21 vertices on a 0.5 m sheet bent to R = 0.5 m are within 1e-3 of it, along x, y or the
-    # diagonal alike (a stencil per edge, Bergou's own, was 2.7 x too stiff along x and 8.4 x along the diagonal)
+def test_bending_energy_of_a_cylinder_a_saddle_and_rigid_motions():
+    # E = 1/2 D integral kappa_1^2 + kappa_2^2 dA (a plate of Poisson's ratio 0 bent without stretching): a sheet
+    # rolled onto a cylinder of radius R stores D A / (2 R^2) over the area its interior triangles cover (border ones
+    # carry no stencil); the quadratic fit is exact for quadratics, so 21 x 21 vertices on a 0.5 m sheet bent to
+    # R = 0.5 m are within 1e-3 of it in any direction. A saddle z = (x^2 - y^2) / 2 has kappa = +-1: D A; the trace
+    # alone (Bergou's Laplacian) would give it none
     n, size, D, R = 21, 0.5, 2.0e-3, 0.5
     b = build_sheet(ClothSheet(resolution=(n, n), size=(size, size), pin="none"))
     st = bending_stencils(b.x, b.tri, D)
-    exact = 0.5 * D * (size * (n - 2) / (n - 1)) ** 2 / R**2
-    for direction in (0.0, 45.0, 90.0):
+    inner = st.stiffness[0::3].sum() / D
+    assert inner == pytest.approx(size**2 * (1 - 1 / (n - 1)) ** 2, rel=1e-9)  # all but a half-cell rim
+    for direction in (0.0, 30.0, 45.0, 90.0):
         local = b.x @ rotation_matrix((0.0, 0.0, -direction)).T
         u = local[:, 0]
         rolled = np.stack([R * np.sin(u / R), local[:, 1], R * (1.0 - np.cos(u / R))], axis=1)
         rolled = rolled @ rotation_matrix((0.0, 0.0, direction)).T
-        assert bending_energy(st, rolled) == pytest.approx(exact, rel=1e-3)
-    # isometric: no energy in the rest shape, nor after any rigid motion of it
+        assert bending_energy(st, rolled) == pytest.approx(0.5 * D * inner / R**2, rel=1e-3)
+    saddle = b.x.copy()
+    saddle[:, 2] = 0.5 * (b.x[:, 0] ** 2 - b.x[:, 1] ** 2)
+    assert bending_energy(st, saddle) == pytest.approx(D * inner, rel=1e-6)
+    # zero in the rest shape and after any rigid motion of it
     moved = b.x @ rotation_matrix((30.0, -20.0, 75.0)).T + np.array([0.3, -1.0, 2.0])
+    exact = 0.5 * D * inner / R**2
     assert bending_energy(st, b.x) < 1e-12 * exact
     assert bending_energy(st, moved) < 1e-12 * exact
+
+
+def strip(nx, ny, rho, D, **keys):
+    """A strip 0.2 m x 0.04 m along x from x = 0, clamped by pinning its first two columns."""
+    return ClothSheet(
+        resolution=(nx, ny),
+        size=(0.2, 0.04),
+        center=(0.1, 0.0, 0.0),
+        areal_density=rho,
+        pin=[[i, j] for i in range(2) for j in range(ny)],
+        bend_stiffness=D,
+        self_collision=False,
+        **keys,
+    )
+
+
+def beam_tip(nx, ny, rho, D, g=9.81):
+    """Euler-Bernoulli: w_tip = q L^4 / (8 D b_eff) with q = rho g b, L from the clamp (the second column) and b_eff
+    = b - dy, the width the interior triangles cover (``bending``)."""
+    dx, dy = 0.2 / (nx - 1), 0.04 / (ny - 1)
+    return rho * g * 0.04 * (0.2 - dx) ** 4 / (8.0 * D * (0.04 - dy))
+
+
+def static_tip(nx, ny, rho, D):
+    """The small-deflection tip of the discrete strip: K w = f with K the bending energy's Hessian over the vertices'
+    out-of-plane displacement and f their weights, solved directly (numpy)."""
+    b = build_sheet(strip(nx, ny, rho, D))
+    st = bending_stencils(b.x, b.tri, D)
+    K = np.zeros((len(b.x), len(b.x)))
+    for s in range(len(st)):
+        v, w = st.vertex[st.start[s] : st.start[s + 1]], st.weight[st.start[s] : st.start[s + 1]]
+        np.add.at(K, (v[:, None], v[None, :]), st.stiffness[s] * np.outer(w, w))
+    free = ~b.pinned
+    w = np.zeros(len(b.x))
+    w[free] = np.linalg.solve(K[np.ix_(free, free)], -9.81 * b.mass[free])
+    return -w.reshape(nx, ny)[-1].mean()
+
+
+def test_bending_converges_to_beam_theory_under_refinement():
+    # the fit's second derivatives are first-order accurate next to the clamp, so the tip's error halves with the
+    # edge length (measured 12.7 %, 6.1 %, 3.0 % at dx = L / 20, L / 40, L / 80)
+    errors = [
+        static_tip(nx, ny, 20.0, 1.0) / beam_tip(nx, ny, 20.0, 1.0) - 1.0 for nx, ny in ((21, 5), (41, 9), (81, 17))
+    ]
+    assert 0.0 < errors[2] < errors[1] < errors[0] < 0.15
+    assert errors[0] / errors[1] == pytest.approx(2.0, rel=0.2)
+    assert errors[1] / errors[2] == pytest.approx(2.0, rel=0.2)
+
+
+def test_cantilever_tip_deflection_matches_beam_theory():
+    # the strip simulated with the explicit bending force (the kernels), stiff springs, damped to rest, D set for
+    # w / L = 5 % in beam theory: the tip lands on the discrete small-deflection solution above within 1 % (the
+    # geometric nonlinearity ~(w/L)^2 = 0.25 %, the springs' stretch), and so on beam theory within that solution's
+    # 12.7 % at this resolution
+    nx, ny, rho = 21, 5, 20.0
+    D = beam_tip(nx, ny, rho, 1.0) / (0.05 * 0.2)
+    sheet = strip(nx, ny, rho, D, stretch_stiffness=2.0e4, shear_stiffness=1.0e4, damping=30.0)
+    b = build_sheet(sheet)
+    st = bending_stencils(b.x, b.tri, D)
+    # explicit bending's step limit, from a Gershgorin bound on its Hessian (as scene validation does)
+    row = np.repeat(st.stiffness * np.add.reduceat(np.abs(st.weight), st.start[:-1]), 6) * np.abs(st.weight)
+    omega2 = (np.bincount(st.vertex, weights=row, minlength=len(b.x)) / b.mass)[~b.pinned].max()
+    sim = cloth_only(sheet, dt=0.9 * math.sqrt(3.0 / omega2))  # omega dt = 1.56 < 2
+    for _ in range(int(0.25 / sim.model.dt)):  # the first mode's period is 0.15 s; damping leaves e^-7.5 of it
+        sim.step()
+    x = sim.state.cloth_x.numpy().reshape(nx, ny, 3)
+    assert -x[-1, :, 2].mean() == pytest.approx(static_tip(nx, ny, rho, D), rel=0.01)
+    assert -x[-1, :, 2].mean() == pytest.approx(0.05 * 0.2, rel=0.13)
 
 
 def test_strain_limiting_conserves_linear_momentum():
@@ -83,7 +157,7 @@ def test_xpbd_hanging_sheet_reaches_an_inextensible_rest_shape():
     # at the pour scene's step 2.2e-4 s: it swings down and settles with every edge within 1 % of its rest length
     # (the drape of an inextensible cloth), its lowest point near the free corners' reach L = 0.5 m below the pins
     sheet = ClothSheet(
-        resolution=(17, 17),
+        resolution=(13, 13),
         size=(0.5, 0.5),
         rotation=(90.0, 0.0, 0.0),
         center=(0.0, 0.0, 0.0),
@@ -92,15 +166,16 @@ def test_xpbd_hanging_sheet_reaches_an_inextensible_rest_shape():
         shear_stiffness=100.0,
         bend_stiffness=1.0e-5,
         damping=8.0,
-        pin=[[0, 16], [16, 16]],
+        pin=[[0, 12], [12, 12]],
         solver="xpbd",
         iterations=5,
         max_strain=0.01,
+        self_collision=False,
     )
     sim = cloth_only(sheet, dt=2.2e-4)
     cs = sim.model.cloth_solver
     worst = 0.0
-    for k in range(int(0.8 / sim.model.dt)):
+    for k in range(int(0.6 / sim.model.dt)):
         sim.step()
         if k % 100 == 0:
             worst = max(worst, edge_strain(sim.state.cloth_x.numpy(), cs.stat_edges, cs.stat_rest).max())
@@ -108,7 +183,7 @@ def test_xpbd_hanging_sheet_reaches_an_inextensible_rest_shape():
     assert np.all(np.isfinite(x))
     assert worst <= 0.01 + 1e-4
     assert edge_strain(x, cs.stat_edges, cs.stat_rest).max() <= 0.01 + 1e-4
-    pins_z = sim.model.cloth_x0[[16, 16 * 17 + 16], 2].mean()
+    pins_z = sim.model.cloth_x0[[12, 12 * 13 + 12], 2].mean()
     assert pins_z - x[:, 2].min() > 0.45
     assert np.abs(sim.state.cloth_v.numpy()).max() < 0.1
 

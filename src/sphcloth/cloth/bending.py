@@ -1,18 +1,23 @@
-"""Isometric bending for grid sheets and meshes alike (Bergou, Wardetzky, Harmon, Zorin, Grinspun, "A Quadratic
-Bending Model for Inextensible Surfaces", SGP 2006; Wardetzky et al., "Discrete Quadratic Curvature Energies", 2007).
+"""Bending for grid sheets and meshes alike: a quadratic energy in the positions, after the isometric bending of
+Bergou, Wardetzky, Harmon, Zorin, Grinspun ("A Quadratic Bending Model for Inextensible Surfaces", SGP 2006), with the
+full second derivative instead of its trace.
 
-An inextensible sheet of bending stiffness D [N m] stores E = 1/2 D integral |Laplacian x|^2 dA (a cylinder of radius
-R: D A / (2 R^2); a strip bent along its length: the beam energy 1/2 D b integral w''^2 ds). With the cotangent
-Laplacian L_v = sum_j 1/2 (cot a_vj + cot b_vj) (x_j - x_v) at each interior vertex v, which is A_v times the pointwise
-Laplacian (exactly the 5-point stencil on a right-triangle grid), and A_v the vertex's barycentric area,
+A flat sheet of bending stiffness D [N m] bent without stretching (isometrically) stores the energy of a Kirchhoff
+plate with Poisson's ratio 0, E = 1/2 D integral (kappa_1^2 + kappa_2^2) dA, and for such a bending the second
+derivatives of the position x(u, v) over the rest coordinates are the second fundamental form along the normal, so
 
-    E = 1/2 sum_v (D / A_v) |L_v|^2.
+    E = 1/2 D integral |x_uu|^2 + 2 |x_uv|^2 + |x_vv|^2 dA                                        (quadratic in x)
 
-The weights come from the rest shape, so E is quadratic in the positions and zero for the rest shape and every rigid
-motion of a flat rest shape (Bergou's isometric model). The mass-spring solver adds its force -dE/dx explicitly;
-the XPBD solver treats each L_v as a linear vector constraint of compliance A_v / D, which it meets exactly. Border
-vertices carry no stencil: the energy misses a strip half an edge wide along free borders (a stated
-discretisation error: D b is effectively D (b - dy) for a strip of width b and edge dy across it).
+(a cylinder of radius R: D A / (2 R^2); a strip bent along its length: the beam energy 1/2 D b integral w''^2 ds).
+Each interior triangle (three neighbours across its edges) fits the quadratic through its three vertices and the
+three opposite ones in its rest plane; x_uu, x_uv and x_vv are then fixed linear combinations of those six positions
+(``weight`` [1/m^2], summing to zero), so E = 1/2 sum_s k_s |L_s|^2 over three stencils a triangle, k_s = D A_T
+(twice that for x_uv) [J m^2]. It is zero for the rest shape and every rigid motion of it. The trace alone (Bergou's
+Laplacian, Poisson's ratio 1) leaves saddle-shaped bending free: a cantilevered strip came out 11 times too soft. The
+mass-spring solver adds -dE/dx explicitly; the XPBD solver treats each L_s as a linear constraint of compliance
+1 / k_s, which it meets exactly. Triangles on a free border carry no stencil: the energy misses a strip about a third
+of an edge wide along it (a stated discretisation error: D is effectively D A_interior / A). The rest shape must be
+flat (as the shipped sheets and meshes are); a curved rest mesh would be bent towards flat.
 """
 
 from __future__ import annotations
@@ -22,11 +27,14 @@ import dataclasses
 import numpy as np
 import warp as wp
 
+ROWS_PER_ELEMENT = wp.constant(3)
+"""Stencils per interior triangle: x_uu, x_uv, x_vv, consecutive."""
+
 
 @dataclasses.dataclass
 class BendingStencils:
-    """One stencil per interior vertex: ``start`` (m + 1,) CSR offsets into ``vertex`` (int32) and ``weight``
-    (dimensionless cotangent weights, the centre's first), ``stiffness`` (m,) [N/m]: D / A_v."""
+    """Linear stencils L_s = sum_k w_k x_k: ``start`` (m + 1,) CSR offsets into ``vertex`` (int32) and ``weight``
+    [1/m^2] (summing to zero over a stencil), ``stiffness`` (m,) k_s [J m^2]."""
 
     start: np.ndarray
     vertex: np.ndarray
@@ -46,54 +54,65 @@ class BendingStencils:
         return out
 
 
+def _opposite_vertices(tri: np.ndarray) -> np.ndarray:
+    """(T, 3): the vertex across edge k (opposite corner k) of each triangle, -1 on a border or a non-manifold edge."""
+    edges = np.concatenate([tri[:, [1, 2]], tri[:, [2, 0]], tri[:, [0, 1]]])
+    owner = np.tile(np.arange(len(tri)), 3)
+    corner = np.repeat(np.arange(3), len(tri))
+    key = np.sort(edges, axis=1)
+    order = np.lexsort((key[:, 1], key[:, 0]))
+    key, owner, corner = key[order], owner[order], corner[order]
+    opposite = np.full((len(tri), 3), -1, np.int64)
+    same = np.all(key[1:] == key[:-1], axis=1)
+    # an edge shared by exactly two triangles (not three)
+    pair = np.flatnonzero(same)
+    pair = pair[~np.isin(pair, pair + 1) & ~np.isin(pair + 1, pair)]
+    a, b = pair, pair + 1
+    opposite[owner[a], corner[a]] = tri[owner[b], corner[b]]
+    opposite[owner[b], corner[b]] = tri[owner[a], corner[a]]
+    return opposite
+
+
 def bending_stencils(x: np.ndarray, tri: np.ndarray, bend_stiffness: float) -> BendingStencils:
     """The stencils of the triangle mesh (x (V, 3) rest positions [m], tri (T, 3)) for bending stiffness D [N m]."""
     x = np.asarray(x, np.float64)
     tri = np.asarray(tri, np.int64)
+    empty = BendingStencils(np.zeros(1, np.int32), np.zeros(0, np.int32), np.zeros(0), np.zeros(0))
     if bend_stiffness <= 0.0 or len(tri) == 0:
-        return BendingStencils(np.zeros(1, np.int32), np.zeros(0, np.int32), np.zeros(0), np.zeros(0))
-    n = len(x)
-    # each triangle's corner c gives the edge opposite it (a, b) the weight cot(angle at c) / 2
-    rows, cols, vals = [], [], []
-    area = np.zeros(n)
-    for c in range(3):
-        a, b, o = tri[:, (c + 1) % 3], tri[:, (c + 2) % 3], tri[:, c]
-        u, v = x[a] - x[o], x[b] - x[o]
-        cross = np.linalg.norm(np.cross(u, v), axis=1)
-        cot = np.sum(u * v, axis=1) / np.maximum(cross, 1e-300)
-        rows += [a, b]
-        cols += [b, a]
-        vals += [0.5 * cot, 0.5 * cot]
-        np.add.at(area, o, cross / 6.0)
-    rows, cols, vals = np.concatenate(rows), np.concatenate(cols), np.concatenate(vals)
-    # border vertices: on an edge used by one triangle only
-    edges = np.sort(np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]]), axis=1)
-    key, counts = np.unique(edges, axis=0, return_counts=True)
-    border = np.zeros(n, bool)
-    border[key[counts == 1].ravel()] = True
-    # sum the weights per (row, col) pair
-    order = np.lexsort((cols, rows))
-    rows, cols, vals = rows[order], cols[order], vals[order]
-    first = np.concatenate([[True], (rows[1:] != rows[:-1]) | (cols[1:] != cols[:-1])])
-    group = np.cumsum(first) - 1
-    w = np.bincount(group, weights=vals)
-    r, c = rows[first], cols[first]
-    keep = ~border[r]
-    r, c, w = r[keep], c[keep], w[keep]
-    centres = np.unique(r)
-    size = np.bincount(r, minlength=n)[centres] + 1
-    start = np.concatenate([[0], np.cumsum(size)]).astype(np.int32)
-    vertex = np.empty(start[-1], np.int64)
-    weight = np.empty(start[-1])
-    vertex[start[:-1]] = centres
-    weight[start[:-1]] = -np.bincount(r, weights=w, minlength=n)[centres]
-    # r is sorted: the neighbours of each centre are consecutive, after the centre's own slot
-    run_start = np.flatnonzero(np.concatenate([[True], r[1:] != r[:-1]]))
-    slot = np.arange(len(r)) - np.repeat(run_start, size - 1)
-    pos = np.repeat(start[:-1], size - 1) + 1 + slot
-    vertex[pos] = c
-    weight[pos] = w
-    return BendingStencils(start, vertex.astype(np.int32), weight, bend_stiffness / area[centres])
+        return empty
+    opposite = _opposite_vertices(tri)
+    inner = np.all(opposite >= 0, axis=1)
+    t, opp = tri[inner], opposite[inner]
+    if not len(t):
+        return empty
+    patch = np.concatenate([t, opp], axis=1)  # (m, 6)
+    a, b, c = x[t[:, 0]], x[t[:, 1]], x[t[:, 2]]
+    eu = b - a
+    eu /= np.linalg.norm(eu, axis=1, keepdims=True)
+    n = np.cross(b - a, c - a)
+    area = 0.5 * np.linalg.norm(n, axis=1)
+    n /= 2.0 * area[:, None]
+    ev = np.cross(n, eu)
+    r = x[patch] - a[:, None, :]
+    u, v = np.einsum("mkd,md->mk", r, eu), np.einsum("mkd,md->mk", r, ev)
+    # quadratic basis 1, u, v, u^2/2, uv, v^2/2 at the six points; its inverse's last rows give x_uu, x_uv, x_vv
+    basis = np.stack([np.ones_like(u), u, v, 0.5 * u * u, u * v, 0.5 * v * v], axis=2)
+    scale = np.sqrt(area)[:, None]  # conditioning: solve in units of the triangle's size
+    power = np.array([0, 1, 1, 2, 2, 2])
+    sb = basis / scale[:, :, None] ** power
+    cond = np.linalg.cond(sb)
+    ok = cond < 1e6  # six points on a conic: no unique quadratic (skipped)
+    inv = np.zeros_like(sb)
+    inv[ok] = np.linalg.inv(sb[ok])
+    hessian = inv[:, 3:6, :] / scale[:, :, None] ** 2  # (m, 3, 6) [1/m^2]
+    hessian[:, :, 0] -= hessian.sum(axis=2)  # exact zero sum (rounding): constants carry no energy
+    keep = np.flatnonzero(ok)
+    m = len(keep)
+    vertex = np.repeat(patch[keep], 3, axis=0)  # (3m, 6): uu, uv, vv of each triangle
+    weight = hessian[keep].reshape(3 * m, 6)
+    stiffness = bend_stiffness * np.repeat(area[keep], 3) * np.tile([1.0, 2.0, 1.0], m)
+    start = np.arange(0, 6 * 3 * m + 1, 6, dtype=np.int32)
+    return BendingStencils(start, vertex.ravel().astype(np.int32), weight.ravel(), stiffness)
 
 
 def bending_energy(stencils: BendingStencils, x: np.ndarray) -> float:
@@ -158,27 +177,29 @@ def solve_cloth_bending(
     bend_lambda: wp.array(dtype=wp.vec3),
     cloth_dx: wp.array(dtype=wp.vec3),
 ):
-    """XPBD for the linear constraint L_v(x + dx) = 0 of compliance A_v / D [m/N] (one colour: no shared vertex)."""
-    s = wp.tid() + index_offset + begin
-    b = stencil_start[s]
-    e = stencil_start[s + 1]
-    c = stencil_vertex[b]
-    xc = cloth_x[c]
-    dc = cloth_dx[c]
-    wc = stencil_weight[b]
-    w_sum = cloth_inv_mass[c] * wc * wc
-    L = wp.vec3(0.0)
-    for k in range(b + 1, e):
-        j = stencil_vertex[k]
-        wk = stencil_weight[k]
-        # relative positions first: float32 positions a metre from the origin would swamp the step's motion
-        L += wk * ((cloth_x[j] - xc) + (cloth_dx[j] - dc))
-        w_sum += cloth_inv_mass[j] * wk * wk
-    alpha = stencil_compliance[s] / (dt * dt)
-    if w_sum + alpha <= 0.0:
-        return
-    dl = (-L - alpha * bend_lambda[s]) / (w_sum + alpha)
-    bend_lambda[s] = bend_lambda[s] + dl
-    for k in range(b, e):
-        j = stencil_vertex[k]
-        cloth_dx[j] = cloth_dx[j] + (cloth_inv_mass[j] * stencil_weight[k]) * dl
+    """XPBD for the linear constraints L_s(x + dx) = 0 of compliance 1 / k_s [1/(J m^2)], the three of one triangle
+    in turn (one colour of triangles: no shared vertex)."""
+    element = wp.tid() + index_offset + begin
+    for r in range(ROWS_PER_ELEMENT):
+        s = element * ROWS_PER_ELEMENT + r
+        b = stencil_start[s]
+        e = stencil_start[s + 1]
+        c = stencil_vertex[b]
+        xc = cloth_x[c]
+        dc = cloth_dx[c]
+        wc = stencil_weight[b]
+        w_sum = cloth_inv_mass[c] * wc * wc
+        L = wp.vec3(0.0)
+        for k in range(b + 1, e):
+            j = stencil_vertex[k]
+            wk = stencil_weight[k]
+            # relative positions first: float32 positions a metre from the origin would swamp the step's motion
+            L += wk * ((cloth_x[j] - xc) + (cloth_dx[j] - dc))
+            w_sum += cloth_inv_mass[j] * wk * wk
+        alpha = stencil_compliance[s] / (dt * dt)
+        if w_sum + alpha > 0.0:
+            dl = (-L - alpha * bend_lambda[s]) / (w_sum + alpha)
+            bend_lambda[s] = bend_lambda[s] + dl
+            for k in range(b, e):
+                j = stencil_vertex[k]
+                cloth_dx[j] = cloth_dx[j] + (cloth_inv_mass[j] * stencil_weight[k]) * dl

@@ -18,6 +18,7 @@ import numpy as np
 import warp as wp
 
 from .bending import (
+    ROWS_PER_ELEMENT,
     BendingStencils,
     bending_stencils,
     compute_cloth_bending_vector,
@@ -117,8 +118,11 @@ class ClothSolverModel:
             if len(st):
                 (implicit if s.solver == "xpbd" else explicit).append((st, o))
         st = _concat_stencils(implicit)
-        order, self.bend_colors = color_order(color_constraints(st.padded(), vertex_count))
-        st = _reorder(st, order)
+        # a triangle's three stencils (x_uu, x_uv, x_vv) share its six vertices and are solved by one thread
+        elements = st.padded()[0::ROWS_PER_ELEMENT]
+        order, self.bend_colors = color_order(color_constraints(elements, vertex_count))
+        rows = (ROWS_PER_ELEMENT * order[:, None] + np.arange(ROWS_PER_ELEMENT)).ravel()
+        st = _reorder(st, rows)
         self.bend_count = len(st)
         self.bend_start, self.bend_vertex, self.bend_weight = f(st.start, int), f(st.vertex, int), f(st.weight)
         self.bend_compliance = f(1.0 / np.maximum(st.stiffness, 1e-300))
