@@ -15,6 +15,7 @@ import warp as wp
 
 from .cloth.mesh import ClothMesh, build_mesh
 from .cloth.sheet import ClothSheet, build_sheet
+from .collision.shapes import Collider, build_collider
 from .sph_kernels import kernel_coefficients
 from .wall_tables import compute_wall_tables, lattice_kernel_sum
 
@@ -104,6 +105,10 @@ class Model:
             ``wall_tables``.
         domain_lower, domain_upper [m]: the box walls.
     Cloth (mass-spring, section 4): see ``cloth_*`` attributes, all empty when the scene has no cloth.
+        cloth_thickness [m]: least distance of each vertex from a collider, shape (vertex_count,), float32.
+    Colliders (``collision``): collider_count; colliders (host ``shapes.BuiltCollider`` list); collider_params (device
+        array of ``colliders.ColliderParams``, None without colliders); collider_meshes (the ``wp.Mesh`` of each mesh
+        collider, kept alive here).
     coupling: the particle-cloth coupling method, one of COUPLING_NAMES.
     """
 
@@ -174,6 +179,7 @@ class ModelBuilder:
         self.fluid_velocities: list[np.ndarray] = []
         self.emitters: list[Emitter] = []
         self.sheets: list[ClothSheet] = []
+        self.colliders: list[Collider] = []
 
     @property
     def smoothing_length(self) -> float:
@@ -231,6 +237,10 @@ class ModelBuilder:
         (``cloth.mesh.ClothMesh``); both become the same springs, masses and triangles."""
         self.sheets.append(sheet)
 
+    def add_collider(self, collider: Collider):
+        """Add a solid obstacle (``collision.shapes.Collider``); fluid placed inside it is dropped by ``finalize``."""
+        self.colliders.append(collider)
+
     @property
     def fluid_initial_count(self) -> int:
         return int(sum(len(p) for p in self.fluid_points))
@@ -269,7 +279,11 @@ class ModelBuilder:
         initial_v = np.concatenate(self.fluid_velocities) if self.fluid_velocities else np.zeros((0, 3))
         if self.jitter > 0.0 and len(initial):
             initial = initial + rng.uniform(-self.jitter, self.jitter, initial.shape) * s
-        capacity = self.fluid_capacity
+        if self.colliders:
+            initial, initial_v = self._finalize_colliders(m, device, initial, initial_v)
+        else:
+            m.collider_count, m.colliders, m.collider_params, m.collider_meshes = 0, [], None, []
+        capacity = len(initial) + sum(e.capacity for e in self.emitters)
         m.fluid_particle_capacity = capacity
         m.fluid_initial_count = len(initial)
         x0 = np.zeros((capacity, 3))
@@ -288,6 +302,18 @@ class ModelBuilder:
         m.emitter_disc_offsets = [wp.array(e.disc_offsets, dtype=wp.vec3, device=device) for e in self.emitters]
         self._finalize_cloth(m, device)
         return m
+
+    def _finalize_colliders(self, m: Model, device, initial: np.ndarray, initial_v: np.ndarray):
+        """Colliders onto the device; the fluid's initial particles closer than half a spacing to one are dropped."""
+        from .collision.colliders import collider_distance_at, upload_colliders
+
+        diagonal = float(np.linalg.norm(self.domain_upper - self.domain_lower))
+        m.colliders = [build_collider(c, display_size=diagonal) for c in self.colliders]
+        m.collider_count = len(m.colliders)
+        m.collider_params, m.collider_meshes = upload_colliders(m.colliders, device)
+        distance, _ = collider_distance_at(m.collider_params, initial, 0.0, self.spacing, device)
+        keep = distance >= 0.5 * self.spacing
+        return initial[keep], initial_v[keep]
 
     def _finalize_cloth(self, m: Model, device):
         built = [build_mesh(s) if isinstance(s, ClothMesh) else build_sheet(s) for s in self.sheets]
@@ -318,6 +344,8 @@ class ModelBuilder:
         m.cloth_inv_mass = wp.array(inv_mass.astype(np.float32), dtype=float, device=device)
         m.cloth_vertex_mass = wp.array(m.cloth_vertex_mass_np.astype(np.float32), dtype=float, device=device)
         m.cloth_damping = wp.array(m.cloth_damping_np, dtype=float, device=device)
+        thickness = [np.full(len(b.x), cloth_thickness(sheet, b)) for sheet, b in zip(self.sheets, built, strict=True)]
+        m.cloth_thickness = wp.array(cat(thickness, (0,), np.float32), dtype=float, device=device)
         m.cloth_tri = wp.array(m.cloth_tri_np, dtype=wp.vec3i, device=device)
         m.cloth_tri_sheet = wp.array(cat(tri_sheet, (0,), np.int32), dtype=int, device=device)
         m.cloth_tri_boundary = wp.array(cat(tri_boundary, (0,), np.int32), dtype=int, device=device)
@@ -357,3 +385,12 @@ class ModelBuilder:
         # of the sheet lies from every centroid: 0.527 of a square quad's side for two triangles per quad (sampled);
         # 0.75 leaves 40 % for stretch and shear. That distance is one voxel, so the 27 voxels hold the centroid.
         m.cloth_grid_cell_size = math.sqrt(m.fluid_smoothing_length**2 + (0.75 * centroid_spacing) ** 2)
+
+
+def cloth_thickness(sheet, built) -> float:
+    """A cloth's thickness [m]: its own, or half the mean length of its triangles' edges."""
+    if getattr(sheet, "thickness", None) is not None:
+        return float(sheet.thickness)
+    tri = built.tri
+    edges = np.unique(np.sort(np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]]), axis=1), axis=0)
+    return 0.5 * float(np.linalg.norm(built.x[edges[:, 1]] - built.x[edges[:, 0]], axis=1).mean())

@@ -6,8 +6,10 @@ failure, so what was written stays valid). ``frame`` is a dict of numpy arrays w
     time (s), fluid_x, fluid_v (float32, (N, 3), active particles in creation order), fluid_rho (N), fluid_mass (N),
     cloth_x, cloth_v ((V, 3)), cloth_mass (V), cloth_pinned (V, bool), cloth_tri ((T, 3) int32)
 
-plus ``frame_index`` (int). ``run_info`` is a dict with ``out_dir`` (Path or None), ``scene`` (name), ``frame_rate``,
-``frames``, ``spacing`` [m], ``domain_lower``, ``domain_upper`` and ``cloth_sheets`` (list of vertex/tri ranges).
+plus ``frame_index`` (int), and in a scene with colliders ``collider_x`` ((C, 3) float32, every collider's surface
+at the frame's time) and ``collider_tri`` ((K, 3) int32). ``run_info`` is a dict with ``out_dir`` (Path or None),
+``scene`` (name), ``frame_rate``, ``frames``, ``spacing`` [m], ``domain_lower``, ``domain_upper``, ``cloth_sheets``
+(list of vertex/tri ranges) and ``colliders`` (shape, moves, vertex/tri ranges).
 A new output format is one new Recorder. ``prepare()`` comes first, on the main thread, before the run starts any
 thread: a recorder names the modules its threads import in ``modules`` (a first import on a writer thread can
 deadlock against one on the main thread, see ``sphcloth.runtime``).

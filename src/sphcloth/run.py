@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import warp as wp
 
+from .collision.shapes import collider_ranges, collider_surfaces
 from .grid import MAX_ROW_POINTS
 from .model import Model
 from .recorder import NpzFrameWriter, Recorder, atomic_write_bytes
@@ -42,6 +43,8 @@ def frame_snapshot(sim: Simulator, frame_index: int) -> dict:
         "cloth_pinned": m.cloth_pinned_np.copy(),
         "cloth_tri": m.cloth_tri_np.copy(),
     }
+    if m.collider_count:  # the colliders' surfaces at the frame's time (collision.shapes)
+        frame["collider_x"], frame["collider_tri"] = collider_surfaces(m.colliders, float(frame["time"]))
     return frame
 
 
@@ -60,6 +63,7 @@ def run_info(scene: Scene, model: Model, out_dir, frames: int) -> dict:
         "domain_lower": model.domain_lower.tolist(),
         "domain_upper": model.domain_upper.tolist(),
         "cloth_sheets": sheets,
+        "colliders": collider_ranges(model.colliders),
         "device": str(model.device),
     }
 

@@ -20,6 +20,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from .cloth.mesh import ClothMesh, build_mesh, max_stable_dt_mesh
 from .cloth.sheet import PIN_NAMES, ClothSheet, max_stable_dt, pinned_mask, sheet_corners
+from .collision.config import ColliderConfig, check_colliders, resolve_paths, to_collider
 from .model import ModelBuilder
 
 PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
@@ -142,6 +143,7 @@ class ClothConfig(Strict):
     shear_stiffness: PositiveFloat = 1000.0
     damping: NonNegativeFloat = 1.0
     pin: str | list[Annotated[list[int], Field(min_length=2, max_length=2)]] = "corners"
+    thickness: PositiveFloat | None = Field(None, description="distance kept from colliders [m]; half the mean edge")
 
     @field_validator("pin")
     @classmethod
@@ -167,6 +169,7 @@ class Scene(Strict):
     domain: DomainConfig
     fluid: FluidConfig
     cloth: list[ClothConfig] = []
+    colliders: list[ColliderConfig] = []
 
 
 def _format_validation_error(err: ValidationError, source: str) -> str:
@@ -233,6 +236,7 @@ def parse_scene(data: dict, source: str = "scene", base_dir=None) -> Scene:
     for c in scene.cloth:
         if c.mesh is not None:
             c.mesh = str((base / c.mesh).resolve())
+    resolve_paths(scene.colliders, base)
     check_scene(scene, source)
     return scene
 
@@ -353,6 +357,10 @@ def check_scene(scene: Scene, source: str = "scene", particles: int | None = Non
         outside = [p for p in corners if not _inside(p, lo, hi)]
         if outside:
             raise SceneError(f"{source}: cloth.{k}: corner {np.round(outside[0], 4).tolist()} is outside the domain")
+    try:
+        check_colliders(scene.colliders, lo, hi, scene.simulation.frames / scene.simulation.frame_rate, source)
+    except ValueError as e:
+        raise SceneError(str(e)) from None
     n, spacing, dt = resolution(scene, particles)
     h = spacing * f.smoothing_ratio
     viscosity_floor = MIN_VISCOSITY_NUMBER * f.rest_density * f.speed_of_sound * h
@@ -490,6 +498,7 @@ def _sheet(c: ClothConfig) -> ClothSheet | ClothMesh:
             damping=c.damping,
             pin_vertices=list(c.pin_vertices),
             pin_box=box,
+            thickness=c.thickness,
         )
     return ClothSheet(
         resolution=c.resolution,
@@ -501,6 +510,7 @@ def _sheet(c: ClothConfig) -> ClothSheet | ClothMesh:
         shear_stiffness=c.shear_stiffness,
         damping=c.damping,
         pin=c.pin if isinstance(c.pin, str) else [list(p) for p in c.pin],
+        thickness=c.thickness,
     )
 
 
@@ -543,4 +553,6 @@ def build_model_builder(scene: Scene, *, particles: int | None = None, seed: int
             )
     for c in scene.cloth:
         builder.add_cloth_sheet(_sheet(c))
+    for c in scene.colliders:
+        builder.add_collider(to_collider(c))
     return builder

@@ -14,6 +14,7 @@ import numpy as np
 import warp as wp
 
 from .cloth.mass_spring import integrate_cloth
+from .collision.colliders import Colliders, compute_collider_density, solve_cloth_colliders, solve_fluid_colliders
 from .coupling.exact import (
     ExactCoupling,
     compute_closest_cloth_point,
@@ -37,12 +38,12 @@ from .grid import UniformGrid
 from .model import Model, State
 from .parallel import LIGHT_SPLIT_ROWS, StepLauncher, row_kernel
 
-for _kernel in (compute_fluid_density, eval_fluid_forces):
+for _kernel in (compute_fluid_density, eval_fluid_forces, compute_collider_density, solve_fluid_colliders):
     row_kernel(_kernel)
 # eq. 5's work is in the few layers of fluid within a voxel of the cloth: dealt finer
 row_kernel(compute_closest_triangle, chunks_per_thread=4)
 row_kernel(compute_closest_cloth_point, chunks_per_thread=4)
-for _kernel in (eval_fluid_cloth_forces, eval_fluid_cloth_forces_exact, integrate_cloth):
+for _kernel in (eval_fluid_cloth_forces, eval_fluid_cloth_forces_exact, integrate_cloth, solve_cloth_colliders):
     row_kernel(_kernel, chunks_per_thread=1)
 # a few nanoseconds a row: below LIGHT_SPLIT_ROWS a chunk costs less than handing it to a thread (parallel notes)
 for _kernel in (integrate_fluid, apply_cell_order, compute_cloth_centroids):
@@ -57,10 +58,22 @@ KERNEL_MODULES = tuple(
         "sphcloth.coupling.harada2007",
         "sphcloth.coupling.exact",
         "sphcloth.cloth.mass_spring",
+        "sphcloth.collision.colliders",
     )
 )
 
-PHASES = ("fluid_grid", "cloth_grid", "distance", "density", "coupling", "forces", "cloth", "integrate", "crossings")
+PHASES = (
+    "fluid_grid",
+    "cloth_grid",
+    "distance",
+    "density",
+    "coupling",
+    "forces",
+    "cloth",
+    "integrate",
+    "crossings",
+    "colliders",
+)
 COUPLINGS = {"harada2007": Harada2007Coupling, "exact": ExactCoupling}
 """Particle-cloth coupling methods by the name a scene gives (``simulation.coupling``), a file each in ``coupling``."""
 
@@ -112,6 +125,8 @@ class Simulator:
         self.phase_hook = None
         self.coupling = COUPLINGS[model.coupling](self) if nt > 0 else None
         """The particle-cloth coupling method (``coupling.harada2007`` or ``coupling.exact``), None without cloth."""
+        self.colliders = Colliders(self) if model.collider_count > 0 else None
+        """The colliders' fluid boundary and cloth contact (``collision.colliders``), None without colliders."""
 
     # -- construction -------------------------------------------------------------------------------------------
     def _fluid_params(self) -> FluidParams:
@@ -166,10 +181,12 @@ class Simulator:
         self.build_grids(s, t)
         self.compute_cloth_distance(t, s)
         self.compute_fluid_density(t)
+        self.compute_collider_density(t)
         self.eval_coupling_forces(t, s)
         self.eval_fluid_forces(t)
         self.integrate_cloth(s, t)
         self.integrate_fluid(t)
+        self.solve_colliders(t)
         self.solve_cloth_crossings(s, t)
         self.state_0, self.state_1 = t, s
         self.step_count += 1
@@ -259,6 +276,12 @@ class Simulator:
             outputs=[self.fluid_density, self.fluid_pressure],
         )
 
+    def compute_collider_density(self, t: State):
+        """Eq. 9 of the colliders' walls added to the density (pressure recomputed), their eq. 7-8 kept for later."""
+        self._phase("colliders")
+        if self.colliders is not None:
+            self.colliders.compute_density(t)
+
     def eval_coupling_forces(self, t: State, s: State):
         """Eq. 7-9 on the fluid (into ``fluid_acceleration``), then eq. 10-11 on the cloth and the step's counters."""
         self._phase("coupling")
@@ -328,6 +351,13 @@ class Simulator:
             inputs=[t.fluid_active_count, self.fluid_acceleration, self.model.dt],
             outputs=[t.fluid_x, t.fluid_v],
         )
+
+    def solve_colliders(self, t: State):
+        """Cloth vertices kept their thickness from the colliders (with friction); the colliders' forces on the fluid
+        applied and no particle left inside one."""
+        self._phase("colliders")
+        if self.colliders is not None:
+            self.colliders.solve(t)
 
     def solve_cloth_crossings(self, s: State, t: State):
         """Continuous contact (exact coupling): no particle passes through the cloth within the step."""

@@ -21,6 +21,8 @@ from .recorder import Recorder
 
 CLOTH_RGB = (235, 107, 31)
 """Cloth colour in the viewer (the preview's orange)."""
+COLLIDER_RGB = (148, 158, 178)
+"""Colliders in the viewer (the preview's blue-grey)."""
 
 
 def box_edges(lower, upper) -> np.ndarray:
@@ -37,6 +39,7 @@ class ViserRecorder(Recorder):
         self.server = server
         self.fluid = None
         self.cloth = None
+        self.colliders = []
 
     def begin(self, run_info: dict):
         from .render.video import frame_camera
@@ -68,6 +71,8 @@ class ViserRecorder(Recorder):
         self.server.initial_camera.up = (0.0, 0.0, 1.0)
         self.server.initial_camera.fov = math.radians(cam["view_angle"])
         self.fluid = self.cloth = None
+        self.collider_ranges = run_info.get("colliders") or []
+        self.colliders = []
 
     def log_frame(self, frame: dict):
         from .render.video import speed_colors
@@ -90,7 +95,30 @@ class ViserRecorder(Recorder):
                 self.cloth = scene.add_mesh_simple("/cloth", cloth_x, tri, color=CLOTH_RGB, side="double")
             elif len(tri):
                 self.cloth.vertices = cloth_x
+            self._log_colliders(frame)
         self.server.flush()
+
+    def _log_colliders(self, frame: dict):
+        """Each collider as a mesh, added once; a moving one's vertices are updated every frame."""
+        for k, c in enumerate(self.collider_ranges):
+            (v0, v1), (t0, t1) = c["vertices"], c["triangles"]
+            x = np.asarray(frame["collider_x"][v0:v1], np.float32)
+            if k == len(self.colliders):
+                tri = np.asarray(frame["collider_tri"][t0:t1], np.int32) - v0
+                opacity = 0.5 if c["shape"] == "mesh" else 1.0
+                self.colliders.append(
+                    self.server.scene.add_mesh_simple(
+                        f"/colliders/{k}",
+                        x,
+                        tri,
+                        color=COLLIDER_RGB,
+                        opacity=opacity,
+                        flat_shading=c["shape"] not in ("sphere", "capsule"),
+                        side="double",
+                    )
+                )
+            elif c["moves"]:
+                self.colliders[k].vertices = x
 
     def end(self):
         pass

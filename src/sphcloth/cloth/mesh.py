@@ -49,6 +49,8 @@ class ClothMesh:
     damping: float = 1.0
     pin_vertices: list[int] = dataclasses.field(default_factory=list)
     pin_box: tuple | None = None
+    thickness: float | None = None
+    """Least distance [m] kept from colliders; None: half the mean edge length (``model.cloth_thickness``)."""
 
 
 class _Unreadable(Exception):

@@ -30,6 +30,8 @@ class ClothSheet:
     shear_stiffness: float = 500.0
     damping: float = 1.0
     pin: str | list = "corners"
+    thickness: float | None = None
+    """Least distance [m] kept from colliders; None: half the mean edge length (``model.cloth_thickness``)."""
 
 
 @dataclasses.dataclass

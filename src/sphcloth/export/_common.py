@@ -18,6 +18,14 @@ def cloth_sheets(frame: dict, run_info: dict):
         yield k, frame["cloth_x"][v0:v1], frame["cloth_v"][v0:v1], tri
 
 
+def colliders(frame: dict, run_info: dict):
+    """Yield ``(k, shape, moves, points, triangles)`` per collider, triangles indexing that collider's points."""
+    for k, c in enumerate(run_info.get("colliders") or []):
+        (v0, v1), (t0, t1) = c["vertices"], c["triangles"]
+        tri = np.asarray(frame["collider_tri"][t0:t1], dtype=np.int32) - np.int32(v0)
+        yield k, c["shape"], c["moves"], frame["collider_x"][v0:v1], tri
+
+
 def vertex_normals(points: np.ndarray, tri: np.ndarray) -> np.ndarray:
     """Area-weighted unit vertex normals of a triangle mesh, float32 (V, 3); zero where a vertex has no area."""
     p = np.asarray(points, dtype=np.float64)

@@ -8,6 +8,8 @@ Layout (``/World`` is the default prim; metres (``metersPerUnit = 1``), Z up, ``
                         change from frame to frame (emitters), every time-sampled array has that frame's length.
     /World/Cloth/Sheet<k>  UsdGeomMesh, double sided: static topology, time-sampled points [m], velocities [m/s] and
                         vertex normals.
+    /World/Colliders/Collider<k>  UsdGeomMesh of each collider's surface (its tessellation for analytic shapes):
+                        static topology; points [m] time-sampled for a moving collider, a default value otherwise.
     /World/FluidSurface UsdGeomMesh, only for frames whose dict holds ``surface_vertices`` (M, 3) [m] and
                         ``surface_faces`` (F, 3) (a surface reconstruction, e.g. ``--surface``): time-sampled points,
                         topology and normals.
@@ -23,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from ..recorder import Recorder
-from ._common import atomic_path, cloth_sheets, vertex_normals
+from ._common import atomic_path, cloth_sheets, colliders, vertex_normals
 
 USD_FILE = "sphcloth.usdc"
 
@@ -71,6 +73,11 @@ class UsdExporter(Recorder):
             UsdGeom.Scope.Define(stage, "/World/Cloth")
         for k in range(len(run_info.get("cloth_sheets") or [])):
             self.sheets.append(UsdGeom.Mesh.Define(stage, f"/World/Cloth/Sheet{k}"))
+        self.colliders = []
+        if run_info.get("colliders"):
+            UsdGeom.Scope.Define(stage, "/World/Colliders")
+        for k in range(len(run_info.get("colliders") or [])):
+            self.colliders.append(UsdGeom.Mesh.Define(stage, f"/World/Colliders/Collider{k}"))
         self.surface = None
         self.last_count = None
         self._clear_from(self.start)
@@ -86,7 +93,7 @@ class UsdExporter(Recorder):
         self.last_frame = int(max(samples)) if samples else -1
 
     def log_frame(self, frame: dict):
-        from pxr import UsdGeom, Vt
+        from pxr import Usd, UsdGeom, Vt
 
         t = float(frame["frame_index"])
         x = np.ascontiguousarray(frame["fluid_x"], dtype=np.float32)
@@ -115,6 +122,18 @@ class UsdExporter(Recorder):
             mesh.GetVelocitiesAttr().Set(Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(velocities)), t)
             mesh.GetNormalsAttr().Set(Vt.Vec3fArray.FromNumpy(vertex_normals(p, tri)), t)
             mesh.GetExtentAttr().Set(_extent(p), t)
+        for k, _shape, moves, points, tri in colliders(frame, self.info):
+            mesh = self.colliders[k]
+            first = not mesh.GetFaceVertexIndicesAttr().HasAuthoredValue()
+            if first:
+                mesh.GetFaceVertexCountsAttr().Set(Vt.IntArray.FromNumpy(np.full(len(tri), 3, dtype=np.int32)))
+                mesh.GetFaceVertexIndicesAttr().Set(Vt.IntArray.FromNumpy(tri.reshape(-1).astype(np.int32)))
+                mesh.GetSubdivisionSchemeAttr().Set(UsdGeom.Tokens.none)
+            if moves or first:
+                p = np.ascontiguousarray(points, dtype=np.float32)
+                when = t if moves else Usd.TimeCode.Default()
+                mesh.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(p), when)
+                mesh.GetExtentAttr().Set(_extent(p), when)
         if "surface_vertices" in frame and "surface_faces" in frame:
             self._log_surface(frame, t)
         self.last_frame = max(self.last_frame, int(t))

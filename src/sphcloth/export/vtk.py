@@ -2,7 +2,9 @@
 
     out_dir/vtk/fluid_00000.vtu     vertex cells; point data velocity [m/s] (N, 3), density [kg/m^3], mass [kg]
     out_dir/vtk/cloth<k>_00000.vtu  triangle cells; point data velocity, normal, pinned (uint8)
-    out_dir/vtk/fluid.pvd, out_dir/vtk/cloth<k>.pvd   collections: one DataSet per frame, timestep = time [s]
+    out_dir/vtk/collider<k>_00000.vtu  triangle cells of each collider's surface (its tessellation for analytic shapes)
+    out_dir/vtk/fluid.pvd, out_dir/vtk/cloth<k>.pvd, out_dir/vtk/collider<k>.pvd
+                                    collections: one DataSet per frame, timestep = time [s]
 
 Open the ``.pvd`` files in ParaView for the animation. Files are written to a temporary name and renamed; the
 ``.pvd`` is rewritten after every frame, so it always lists whole files only. A resumed run keeps the entries of the
@@ -18,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from ..recorder import Recorder, atomic_write_bytes
-from ._common import atomic_path, cloth_sheets, vertex_normals
+from ._common import atomic_path, cloth_sheets, colliders, vertex_normals
 
 
 def write_vtu(path: Path, points, cells: list, point_data: dict):
@@ -57,6 +59,7 @@ class VtkExporter(Recorder):
         self.folder.mkdir(parents=True, exist_ok=True)
         start = int(run_info.get("start_frame", 0))
         names = ["fluid", *[f"cloth{k}" for k in range(len(run_info.get("cloth_sheets") or []))]]
+        names += [f"collider{k}" for k in range(len(run_info.get("colliders") or []))]
         self.series = {}
         for name in names:
             pattern = re.compile(rf"{name}_(\d+)\.vtu$")
@@ -82,6 +85,9 @@ class VtkExporter(Recorder):
                 "pinned": frame["cloth_pinned"][v0:v1].astype(np.uint8),
             }
             self._write(f"cloth{k}", i, time, points, [("triangle", tri.astype(np.int64))], point_data)
+        for k, _shape, _moves, points, tri in colliders(frame, self.info):
+            point_data = {"normal": vertex_normals(points, tri)}
+            self._write(f"collider{k}", i, time, points, [("triangle", tri.astype(np.int64))], point_data)
 
     def _write(self, name: str, i: int, time: float, points, cells, point_data):
         file = f"{name}_{i:05d}.vtu"

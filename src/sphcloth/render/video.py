@@ -3,7 +3,8 @@
 Rendering is VTK (through pyvista) in an offscreen window: on a machine without a display VTK opens an EGL context
 on Mesa's software rasterizer (llvmpipe), so no X server and no GPU are needed. The fluid is drawn as shaded point
 sprites ("spheres") coloured by speed, or, with ``surface=True``, as the marching-cubes surface of ``surface.py``; the
-cloth as a lit, smooth-shaded, two-sided mesh; a floor at the bottom of the domain; a fixed camera framing the domain.
+cloth as a lit, smooth-shaded, two-sided mesh; colliders as blue-grey solids (mesh colliders see-through); a floor at
+the bottom of the domain; a fixed camera framing the domain.
 Frames are encoded by the ffmpeg that ``imageio-ffmpeg`` ships.
 
 Everything heavy runs in one background thread (the OpenGL context lives there): ``log_frame`` only queues the frame,
@@ -27,6 +28,9 @@ CLOTH_COLOR = (0.92, 0.42, 0.12)
 """Cloth, front and back (RGB 0..1): an orange no fluid colour comes near."""
 CLOTH_BACK_COLOR = (0.80, 0.33, 0.10)
 FLOOR_COLOR = (0.62, 0.62, 0.60)
+COLLIDER_COLOR = (0.58, 0.62, 0.70)
+"""Colliders: a blue-grey between the floor and the fluid; mesh colliders (containers, often) are drawn see-through."""
+MESH_COLLIDER_OPACITY = 0.45
 SURFACE_COLOR = (0.20, 0.50, 0.95)
 BACKGROUND = ((0.97, 0.97, 0.97), (0.80, 0.80, 0.82))
 SPEED_STOPS = np.array([[0.05, 0.20, 0.65], [0.10, 0.55, 0.95], [0.55, 0.90, 1.00]], dtype=np.float32)
@@ -141,17 +145,25 @@ class SceneRenderer:
         back = pv.Property(color=CLOTH_BACK_COLOR, ambient=0.25, diffuse=0.75, specular=0.1)
         self.cloth_actor.backface_prop = back
         self.fluid_actor.visibility = self.surface_actor.visibility = self.cloth_actor.visibility = False
+        self.collider_actors = []
+        for c in run_info.get("colliders") or []:
+            opacity = MESH_COLLIDER_OPACITY if c["shape"] == "mesh" else 1.0
+            mesh = pv.PolyData(np.zeros((3, 3), np.float32), faces=np.array([3, 0, 1, 2]))
+            actor = p.add_mesh(mesh, color=COLLIDER_COLOR, opacity=opacity, ambient=0.3, diffuse=0.7, specular=0.2)
+            actor.visibility = False
+            self.collider_actors.append((c, actor))
         self.plotter = p
 
-    def _set_mesh(self, actor, x: np.ndarray, tri: np.ndarray):
+    def _set_mesh(self, actor, x: np.ndarray, tri: np.ndarray, smooth: bool = True):
         pv = self.pv
         if len(tri) == 0:
             actor.visibility = False
             return
         faces = np.hstack([np.full((len(tri), 1), 3, np.int64), tri.astype(np.int64)]).ravel()
         mesh = pv.PolyData(np.asarray(x, np.float32), faces=faces)
-        mesh.point_data["Normals"] = vertex_normals(np.asarray(x, np.float32), tri)
-        mesh.point_data.active_normals_name = "Normals"
+        if smooth:  # flat shading (VTK's face normals) keeps the sharp edges of boxes and meshes
+            mesh.point_data["Normals"] = vertex_normals(np.asarray(x, np.float32), tri)
+            mesh.point_data.active_normals_name = "Normals"
         actor.mapper.SetInputData(mesh)
         actor.visibility = True
 
@@ -173,6 +185,10 @@ class SceneRenderer:
         else:
             self.fluid_actor.visibility = False
         self._set_mesh(self.cloth_actor, frame["cloth_x"], frame["cloth_tri"])
+        for c, actor in self.collider_actors:
+            (v0, v1), (t0, t1) = c["vertices"], c["triangles"]
+            smooth = c["shape"] in ("sphere", "capsule")
+            self._set_mesh(actor, frame["collider_x"][v0:v1], frame["collider_tri"][t0:t1] - v0, smooth)
         self.plotter.render()
         return np.asarray(self.plotter.screenshot(return_img=True))[..., :3].copy()
 
@@ -253,8 +269,8 @@ class VideoRecorder(Recorder):
             self._thread.start()
 
     def log_frame(self, frame: dict):
-        keys = ("frame_index", "fluid_x", "fluid_v", "cloth_x", "cloth_tri")
-        frame = {k: np.array(frame[k]) for k in keys}
+        keys = ("frame_index", "fluid_x", "fluid_v", "cloth_x", "cloth_tri", "collider_x", "collider_tri")
+        frame = {k: np.array(frame[k]) for k in keys if k in frame}
         if not self.background:
             self._render_one(frame)
             return
