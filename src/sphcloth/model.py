@@ -304,7 +304,8 @@ class ModelBuilder:
         return m
 
     def _finalize_colliders(self, m: Model, device, initial: np.ndarray, initial_v: np.ndarray):
-        """Colliders onto the device; the fluid's initial particles closer than half a spacing to one are dropped."""
+        """Colliders onto the device; the fluid's initial particles closer to one than eq. 7's rest distance (one
+        spacing, where the penalty would push them) are dropped, so fluid placed around a collider starts at rest."""
         from .collision.colliders import collider_distance_at, upload_colliders
 
         diagonal = float(np.linalg.norm(self.domain_upper - self.domain_lower))
@@ -312,7 +313,7 @@ class ModelBuilder:
         m.collider_count = len(m.colliders)
         m.collider_params, m.collider_meshes = upload_colliders(m.colliders, device)
         distance, _ = collider_distance_at(m.collider_params, initial, 0.0, self.spacing, device)
-        keep = distance >= 0.5 * self.spacing
+        keep = distance >= self.spacing
         return initial[keep], initial_v[keep]
 
     def _finalize_cloth(self, m: Model, device):
