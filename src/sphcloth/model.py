@@ -17,6 +17,7 @@ from .cloth.mesh import ClothMesh, build_mesh
 from .cloth.sheet import ClothSheet, build_sheet
 from .cloth.solver import ClothSolverModel, spec_of
 from .collision.cloth import default_thickness
+from .collision.shapes import Collider, build_collider
 from .sph_kernels import kernel_coefficients
 from .wall_tables import compute_wall_tables, lattice_kernel_sum
 
@@ -110,6 +111,9 @@ class Model:
     Cloth collision (``collision.cloth``): cloth_thickness [m] and cloth_friction (Coulomb) per vertex, shape
         (vertex_count,), float32; cloth_vertex_sheet, the cloth each vertex belongs to, int32;
         cloth_sheet_self_collision, 1 where a cloth collides with itself, shape (sheet_count,), int32.
+    Colliders (``collision``): collider_count; colliders (host ``shapes.BuiltCollider`` list); collider_params (device
+        array of ``colliders.ColliderParams``, None without colliders); collider_meshes (the ``wp.Mesh`` of each mesh
+        collider, kept alive here).
     coupling: the particle-cloth coupling method, one of COUPLING_NAMES.
     """
 
@@ -180,6 +184,7 @@ class ModelBuilder:
         self.fluid_velocities: list[np.ndarray] = []
         self.emitters: list[Emitter] = []
         self.sheets: list[ClothSheet] = []
+        self.colliders: list[Collider] = []
 
     @property
     def smoothing_length(self) -> float:
@@ -237,6 +242,10 @@ class ModelBuilder:
         (``cloth.mesh.ClothMesh``); both become the same springs, masses and triangles."""
         self.sheets.append(sheet)
 
+    def add_collider(self, collider: Collider):
+        """Add a solid obstacle (``collision.shapes.Collider``); fluid placed inside it is dropped by ``finalize``."""
+        self.colliders.append(collider)
+
     @property
     def fluid_initial_count(self) -> int:
         return int(sum(len(p) for p in self.fluid_points))
@@ -275,7 +284,11 @@ class ModelBuilder:
         initial_v = np.concatenate(self.fluid_velocities) if self.fluid_velocities else np.zeros((0, 3))
         if self.jitter > 0.0 and len(initial):
             initial = initial + rng.uniform(-self.jitter, self.jitter, initial.shape) * s
-        capacity = self.fluid_capacity
+        if self.colliders:
+            initial, initial_v = self._finalize_colliders(m, device, initial, initial_v)
+        else:
+            m.collider_count, m.colliders, m.collider_params, m.collider_meshes = 0, [], None, []
+        capacity = len(initial) + sum(e.capacity for e in self.emitters)
         m.fluid_particle_capacity = capacity
         m.fluid_initial_count = len(initial)
         x0 = np.zeros((capacity, 3))
@@ -294,6 +307,19 @@ class ModelBuilder:
         m.emitter_disc_offsets = [wp.array(e.disc_offsets, dtype=wp.vec3, device=device) for e in self.emitters]
         self._finalize_cloth(m, device)
         return m
+
+    def _finalize_colliders(self, m: Model, device, initial: np.ndarray, initial_v: np.ndarray):
+        """Colliders onto the device; the fluid's initial particles closer to one than eq. 7's rest distance (one
+        spacing, where the penalty would push them) are dropped, so fluid placed around a collider starts at rest."""
+        from .collision.colliders import collider_distance_at, upload_colliders
+
+        diagonal = float(np.linalg.norm(self.domain_upper - self.domain_lower))
+        m.colliders = [build_collider(c, display_size=diagonal) for c in self.colliders]
+        m.collider_count = len(m.colliders)
+        m.collider_params, m.collider_meshes = upload_colliders(m.colliders, device)
+        distance, _ = collider_distance_at(m.collider_params, initial, 0.0, self.spacing, device)
+        keep = distance >= self.spacing
+        return initial[keep], initial_v[keep]
 
     def _finalize_cloth(self, m: Model, device):
         built = [build_mesh(s) if isinstance(s, ClothMesh) else build_sheet(s) for s in self.sheets]

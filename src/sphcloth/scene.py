@@ -23,6 +23,7 @@ from .cloth.materials import MATERIAL_NAMES, MATERIALS
 from .cloth.mesh import ClothMesh, build_mesh, max_stable_dt_mesh
 from .cloth.sheet import PIN_NAMES, ClothSheet, build_sheet, max_stable_dt, pinned_mask, sheet_corners
 from .cloth.solver import CLOTH_SOLVERS
+from .collision.config import ColliderConfig, check_colliders, resolve_paths, to_collider
 from .model import ModelBuilder
 
 PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
@@ -191,6 +192,7 @@ class Scene(Strict):
     domain: DomainConfig
     fluid: FluidConfig
     cloth: list[ClothConfig] = []
+    colliders: list[ColliderConfig] = []
 
 
 def _format_validation_error(err: ValidationError, source: str) -> str:
@@ -257,6 +259,7 @@ def parse_scene(data: dict, source: str = "scene", base_dir=None) -> Scene:
     for c in scene.cloth:
         if c.mesh is not None:
             c.mesh = str((base / c.mesh).resolve())
+    resolve_paths(scene.colliders, base)
     check_scene(scene, source)
     return scene
 
@@ -377,6 +380,10 @@ def check_scene(scene: Scene, source: str = "scene", particles: int | None = Non
         outside = [p for p in corners if not _inside(p, lo, hi)]
         if outside:
             raise SceneError(f"{source}: cloth.{k}: corner {np.round(outside[0], 4).tolist()} is outside the domain")
+    try:
+        check_colliders(scene.colliders, lo, hi, scene.simulation.frames / scene.simulation.frame_rate, source)
+    except ValueError as e:
+        raise SceneError(str(e)) from None
     n, spacing, dt = resolution(scene, particles)
     h = spacing * f.smoothing_ratio
     viscosity_floor = MIN_VISCOSITY_NUMBER * f.rest_density * f.speed_of_sound * h
@@ -606,4 +613,6 @@ def build_model_builder(scene: Scene, *, particles: int | None = None, seed: int
             )
     for c in scene.cloth:
         builder.add_cloth_sheet(_sheet(c))
+    for c in scene.colliders:
+        builder.add_collider(to_collider(c))
     return builder
