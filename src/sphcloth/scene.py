@@ -164,7 +164,7 @@ class ClothConfig(Strict):
             data = {**MATERIALS[data["material"]], **data}
         return data
 
-    self_collision: bool = Field(True, description="collide with itself (other cloths are always collided with)")
+    self_collision: bool = Field(False, description="collide with itself (other cloths are always collided with)")
     thickness: PositiveFloat | None = Field(None, description="collision thickness [m]; default half the mean edge")
     friction: NonNegativeFloat = Field(0.3, description="Coulomb friction coefficient of cloth-cloth contact")
 
