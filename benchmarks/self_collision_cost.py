@@ -1,4 +1,5 @@
-"""Wall seconds per output frame of a shipped scene with its cloths' self-collision off and on.
+"""Wall seconds per output frame of a shipped scene with cloth collision off and on (``[simulation] cloth_collision``
+and every cloth's ``self_collision``).
 
     python benchmarks/self_collision_cost.py pour 4096
 
@@ -16,14 +17,17 @@ def main(name: str, particles: int, frames: int = 3):
     init_warp(verbose=False)
     for on in (False, True):
         scene = load_scene(name)
-        scene = scene.model_copy(update={"cloth": [c.model_copy(update={"self_collision": on}) for c in scene.cloth]})
+        simulation = scene.simulation.model_copy(update={"cloth_collision": on})
+        cloth = [c.model_copy(update={"self_collision": on}) for c in scene.cloth]
+        scene = scene.model_copy(update={"simulation": simulation, "cloth": cloth})
         run = Run(scene, device="cpu", particles=particles)
         try:
             run.advance_frame()
             start = time.perf_counter()
             for _ in range(frames):
                 run.advance_frame()
-            print(f"{name} at {particles:,}: self_collision {on}: {(time.perf_counter() - start) / frames:.2f} s/frame")
+            per_frame = (time.perf_counter() - start) / frames
+            print(f"{name} at {particles:,}: cloth collision {on}: {per_frame:.2f} s/frame")
         finally:
             run.close()
 

@@ -115,6 +115,7 @@ class Model:
         array of ``colliders.ColliderParams``, None without colliders); collider_meshes (the ``wp.Mesh`` of each mesh
         collider, kept alive here).
     coupling: the particle-cloth coupling method, one of COUPLING_NAMES.
+    cloth_collision: whether cloth collides with itself and other cloth (``collision.cloth``).
     """
 
     def __init__(self):
@@ -165,6 +166,7 @@ class ModelBuilder:
         seed: int = 0,
         jitter: float = 0.0,
         coupling: str = "harada2007",
+        cloth_collision: bool = False,
     ):
         self.domain_lower = np.asarray(domain_lower, dtype=np.float64)
         self.domain_upper = np.asarray(domain_upper, dtype=np.float64)
@@ -180,6 +182,7 @@ class ModelBuilder:
         if coupling not in COUPLING_NAMES:
             raise ModelError(f"coupling: '{coupling}' is not one of {', '.join(COUPLING_NAMES)}")
         self.coupling = coupling
+        self.cloth_collision = bool(cloth_collision)
         self.fluid_points: list[np.ndarray] = []
         self.fluid_velocities: list[np.ndarray] = []
         self.emitters: list[Emitter] = []
@@ -270,6 +273,7 @@ class ModelBuilder:
         m.gravity = self.gravity.copy()
         m.dt = self.dt
         m.coupling = self.coupling
+        m.cloth_collision = self.cloth_collision
         m.domain_lower = self.domain_lower.copy()
         m.domain_upper = self.domain_upper.copy()
         m.kernel_coefficients = kernel_coefficients(h)

@@ -66,6 +66,9 @@ class SimulationConfig(Strict):
     coupling: Literal["exact", "harada2007"] = Field(
         "exact", description="particle-cloth coupling: the exact closest point (default) or the paper's approximation"
     )
+    cloth_collision: bool = Field(
+        False, description="cloth against itself (per cloth: self_collision) and other cloth; off: no such phase"
+    )
 
 
 class Box(Strict):
@@ -164,7 +167,7 @@ class ClothConfig(Strict):
             data = {**MATERIALS[data["material"]], **data}
         return data
 
-    self_collision: bool = Field(False, description="collide with itself (other cloths are always collided with)")
+    self_collision: bool = Field(True, description="collide with itself (other cloths are always collided with)")
     thickness: PositiveFloat | None = Field(None, description="collision thickness [m]; default half the mean edge")
     friction: NonNegativeFloat = Field(0.3, description="Coulomb friction coefficient of cloth-cloth contact")
 
@@ -592,6 +595,7 @@ def build_model_builder(scene: Scene, *, particles: int | None = None, seed: int
         seed=scene.simulation.seed if seed is None else seed,
         jitter=scene.simulation.jitter,
         coupling=scene.simulation.coupling,
+        cloth_collision=scene.simulation.cloth_collision,
     )
     for b in f.blocks:
         builder.add_fluid_block(b.lower, b.upper, b.velocity)

@@ -56,7 +56,7 @@ class ClothMesh:
     max_compression: float = math.inf
     iterations: int = 10
     strain_iterations: int = 4
-    self_collision: bool = False
+    self_collision: bool = True
     thickness: float | None = None
     friction: float = 0.3
 

@@ -88,7 +88,10 @@ def cloth_edges(tri: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def needs_cloth_collision(model) -> bool:
-    """Whether a model has any pair to test: two cloths or more, or one with ``self_collision``."""
+    """Whether a model has any pair to test: cloth collision is on, and two cloths or more, or one with
+    ``self_collision``."""
+    if not getattr(model, "cloth_collision", False):
+        return False
     return model.cloth_sheet_count > 1 or bool(np.any(model.cloth_sheet_self_collision_np))
 
 
