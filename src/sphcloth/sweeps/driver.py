@@ -1,0 +1,219 @@
+"""Running a sweep's variants on Ray: one task per variant, its CPU or GPU resources declared.
+
+A local Ray is started by default (``workers`` tasks at once); ``address`` connects to a running cluster instead
+(``ray start --head`` on one machine, ``ray start --address HEAD:6379`` on the others). Every task writes its own run
+folder under ``out/runs/``, so ``out`` must be a path every node sees (a shared filesystem mounted at the same path),
+and every node needs the same sphcloth installed (``pip install 'sphcloth[sweep]'``).
+
+Robustness: a variant that goes unstable or fails is a row (``sweeps.worker``), and the others go on; a worker that
+dies (killed, out of memory, the stall watchdog) has its task retried by Ray, ``retries`` times at most, then the
+variant is recorded as failed; variants whose folders are complete are skipped, so rerunning the same sweep runs only
+the rest; Ctrl-C cancels the tasks in flight and writes the table of what finished (the others ``not run``).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import time
+from pathlib import Path
+
+from .table import build_table, contact_sheet, write_tables
+from .variants import SweepError, Variant
+from .worker import TEST_DIE_ENV, read_result, run_variant, write_result
+
+
+def _test_die_hooks() -> dict[int, list]:
+    text = os.environ.get(TEST_DIE_ENV)
+    if not text:
+        return {}
+    return {int(k): v for k, v in json.loads(text).items()}
+
+
+class RayCluster:
+    """A connection to Ray for one sweep: a new local instance, a cluster at ``address``, or the one this process is
+    already connected to (left connected at the end)."""
+
+    def __init__(self, *, address: str | None, workers: int | None, cpus_per_variant: float, verbose: bool):
+        os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # no reports sent anywhere from a run
+        import ray
+
+        self.ray = ray
+        self.started = False
+        if ray.is_initialized():
+            return
+        options = {"logging_level": logging.INFO if verbose else logging.WARNING, "log_to_driver": verbose}
+        if address:
+            ray.init(address=address, **options)
+        else:
+            cores = os.cpu_count() or 1
+            slots = workers if workers is not None else max(1, int(cores // cpus_per_variant))
+            ray.init(
+                address="local",
+                num_cpus=max(1, math.ceil(slots * cpus_per_variant)),
+                include_dashboard=False,
+                object_store_memory=LOCAL_OBJECT_STORE_BYTES,
+                **options,
+            )
+        self.started = True
+
+    def resources(self) -> dict:
+        return self.ray.cluster_resources()
+
+    def close(self):
+        if self.started:
+            self.ray.shutdown()
+
+
+LOCAL_OBJECT_STORE_BYTES = 128 << 20
+"""A local Ray's shared object store: the tasks pass small dicts only (frames go to disk)."""
+
+
+def pick_device(device: str, resources: dict) -> str:
+    """``auto``: CUDA where the cluster has GPUs, else the CPU; the name checked against what the cluster has."""
+    gpus = resources.get("GPU", 0)
+    if device == "auto":
+        return "cuda" if gpus > 0 else "cpu"
+    if device.startswith("cuda") and gpus <= 0:
+        raise SweepError(f"--device: '{device}' but the Ray cluster has no GPUs (resources: {_resources(resources)})")
+    return device
+
+
+def _resources(resources: dict) -> str:
+    return ", ".join(f"{k} {v:g}" for k, v in sorted(resources.items()) if k in ("CPU", "GPU", "memory")) or "none"
+
+
+def run_sweep(
+    variants: list[Variant],
+    keys: list[str],
+    *,
+    out,
+    frames: int,
+    particles: int | None = None,
+    device: str = "auto",
+    address: str | None = None,
+    workers: int | None = None,
+    cpus_per_variant: float = 1,
+    gpus_per_variant: float = 1,
+    retries: int = 2,
+    stall_timeout: float = 60.0,
+    progress: bool = False,
+    verbose: bool = False,
+    on_skip=None,
+):
+    """Run the variants not yet finished under ``out/runs/``, then write ``out/sweep.parquet``, ``sweep.csv`` and
+    ``sweep.png``; return the table (a pandas DataFrame). ``on_skip(count)`` is told how many were already done."""
+    out = Path(out).resolve()
+    (out / "runs").mkdir(parents=True, exist_ok=True)
+    rows: dict[int, dict] = {}
+    todo = []
+    for v in variants:
+        row = read_result(out / "runs" / v.id, v.id)
+        if row is not None:
+            rows[v.index] = row
+        else:
+            todo.append(v)
+    if on_skip is not None:
+        on_skip(len(variants) - len(todo))
+    picked = "cpu" if device == "auto" and not todo else device
+    if todo:
+        cluster = RayCluster(address=address, workers=workers, cpus_per_variant=cpus_per_variant, verbose=verbose)
+        try:
+            picked = pick_device(device, cluster.resources())
+            _run_on_ray(
+                cluster,
+                todo,
+                rows,
+                out=out,
+                frames=frames,
+                particles=particles,
+                device=picked,
+                cpus=cpus_per_variant,
+                gpus=gpus_per_variant,
+                retries=retries,
+                stall_timeout=stall_timeout,
+                progress=progress,
+                done=len(variants) - len(todo),
+                total=len(variants),
+            )
+        except KeyboardInterrupt:
+            _write_outputs(variants, rows, keys, out, picked)
+            raise
+        finally:
+            cluster.close()
+    return _write_outputs(variants, rows, keys, out, picked)
+
+
+def _write_outputs(variants, rows, keys, out: Path, device: str):
+    df = build_table(variants, rows, device)
+    write_tables(df, out)
+    contact_sheet(df, out, keys)
+    return df
+
+
+def _run_on_ray(cluster, todo, rows, *, out, frames, particles, device, cpus, gpus, retries, stall_timeout, progress,
+                done, total):
+    ray = cluster.ray
+    resources = cluster.resources()
+    on_gpu = device.startswith("cuda")
+    need = {"CPU": 1 if on_gpu else cpus, **({"GPU": gpus} if on_gpu else {})}
+    for name, amount in need.items():
+        if resources.get(name, 0) < amount:
+            raise SweepError(
+                f"a variant needs {name} {amount:g} but the Ray cluster has {_resources(resources)}; no task could start"
+            )
+    options = {"num_cpus": need["CPU"], "num_gpus": need.get("GPU", 0), "max_retries": retries,
+               "retry_exceptions": False}
+    if on_gpu:
+        options["max_calls"] = 1  # a fresh process per GPU task: Warp sees the device Ray assigns it
+    task = ray.remote(run_variant).options(**options)
+    hooks = _test_die_hooks()
+    refs = {}
+    for v in todo:
+        spec = {
+            "id": v.id,
+            "index": v.index,
+            "params": v.params,
+            "scene": v.data,
+            "folder": str(out / "runs" / v.id),
+            "frames": frames,
+            "particles": particles,
+            "device": device,
+            "threads": None if on_gpu else max(1, int(cpus)),
+            "stall_timeout": stall_timeout,
+        }
+        if v.index in hooks:
+            spec["test_die"] = hooks[v.index]
+        refs[task.remote(spec)] = (v, spec)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=total, initial=done, unit="variant", desc="sweep", dynamic_ncols=True)
+    pending = list(refs)
+    try:
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1, timeout=0.5)
+            for ref in ready:
+                v, spec = refs[ref]
+                try:
+                    rows[v.index] = ray.get(ref)
+                except ray.exceptions.RayError as e:
+                    first = str(e).strip().splitlines()[0] if str(e).strip() else ""
+                    message = f"{type(e).__name__}: the task failed after {retries + 1} attempt(s) at most: {first}"
+                    rows[v.index] = {"status": "failed", "message": message[:500]}
+                    Path(spec["folder"]).mkdir(parents=True, exist_ok=True)
+                    write_result(spec["folder"], spec, rows[v.index])
+                if bar is not None:
+                    bar.update(1)
+                    bar.set_postfix(ok=sum(r["status"] == "ok" for r in rows.values()), refresh=False)
+    except KeyboardInterrupt:
+        for ref in pending:
+            ray.cancel(ref, force=True)
+        time.sleep(0.1)
+        raise
+    finally:
+        if bar is not None:
+            bar.close()
