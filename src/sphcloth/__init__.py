@@ -14,6 +14,7 @@ from .model import Model, ModelBuilder, ModelError, State
 from .run import Run, SimulationUnstable, frame_snapshot, run_scene
 from .scene import Scene, SceneError, build_model_builder, load_scene, parse_scene, shipped_scenes
 from .simulator import Simulator
+from .sweeps import sweep
 
 __version__ = "0.1.0"
 
@@ -34,4 +35,5 @@ __all__ = [
     "parse_scene",
     "run_scene",
     "shipped_scenes",
+    "sweep",
 ]

@@ -1,4 +1,4 @@
-"""Command line: ``sphcloth run | view | scenes | validate | bench``."""
+"""Command line: ``sphcloth run | sweep | view | scenes | validate | bench``."""
 
 from __future__ import annotations
 
@@ -29,6 +29,16 @@ def integer_in(text: str, lowest: int, highest: int, what: str) -> int:
 
 def positive_int(text: str) -> int:
     return integer_in(text, 1, 2**63 - 1, "positive")
+
+
+def positive_number(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not a number") from None
+    if not 0 < value < float("inf"):
+        raise argparse.ArgumentTypeError(f"{text} is not a positive, finite number")
+    return value
 
 
 def seed_value(text: str) -> int:
@@ -105,6 +115,38 @@ def build_parser() -> argparse.ArgumentParser:
     view.add_argument("--threads", type=thread_count, help="CPU worker threads (default: all cores)")
     view.add_argument("--paused", action="store_true", help="start paused")
     # -- end live viewer --
+
+    # -- parameter sweeps (sphcloth.sweeps) --
+    sweep = add_parser("sweep", help="run a scene for every combination of varied values, on Ray")
+    sweep.add_argument("scene", help="shipped scene name, scene TOML, or sweep TOML (a scene plus a [sweep] table)")
+    sweep.add_argument(
+        "--vary",
+        action="append",
+        metavar="KEY=V1,V2,...",
+        help="a dotted scene key and its values (TOML values: 1.5, [0,0,-1], exact); repeat for more keys: the "
+        "variants are the cartesian product",
+    )
+    sweep.add_argument("--seeds", type=positive_int, help="also run each variant with simulation.seed = 0..N-1")
+    sweep.add_argument("--frames", type=positive_int, help="output frames per variant (default: the scene's)")
+    sweep.add_argument("--out", default=None, help="the sweep's folder (default: sweeps/<scene>); on a cluster, a "
+                       "path every node sees")
+    sweep.add_argument("--address", default=None, help="a running Ray cluster (HEAD:6379); default: a local Ray")
+    sweep.add_argument("--particles", type=positive_int, help="fluid particle count (rescales spacing and time step)")
+    sweep.add_argument("--device", default="auto", help="auto (CUDA if the Ray cluster has GPUs), cpu or cuda")
+    sweep.add_argument("--workers", type=thread_count, help="variants at once on the local Ray (default: cores)")
+    sweep.add_argument("--cpus-per-variant", type=thread_count, default=1, help="CPUs (Warp threads) per variant")
+    sweep.add_argument(
+        "--gpus-per-variant", type=positive_number, default=1.0, help="GPUs per variant on CUDA (0.5: two share one)"
+    )
+    sweep.add_argument(
+        "--retries",
+        type=lambda t: integer_in(t, 0, 100, "a retry count in 0..100"),
+        default=2,
+        help="times Ray reruns a variant whose worker died (default: 2)",
+    )
+    sweep.add_argument("--no-progress", action="store_true", help="no progress bar")
+    sweep.add_argument("--stall-timeout", type=seconds, default=60.0, metavar="S", help="as for run (default: 60)")
+    # -- end parameter sweeps --
 
     add_parser("scenes", help="list the shipped scenes")
 
@@ -263,6 +305,12 @@ def check_output_folder(out, flag: str):
         raise UsageError(f"{flag}: '{out}' is not a writable folder")
 
 
+def cmd_sweep(args) -> int:
+    from .sweeps.command import cmd_sweep as sweep_main
+
+    return sweep_main(args)
+
+
 def cmd_bench(args) -> int:
     from .bench import main as bench_main
 
@@ -279,6 +327,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     init_warp(verbose=args.verbose)
     commands = {"run": cmd_run, "scenes": cmd_scenes, "validate": cmd_validate, "bench": cmd_bench, "view": cmd_view}
+    commands["sweep"] = cmd_sweep
     try:
         return commands[args.command](args)
     except (SceneError, ModelError, CheckpointError, ExportError, UsageError) as e:

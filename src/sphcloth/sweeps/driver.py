@@ -17,7 +17,6 @@ import json
 import logging
 import math
 import os
-import time
 from pathlib import Path
 
 from .table import build_table, contact_sheet, write_tables
@@ -212,7 +211,11 @@ def _run_on_ray(cluster, todo, rows, *, out, frames, particles, device, cpus, gp
     except KeyboardInterrupt:
         for ref in pending:
             ray.cancel(ref, force=True)
-        time.sleep(0.1)
+        for ref in pending:  # a variant may have finished its folder before its result reached the driver
+            v, spec = refs[ref]
+            row = read_result(Path(spec["folder"]), v.id)
+            if row is not None:
+                rows[v.index] = row
         raise
     finally:
         if bar is not None:

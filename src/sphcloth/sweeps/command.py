@@ -1,0 +1,81 @@
+"""``sphcloth sweep SCENE --vary KEY=V1,V2,... [--vary ...] [--seeds N] --frames F --out DIR [--address ADDR]``.
+
+Every variant is validated before Ray starts: a bad key, value or an empty product exits with code 2 and one line
+(``sphcloth sweep: variant 3 (fluid.viscosity=-1): fluid.viscosity: ...``). Exit 0 when every variant ran (ok or
+unstable: an unstable variant is a result), 1 when some failed, 130 on Ctrl-C (what finished is kept).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+EXIT_SOME_FAILED = 1
+DEVICES = ("auto", "cpu", "cuda")
+
+
+def vary_table(texts: list[str]) -> dict[str, list]:
+    from .variants import SweepError, parse_vary
+
+    table: dict[str, list] = {}
+    for text in texts:
+        key, values = parse_vary(text)
+        if key in table:
+            raise SweepError(f"--vary {key}: given twice; list all its values in one --vary")
+        table[key] = values
+    return table
+
+
+def cmd_sweep(args) -> int:
+    from ..cli import UsageError, check_output_folder
+    from ..scene import SceneError
+    from . import plan, require_ray
+    from .variants import SweepError
+
+    started = time.perf_counter()
+    try:
+        if args.device not in DEVICES:
+            # a task sees only the GPUs Ray gives it, so a device number would name another task's
+            raise SweepError(f"--device: '{args.device}' is not one of {', '.join(DEVICES)}")
+        if args.address and args.workers is not None:
+            raise SweepError("--workers sets the size of a local Ray; a cluster at --address has its own")
+        variants, keys, frames = plan(
+            args.scene, vary_table(args.vary or []), seeds=args.seeds, frames=args.frames, particles=args.particles
+        )
+        out = Path(args.out) if args.out else Path("sweeps") / variants[0].scene.name
+        check_output_folder(out, "--out")
+        require_ray()
+    except (SweepError, SceneError, UsageError) as e:
+        print(f"sphcloth sweep: {e}", file=sys.stderr)
+        return 2
+    from .driver import run_sweep
+
+    skipped = []
+    df = run_sweep(
+        variants,
+        keys,
+        out=out,
+        frames=frames,
+        particles=args.particles,
+        device=args.device,
+        address=args.address,
+        workers=args.workers,
+        cpus_per_variant=args.cpus_per_variant,
+        gpus_per_variant=args.gpus_per_variant,
+        retries=args.retries,
+        stall_timeout=args.stall_timeout,
+        progress=not args.no_progress,
+        verbose=args.verbose,
+        on_skip=skipped.append,
+    )
+    counts = df["status"].value_counts().to_dict()
+    print(
+        f"sweep {variants[0].scene.name}: {len(df)} variants ({skipped[0]} already finished): "
+        + ", ".join(f"{counts.get(s, 0)} {s}" for s in ("ok", "unstable", "failed"))
+        + f" in {time.perf_counter() - started:.1f} s; wrote {out / 'sweep.parquet'}, {out / 'sweep.csv'}, "
+        f"{out / 'sweep.png'} and {len(df)} run folders under {out / 'runs'}"
+    )
+    for record in df[df["status"] == "failed"].to_dict("records"):
+        print(f"sphcloth sweep: variant {record['variant']} failed: {record['message']}", file=sys.stderr)
+    return EXIT_SOME_FAILED if counts.get("failed", 0) else 0
