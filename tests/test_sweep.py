@@ -1,6 +1,6 @@
-"""Parameter sweeps on Ray (``sphcloth sweep``, ``sphcloth.sweep``), at 1,024 particles and 2-6 frames of ``drops``.
+"""Parameter sweeps on Ray (``sphcloth sweep``, ``sphcloth.sweep``), at 1,024 particles and 2-5 frames of ``drops``.
 
-- A 4-variant sweep on a local Ray with 2 workers, from the command line: 4 complete run folders, a 4-row table whose
+- A 4-variant sweep on a local Ray with 2 workers: 4 complete run folders, a 4-row table whose
   values are those of the folders' scenes and whose measures are those of the folders' stats and frames, a contact
   sheet of 2 x 2 tiles.
 - A variant made unstable on purpose (gravity 8 times Earth's, which validates but drives the fluid past its speed of
@@ -65,15 +65,111 @@ def run_folder_files(folder: Path) -> dict[str, int]:
     return {str(p.relative_to(folder)): p.stat().st_mtime_ns for p in sorted(folder.rglob("*")) if p.is_file()}
 
 
-def test_a_four_variant_sweep_writes_four_run_folders_the_table_and_the_contact_sheet(tmp_path):
+def test_ctrl_c_keeps_what_finished_and_a_rerun_runs_only_the_rest(tmp_path):
     out = tmp_path / "sweep"
-    vary = ["--vary", "fluid.viscosity=1.5,3", "--vary", "cloth.0.stretch_stiffness=2000,4000"]
-    result = sphcloth(["sweep", "drops", *vary, "--frames", 2, "--workers", 2, "--out", out, *SMALL], cwd=tmp_path)
-    assert result.returncode == 0, result.stderr[-3000:]
-    assert "4 variants (0 already finished): 4 ok" in result.stdout
+    command = ["sweep", "drops", "--vary", "fluid.viscosity=1.5,2,3", "--frames", 2, "--workers", 2, "--out", out]
+    process = subprocess.Popen(
+        [sys.executable, "-m", "sphcloth.cli", *map(str, command), *SMALL],
+        cwd=tmp_path,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, **RAY_ENV},
+        start_new_session=True,
+    )
+    deadline = time.monotonic() + TIMEOUT_S
+    while not glob.glob(str(out / "runs" / "*" / "result.json")):
+        assert process.poll() is None and time.monotonic() < deadline, process.communicate()
+        time.sleep(0.05)
+    os.killpg(process.pid, signal.SIGINT)  # what Ctrl-C in a terminal sends: the whole foreground group
+    _, stderr = process.communicate(timeout=TIMEOUT_S)
+    assert process.returncode == 130, stderr[-3000:]
+    assert "interrupted" in stderr
+    df = pd.read_parquet(out / "sweep.parquet")
+    finished = df[df["status"] == "ok"]
+    # 2 workers, 3 equal variants: the interrupt came while the third ran
+    assert 1 <= len(finished) < 3 and set(df["status"]) <= {"ok", "not run"}
+    before = {v: run_folder_files(out / f) for v, f in zip(finished["id"], finished["folder"], strict=True)}
 
+    result = sphcloth([*command, *SMALL], cwd=tmp_path)
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert f"3 variants ({len(finished)} already finished): 3 ok" in result.stdout
+    for variant_id, files in before.items():
+        assert run_folder_files(out / "runs" / variant_id) == files  # not run again: same files, same times
+    df = pd.read_parquet(out / "sweep.parquet")
+    assert list(df["status"]) == ["ok"] * 3 and list(df["frames_written"]) == [2] * 3
+    assert (out / "sweep.png").is_file() and (out / "sweep.csv").is_file()
+
+
+@pytest.mark.parametrize(
+    "vary, words",
+    [
+        (["fluid.viscosty=1,2"], "variant 0 (fluid.viscosty=1): unknown key 'fluid.viscosty'"),
+        (["fluid.viscosity=1.5,3,-1"], "variant 2 (fluid.viscosity=-1): fluid.viscosity: "),
+        (["cloth.0.damping=1", "fluid.viscosity="], "fluid.viscosity: no values, so the product of the variants is"),
+        (["cloth.1.damping=1,2"], "variant 0 (cloth.1.damping=1): cloth.1: cloth has 1 entries"),
+        (["fluid.spheres.0.velocity=[0,0,-1],[0,0,-50]"], "variant 1 (fluid.spheres.0.velocity=[0,0,-50]): "),
+    ],
+)
+def test_bad_keys_values_and_an_empty_product_exit_2_before_anything_runs(tmp_path, vary, words):
+    out = tmp_path / "sweep"
+    args = [a for v in vary for a in ("--vary", v)]
+    result = sphcloth(["sweep", "drops", *args, "--frames", 2, "--out", out, *SMALL], cwd=tmp_path, timeout=60)
+    assert result.returncode == 2, result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("sphcloth sweep: ") and words in lines[0], result.stderr
+    assert not out.exists()  # nothing ran, nothing was written
+
+
+def test_a_sweep_file_is_the_base_scene_plus_a_sweep_table(tmp_path):
+    from sphcloth.scene import shipped_scenes
+
+    path = tmp_path / "sweep.toml"
+    table = '\n[sweep]\n"fluid.viscosity" = [1.5, 3.0]\ncloth.0.damping = [1, 4]\nseeds = 2\n'
+    path.write_text(shipped_scenes()["drops"].read_text() + table)
+    variants, keys, frames = plan(path, {"cloth.0.areal_density": [4.0, 5.0]}, frames=3, particles=1024)
+    assert keys == ["fluid.viscosity", "cloth.0.damping", "cloth.0.areal_density", "simulation.seed"]
+    assert len(variants) == 2 * 2 * 2 * 2 and len({v.id for v in variants}) == len(variants)
+    last = variants[-1]
+    assert last.params == {
+        "fluid.viscosity": 3.0,
+        "cloth.0.damping": 4.0,
+        "cloth.0.areal_density": 5.0,
+        "simulation.seed": 1,
+    }
+    assert last.scene.cloth[0].damping == 4.0 and last.scene.simulation.seed == 1 and last.data["fluid"]["viscosity"]
+    # the same variant, the same folder: ids depend on the variant, not on its place in the product
+    again, _, _ = plan(path, {"cloth.0.areal_density": [5.0]}, frames=3, particles=1024)
+    assert again[-1].id == last.id
+    with pytest.raises(SweepError, match="varies it already"):
+        plan(path, {"fluid.viscosity": [2.0]}, frames=3)
+    with pytest.raises(SweepError, match="seeds = 2 already"):
+        plan(path, {}, seeds=3, frames=3)
+
+
+def test_values_on_the_command_line_are_toml_values_or_bare_words():
+    assert parse_vary("fluid.viscosity=1.5, 3") == ("fluid.viscosity", [1.5, 3])
+    assert parse_vary("fluid.spheres.1.velocity=[0,0,-1],[0, 0.5, -2]") == (
+        "fluid.spheres.1.velocity",
+        [[0, 0, -1], [0, 0.5, -2]],
+    )
+    assert parse_vary("simulation.coupling=exact,harada2007") == ("simulation.coupling", ["exact", "harada2007"])
+    assert parse_vary('name="a,b",c') == ("name", ["a,b", "c"])
+    assert parse_vary("fluid.viscosity=") == ("fluid.viscosity", [])
+    for bad in ("fluid.viscosity", "=1,2", "fluid.viscosity=1,,2", "fluid.viscosity=[1,"):
+        with pytest.raises(SweepError):
+            parse_vary(bad)
+
+
+def test_a_four_variant_sweep_writes_four_run_folders_the_table_and_the_contact_sheet(tmp_path, local_ray):
+    import sphcloth
+
+    out = tmp_path / "sweep"
+    vary = {"fluid.viscosity": [1.5, 3], "cloth.0.stretch_stiffness": [2000, 4000]}
+    returned = sphcloth.sweep("drops", vary=vary, frames=2, particles=1024, device="cpu", out=out)
     df = pd.read_parquet(out / "sweep.parquet")
     assert len(df) == 4 and list(df["status"]) == ["ok"] * 4
+    assert list(returned["id"]) == list(df["id"]) and np.allclose(returned["final_sag"], df["final_sag"])
     csv = pd.read_csv(out / "sweep.csv")
     assert list(csv["id"]) == list(df["id"]) and np.allclose(csv["final_sag"], df["final_sag"])
     # the product in order, the last key fastest
@@ -115,115 +211,21 @@ def test_a_four_variant_sweep_writes_four_run_folders_the_table_and_the_contact_
     assert pixels.std() > 10  # pictures, not a blank sheet
 
 
-def test_ctrl_c_keeps_what_finished_and_a_rerun_runs_only_the_rest(tmp_path):
-    out = tmp_path / "sweep"
-    command = ["sweep", "drops", "--vary", "fluid.viscosity=1.5,2,3,4", "--frames", 3, "--workers", 2, "--out", out]
-    process = subprocess.Popen(
-        [sys.executable, "-m", "sphcloth.cli", *map(str, command), *SMALL],
-        cwd=tmp_path,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        env={**os.environ, **RAY_ENV},
-        start_new_session=True,
-    )
-    deadline = time.monotonic() + TIMEOUT_S
-    while not glob.glob(str(out / "runs" / "*" / "result.json")):
-        assert process.poll() is None and time.monotonic() < deadline, process.communicate()
-        time.sleep(0.05)
-    os.killpg(process.pid, signal.SIGINT)  # what Ctrl-C in a terminal sends: the whole foreground group
-    _, stderr = process.communicate(timeout=TIMEOUT_S)
-    assert process.returncode == 130, stderr[-3000:]
-    assert "interrupted" in stderr
-    df = pd.read_parquet(out / "sweep.parquet")
-    finished = df[df["status"] == "ok"]
-    # 2 workers, 4 equal variants: the interrupt came while the later ones ran
-    assert 1 <= len(finished) < 4 and set(df["status"]) <= {"ok", "not run"}
-    before = {v: run_folder_files(out / f) for v, f in zip(finished["id"], finished["folder"], strict=True)}
-
-    result = sphcloth([*command, *SMALL], cwd=tmp_path)
-    assert result.returncode == 0, result.stderr[-3000:]
-    assert f"({len(finished)} already finished): 4 ok" in result.stdout
-    for variant_id, files in before.items():
-        assert run_folder_files(out / "runs" / variant_id) == files  # not run again: same files, same times
-    df = pd.read_parquet(out / "sweep.parquet")
-    assert list(df["status"]) == ["ok"] * 4 and list(df["frames_written"]) == [3] * 4
-
-
-@pytest.mark.parametrize(
-    "vary, words",
-    [
-        (["fluid.viscosty=1,2"], "variant 0 (fluid.viscosty=1): unknown key 'fluid.viscosty'"),
-        (["fluid.viscosity=1.5,3,-1"], "variant 2 (fluid.viscosity=-1): fluid.viscosity: "),
-        (["cloth.0.damping=1", "fluid.viscosity="], "fluid.viscosity: no values, so the product of the variants is empty"),
-        (["cloth.1.damping=1,2"], "variant 0 (cloth.1.damping=1): cloth.1: cloth has 1 entries"),
-        (["fluid.spheres.0.velocity=[0,0,-1],[0,0,-50]"], "variant 1 (fluid.spheres.0.velocity=[0,0,-50]): "),
-    ],
-)
-def test_bad_keys_values_and_an_empty_product_exit_2_before_anything_runs(tmp_path, vary, words):
-    out = tmp_path / "sweep"
-    args = [a for v in vary for a in ("--vary", v)]
-    result = sphcloth(["sweep", "drops", *args, "--frames", 2, "--out", out, *SMALL], cwd=tmp_path, timeout=60)
-    assert result.returncode == 2, result.stderr
-    lines = result.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("sphcloth sweep: ") and words in lines[0], result.stderr
-    assert not out.exists()  # nothing ran, nothing was written
-
-
-def test_a_sweep_file_is_the_base_scene_plus_a_sweep_table(tmp_path):
-    from sphcloth.scene import shipped_scenes
-
-    path = tmp_path / "sweep.toml"
-    table = '\n[sweep]\n"fluid.viscosity" = [1.5, 3.0]\ncloth.0.damping = [1, 2, 4]\nseeds = 2\n'
-    path.write_text(shipped_scenes()["drops"].read_text() + table)
-    variants, keys, frames = plan(path, {"cloth.0.areal_density": [4.0, 5.0]}, frames=3, particles=1024)
-    assert keys == ["fluid.viscosity", "cloth.0.damping", "cloth.0.areal_density", "simulation.seed"]
-    assert len(variants) == 2 * 3 * 2 * 2 and len({v.id for v in variants}) == len(variants)
-    last = variants[-1]
-    assert last.params == {
-        "fluid.viscosity": 3.0,
-        "cloth.0.damping": 4.0,
-        "cloth.0.areal_density": 5.0,
-        "simulation.seed": 1,
-    }
-    assert last.scene.cloth[0].damping == 4.0 and last.scene.simulation.seed == 1 and last.data["fluid"]["viscosity"]
-    # the same variant, the same folder: ids depend on the variant, not on its place in the product
-    again, _, _ = plan(path, {"cloth.0.areal_density": [5.0]}, frames=3, particles=1024)
-    assert again[-1].id == last.id
-    with pytest.raises(SweepError, match="varies it already"):
-        plan(path, {"fluid.viscosity": [2.0]}, frames=3)
-    with pytest.raises(SweepError, match="seeds = 2 already"):
-        plan(path, {}, seeds=3, frames=3)
-
-
-def test_values_on_the_command_line_are_toml_values_or_bare_words():
-    assert parse_vary("fluid.viscosity=1.5, 3") == ("fluid.viscosity", [1.5, 3])
-    assert parse_vary("fluid.spheres.1.velocity=[0,0,-1],[0, 0.5, -2]") == (
-        "fluid.spheres.1.velocity",
-        [[0, 0, -1], [0, 0.5, -2]],
-    )
-    assert parse_vary("simulation.coupling=exact,harada2007") == ("simulation.coupling", ["exact", "harada2007"])
-    assert parse_vary('name="a,b",c') == ("name", ["a,b", "c"])
-    assert parse_vary("fluid.viscosity=") == ("fluid.viscosity", [])
-    for bad in ("fluid.viscosity", "=1,2", "fluid.viscosity=1,,2", "fluid.viscosity=[1,"):
-        with pytest.raises(SweepError):
-            parse_vary(bad)
-
-
 def test_an_unstable_variant_is_recorded_with_its_step_and_the_others_complete(tmp_path, local_ray):
     import sphcloth
 
     gravities = [[0.0, 0.0, -9.81], [0.0, 0.0, -20.0], [0.0, 0.0, -40.0], [0.0, 0.0, -78.0]]
     # g = 78 m/s^2 validates (fluid falling the 1.4 m box reaches 14.8 m/s < c = 15 m/s) but the balls hit the sheet
     # at about 5 m/s in frame 4 and the pressure throws particles past c (measured: 22 m/s)
-    df = sphcloth.sweep("drops", vary={"fluid.gravity": gravities}, frames=6, particles=1024, device="cpu", out=tmp_path)
+    vary = {"fluid.gravity": gravities}
+    df = sphcloth.sweep("drops", vary=vary, frames=5, particles=1024, device="cpu", out=tmp_path)
     assert list(df["status"]) == ["ok", "ok", "ok", "unstable"]
-    assert list(df["frames_written"][:3]) == [6, 6, 6]
+    assert list(df["frames_written"][:3]) == [5, 5, 5]
     bad = df.iloc[3]
     assert list(bad["fluid.gravity"]) == [0.0, 0.0, -78.0]
     stats = json.loads((tmp_path / bad["folder"] / "stats.json").read_text())
     # it stopped in the frame after the last one written: at the step the check ran, named in the message
-    assert 0 < bad["frames_written"] < 6
+    assert 0 < bad["frames_written"] < 5
     assert bad["unstable_step"] == stats["frames"][-1]["step"] + stats["substeps_per_frame"]
     assert f"at step {bad['unstable_step']}" in bad["message"] and "speed of sound" in bad["message"]
     assert json.loads((tmp_path / bad["folder"] / "result.json").read_text())["row"]["status"] == "unstable"

@@ -128,8 +128,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sweep.add_argument("--seeds", type=positive_int, help="also run each variant with simulation.seed = 0..N-1")
     sweep.add_argument("--frames", type=positive_int, help="output frames per variant (default: the scene's)")
-    sweep.add_argument("--out", default=None, help="the sweep's folder (default: sweeps/<scene>); on a cluster, a "
-                       "path every node sees")
+    sweep.add_argument(
+        "--out", default=None, help="the sweep's folder (default: sweeps/<scene>); on a cluster, a path every node sees"
+    )
     sweep.add_argument("--address", default=None, help="a running Ray cluster (HEAD:6379); default: a local Ray")
     sweep.add_argument("--particles", type=positive_int, help="fluid particle count (rescales spacing and time step)")
     sweep.add_argument("--device", default="auto", help="auto (CUDA if the Ray cluster has GPUs), cpu or cuda")

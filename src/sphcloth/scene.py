@@ -8,6 +8,7 @@ CFL limit 0.4 h / c scales with the spacing.
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 import tomllib
@@ -257,25 +258,38 @@ def resolution(scene: Scene, particles: int | None = None) -> tuple[int, float, 
     return n, spacing, dt
 
 
-def _fill_count(scene: Scene, spacing: float) -> int:
-    f = scene.fluid
-    builder = ModelBuilder(domain_lower=scene.domain.lower, domain_upper=scene.domain.upper, spacing=spacing, dt=1.0)
-    for b in f.blocks:
-        builder.add_fluid_block(b.lower, b.upper)
-    for s in f.spheres:
-        builder.add_fluid_sphere(s.center, s.radius)
+def _fill_count(shapes: tuple, spacing: float) -> int:
+    domain, blocks, spheres = shapes
+    builder = ModelBuilder(domain_lower=domain[0], domain_upper=domain[1], spacing=spacing, dt=1.0)
+    for lower, upper in blocks:
+        builder.add_fluid_block(lower, upper)
+    for center, radius in spheres:
+        builder.add_fluid_sphere(center, radius)
     return builder.fluid_initial_count
 
 
 def _spacing_for_count(scene: Scene, n: int, guess: float) -> float:
-    """Bisection on the spacing for the fill count nearest n (the count falls as the spacing grows)."""
+    f = scene.fluid
+    shapes = (
+        (tuple(scene.domain.lower), tuple(scene.domain.upper)),
+        tuple((tuple(b.lower), tuple(b.upper)) for b in f.blocks),
+        tuple((tuple(s.center), s.radius) for s in f.spheres),
+    )
+    return _spacing_for_shapes(shapes, n, guess)
+
+
+@functools.lru_cache(maxsize=64)
+def _spacing_for_shapes(shapes: tuple, n: int, guess: float) -> float:
+    """Bisection on the spacing for the fill count nearest n (the count falls as the spacing grows). A pure function
+    of the fluid's shapes, cached: a run checks its scene several times, and a sweep checks every variant, each
+    bisection building up to 25 lattices (0.1 s at 65,536 particles)."""
     lo, hi = 0.8 * guess, 1.25 * guess
-    best = (abs(_fill_count(scene, guess) - n), guess)
+    best = (abs(_fill_count(shapes, guess) - n), guess)
     for _ in range(24):
         if best[0] == 0:
             break
         mid = 0.5 * (lo + hi)
-        count = _fill_count(scene, mid)
+        count = _fill_count(shapes, mid)
         if abs(count - n) < best[0]:
             best = (abs(count - n), mid)
         if count > n:

@@ -40,9 +40,7 @@ def require_ray():
 
     missing = [m for m in ("ray", "pandas", "pyarrow", "tomli_w") if importlib.util.find_spec(m) is None]
     if missing:
-        raise SweepError(
-            f"a sweep needs {', '.join(missing)}, not installed here: pip install 'sphcloth[sweep]'"
-        )
+        raise SweepError(f"a sweep needs {', '.join(missing)}, not installed here: pip install 'sphcloth[sweep]'")
 
 
 def sweep(

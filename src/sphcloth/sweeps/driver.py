@@ -13,10 +13,13 @@ the rest; Ctrl-C cancels the tasks in flight and writes the table of what finish
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import math
 import os
+import signal
+import threading
 from pathlib import Path
 
 from .table import build_table, contact_sheet, write_tables
@@ -29,6 +32,19 @@ def _test_die_hooks() -> dict[int, list]:
     if not text:
         return {}
     return {int(k): v for k, v in json.loads(text).items()}
+
+
+@contextlib.contextmanager
+def _sigint_ignored():
+    """SIGINT ignored in the block (on the main thread; elsewhere Python cannot set handlers, and nothing changes)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 class RayCluster:
@@ -49,13 +65,18 @@ class RayCluster:
         else:
             cores = os.cpu_count() or 1
             slots = workers if workers is not None else max(1, int(cores // cpus_per_variant))
-            ray.init(
-                address="local",
-                num_cpus=max(1, math.ceil(slots * cpus_per_variant)),
-                include_dashboard=False,
-                object_store_memory=LOCAL_OBJECT_STORE_BYTES,
-                **options,
-            )
+            # Ctrl-C in a terminal signals the whole foreground process group, where Ray starts its GCS, raylet and
+            # monitors: had they died with the driver, its cancelling and writing would meet a dead Ray (seen: the
+            # driver aborted in Ray's C++ code). Started with SIGINT ignored, which they inherit, they stay up until
+            # the driver's shutdown ends them.
+            with _sigint_ignored():
+                ray.init(
+                    address="local",
+                    num_cpus=max(1, math.ceil(slots * cpus_per_variant)),
+                    include_dashboard=False,
+                    object_store_memory=LOCAL_OBJECT_STORE_BYTES,
+                    **options,
+                )
         self.started = True
 
     def resources(self) -> dict:
@@ -152,8 +173,9 @@ def _write_outputs(variants, rows, keys, out: Path, device: str):
     return df
 
 
-def _run_on_ray(cluster, todo, rows, *, out, frames, particles, device, cpus, gpus, retries, stall_timeout, progress,
-                done, total):
+def _run_on_ray(
+    cluster, todo, rows, *, out, frames, particles, device, cpus, gpus, retries, stall_timeout, progress, done, total
+):
     ray = cluster.ray
     resources = cluster.resources()
     on_gpu = device.startswith("cuda")
@@ -161,10 +183,15 @@ def _run_on_ray(cluster, todo, rows, *, out, frames, particles, device, cpus, gp
     for name, amount in need.items():
         if resources.get(name, 0) < amount:
             raise SweepError(
-                f"a variant needs {name} {amount:g} but the Ray cluster has {_resources(resources)}; no task could start"
+                f"a variant needs {name} {amount:g} but the Ray cluster has {_resources(resources)}: no task could "
+                "start"
             )
-    options = {"num_cpus": need["CPU"], "num_gpus": need.get("GPU", 0), "max_retries": retries,
-               "retry_exceptions": False}
+    options = {
+        "num_cpus": need["CPU"],
+        "num_gpus": need.get("GPU", 0),
+        "max_retries": retries,
+        "retry_exceptions": False,
+    }
     if on_gpu:
         options["max_calls"] = 1  # a fresh process per GPU task: Warp sees the device Ray assigns it
     task = ray.remote(run_variant).options(**options)

@@ -100,6 +100,8 @@ def contact_sheet(df, out: Path, keys, *, tile_width: int | None = None) -> Path
         sheet.paste(tile, (x0, y0))
         color = (0, 0, 0) if record["status"] == "ok" else (190, 30, 30)
         for j, text in enumerate(_tile_label(record, keys)):
+            while len(text) > 4 and draw.textlength(text, font=font) > width:
+                text = text[: max(4, len(text) - 4)] + "..."
             draw.text((x0, y0 + height + 2 + j * line), text, fill=color, font=font)
     buffer = io.BytesIO()
     sheet.save(buffer, format="PNG")
