@@ -52,23 +52,27 @@ def cmd_sweep(args) -> int:
     from .driver import run_sweep
 
     skipped = []
-    df = run_sweep(
-        variants,
-        keys,
-        out=out,
-        frames=frames,
-        particles=args.particles,
-        device=args.device,
-        address=args.address,
-        workers=args.workers,
-        cpus_per_variant=args.cpus_per_variant,
-        gpus_per_variant=args.gpus_per_variant,
-        retries=args.retries,
-        stall_timeout=args.stall_timeout,
-        progress=not args.no_progress,
-        verbose=args.verbose,
-        on_skip=skipped.append,
-    )
+    try:
+        df = run_sweep(
+            variants,
+            keys,
+            out=out,
+            frames=frames,
+            particles=args.particles,
+            device=args.device,
+            address=args.address,
+            workers=args.workers,
+            cpus_per_variant=args.cpus_per_variant,
+            gpus_per_variant=args.gpus_per_variant,
+            retries=args.retries,
+            stall_timeout=args.stall_timeout,
+            progress=not args.no_progress,
+            verbose=args.verbose,
+            on_skip=skipped.append,
+        )
+    except SweepError as e:  # what only the cluster can tell: no GPUs, too few CPUs for one task
+        print(f"sphcloth sweep: {e}", file=sys.stderr)
+        return 2
     counts = df["status"].value_counts().to_dict()
     print(
         f"sweep {variants[0].scene.name}: {len(df)} variants ({skipped[0]} already finished): "

@@ -137,7 +137,7 @@ def run_sweep(
             todo.append(v)
     if on_skip is not None:
         on_skip(len(variants) - len(todo))
-    picked = "cpu" if device == "auto" and not todo else device
+    picked = device
     if todo:
         cluster = RayCluster(address=address, workers=workers, cpus_per_variant=cpus_per_variant, verbose=verbose)
         try:
@@ -194,7 +194,7 @@ def _run_on_ray(
     }
     if on_gpu:
         options["max_calls"] = 1  # a fresh process per GPU task: Warp sees the device Ray assigns it
-    task = ray.remote(run_variant).options(**options)
+    task = ray.remote(**options)(run_variant)
     hooks = _test_die_hooks()
     refs = {}
     for v in todo:

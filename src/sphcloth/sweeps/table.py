@@ -36,13 +36,15 @@ COUNTS = ("steps", "frames_written", "particles", "leaks", "crossings_stopped")
 
 def build_table(variants, rows: dict[int, dict], device: str):
     """A DataFrame, one row per variant in order: ``variant`` (index), ``id``, ``folder`` (relative to the sweep's
-    folder), the varied keys, ``device``, then MEASURES. A variant without a row (not run) has status ``not run``."""
+    folder), the varied keys, ``device`` (where it ran; ``device`` for a variant that did not), then MEASURES. A
+    variant without a row has status ``not run``."""
     import pandas as pd
 
     records = []
     for v in variants:
         row = rows.get(v.index) or {"status": "not run"}
-        record = {"variant": v.index, "id": v.id, "folder": f"runs/{v.id}", **v.params, "device": device}
+        record = {"variant": v.index, "id": v.id, "folder": f"runs/{v.id}", **v.params}
+        record["device"] = row.get("device", device)
         record.update({k: row.get(k) for k in MEASURES})
         records.append(record)
     df = pd.DataFrame.from_records(records)

@@ -132,6 +132,7 @@ def run_variant(spec: dict) -> dict:
         status, message = "failed", f"{type(e).__name__}: {one_line(e)}"
     row = row_from_folder(folder, scene, status=status, message=message, step=step)
     row["wall_time_s"] = time.perf_counter() - started
+    row["device"] = spec["device"]
     write_result(folder, spec, row)
     return row
 
