@@ -19,6 +19,7 @@ import logging
 import math
 import os
 import signal
+import socket
 import threading
 from pathlib import Path
 
@@ -61,6 +62,7 @@ class RayCluster:
             return
         options = {"logging_level": logging.INFO if verbose else logging.WARNING, "log_to_driver": verbose}
         if address:
+            check_reachable(address)
             ray.init(address=address, **options)
         else:
             cores = os.cpu_count() or 1
@@ -85,6 +87,20 @@ class RayCluster:
     def close(self):
         if self.started:
             self.ray.shutdown()
+
+
+def check_reachable(address: str, timeout_s: float = 10.0):
+    """A ``HOST:PORT`` address answers a TCP connection, else one line: Ray itself would keep retrying for minutes.
+    Other forms (``auto``, ``ray://...``) are left to Ray."""
+    host, sep, port = address.rpartition(":")
+    if not sep or not host or "://" in address or not port.isdigit():
+        return
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s).close()
+    except OSError as e:
+        raise SweepError(
+            f"--address: nothing answers at {address} ({e.strerror or e}); start the head with `ray start --head`"
+        ) from None
 
 
 LOCAL_OBJECT_STORE_BYTES = 128 << 20
