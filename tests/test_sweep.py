@@ -102,18 +102,18 @@ def test_ctrl_c_keeps_what_finished_and_a_rerun_runs_only_the_rest(tmp_path):
 
 
 @pytest.mark.parametrize(
-    "vary, words",
+    "args, words",
     [
-        (["fluid.viscosty=1,2"], "variant 0 (fluid.viscosty=1): unknown key 'fluid.viscosty'"),
-        (["fluid.viscosity=1.5,3,-1"], "variant 2 (fluid.viscosity=-1): fluid.viscosity: "),
-        (["cloth.0.damping=1", "fluid.viscosity="], "fluid.viscosity: no values, so the product of the variants is"),
-        (["cloth.1.damping=1,2"], "variant 0 (cloth.1.damping=1): cloth.1: cloth has 1 entries"),
-        (["fluid.spheres.0.velocity=[0,0,-1],[0,0,-50]"], "variant 1 (fluid.spheres.0.velocity=[0,0,-50]): "),
+        (["--vary", "fluid.viscosty=1,2"], "variant 0 (fluid.viscosty=1): unknown key 'fluid.viscosty'"),
+        (["--vary", "fluid.viscosity=1.5,3,-1"], "variant 2 (fluid.viscosity=-1): fluid.viscosity: "),
+        (["--vary", "cloth.0.damping=1", "--vary", "fluid.viscosity="], "fluid.viscosity: no values, so the product"),
+        (["--vary", "cloth.1.damping=1,2"], "variant 0 (cloth.1.damping=1): cloth.1: cloth has 1 entries"),
+        (["--vary", "fluid.spheres.0.velocity=[0,0,-1],[0,0,-50]"], "variant 1 (fluid.spheres.0.velocity=[0,0,-50]): "),
+        (["--vary", "fluid.viscosity=1.5,3", "--address", "127.0.0.1:1"], "--address: nothing answers at 127.0.0.1:1"),
     ],
 )
-def test_bad_keys_values_and_an_empty_product_exit_2_before_anything_runs(tmp_path, vary, words):
+def test_bad_keys_values_and_an_empty_product_exit_2_before_anything_runs(tmp_path, args, words):
     out = tmp_path / "sweep"
-    args = [a for v in vary for a in ("--vary", v)]
     result = sphcloth(["sweep", "drops", *args, "--frames", 2, "--out", out, *SMALL], cwd=tmp_path, timeout=60)
     assert result.returncode == 2, result.stderr
     lines = result.stderr.strip().splitlines()

@@ -44,8 +44,12 @@ def cmd_sweep(args) -> int:
             args.scene, vary_table(args.vary or []), seeds=args.seeds, frames=args.frames, particles=args.particles
         )
         out = Path(args.out) if args.out else Path("sweeps") / variants[0].scene.name
-        check_output_folder(out, "--out")
         require_ray()
+        if args.address:
+            from .driver import check_reachable
+
+            check_reachable(args.address)
+        check_output_folder(out, "--out")
     except (SweepError, SceneError, UsageError) as e:
         print(f"sphcloth sweep: {e}", file=sys.stderr)
         return 2
