@@ -15,6 +15,9 @@ import warp as wp
 
 from .cloth.mesh import ClothMesh, build_mesh
 from .cloth.sheet import ClothSheet, build_sheet
+from .cloth.solver import ClothSolverModel, spec_of
+from .collision.cloth import default_thickness
+from .collision.shapes import Collider, build_collider
 from .sph_kernels import kernel_coefficients
 from .wall_tables import compute_wall_tables, lattice_kernel_sum
 
@@ -103,7 +106,14 @@ class Model:
         wall_density_table [kg/m^3], wall_viscosity_table [1/m^2]: eq. 9 and eq. 8, shape (TABLE_SIZE,), see
             ``wall_tables``.
         domain_lower, domain_upper [m]: the box walls.
-    Cloth (mass-spring, section 4): see ``cloth_*`` attributes, all empty when the scene has no cloth.
+    Cloth (mass-spring, section 4): see ``cloth_*`` attributes, all empty when the scene has no cloth; the springs
+        of mass-spring cloths only. cloth_solver: the XPBD, bending and strain-limit lists (``cloth.solver``).
+    Cloth collision (``collision.cloth``): cloth_thickness [m] and cloth_friction (Coulomb) per vertex, shape
+        (vertex_count,), float32; cloth_vertex_sheet, the cloth each vertex belongs to, int32;
+        cloth_sheet_self_collision, 1 where a cloth collides with itself, shape (sheet_count,), int32.
+    Colliders (``collision``): collider_count; colliders (host ``shapes.BuiltCollider`` list); collider_params (device
+        array of ``colliders.ColliderParams``, None without colliders); collider_meshes (the ``wp.Mesh`` of each mesh
+        collider, kept alive here).
     coupling: the particle-cloth coupling method, one of COUPLING_NAMES.
     """
 
@@ -174,6 +184,7 @@ class ModelBuilder:
         self.fluid_velocities: list[np.ndarray] = []
         self.emitters: list[Emitter] = []
         self.sheets: list[ClothSheet] = []
+        self.colliders: list[Collider] = []
 
     @property
     def smoothing_length(self) -> float:
@@ -231,6 +242,10 @@ class ModelBuilder:
         (``cloth.mesh.ClothMesh``); both become the same springs, masses and triangles."""
         self.sheets.append(sheet)
 
+    def add_collider(self, collider: Collider):
+        """Add a solid obstacle (``collision.shapes.Collider``); fluid placed inside it is dropped by ``finalize``."""
+        self.colliders.append(collider)
+
     @property
     def fluid_initial_count(self) -> int:
         return int(sum(len(p) for p in self.fluid_points))
@@ -269,7 +284,11 @@ class ModelBuilder:
         initial_v = np.concatenate(self.fluid_velocities) if self.fluid_velocities else np.zeros((0, 3))
         if self.jitter > 0.0 and len(initial):
             initial = initial + rng.uniform(-self.jitter, self.jitter, initial.shape) * s
-        capacity = self.fluid_capacity
+        if self.colliders:
+            initial, initial_v = self._finalize_colliders(m, device, initial, initial_v)
+        else:
+            m.collider_count, m.colliders, m.collider_params, m.collider_meshes = 0, [], None, []
+        capacity = len(initial) + sum(e.capacity for e in self.emitters)
         m.fluid_particle_capacity = capacity
         m.fluid_initial_count = len(initial)
         x0 = np.zeros((capacity, 3))
@@ -289,12 +308,27 @@ class ModelBuilder:
         self._finalize_cloth(m, device)
         return m
 
+    def _finalize_colliders(self, m: Model, device, initial: np.ndarray, initial_v: np.ndarray):
+        """Colliders onto the device; the fluid's initial particles closer to one than eq. 7's rest distance (one
+        spacing, where the penalty would push them) are dropped, so fluid placed around a collider starts at rest."""
+        from .collision.colliders import collider_distance_at, upload_colliders
+
+        diagonal = float(np.linalg.norm(self.domain_upper - self.domain_lower))
+        m.colliders = [build_collider(c, display_size=diagonal) for c in self.colliders]
+        m.collider_count = len(m.colliders)
+        m.collider_params, m.collider_meshes = upload_colliders(m.colliders, device)
+        distance, _ = collider_distance_at(m.collider_params, initial, 0.0, self.spacing, device)
+        keep = distance >= self.spacing
+        return initial[keep], initial_v[keep]
+
     def _finalize_cloth(self, m: Model, device):
         built = [build_mesh(s) if isinstance(s, ClothMesh) else build_sheet(s) for s in self.sheets]
         vertex_offset = 0
         x, mass, pinned, tri, tri_sheet, tri_boundary, damping = [], [], [], [], [], [], []
-        springs = []
+        springs, offsets = [], []
+        specs = [spec_of(s) for s in self.sheets]
         for k, b in enumerate(built):
+            offsets.append(vertex_offset)
             x.append(b.x)
             mass.append(b.mass)
             pinned.append(b.pinned)
@@ -302,7 +336,8 @@ class ModelBuilder:
             tri_sheet.append(np.full(len(b.tri), k))
             tri_boundary.append(b.tri_boundary)
             damping.append(np.full(len(b.x), b.damping))
-            springs.append((b.spring_i + vertex_offset, b.spring_j + vertex_offset, b.spring_rest, b.spring_k))
+            if specs[k].solver == "mass-spring":  # an XPBD cloth's springs are constraints (cloth.solver)
+                springs.append((b.spring_i + vertex_offset, b.spring_j + vertex_offset, b.spring_rest, b.spring_k))
             vertex_offset += len(b.x)
         m.cloth_sheet_count = len(built)
         m.cloth_sheets = built
@@ -321,6 +356,7 @@ class ModelBuilder:
         m.cloth_tri = wp.array(m.cloth_tri_np, dtype=wp.vec3i, device=device)
         m.cloth_tri_sheet = wp.array(cat(tri_sheet, (0,), np.int32), dtype=int, device=device)
         m.cloth_tri_boundary = wp.array(cat(tri_boundary, (0,), np.int32), dtype=int, device=device)
+        self._finalize_cloth_collision(m, built, device)
         # rows: each sheet's local axes (its rest normal last), for bounds along them (coupling.compute_cloth_bounds)
         axes = [b.axes.T for b in built] or [np.eye(3)]
         m.cloth_sheet_axes = wp.array(np.array(axes, np.float32), dtype=wp.mat33, device=device)
@@ -352,8 +388,32 @@ class ModelBuilder:
         m.cloth_spring_stiffness = wp.array(
             np.concatenate([stiff, stiff])[order].astype(np.float32), dtype=float, device=device
         )
+        m.cloth_solver = ClothSolverModel(built, specs, offsets, m.cloth_vertex_count, device)
         centroid_spacing = max((b.centroid_spacing for b in built), default=m.fluid_smoothing_length)
         # a particle within h of a flat sheet has its closest centroid within sqrt(h^2 + r^2), r the farthest a point
         # of the sheet lies from every centroid: 0.527 of a square quad's side for two triangles per quad (sampled);
         # 0.75 leaves 40 % for stretch and shear. That distance is one voxel, so the 27 voxels hold the centroid.
         m.cloth_grid_cell_size = math.sqrt(m.fluid_smoothing_length**2 + (0.75 * centroid_spacing) ** 2)
+
+    def _finalize_cloth_collision(self, m: Model, built, device):
+        """Per-vertex thickness [m], friction and cloth index, per-cloth self-collision (``collision.cloth``)."""
+        thickness, friction, flags = [], [], []
+        for k, (sheet, b) in enumerate(zip(self.sheets, built, strict=True)):
+            h = sheet.thickness if sheet.thickness is not None else default_thickness(b.x, b.tri)
+            if not (math.isfinite(h) and h > 0.0):
+                raise ModelError(f"cloth.{k}.thickness: {h} must be a positive length [m]")
+            if not (math.isfinite(sheet.friction) and sheet.friction >= 0.0):
+                raise ModelError(f"cloth.{k}.friction: {sheet.friction} must be a non-negative coefficient")
+            thickness.append(np.full(len(b.x), h))
+            friction.append(np.full(len(b.x), sheet.friction))
+            flags.append(int(bool(sheet.self_collision)))
+        cat = lambda a, dt: np.concatenate(a).astype(dt) if a else np.zeros(0, dt)  # noqa: E731
+        sheet_of_vertex = [np.full(len(b.x), k) for k, b in enumerate(built)]
+        m.cloth_thickness_np = cat(thickness, np.float32)
+        m.cloth_sheet_self_collision_np = np.array(flags, np.int32)
+        m.cloth_vertex_sheet = wp.array(cat(sheet_of_vertex, np.int32), dtype=int, device=device)
+        m.cloth_thickness = wp.array(m.cloth_thickness_np, dtype=float, device=device)
+        m.cloth_friction = wp.array(cat(friction, np.float32), dtype=float, device=device)
+        m.cloth_sheet_self_collision = wp.array(
+            m.cloth_sheet_self_collision_np if flags else np.zeros(1, np.int32), dtype=int, device=device
+        )

@@ -10,6 +10,8 @@ from pathlib import Path
 import numpy as np
 import warp as wp
 
+from .cloth.solver import edge_strain
+from .collision.shapes import collider_ranges, collider_surfaces
 from .grid import MAX_ROW_POINTS
 from .model import Model
 from .recorder import NpzFrameWriter, Recorder, atomic_write_bytes
@@ -42,6 +44,8 @@ def frame_snapshot(sim: Simulator, frame_index: int) -> dict:
         "cloth_pinned": m.cloth_pinned_np.copy(),
         "cloth_tri": m.cloth_tri_np.copy(),
     }
+    if m.collider_count:  # the colliders' surfaces at the frame's time (collision.shapes)
+        frame["collider_x"], frame["collider_tri"] = collider_surfaces(m.colliders, float(frame["time"]))
     return frame
 
 
@@ -60,6 +64,7 @@ def run_info(scene: Scene, model: Model, out_dir, frames: int) -> dict:
         "domain_lower": model.domain_lower.tolist(),
         "domain_upper": model.domain_upper.tolist(),
         "cloth_sheets": sheets,
+        "colliders": collider_ranges(model.colliders),
         "device": str(model.device),
     }
 
@@ -176,6 +181,8 @@ class Run:
         rho = frame["fluid_rho"]
         rho0 = self.model.fluid_rest_density
         force = sim.stat_force_on_cloth.numpy()[0]
+        cs = self.model.cloth_solver
+        strain = edge_strain(frame["cloth_x"], cs.stat_edges, cs.stat_rest) if len(cs.stat_edges) else np.zeros(1)
         return {
             "frame": self.frames_done,
             "time": float(frame["time"]),
@@ -191,6 +198,9 @@ class Run:
             "force_on_cloth_norm": float(np.linalg.norm(force)),
             "leak_count": int(sim.stat_leak_count.numpy()[0]),
             "crossings_stopped": int(sim.stat_crossing_count.numpy()[0]),
+            # edge length / rest - 1 over every triangle edge (cloth.solver.edge_strain)
+            "cloth_strain_max": float(strain.max()),
+            "cloth_strain_mean": float(strain.mean()),
         }
 
     def close(self):
