@@ -103,6 +103,8 @@ def check_reachable(address: str, timeout_s: float = 10.0):
         ) from None
 
 
+CANCEL_WAIT_S = 10.0
+"""How long Ctrl-C waits for the cancelled tasks to end [s]."""
 LOCAL_OBJECT_STORE_BYTES = 128 << 20
 """A local Ray's shared object store: the tasks pass small dicts only (frames go to disk)."""
 
@@ -254,7 +256,11 @@ def _run_on_ray(
     except KeyboardInterrupt:
         for ref in pending:
             ray.cancel(ref, force=True)
-        for ref in pending:  # a variant may have finished its folder before its result reached the driver
+        # a cancelled task ends when its worker is killed, which may come after it wrote its last file: wait for the
+        # ends, then take what the folders hold (a variant may have finished before its result reached the driver)
+        if pending:
+            ray.wait(pending, num_returns=len(pending), timeout=CANCEL_WAIT_S)
+        for ref in pending:
             v, spec = refs[ref]
             row = read_result(Path(spec["folder"]), v.id)
             if row is not None:
