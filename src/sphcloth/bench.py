@@ -155,6 +155,8 @@ def bench_case(
         "ms_per_step_max": ms[-1],
         "steps_per_s": 1e3 / ms[len(ms) // 2],
         "phases_ms": phases,
+        # the cloth's own phases (integration, bending, XPBD and strain limiting) in the synchronised pass
+        "cloth_share": (phases["cloth"] + phases["cloth_constraints"]) / max(sum(phases.values()), 1e-12),
         "near_cloth_count": near,
         "force_on_cloth_n": force,
         "coupled_particle_count": coupled,
@@ -219,7 +221,7 @@ def format_table(results: list[dict], counts: list[int]) -> str:
         lines.append(
             f"  {r['label']:16s} {r['particles']:>7d}: "
             + "  ".join(f"{k} {v:.2f}" for k, v in r["phases_ms"].items())
-            + f"  | {r['device_bytes_per_particle']:.0f} B/particle, "
+            + f"  | cloth {100 * r['cloth_share']:.1f} %, {r['device_bytes_per_particle']:.0f} B/particle, "
             f"{r['coupled_particle_count']} particles within h of the cloth, {r['force_on_cloth_n']:.1f} N on it"
         )
     return "\n".join(lines)
