@@ -24,6 +24,7 @@ from .cloth.materials import MATERIAL_NAMES, MATERIALS
 from .cloth.mesh import ClothMesh, build_mesh, max_stable_dt_mesh
 from .cloth.sheet import PIN_NAMES, ClothSheet, build_sheet, max_stable_dt, pinned_mask, sheet_corners
 from .cloth.solver import CLOTH_SOLVERS
+from .cloth.spec import spec_keys
 from .collision.config import ColliderConfig, check_colliders, resolve_paths, to_collider
 from .model import ModelBuilder
 
@@ -559,13 +560,7 @@ def _sheet(c: ClothConfig) -> ClothSheet | ClothMesh:
             damping=c.damping,
             pin_vertices=list(c.pin_vertices),
             pin_box=box,
-            solver=c.solver,
-            bend_stiffness=c.bend_stiffness,
-            max_strain=c.max_strain,
-            max_compression=c.max_compression,
-            iterations=c.iterations,
-            strain_iterations=c.strain_iterations,
-            **_collision_keys(c),
+            **spec_keys(c),
         )
     return ClothSheet(
         resolution=c.resolution,
@@ -577,18 +572,8 @@ def _sheet(c: ClothConfig) -> ClothSheet | ClothMesh:
         shear_stiffness=c.shear_stiffness,
         damping=c.damping,
         pin=c.pin if isinstance(c.pin, str) else [list(p) for p in c.pin],
-        solver=c.solver,
-        bend_stiffness=c.bend_stiffness,
-        max_strain=c.max_strain,
-        max_compression=c.max_compression,
-        iterations=c.iterations,
-        strain_iterations=c.strain_iterations,
-        **_collision_keys(c),
+        **spec_keys(c),
     )
-
-
-def _collision_keys(c: ClothConfig) -> dict:
-    return {"self_collision": c.self_collision, "thickness": c.thickness, "friction": c.friction}
 
 
 def build_model_builder(scene: Scene, *, particles: int | None = None, seed: int | None = None) -> ModelBuilder:

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from .sheet import BuiltSheet, rotation_matrix
+from .spec import ClothSpec
 
 MESH_VERTEX_COUNT_LIMIT = 2_000_000  # vertices or triangles; beyond this the numpy topology work needs gigabytes
 MESHIO_FORMATS = {".obj": "obj", ".ply": "ply", ".stl": "stl"}
@@ -28,7 +29,7 @@ DEGENERATE_AREA = 1e-12  # of the bounding-box diagonal squared
 
 
 @dataclasses.dataclass
-class ClothMesh:
+class ClothMesh(ClothSpec):
     """Cloth from the triangle mesh at ``path`` (already resolved by the caller).
 
     The file's vertices are scaled by ``scale`` (one factor or one per axis), turned by ``rotation`` (Euler angles in
@@ -50,15 +51,6 @@ class ClothMesh:
     damping: float = 1.0
     pin_vertices: list[int] = dataclasses.field(default_factory=list)
     pin_box: tuple | None = None
-    solver: str = "mass-spring"
-    bend_stiffness: float = 0.0
-    max_strain: float = math.inf
-    max_compression: float = math.inf
-    iterations: int = 10
-    strain_iterations: int = 4
-    self_collision: bool = True
-    thickness: float | None = None
-    friction: float = 0.3
 
 
 class _Unreadable(Exception):

@@ -7,11 +7,13 @@ import math
 
 import numpy as np
 
+from .spec import ClothSpec
+
 PIN_NAMES = ("none", "corners", "all", "edge-x0", "edge-x1", "edge-y0", "edge-y1", "edges")
 
 
 @dataclasses.dataclass
-class ClothSheet:
+class ClothSheet(ClothSpec):
     """A sheet of ``resolution = (nx, ny)`` vertices spanning ``size`` [m] in its local x-y plane.
 
     The sheet is centred at ``center`` [m] and turned by ``rotation`` (Euler angles about x, then y, then z, in
@@ -33,15 +35,6 @@ class ClothSheet:
     shear_stiffness: float = 500.0
     damping: float = 1.0
     pin: str | list = "corners"
-    solver: str = "mass-spring"
-    bend_stiffness: float = 0.0
-    max_strain: float = math.inf
-    max_compression: float = math.inf
-    iterations: int = 10
-    strain_iterations: int = 4
-    self_collision: bool = True
-    thickness: float | None = None
-    friction: float = 0.3
 
 
 @dataclasses.dataclass

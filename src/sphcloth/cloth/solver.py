@@ -25,6 +25,7 @@ from .bending import (
     eval_cloth_bending_force,
     solve_cloth_bending,
 )
+from .spec import ClothModelSpec
 from .xpbd import (
     apply_cloth_displacement,
     color_constraints,
@@ -38,20 +39,6 @@ from .xpbd import (
 CLOTH_SOLVERS = ("xpbd", "mass-spring")
 TETHER_PINS = 4
 """Long-range attachments per vertex: to its nearest few pins (corners: all four; an edge: the closest stretch)."""
-
-
-@dataclasses.dataclass
-class ClothModelSpec:
-    """Per cloth: ``solver`` (one of CLOTH_SOLVERS), ``bend_stiffness`` D [N m], ``max_strain`` and
-    ``max_compression`` (fractions of the rest length; inf: no limit), ``iterations`` (XPBD sweeps a step) and
-    ``strain_iterations`` (strain-limiting sweeps a step)."""
-
-    solver: str = "mass-spring"
-    bend_stiffness: float = 0.0
-    max_strain: float = math.inf
-    max_compression: float = math.inf
-    iterations: int = 10
-    strain_iterations: int = 4
 
 
 def spec_of(sheet) -> ClothModelSpec:

@@ -1,0 +1,36 @@
+"""What every cloth has besides its shape: its model (``cloth.solver``) and its collision keys (``collision.cloth``),
+shared by sheets (``cloth.sheet.ClothSheet``) and meshes (``cloth.mesh.ClothMesh``)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+
+@dataclasses.dataclass(kw_only=True)
+class ClothModelSpec:
+    """``solver`` (one of cloth.solver.CLOTH_SOLVERS), ``bend_stiffness`` D [N m], ``max_strain`` and
+    ``max_compression`` (fractions of the rest length; inf: no limit), ``iterations`` (XPBD sweeps a step) and
+    ``strain_iterations`` (strain-limiting sweeps a step). The defaults are the paper's model."""
+
+    solver: str = "mass-spring"
+    bend_stiffness: float = 0.0
+    max_strain: float = math.inf
+    max_compression: float = math.inf
+    iterations: int = 10
+    strain_iterations: int = 4
+
+
+@dataclasses.dataclass(kw_only=True)
+class ClothSpec(ClothModelSpec):
+    """The model's keys, and ``self_collision``, ``thickness`` [m] (None: half the mean edge length) and ``friction``
+    (Coulomb's coefficient) of its collision with itself, other cloth and colliders."""
+
+    self_collision: bool = True
+    thickness: float | None = None
+    friction: float = 0.3
+
+
+def spec_keys(source) -> dict:
+    """Every ClothSpec field of ``source`` (a scene's cloth table, or any object with those attributes)."""
+    return {f.name: getattr(source, f.name) for f in dataclasses.fields(ClothSpec)}
