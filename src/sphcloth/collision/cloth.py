@@ -50,21 +50,23 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from ..coupling.exact import closest_point_weights
 from ..parallel import row_kernel
+from .cloth_candidates import (
+    EDGE_SLOTS,
+    REACH,
+    SKIN,
+    STEP_LIMIT,
+    VERTEX_SLOTS,
+    compute_edge_edge_candidates,
+    compute_vertex_triangle_candidates,
+    segment_closest_params,
+)
 
-STEP_LIMIT = 0.25
-"""The most a vertex moves in a step, as a fraction of its cloth's thickness (see step 1 of the module notes)."""
-REACH = 1.0 + 2.0 * STEP_LIMIT
-"""Candidate pairs lie within REACH h at the start of the step: farther ones cannot come within h in the step."""
+__all__ = ["REACH", "STEP_LIMIT", "ClothCollision", "cloth_edges", "default_thickness", "needs_cloth_collision"]
 ITERATIONS = 4
 SEPARATION_SPEED = 0.2
 """The fastest a pair found closer than its thickness is parted [m/s]."""
 DEFAULT_FRICTION = 0.3
-VERTEX_SLOTS = 16
-"""Candidate triangles kept per vertex."""
-EDGE_SLOTS = 24
-"""Candidate edges kept per edge."""
 BARY_MARGIN = 0.01
 """How far outside its triangle (in barycentric weight) a vertex's projection may lie and still be a contact."""
 
@@ -93,148 +95,6 @@ def needs_cloth_collision(model) -> bool:
     if not getattr(model, "cloth_collision", False):
         return False
     return model.cloth_sheet_count > 1 or bool(np.any(model.cloth_sheet_self_collision_np))
-
-
-@wp.func
-def segment_closest_params(p1: wp.vec3, q1: wp.vec3, p2: wp.vec3, q2: wp.vec3):
-    """Parameters (s, t) in [0, 1] of the closest points of segments p1q1 and p2q2 (Ericson 2005, 5.1.9)."""
-    d1 = q1 - p1
-    d2 = q2 - p2
-    r = p1 - p2
-    a = wp.dot(d1, d1)
-    e = wp.dot(d2, d2)
-    f = wp.dot(d2, r)
-    s = float(0.0)
-    t = float(0.0)
-    if a <= 1.0e-20 and e <= 1.0e-20:
-        return s, t
-    if a <= 1.0e-20:
-        t = wp.clamp(f / e, 0.0, 1.0)
-        return s, t
-    c = wp.dot(d1, r)
-    if e <= 1.0e-20:
-        s = wp.clamp(-c / a, 0.0, 1.0)
-        return s, t
-    b = wp.dot(d1, d2)
-    denom = a * e - b * b
-    if denom > 1.0e-12 * a * e:
-        s = wp.clamp((b * f - c * e) / denom, 0.0, 1.0)
-    t = (b * s + f) / e
-    if t < 0.0:
-        t = 0.0
-        s = wp.clamp(-c / a, 0.0, 1.0)
-    elif t > 1.0:
-        t = 1.0
-        s = wp.clamp((b - c) / a, 0.0, 1.0)
-    return s, t
-
-
-@wp.func
-def segment_distance(p1: wp.vec3, q1: wp.vec3, p2: wp.vec3, q2: wp.vec3):
-    st = segment_closest_params(p1, q1, p2, q2)
-    return wp.length(p1 + st[0] * (q1 - p1) - p2 - st[1] * (q2 - p2))
-
-
-@wp.func
-def triangle_distance(p: wp.vec3, a: wp.vec3, b: wp.vec3, c: wp.vec3):
-    w = closest_point_weights(a, b, c, p)
-    return wp.length(p - (w[0] * a + w[1] * b + w[2] * c))
-
-
-@wp.func
-def pair_is_excluded(
-    sheet_a: int, sheet_b: int, rest_distance: float, reach: float, sheet_self_collision: wp.array(dtype=int)
-):
-    """Pairs of one cloth: none without self-collision, and none that lie within the reach in the rest shape."""
-    if sheet_a != sheet_b:
-        return False
-    if sheet_self_collision[sheet_a] == 0:
-        return True
-    return rest_distance < reach
-
-
-@wp.kernel
-def compute_vertex_triangle_candidates(
-    index_offset: int,
-    mesh: wp.uint64,
-    query_reach: float,
-    cloth_x: wp.array(dtype=wp.vec3),
-    cloth_rest_x: wp.array(dtype=wp.vec3),
-    cloth_tri: wp.array(dtype=wp.vec3i),
-    cloth_tri_sheet: wp.array(dtype=int),
-    cloth_vertex_sheet: wp.array(dtype=int),
-    cloth_thickness: wp.array(dtype=float),
-    sheet_self_collision: wp.array(dtype=int),
-    vertex_candidate_count: wp.array(dtype=int),
-    vertex_candidate_tri: wp.array(dtype=int),
-):
-    """The triangles each vertex may meet within the step (start distance within REACH h), in its own slots."""
-    i = wp.tid() + index_offset
-    p = cloth_x[i]
-    r = wp.vec3(query_reach)
-    query = wp.mesh_query_aabb(mesh, p - r, p + r)
-    t = int(0)
-    found = int(0)
-    while wp.mesh_query_aabb_next(query, t):
-        v = cloth_tri[t]
-        if v[0] == i or v[1] == i or v[2] == i:
-            continue
-        reach = REACH * 0.5 * (cloth_thickness[i] + cloth_thickness[v[0]])
-        rest = triangle_distance(cloth_rest_x[i], cloth_rest_x[v[0]], cloth_rest_x[v[1]], cloth_rest_x[v[2]])
-        if pair_is_excluded(cloth_vertex_sheet[i], cloth_tri_sheet[t], rest, reach, sheet_self_collision):
-            continue
-        if triangle_distance(p, cloth_x[v[0]], cloth_x[v[1]], cloth_x[v[2]]) > reach:
-            continue
-        if found < VERTEX_SLOTS:
-            vertex_candidate_tri[i * VERTEX_SLOTS + found] = t
-        found += 1
-    vertex_candidate_count[i] = found
-
-
-@wp.kernel
-def compute_edge_edge_candidates(
-    index_offset: int,
-    mesh: wp.uint64,
-    query_reach: float,
-    cloth_x: wp.array(dtype=wp.vec3),
-    cloth_rest_x: wp.array(dtype=wp.vec3),
-    cloth_edge: wp.array(dtype=wp.vec2i),
-    cloth_tri_edge: wp.array(dtype=wp.vec3i),
-    cloth_vertex_sheet: wp.array(dtype=int),
-    cloth_thickness: wp.array(dtype=float),
-    sheet_self_collision: wp.array(dtype=int),
-    edge_candidate_count: wp.array(dtype=int),
-    edge_candidate_edge: wp.array(dtype=int),
-):
-    """The edges of higher index each edge may meet within the step, found through the triangles that own them."""
-    e = wp.tid() + index_offset
-    ev = cloth_edge[e]
-    p0 = cloth_x[ev[0]]
-    p1 = cloth_x[ev[1]]
-    r = wp.vec3(query_reach)
-    query = wp.mesh_query_aabb(mesh, wp.min(p0, p1) - r, wp.max(p0, p1) + r)
-    t = int(0)
-    found = int(0)
-    while wp.mesh_query_aabb_next(query, t):
-        owned = cloth_tri_edge[t]
-        for k in range(3):
-            f = owned[k]
-            if f <= e:
-                continue
-            fv = cloth_edge[f]
-            if fv[0] == ev[0] or fv[0] == ev[1] or fv[1] == ev[0] or fv[1] == ev[1]:
-                continue
-            reach = REACH * 0.5 * (cloth_thickness[ev[0]] + cloth_thickness[fv[0]])
-            rest = segment_distance(cloth_rest_x[ev[0]], cloth_rest_x[ev[1]], cloth_rest_x[fv[0]], cloth_rest_x[fv[1]])
-            sheet_a = cloth_vertex_sheet[ev[0]]
-            if pair_is_excluded(sheet_a, cloth_vertex_sheet[fv[0]], rest, reach, sheet_self_collision):
-                continue
-            if segment_distance(p0, p1, cloth_x[fv[0]], cloth_x[fv[1]]) > reach:
-                continue
-            if found < EDGE_SLOTS:
-                edge_candidate_edge[e * EDGE_SLOTS + found] = f
-            found += 1
-    edge_candidate_count[e] = found
 
 
 @wp.func
@@ -414,16 +274,24 @@ def apply_cloth_collision_correction(
     dt: float,
     domain_lower: wp.vec3,
     domain_upper: wp.vec3,
+    half_skin: float,
     cloth_x0: wp.array(dtype=wp.vec3),
     cloth_inv_mass: wp.array(dtype=float),
     cloth_thickness: wp.array(dtype=float),
+    build_x: wp.array(dtype=wp.vec3),
     correction: wp.array(dtype=wp.vec3),
     contact_count: wp.array(dtype=int),
     cloth_x1: wp.array(dtype=wp.vec3),
     cloth_v1: wp.array(dtype=wp.vec3),
+    rebuild: wp.array(dtype=int),
 ):
-    """x1 += correction, the step's displacement kept within STEP_LIMIT h and the box; v1 changes by the move / dt."""
+    """x1 += correction, the step's displacement kept within STEP_LIMIT h and the box; v1 changes by the move / dt.
+    With ``half_skin`` > 0, raise ``rebuild`` where x0 lies farther than that from where the candidates were found
+    (every thread writes the same 1, so the rows may be split)."""
     i = wp.tid() + index_offset
+    if half_skin > 0.0:
+        if wp.length_sq(cloth_x0[i] - build_x[i]) > half_skin * half_skin:
+            rebuild[0] = 1
     dx = correction[i]
     correction[i] = wp.vec3(0.0)
     contact_count[i] = 0
@@ -446,15 +314,14 @@ def apply_cloth_collision_correction(
     cloth_v1[i] = cloth_v1[i] + (x_new - x) / dt
 
 
-row_kernel(compute_vertex_triangle_candidates, chunks_per_thread=4)
-row_kernel(compute_edge_edge_candidates, chunks_per_thread=4)
 row_kernel(apply_cloth_collision_correction, chunks_per_thread=1)
 
 
 class ClothCollision:
     """The arrays and launches of cloth self- and cloth-cloth collision for a ``Simulator`` (``sim``).
 
-    One ``wp.Mesh`` per state over that state's cloth positions (no copy), refit when it is the start of a step.
+    One ``wp.Mesh`` per state over that state's cloth positions (no copy), refit when the candidates are found again
+    (``collision.cloth_candidates``) from that state.
     """
 
     def __init__(self, sim):
@@ -475,40 +342,50 @@ class ClothCollision:
         self.edge_candidate_edge = wp.zeros(self.edge_count * EDGE_SLOTS, dtype=int, device=d)
         self.contact_count = wp.zeros(nv, dtype=int, device=d)
         self.correction = wp.zeros(nv, dtype=wp.vec3, device=d)
-        self.query_reach = REACH * float(m.cloth_thickness_np.max())
+        self.thickness_max = float(m.cloth_thickness_np.max())
+        self.skin = SKIN
+        self.half_skin = 0.5 * SKIN * float(m.cloth_thickness_np.min())  # the thinnest pair's skin, halved [m]
+        self.build_x = wp.full(nv, wp.vec3(1.0e9), dtype=wp.vec3, device=d)  # far away: found at the first step
+        self.rebuild = wp.zeros(1, dtype=int, device=d)
+        self.on_host = not wp.get_device(d).is_cuda
+        self._rebuild_host = self.rebuild.numpy() if self.on_host else None  # a view of the flag on CPU
+        self.any_candidates = True
+        """Whether the lists hold any pair (read on CPU when they are found; on CUDA the sweeps always run)."""
 
     def solve(self, s, t):
         """Move the cloth of ``t`` (predicted from ``s``) so that no pair ends within its thickness or crossed."""
-        sim, m = self.sim, self.sim.model
-        launcher = sim.launcher
+        self.rebuild.zero_()
+        self._apply(s, t, self.half_skin)  # the step limit on the prediction itself; is a vertex past the skin?
+        if not self.on_host or self._rebuild_host[0] != 0:
+            self._find_candidates(s)
+        if not self.any_candidates:
+            return
+        for _ in range(ITERATIONS):
+            for count_only in (1, 0):
+                self._contacts(s, t, count_only)
+            self._apply(s, t, 0.0)
+
+    def _find_candidates(self, s):
+        m, launcher = self.sim.model, self.sim.launcher
         mesh = self.meshes[id(s)]
         mesh.refit()
+        head = [mesh.id, self.thickness_max, self.skin, self.rebuild, s.cloth_x, self.cloth_rest_x]
         common = [m.cloth_vertex_sheet, m.cloth_thickness, m.cloth_sheet_self_collision]
         launcher.launch_rows(
             compute_vertex_triangle_candidates,
             m.cloth_vertex_count,
-            inputs=[mesh.id, self.query_reach, s.cloth_x, self.cloth_rest_x, m.cloth_tri, m.cloth_tri_sheet, *common],
-            outputs=[self.vertex_candidate_count, self.vertex_candidate_tri],
+            inputs=[*head, m.cloth_tri, m.cloth_tri_sheet, *common],
+            outputs=[self.vertex_candidate_count, self.vertex_candidate_tri, self.build_x],
         )
         launcher.launch_rows(
             compute_edge_edge_candidates,
             self.edge_count,
-            inputs=[
-                mesh.id,
-                self.query_reach,
-                s.cloth_x,
-                self.cloth_rest_x,
-                self.cloth_edge,
-                self.cloth_tri_edge,
-                *common,
-            ],
+            inputs=[*head, self.cloth_edge, self.cloth_tri_edge, *common],
             outputs=[self.edge_candidate_count, self.edge_candidate_edge],
         )
-        self._apply(s, t)  # the step limit on the prediction itself
-        for _ in range(ITERATIONS):
-            for count_only in (1, 0):
-                self._contacts(s, t, count_only)
-            self._apply(s, t)
+        if self.on_host:
+            counts = (self.vertex_candidate_count.numpy(), self.edge_candidate_count.numpy())
+            self.any_candidates = bool(counts[0].any() or counts[1].any())
 
     def _contacts(self, s, t, count_only: int):
         sim, m = self.sim, self.sim.model
@@ -527,18 +404,13 @@ class ClothCollision:
             outputs=[self.contact_count, self.correction],
         )
 
-    def _apply(self, s, t):
+    def _apply(self, s, t, half_skin: float):
         sim, m = self.sim, self.sim.model
+        p = sim.params
         sim.launcher.launch_rows(
             apply_cloth_collision_correction,
             m.cloth_vertex_count,
-            inputs=[
-                m.dt,
-                sim.params.domain_lower,
-                sim.params.domain_upper,
-                s.cloth_x,
-                m.cloth_inv_mass,
-                m.cloth_thickness,
-            ],
-            outputs=[self.correction, self.contact_count, t.cloth_x, t.cloth_v],
+            inputs=[m.dt, p.domain_lower, p.domain_upper, half_skin, s.cloth_x, m.cloth_inv_mass, m.cloth_thickness]
+            + [self.build_x],
+            outputs=[self.correction, self.contact_count, t.cloth_x, t.cloth_v, self.rebuild],
         )

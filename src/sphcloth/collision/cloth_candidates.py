@@ -1,0 +1,221 @@
+"""Candidate pairs of cloth collision (``collision.cloth``, step 2 of its notes), kept over several steps.
+
+A vertex's candidate triangles and an edge's candidate edges are those within the reach REACH h plus a skin ``skin``
+[m] at the positions where they were last found (``build_x``). While no vertex has moved more than skin / 2 since, no
+point of any triangle or edge has either (a convex combination of its vertices), so no pair left out can have come
+within its reach: the lists hold every pair step 2 would find, and are found again only when a vertex has moved that
+far (the check rides on the step-limit launch as one flag). On CPU the flag is read on the host and the searches are
+not launched at all when it is clear; on CUDA they always run and return at once (a frame is one captured graph).
+
+Most pairs a search meets are rest neighbours of one sheet (a flat sheet meets its own triangles around every vertex),
+so the rest distance is bounded first by the distance of the two features' vertices, which excludes most of them
+without the exact distance.
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+from ..coupling.exact import closest_point_weights
+from ..parallel import row_kernel
+
+STEP_LIMIT = 0.25
+"""The most a vertex moves in a step, as a fraction of its cloth's thickness (see step 1 of the module notes)."""
+REACH = 1.0 + 2.0 * STEP_LIMIT
+"""Candidate pairs lie within REACH h at the start of the step: farther ones cannot come within h in the step."""
+SKIN = 0.5
+"""The skin of the candidate lists, as a fraction of the largest thickness: they are found again after a vertex has
+moved half of it (a larger skin finds them less often, each time with more triangles per query)."""
+VERTEX_SLOTS = 24
+"""Candidate triangles kept per vertex."""
+EDGE_SLOTS = 32
+"""Candidate edges kept per edge."""
+
+
+@wp.func
+def segment_closest_params(p1: wp.vec3, q1: wp.vec3, p2: wp.vec3, q2: wp.vec3):
+    """Parameters (s, t) in [0, 1] of the closest points of segments p1q1 and p2q2 (Ericson 2005, 5.1.9)."""
+    d1 = q1 - p1
+    d2 = q2 - p2
+    r = p1 - p2
+    a = wp.dot(d1, d1)
+    e = wp.dot(d2, d2)
+    f = wp.dot(d2, r)
+    s = float(0.0)
+    t = float(0.0)
+    if a <= 1.0e-20 and e <= 1.0e-20:
+        return s, t
+    if a <= 1.0e-20:
+        t = wp.clamp(f / e, 0.0, 1.0)
+        return s, t
+    c = wp.dot(d1, r)
+    if e <= 1.0e-20:
+        s = wp.clamp(-c / a, 0.0, 1.0)
+        return s, t
+    b = wp.dot(d1, d2)
+    denom = a * e - b * b
+    if denom > 1.0e-12 * a * e:
+        s = wp.clamp((b * f - c * e) / denom, 0.0, 1.0)
+    t = (b * s + f) / e
+    if t < 0.0:
+        t = 0.0
+        s = wp.clamp(-c / a, 0.0, 1.0)
+    elif t > 1.0:
+        t = 1.0
+        s = wp.clamp((b - c) / a, 0.0, 1.0)
+    return s, t
+
+
+@wp.func
+def segment_distance(p1: wp.vec3, q1: wp.vec3, p2: wp.vec3, q2: wp.vec3):
+    st = segment_closest_params(p1, q1, p2, q2)
+    return wp.length(p1 + st[0] * (q1 - p1) - p2 - st[1] * (q2 - p2))
+
+
+@wp.func
+def triangle_distance(p: wp.vec3, a: wp.vec3, b: wp.vec3, c: wp.vec3):
+    w = closest_point_weights(a, b, c, p)
+    return wp.length(p - (w[0] * a + w[1] * b + w[2] * c))
+
+
+@wp.func
+def rest_close_vertex_triangle(p: wp.vec3, a: wp.vec3, b: wp.vec3, c: wp.vec3, reach: float):
+    """Whether p lies within ``reach`` of triangle abc; a vertex within it settles this without the exact distance."""
+    r2 = reach * reach
+    if wp.length_sq(p - a) < r2 or wp.length_sq(p - b) < r2 or wp.length_sq(p - c) < r2:
+        return True
+    return triangle_distance(p, a, b, c) < reach
+
+
+@wp.func
+def rest_close_edge_edge(p0: wp.vec3, p1: wp.vec3, q0: wp.vec3, q1: wp.vec3, reach: float):
+    """Whether segments p0p1 and q0q1 lie within ``reach``; two end points within it settle this at once."""
+    r2 = reach * reach
+    if wp.length_sq(p0 - q0) < r2 or wp.length_sq(p0 - q1) < r2:
+        return True
+    if wp.length_sq(p1 - q0) < r2 or wp.length_sq(p1 - q1) < r2:
+        return True
+    return segment_distance(p0, p1, q0, q1) < reach
+
+
+@wp.func
+def sheet_pair_excluded(sheet_a: int, sheet_b: int, sheet_self_collision: wp.array(dtype=int)):
+    """0: a pair of two cloths (always tested); 1: of one cloth without self-collision (never); 2: of one cloth with
+    self-collision (tested unless the two lie within the reach in the rest shape)."""
+    if sheet_a != sheet_b:
+        return 0
+    if sheet_self_collision[sheet_a] == 0:
+        return 1
+    return 2
+
+
+@wp.kernel
+def compute_vertex_triangle_candidates(
+    index_offset: int,
+    mesh: wp.uint64,
+    thickness_max: float,
+    skin: float,
+    rebuild: wp.array(dtype=int),
+    cloth_x: wp.array(dtype=wp.vec3),
+    cloth_rest_x: wp.array(dtype=wp.vec3),
+    cloth_tri: wp.array(dtype=wp.vec3i),
+    cloth_tri_sheet: wp.array(dtype=int),
+    cloth_vertex_sheet: wp.array(dtype=int),
+    cloth_thickness: wp.array(dtype=float),
+    sheet_self_collision: wp.array(dtype=int),
+    vertex_candidate_count: wp.array(dtype=int),
+    vertex_candidate_tri: wp.array(dtype=int),
+    build_x: wp.array(dtype=wp.vec3),
+):
+    """The triangles within REACH h + skin of each vertex, in its own slots; the positions they were found at."""
+    i = wp.tid() + index_offset
+    if rebuild[0] == 0:
+        return
+    p = cloth_x[i]
+    build_x[i] = p
+    h_i = cloth_thickness[i]
+    r = wp.vec3((REACH + skin) * 0.5 * (h_i + thickness_max))
+    query = wp.mesh_query_aabb(mesh, p - r, p + r)
+    t = int(0)
+    found = int(0)
+    sheet_i = cloth_vertex_sheet[i]
+    rest_p = cloth_rest_x[i]
+    while wp.mesh_query_aabb_next(query, t):
+        v = cloth_tri[t]
+        if v[0] == i or v[1] == i or v[2] == i:
+            continue
+        h_pair = 0.5 * (h_i + cloth_thickness[v[0]])
+        far = (REACH + skin) * h_pair
+        kind = sheet_pair_excluded(sheet_i, cloth_tri_sheet[t], sheet_self_collision)
+        if kind == 1:
+            continue
+        if kind == 2:
+            rv = wp.vec3i(v[0], v[1], v[2])
+            if rest_close_vertex_triangle(rest_p, cloth_rest_x[rv[0]], cloth_rest_x[rv[1]], cloth_rest_x[rv[2]], far):
+                continue
+        if triangle_distance(p, cloth_x[v[0]], cloth_x[v[1]], cloth_x[v[2]]) > far:
+            continue
+        if found < VERTEX_SLOTS:
+            vertex_candidate_tri[i * VERTEX_SLOTS + found] = t
+        found += 1
+    vertex_candidate_count[i] = found
+
+
+@wp.kernel
+def compute_edge_edge_candidates(
+    index_offset: int,
+    mesh: wp.uint64,
+    thickness_max: float,
+    skin: float,
+    rebuild: wp.array(dtype=int),
+    cloth_x: wp.array(dtype=wp.vec3),
+    cloth_rest_x: wp.array(dtype=wp.vec3),
+    cloth_edge: wp.array(dtype=wp.vec2i),
+    cloth_tri_edge: wp.array(dtype=wp.vec3i),
+    cloth_vertex_sheet: wp.array(dtype=int),
+    cloth_thickness: wp.array(dtype=float),
+    sheet_self_collision: wp.array(dtype=int),
+    edge_candidate_count: wp.array(dtype=int),
+    edge_candidate_edge: wp.array(dtype=int),
+):
+    """The edges of higher index within REACH h + skin of each edge, found through the triangles that own them."""
+    e = wp.tid() + index_offset
+    if rebuild[0] == 0:
+        return
+    ev = cloth_edge[e]
+    p0 = cloth_x[ev[0]]
+    p1 = cloth_x[ev[1]]
+    h_e = cloth_thickness[ev[0]]
+    r = wp.vec3((REACH + skin) * 0.5 * (h_e + thickness_max))
+    query = wp.mesh_query_aabb(mesh, wp.min(p0, p1) - r, wp.max(p0, p1) + r)
+    t = int(0)
+    found = int(0)
+    sheet_e = cloth_vertex_sheet[ev[0]]
+    while wp.mesh_query_aabb_next(query, t):
+        owned = cloth_tri_edge[t]
+        for k in range(3):
+            f = owned[k]
+            if f <= e:
+                continue
+            fv = cloth_edge[f]
+            if fv[0] == ev[0] or fv[0] == ev[1] or fv[1] == ev[0] or fv[1] == ev[1]:
+                continue
+            kind = sheet_pair_excluded(sheet_e, cloth_vertex_sheet[fv[0]], sheet_self_collision)
+            if kind == 1:
+                continue
+            h_pair = 0.5 * (h_e + cloth_thickness[fv[0]])
+            far = (REACH + skin) * h_pair
+            if kind == 2:
+                rest = cloth_rest_x
+                if rest_close_edge_edge(rest[ev[0]], rest[ev[1]], rest[fv[0]], rest[fv[1]], far):
+                    continue
+            if segment_distance(p0, p1, cloth_x[fv[0]], cloth_x[fv[1]]) > far:
+                continue
+            if found < EDGE_SLOTS:
+                edge_candidate_edge[e * EDGE_SLOTS + found] = f
+            found += 1
+    edge_candidate_count[e] = found
+
+
+row_kernel(compute_vertex_triangle_candidates, chunks_per_thread=4)
+row_kernel(compute_edge_edge_candidates, chunks_per_thread=4)
