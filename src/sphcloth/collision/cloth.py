@@ -57,6 +57,7 @@ from .cloth_candidates import (
     SKIN,
     STEP_LIMIT,
     VERTEX_SLOTS,
+    compute_edge_bounds,
     compute_edge_edge_candidates,
     compute_vertex_triangle_candidates,
     segment_closest_params,
@@ -140,6 +141,7 @@ def shared_inv_mass(w: float, count: int):
 
 @wp.kernel
 def solve_vertex_triangle_contacts(
+    rows: wp.array(dtype=int),
     count_only: int,
     dt: float,
     separation_speed: float,
@@ -154,9 +156,9 @@ def solve_vertex_triangle_contacts(
     contact_count: wp.array(dtype=int),
     correction: wp.array(dtype=wp.vec3),
 ):
-    """Vertex-triangle contacts at the end positions, on the start side: counted (``count_only``) or corrected.
-    A scatter into shared vertices: never split."""
-    i = wp.tid()
+    """Vertex-triangle contacts of the vertices ``rows`` at the end positions, on the start side: counted
+    (``count_only``) or corrected. A scatter into shared vertices: never split."""
+    i = rows[wp.tid()]
     n_found = wp.min(vertex_candidate_count[i], VERTEX_SLOTS)
     p0 = cloth_x0[i]
     p1 = cloth_x1[i]
@@ -210,6 +212,7 @@ def solve_vertex_triangle_contacts(
 
 @wp.kernel
 def solve_edge_edge_contacts(
+    rows: wp.array(dtype=int),
     count_only: int,
     dt: float,
     separation_speed: float,
@@ -224,9 +227,9 @@ def solve_edge_edge_contacts(
     contact_count: wp.array(dtype=int),
     correction: wp.array(dtype=wp.vec3),
 ):
-    """Edge-edge contacts at the end positions, on the start side: counted (``count_only``) or corrected.
-    A scatter into shared vertices: never split."""
-    e = wp.tid()
+    """Edge-edge contacts of the edges ``rows`` at the end positions, on the start side: counted (``count_only``)
+    or corrected. A scatter into shared vertices: never split."""
+    e = rows[wp.tid()]
     n_found = wp.min(edge_candidate_count[e], EDGE_SLOTS)
     ev = cloth_edge[e]
     for slot in range(n_found):
@@ -279,6 +282,8 @@ def apply_cloth_collision_correction(
     cloth_inv_mass: wp.array(dtype=float),
     cloth_thickness: wp.array(dtype=float),
     build_x: wp.array(dtype=wp.vec3),
+    moved_lower: wp.array(dtype=wp.vec3),
+    moved_upper: wp.array(dtype=wp.vec3),
     correction: wp.array(dtype=wp.vec3),
     contact_count: wp.array(dtype=int),
     cloth_x1: wp.array(dtype=wp.vec3),
@@ -286,11 +291,12 @@ def apply_cloth_collision_correction(
     rebuild: wp.array(dtype=int),
 ):
     """x1 += correction, the step's displacement kept within STEP_LIMIT h and the box; v1 changes by the move / dt.
-    With ``half_skin`` > 0, raise ``rebuild`` where x0 lies farther than that from where the candidates were found
-    (every thread writes the same 1, so the rows may be split)."""
+    With ``half_skin`` > 0, raise ``rebuild`` where x0 has moved farther than that since the candidates were found,
+    less the centre c of all vertices' moves (every thread writes the same 1, so the rows may be split)."""
     i = wp.tid() + index_offset
     if half_skin > 0.0:
-        if wp.length_sq(cloth_x0[i] - build_x[i]) > half_skin * half_skin:
+        c = 0.5 * (moved_lower[0] + moved_upper[0])
+        if wp.length_sq(cloth_x0[i] - build_x[i] - c) > half_skin * half_skin:
             rebuild[0] = 1
     dx = correction[i]
     correction[i] = wp.vec3(0.0)
@@ -314,6 +320,20 @@ def apply_cloth_collision_correction(
     cloth_v1[i] = cloth_v1[i] + (x_new - x) / dt
 
 
+@wp.kernel
+def compute_moved_bounds(
+    cloth_x0: wp.array(dtype=wp.vec3),
+    build_x: wp.array(dtype=wp.vec3),
+    moved_lower: wp.array(dtype=wp.vec3),
+    moved_upper: wp.array(dtype=wp.vec3),
+):
+    """The box of every vertex's move since the candidates were found. A scatter into one value: never split."""
+    i = wp.tid()
+    d = cloth_x0[i] - build_x[i]
+    wp.atomic_min(moved_lower, 0, d)
+    wp.atomic_max(moved_upper, 0, d)
+
+
 row_kernel(apply_cloth_collision_correction, chunks_per_thread=1)
 
 
@@ -327,14 +347,18 @@ class ClothCollision:
     def __init__(self, sim):
         self.sim = sim
         m, d = sim.model, sim.device
-        edges, tri_edge = cloth_edges(m.cloth_tri_np)
+        edges, _ = cloth_edges(m.cloth_tri_np)
         self.edge_count = len(edges)
         self.cloth_edge = wp.array(edges, dtype=wp.vec2i, device=d)
-        self.cloth_tri_edge = wp.array(tri_edge, dtype=wp.vec3i, device=d)
         self.cloth_rest_x = wp.array(m.cloth_x0, dtype=wp.vec3, device=d)
         indices = wp.array(m.cloth_tri_np.reshape(-1).astype(np.int32), dtype=int, device=d)
         self._indices = indices
         self.meshes = {id(s): wp.Mesh(points=s.cloth_x, indices=indices) for s in (sim.state_0, sim.state_1)}
+        self.edge_lower = wp.zeros(self.edge_count, dtype=wp.vec3, device=d)
+        self.edge_upper = wp.zeros(self.edge_count, dtype=wp.vec3, device=d)
+        launch_edge_bounds = sim.launcher.launch_rows
+        launch_edge_bounds(compute_edge_bounds, self.edge_count, [sim.state_0.cloth_x, self.cloth_edge], self._bounds())
+        self.edge_bvh = wp.Bvh(self.edge_lower, self.edge_upper)
         nv = m.cloth_vertex_count
         self.vertex_candidate_count = wp.zeros(nv, dtype=int, device=d)
         self.vertex_candidate_tri = wp.zeros(nv * VERTEX_SLOTS, dtype=int, device=d)
@@ -345,20 +369,32 @@ class ClothCollision:
         self.thickness_max = float(m.cloth_thickness_np.max())
         self.skin = SKIN
         self.half_skin = 0.5 * SKIN * float(m.cloth_thickness_np.min())  # the thinnest pair's skin, halved [m]
-        self.build_x = wp.full(nv, wp.vec3(1.0e9), dtype=wp.vec3, device=d)  # far away: found at the first step
+        # two vertices far apart in different directions: the lists are found at the first step
+        far = np.where(np.arange(nv)[:, None] == 0, 1.0e6, -1.0e6)
+        self.build_x = wp.array((m.cloth_x0 + far).astype(np.float32), dtype=wp.vec3, device=d)
+        self.moved_bounds = [wp.zeros(1, dtype=wp.vec3, device=d) for _ in range(2)]
         self.rebuild = wp.zeros(1, dtype=int, device=d)
         self.on_host = not wp.get_device(d).is_cuda
         self._rebuild_host = self.rebuild.numpy() if self.on_host else None  # a view of the flag on CPU
-        self.any_candidates = True
-        """Whether the lists hold any pair (read on CPU when they are found; on CUDA the sweeps always run)."""
+        self.rows = [wp.array(np.arange(n, dtype=np.int32), dtype=int, device=d) for n in (nv, self.edge_count)]
+        self.row_count = [nv, self.edge_count]
+        """The vertices and edges the sweeps visit: on CPU those with candidates (set when the lists are found), on
+        CUDA all of them (fixed work)."""
 
     def solve(self, s, t):
         """Move the cloth of ``t`` (predicted from ``s``) so that no pair ends within its thickness or crossed."""
         self.rebuild.zero_()
+        # pairs near each other move alike: a move common to all vertices (c) changes no distance, so the lists hold
+        # while every vertex's move less c stays within half the skin; pairs of two vertices then part by < the skin
+        self.moved_bounds[0].fill_(wp.vec3(1.0e30))
+        self.moved_bounds[1].fill_(wp.vec3(-1.0e30))
+        self.sim.launcher.launch_whole(
+            compute_moved_bounds, self.sim.model.cloth_vertex_count, [s.cloth_x, self.build_x], self.moved_bounds
+        )
         self._apply(s, t, self.half_skin)  # the step limit on the prediction itself; is a vertex past the skin?
         if not self.on_host or self._rebuild_host[0] != 0:
             self._find_candidates(s)
-        if not self.any_candidates:
+        if self.row_count[0] == 0 and self.row_count[1] == 0:
             return
         for _ in range(ITERATIONS):
             for count_only in (1, 0):
@@ -377,15 +413,22 @@ class ClothCollision:
             inputs=[*head, m.cloth_tri, m.cloth_tri_sheet, *common],
             outputs=[self.vertex_candidate_count, self.vertex_candidate_tri, self.build_x],
         )
+        launcher.launch_rows(compute_edge_bounds, self.edge_count, [s.cloth_x, self.cloth_edge], self._bounds())
+        self.edge_bvh.refit()
         launcher.launch_rows(
             compute_edge_edge_candidates,
             self.edge_count,
-            inputs=[*head, self.cloth_edge, self.cloth_tri_edge, *common],
+            inputs=[self.edge_bvh.id, *head[1:], self.cloth_edge, *common],
             outputs=[self.edge_candidate_count, self.edge_candidate_edge],
         )
         if self.on_host:
-            counts = (self.vertex_candidate_count.numpy(), self.edge_candidate_count.numpy())
-            self.any_candidates = bool(counts[0].any() or counts[1].any())
+            for k, count in enumerate((self.vertex_candidate_count, self.edge_candidate_count)):
+                rows = np.flatnonzero(count.numpy())
+                self.rows[k].numpy()[: len(rows)] = rows  # a view of the array on CPU
+                self.row_count[k] = len(rows)
+
+    def _bounds(self):
+        return [self.edge_lower, self.edge_upper]
 
     def _contacts(self, s, t, count_only: int):
         sim, m = self.sim, self.sim.model
@@ -393,14 +436,14 @@ class ClothCollision:
         tail = [m.cloth_thickness, m.cloth_friction]
         sim.launcher.launch_whole(
             solve_vertex_triangle_contacts,
-            m.cloth_vertex_count,
-            inputs=[*head, m.cloth_tri, *tail, self.vertex_candidate_count, self.vertex_candidate_tri],
+            self.row_count[0],
+            inputs=[self.rows[0], *head, m.cloth_tri, *tail, self.vertex_candidate_count, self.vertex_candidate_tri],
             outputs=[self.contact_count, self.correction],
         )
         sim.launcher.launch_whole(
             solve_edge_edge_contacts,
-            self.edge_count,
-            inputs=[*head, self.cloth_edge, *tail, self.edge_candidate_count, self.edge_candidate_edge],
+            self.row_count[1],
+            inputs=[self.rows[1], *head, self.cloth_edge, *tail, self.edge_candidate_count, self.edge_candidate_edge],
             outputs=[self.contact_count, self.correction],
         )
 
@@ -411,6 +454,6 @@ class ClothCollision:
             apply_cloth_collision_correction,
             m.cloth_vertex_count,
             inputs=[m.dt, p.domain_lower, p.domain_upper, half_skin, s.cloth_x, m.cloth_inv_mass, m.cloth_thickness]
-            + [self.build_x],
+            + [self.build_x, *self.moved_bounds],
             outputs=[self.correction, self.contact_count, t.cloth_x, t.cloth_v, self.rebuild],
         )

@@ -162,23 +162,37 @@ def compute_vertex_triangle_candidates(
 
 
 @wp.kernel
+def compute_edge_bounds(
+    index_offset: int,
+    cloth_x: wp.array(dtype=wp.vec3),
+    cloth_edge: wp.array(dtype=wp.vec2i),
+    edge_lower: wp.array(dtype=wp.vec3),
+    edge_upper: wp.array(dtype=wp.vec3),
+):
+    """Each edge's box, for the BVH of edges."""
+    e = wp.tid() + index_offset
+    ev = cloth_edge[e]
+    edge_lower[e] = wp.min(cloth_x[ev[0]], cloth_x[ev[1]])
+    edge_upper[e] = wp.max(cloth_x[ev[0]], cloth_x[ev[1]])
+
+
+@wp.kernel
 def compute_edge_edge_candidates(
     index_offset: int,
-    mesh: wp.uint64,
+    bvh: wp.uint64,
     thickness_max: float,
     skin: float,
     rebuild: wp.array(dtype=int),
     cloth_x: wp.array(dtype=wp.vec3),
     cloth_rest_x: wp.array(dtype=wp.vec3),
     cloth_edge: wp.array(dtype=wp.vec2i),
-    cloth_tri_edge: wp.array(dtype=wp.vec3i),
     cloth_vertex_sheet: wp.array(dtype=int),
     cloth_thickness: wp.array(dtype=float),
     sheet_self_collision: wp.array(dtype=int),
     edge_candidate_count: wp.array(dtype=int),
     edge_candidate_edge: wp.array(dtype=int),
 ):
-    """The edges of higher index within REACH h + skin of each edge, found through the triangles that own them."""
+    """The edges of higher index within (REACH + skin) h of each edge, from the BVH of the edges' boxes."""
     e = wp.tid() + index_offset
     if rebuild[0] == 0:
         return
@@ -187,35 +201,32 @@ def compute_edge_edge_candidates(
     p1 = cloth_x[ev[1]]
     h_e = cloth_thickness[ev[0]]
     r = wp.vec3((REACH + skin) * 0.5 * (h_e + thickness_max))
-    query = wp.mesh_query_aabb(mesh, wp.min(p0, p1) - r, wp.max(p0, p1) + r)
-    t = int(0)
+    query = wp.bvh_query_aabb(bvh, wp.min(p0, p1) - r, wp.max(p0, p1) + r)
+    f = int(0)
     found = int(0)
     sheet_e = cloth_vertex_sheet[ev[0]]
-    while wp.mesh_query_aabb_next(query, t):
-        owned = cloth_tri_edge[t]
-        for k in range(3):
-            f = owned[k]
-            if f <= e:
+    rest = cloth_rest_x
+    while wp.bvh_query_next(query, f):
+        if f <= e:
+            continue
+        fv = cloth_edge[f]
+        if fv[0] == ev[0] or fv[0] == ev[1] or fv[1] == ev[0] or fv[1] == ev[1]:
+            continue
+        kind = sheet_pair_excluded(sheet_e, cloth_vertex_sheet[fv[0]], sheet_self_collision)
+        if kind == 1:
+            continue
+        far = (REACH + skin) * 0.5 * (h_e + cloth_thickness[fv[0]])
+        if kind == 2:
+            if rest_close_edge_edge(rest[ev[0]], rest[ev[1]], rest[fv[0]], rest[fv[1]], far):
                 continue
-            fv = cloth_edge[f]
-            if fv[0] == ev[0] or fv[0] == ev[1] or fv[1] == ev[0] or fv[1] == ev[1]:
-                continue
-            kind = sheet_pair_excluded(sheet_e, cloth_vertex_sheet[fv[0]], sheet_self_collision)
-            if kind == 1:
-                continue
-            h_pair = 0.5 * (h_e + cloth_thickness[fv[0]])
-            far = (REACH + skin) * h_pair
-            if kind == 2:
-                rest = cloth_rest_x
-                if rest_close_edge_edge(rest[ev[0]], rest[ev[1]], rest[fv[0]], rest[fv[1]], far):
-                    continue
-            if segment_distance(p0, p1, cloth_x[fv[0]], cloth_x[fv[1]]) > far:
-                continue
-            if found < EDGE_SLOTS:
-                edge_candidate_edge[e * EDGE_SLOTS + found] = f
-            found += 1
+        if segment_distance(p0, p1, cloth_x[fv[0]], cloth_x[fv[1]]) > far:
+            continue
+        if found < EDGE_SLOTS:
+            edge_candidate_edge[e * EDGE_SLOTS + found] = f
+        found += 1
     edge_candidate_count[e] = found
 
 
 row_kernel(compute_vertex_triangle_candidates, chunks_per_thread=4)
 row_kernel(compute_edge_edge_candidates, chunks_per_thread=4)
+row_kernel(compute_edge_bounds, chunks_per_thread=1)
