@@ -50,16 +50,14 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from ..parallel import row_kernel
+from ..parallel import LIGHT_SPLIT_ROWS, row_kernel
 from .cloth_candidates import (
     EDGE_SLOTS,
     REACH,
     SKIN,
     STEP_LIMIT,
     VERTEX_SLOTS,
-    compute_edge_bounds,
-    compute_edge_edge_candidates,
-    compute_vertex_triangle_candidates,
+    compute_cloth_candidates,
     segment_closest_params,
 )
 
@@ -334,7 +332,8 @@ def compute_moved_bounds(
     wp.atomic_max(moved_upper, 0, d)
 
 
-row_kernel(apply_cloth_collision_correction, chunks_per_thread=1)
+# a few nanoseconds a row: a thread hand-off costs more than it saves below LIGHT_SPLIT_ROWS
+row_kernel(apply_cloth_collision_correction, min_split_rows=LIGHT_SPLIT_ROWS, chunks_per_thread=1)
 
 
 class ClothCollision:
@@ -347,18 +346,17 @@ class ClothCollision:
     def __init__(self, sim):
         self.sim = sim
         m, d = sim.model, sim.device
-        edges, _ = cloth_edges(m.cloth_tri_np)
+        edges, tri_edge = cloth_edges(m.cloth_tri_np)
         self.edge_count = len(edges)
         self.cloth_edge = wp.array(edges, dtype=wp.vec2i, device=d)
+        self.cloth_tri_edge = wp.array(tri_edge, dtype=wp.vec3i, device=d)
+        # edges run from their lower vertex, in its order: vertex i owns rows vertex_edge_start[i] to [i + 1]
+        start = np.searchsorted(edges[:, 0], np.arange(m.cloth_vertex_count + 1)).astype(np.int32)
+        self.vertex_edge_start = wp.array(start, dtype=int, device=d)
         self.cloth_rest_x = wp.array(m.cloth_x0, dtype=wp.vec3, device=d)
         indices = wp.array(m.cloth_tri_np.reshape(-1).astype(np.int32), dtype=int, device=d)
         self._indices = indices
         self.meshes = {id(s): wp.Mesh(points=s.cloth_x, indices=indices) for s in (sim.state_0, sim.state_1)}
-        self.edge_lower = wp.zeros(self.edge_count, dtype=wp.vec3, device=d)
-        self.edge_upper = wp.zeros(self.edge_count, dtype=wp.vec3, device=d)
-        launch_edge_bounds = sim.launcher.launch_rows
-        launch_edge_bounds(compute_edge_bounds, self.edge_count, [sim.state_0.cloth_x, self.cloth_edge], self._bounds())
-        self.edge_bvh = wp.Bvh(self.edge_lower, self.edge_upper)
         nv = m.cloth_vertex_count
         self.vertex_candidate_count = wp.zeros(nv, dtype=int, device=d)
         self.vertex_candidate_tri = wp.zeros(nv * VERTEX_SLOTS, dtype=int, device=d)
@@ -408,27 +406,23 @@ class ClothCollision:
         head = [mesh.id, self.thickness_max, self.skin, self.rebuild, s.cloth_x, self.cloth_rest_x]
         common = [m.cloth_vertex_sheet, m.cloth_thickness, m.cloth_sheet_self_collision]
         launcher.launch_rows(
-            compute_vertex_triangle_candidates,
+            compute_cloth_candidates,
             m.cloth_vertex_count,
-            inputs=[*head, m.cloth_tri, m.cloth_tri_sheet, *common],
-            outputs=[self.vertex_candidate_count, self.vertex_candidate_tri, self.build_x],
-        )
-        launcher.launch_rows(compute_edge_bounds, self.edge_count, [s.cloth_x, self.cloth_edge], self._bounds())
-        self.edge_bvh.refit()
-        launcher.launch_rows(
-            compute_edge_edge_candidates,
-            self.edge_count,
-            inputs=[self.edge_bvh.id, *head[1:], self.cloth_edge, *common],
-            outputs=[self.edge_candidate_count, self.edge_candidate_edge],
+            inputs=[*head, m.cloth_tri, m.cloth_tri_sheet, self.cloth_tri_edge, self.cloth_edge, self.vertex_edge_start]
+            + common,
+            outputs=[
+                self.vertex_candidate_count,
+                self.vertex_candidate_tri,
+                self.edge_candidate_count,
+                self.edge_candidate_edge,
+                self.build_x,
+            ],
         )
         if self.on_host:
             for k, count in enumerate((self.vertex_candidate_count, self.edge_candidate_count)):
                 rows = np.flatnonzero(count.numpy())
                 self.rows[k].numpy()[: len(rows)] = rows  # a view of the array on CPU
                 self.row_count[k] = len(rows)
-
-    def _bounds(self):
-        return [self.edge_lower, self.edge_upper]
 
     def _contacts(self, s, t, count_only: int):
         sim, m = self.sim, self.sim.model

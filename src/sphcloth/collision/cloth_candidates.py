@@ -109,8 +109,20 @@ def sheet_pair_excluded(sheet_a: int, sheet_b: int, sheet_self_collision: wp.arr
     return 2
 
 
+@wp.func
+def boxes_apart(lower_a: wp.vec3, upper_a: wp.vec3, lower_b: wp.vec3, upper_b: wp.vec3):
+    return (
+        lower_a[0] > upper_b[0]
+        or lower_a[1] > upper_b[1]
+        or lower_a[2] > upper_b[2]
+        or lower_b[0] > upper_a[0]
+        or lower_b[1] > upper_a[1]
+        or lower_b[2] > upper_a[2]
+    )
+
+
 @wp.kernel
-def compute_vertex_triangle_candidates(
+def compute_cloth_candidates(
     index_offset: int,
     mesh: wp.uint64,
     thickness_max: float,
@@ -120,113 +132,88 @@ def compute_vertex_triangle_candidates(
     cloth_rest_x: wp.array(dtype=wp.vec3),
     cloth_tri: wp.array(dtype=wp.vec3i),
     cloth_tri_sheet: wp.array(dtype=int),
+    cloth_tri_edge: wp.array(dtype=wp.vec3i),
+    cloth_edge: wp.array(dtype=wp.vec2i),
+    vertex_edge_start: wp.array(dtype=int),
     cloth_vertex_sheet: wp.array(dtype=int),
     cloth_thickness: wp.array(dtype=float),
     sheet_self_collision: wp.array(dtype=int),
     vertex_candidate_count: wp.array(dtype=int),
     vertex_candidate_tri: wp.array(dtype=int),
+    edge_candidate_count: wp.array(dtype=int),
+    edge_candidate_edge: wp.array(dtype=int),
     build_x: wp.array(dtype=wp.vec3),
 ):
-    """The triangles within REACH h + skin of each vertex, in its own slots; the positions they were found at."""
+    """The triangles within (REACH + skin) h of vertex i, and the edges of higher index within it of each edge that
+    vertex i owns (its edges to vertices of higher index, rows vertex_edge_start[i] on), from one query of the BVH
+    of triangles: an edge f within reach of edge e is owned by a triangle whose box meets e's box grown by the reach.
+    Vertex i writes its own slots and those of its own edges only."""
     i = wp.tid() + index_offset
     if rebuild[0] == 0:
         return
     p = cloth_x[i]
     build_x[i] = p
     h_i = cloth_thickness[i]
+    sheet_i = cloth_vertex_sheet[i]
     r = wp.vec3((REACH + skin) * 0.5 * (h_i + thickness_max))
-    query = wp.mesh_query_aabb(mesh, p - r, p + r)
+    lower = p - r
+    upper = p + r
+    first = vertex_edge_start[i]
+    last = vertex_edge_start[i + 1]
+    for e in range(first, last):
+        q = cloth_x[cloth_edge[e][1]]
+        lower = wp.min(lower, q - r)
+        upper = wp.max(upper, q + r)
+        edge_candidate_count[e] = 0
+    rest = cloth_rest_x
+    query = wp.mesh_query_aabb(mesh, lower, upper)
     t = int(0)
     found = int(0)
-    sheet_i = cloth_vertex_sheet[i]
-    rest_p = cloth_rest_x[i]
     while wp.mesh_query_aabb_next(query, t):
         v = cloth_tri[t]
-        if v[0] == i or v[1] == i or v[2] == i:
-            continue
-        h_pair = 0.5 * (h_i + cloth_thickness[v[0]])
-        far = (REACH + skin) * h_pair
         kind = sheet_pair_excluded(sheet_i, cloth_tri_sheet[t], sheet_self_collision)
         if kind == 1:
             continue
-        if kind == 2:
-            rv = wp.vec3i(v[0], v[1], v[2])
-            if rest_close_vertex_triangle(rest_p, cloth_rest_x[rv[0]], cloth_rest_x[rv[1]], cloth_rest_x[rv[2]], far):
-                continue
-        if triangle_distance(p, cloth_x[v[0]], cloth_x[v[1]], cloth_x[v[2]]) > far:
-            continue
-        if found < VERTEX_SLOTS:
-            vertex_candidate_tri[i * VERTEX_SLOTS + found] = t
-        found += 1
+        far = (REACH + skin) * 0.5 * (h_i + cloth_thickness[v[0]])
+        a = cloth_x[v[0]]
+        b = cloth_x[v[1]]
+        c = cloth_x[v[2]]
+        t_lower = wp.min(a, wp.min(b, c)) - r
+        t_upper = wp.max(a, wp.max(b, c)) + r
+        if boxes_apart(t_lower, t_upper, p, p):
+            pass
+        elif v[0] != i and v[1] != i and v[2] != i:
+            excluded = False
+            if kind == 2:
+                excluded = rest_close_vertex_triangle(rest[i], rest[v[0]], rest[v[1]], rest[v[2]], far)
+            if not excluded:
+                if triangle_distance(p, a, b, c) <= far:
+                    if found < VERTEX_SLOTS:
+                        vertex_candidate_tri[i * VERTEX_SLOTS + found] = t
+                    found += 1
+        owned = cloth_tri_edge[t]
+        for e in range(first, last):
+            ev = cloth_edge[e]
+            q = cloth_x[ev[1]]
+            if boxes_apart(t_lower, t_upper, wp.min(p, q), wp.max(p, q)):
+                continue  # the triangle's box grown by the reach misses the edge's
+            for k in range(3):
+                f = owned[k]
+                if f <= e:
+                    continue
+                fv = cloth_edge[f]
+                if fv[0] == ev[0] or fv[0] == ev[1] or fv[1] == ev[0] or fv[1] == ev[1]:
+                    continue
+                if kind == 2:
+                    if rest_close_edge_edge(rest[ev[0]], rest[ev[1]], rest[fv[0]], rest[fv[1]], far):
+                        continue
+                if segment_distance(p, cloth_x[ev[1]], cloth_x[fv[0]], cloth_x[fv[1]]) > far:
+                    continue
+                n = edge_candidate_count[e]
+                if n < EDGE_SLOTS:
+                    edge_candidate_edge[e * EDGE_SLOTS + n] = f
+                edge_candidate_count[e] = n + 1
     vertex_candidate_count[i] = found
 
 
-@wp.kernel
-def compute_edge_bounds(
-    index_offset: int,
-    cloth_x: wp.array(dtype=wp.vec3),
-    cloth_edge: wp.array(dtype=wp.vec2i),
-    edge_lower: wp.array(dtype=wp.vec3),
-    edge_upper: wp.array(dtype=wp.vec3),
-):
-    """Each edge's box, for the BVH of edges."""
-    e = wp.tid() + index_offset
-    ev = cloth_edge[e]
-    edge_lower[e] = wp.min(cloth_x[ev[0]], cloth_x[ev[1]])
-    edge_upper[e] = wp.max(cloth_x[ev[0]], cloth_x[ev[1]])
-
-
-@wp.kernel
-def compute_edge_edge_candidates(
-    index_offset: int,
-    bvh: wp.uint64,
-    thickness_max: float,
-    skin: float,
-    rebuild: wp.array(dtype=int),
-    cloth_x: wp.array(dtype=wp.vec3),
-    cloth_rest_x: wp.array(dtype=wp.vec3),
-    cloth_edge: wp.array(dtype=wp.vec2i),
-    cloth_vertex_sheet: wp.array(dtype=int),
-    cloth_thickness: wp.array(dtype=float),
-    sheet_self_collision: wp.array(dtype=int),
-    edge_candidate_count: wp.array(dtype=int),
-    edge_candidate_edge: wp.array(dtype=int),
-):
-    """The edges of higher index within (REACH + skin) h of each edge, from the BVH of the edges' boxes."""
-    e = wp.tid() + index_offset
-    if rebuild[0] == 0:
-        return
-    ev = cloth_edge[e]
-    p0 = cloth_x[ev[0]]
-    p1 = cloth_x[ev[1]]
-    h_e = cloth_thickness[ev[0]]
-    r = wp.vec3((REACH + skin) * 0.5 * (h_e + thickness_max))
-    query = wp.bvh_query_aabb(bvh, wp.min(p0, p1) - r, wp.max(p0, p1) + r)
-    f = int(0)
-    found = int(0)
-    sheet_e = cloth_vertex_sheet[ev[0]]
-    rest = cloth_rest_x
-    while wp.bvh_query_next(query, f):
-        if f <= e:
-            continue
-        fv = cloth_edge[f]
-        if fv[0] == ev[0] or fv[0] == ev[1] or fv[1] == ev[0] or fv[1] == ev[1]:
-            continue
-        kind = sheet_pair_excluded(sheet_e, cloth_vertex_sheet[fv[0]], sheet_self_collision)
-        if kind == 1:
-            continue
-        far = (REACH + skin) * 0.5 * (h_e + cloth_thickness[fv[0]])
-        if kind == 2:
-            if rest_close_edge_edge(rest[ev[0]], rest[ev[1]], rest[fv[0]], rest[fv[1]], far):
-                continue
-        if segment_distance(p0, p1, cloth_x[fv[0]], cloth_x[fv[1]]) > far:
-            continue
-        if found < EDGE_SLOTS:
-            edge_candidate_edge[e * EDGE_SLOTS + found] = f
-        found += 1
-    edge_candidate_count[e] = found
-
-
-row_kernel(compute_vertex_triangle_candidates, chunks_per_thread=4)
-row_kernel(compute_edge_edge_candidates, chunks_per_thread=4)
-row_kernel(compute_edge_bounds, chunks_per_thread=1)
+row_kernel(compute_cloth_candidates, chunks_per_thread=4)
