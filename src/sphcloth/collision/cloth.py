@@ -289,12 +289,12 @@ def apply_cloth_collision_correction(
     rebuild: wp.array(dtype=int),
 ):
     """x1 += correction, the step's displacement kept within STEP_LIMIT h and the box; v1 changes by the move / dt.
-    With ``half_skin`` > 0, raise ``rebuild`` where x0 has moved farther than that since the candidates were found,
-    less the centre c of all vertices' moves (every thread writes the same 1, so the rows may be split)."""
+    With ``half_skin`` > 0, raise ``rebuild`` where x0 has moved farther than ``half_skin`` h since the candidates
+    were found, less the centre c of all vertices' moves (every thread writes the same 1, so the rows may be split)."""
     i = wp.tid() + index_offset
     if half_skin > 0.0:
         c = 0.5 * (moved_lower[0] + moved_upper[0])
-        if wp.length_sq(cloth_x0[i] - build_x[i] - c) > half_skin * half_skin:
+        if wp.length(cloth_x0[i] - build_x[i] - c) > half_skin * cloth_thickness[i]:
             rebuild[0] = 1
     dx = correction[i]
     correction[i] = wp.vec3(0.0)
@@ -354,9 +354,24 @@ class ClothCollision:
         start = np.searchsorted(edges[:, 0], np.arange(m.cloth_vertex_count + 1)).astype(np.int32)
         self.vertex_edge_start = wp.array(start, dtype=int, device=d)
         self.cloth_rest_x = wp.array(m.cloth_x0, dtype=wp.vec3, device=d)
-        indices = wp.array(m.cloth_tri_np.reshape(-1).astype(np.int32), dtype=int, device=d)
-        self._indices = indices
-        self.meshes = {id(s): wp.Mesh(points=s.cloth_x, indices=indices) for s in (sim.state_0, sim.state_1)}
+        # one BVH per cloth and state over that state's positions (no copy), each queried with its pair's reach
+        tri_sheet = m.cloth_tri_sheet.numpy()
+        starts = np.searchsorted(tri_sheet, np.arange(m.cloth_sheet_count + 1))
+        self.sheet_tri_start = wp.array(starts[:-1].astype(np.int32), dtype=int, device=d)
+        first_vertex = m.cloth_tri_np[starts[:-1], 0]
+        self.sheet_thickness = wp.array(m.cloth_thickness_np[first_vertex], dtype=float, device=d)
+        self._indices = [
+            wp.array(m.cloth_tri_np[a:b].reshape(-1).astype(np.int32), dtype=int, device=d)
+            for a, b in zip(starts[:-1], starts[1:], strict=True)
+        ]
+        self.meshes = {
+            id(s): [wp.Mesh(points=s.cloth_x, indices=indices) for indices in self._indices]
+            for s in (sim.state_0, sim.state_1)
+        }
+        self.mesh_ids = {
+            key: wp.array(np.array([mesh.id for mesh in meshes], np.uint64), dtype=wp.uint64, device=d)
+            for key, meshes in self.meshes.items()
+        }
         nv = m.cloth_vertex_count
         self.vertex_candidate_count = wp.zeros(nv, dtype=int, device=d)
         self.vertex_candidate_tri = wp.zeros(nv * VERTEX_SLOTS, dtype=int, device=d)
@@ -364,9 +379,8 @@ class ClothCollision:
         self.edge_candidate_edge = wp.zeros(self.edge_count * EDGE_SLOTS, dtype=int, device=d)
         self.contact_count = wp.zeros(nv, dtype=int, device=d)
         self.correction = wp.zeros(nv, dtype=wp.vec3, device=d)
-        self.thickness_max = float(m.cloth_thickness_np.max())
         self.skin = SKIN
-        self.half_skin = 0.5 * SKIN * float(m.cloth_thickness_np.min())  # the thinnest pair's skin, halved [m]
+        self.half_skin = 0.5 * SKIN
         # two vertices far apart in different directions: the lists are found at the first step
         far = np.where(np.arange(nv)[:, None] == 0, 1.0e6, -1.0e6)
         self.build_x = wp.array((m.cloth_x0 + far).astype(np.float32), dtype=wp.vec3, device=d)
@@ -401,15 +415,15 @@ class ClothCollision:
 
     def _find_candidates(self, s):
         m, launcher = self.sim.model, self.sim.launcher
-        mesh = self.meshes[id(s)]
-        mesh.refit()
-        head = [mesh.id, self.thickness_max, self.skin, self.rebuild, s.cloth_x, self.cloth_rest_x]
+        for mesh in self.meshes[id(s)]:
+            mesh.refit()
+        head = [self.mesh_ids[id(s)], self.sheet_tri_start, self.sheet_thickness, self.skin, self.rebuild]
+        head += [s.cloth_x, self.cloth_rest_x]
         common = [m.cloth_vertex_sheet, m.cloth_thickness, m.cloth_sheet_self_collision]
         launcher.launch_rows(
             compute_cloth_candidates,
             m.cloth_vertex_count,
-            inputs=[*head, m.cloth_tri, m.cloth_tri_sheet, self.cloth_tri_edge, self.cloth_edge, self.vertex_edge_start]
-            + common,
+            inputs=[*head, m.cloth_tri, self.cloth_tri_edge, self.cloth_edge, self.vertex_edge_start] + common,
             outputs=[
                 self.vertex_candidate_count,
                 self.vertex_candidate_tri,

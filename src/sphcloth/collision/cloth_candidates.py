@@ -124,14 +124,14 @@ def boxes_apart(lower_a: wp.vec3, upper_a: wp.vec3, lower_b: wp.vec3, upper_b: w
 @wp.kernel
 def compute_cloth_candidates(
     index_offset: int,
-    mesh: wp.uint64,
-    thickness_max: float,
+    sheet_mesh: wp.array(dtype=wp.uint64),
+    sheet_tri_start: wp.array(dtype=int),
+    sheet_thickness: wp.array(dtype=float),
     skin: float,
     rebuild: wp.array(dtype=int),
     cloth_x: wp.array(dtype=wp.vec3),
     cloth_rest_x: wp.array(dtype=wp.vec3),
     cloth_tri: wp.array(dtype=wp.vec3i),
-    cloth_tri_sheet: wp.array(dtype=int),
     cloth_tri_edge: wp.array(dtype=wp.vec3i),
     cloth_edge: wp.array(dtype=wp.vec2i),
     vertex_edge_start: wp.array(dtype=int),
@@ -145,9 +145,9 @@ def compute_cloth_candidates(
     build_x: wp.array(dtype=wp.vec3),
 ):
     """The triangles within (REACH + skin) h of vertex i, and the edges of higher index within it of each edge that
-    vertex i owns (its edges to vertices of higher index, rows vertex_edge_start[i] on), from one query of the BVH
-    of triangles: an edge f within reach of edge e is owned by a triangle whose box meets e's box grown by the reach.
-    Vertex i writes its own slots and those of its own edges only."""
+    vertex i owns (its edges to vertices of higher index, rows vertex_edge_start[i] on), from one query of each
+    cloth's BVH of triangles with that pair's reach: an edge f within reach of edge e is owned by a triangle whose box
+    meets e's box grown by the reach. Vertex i writes its own slots and those of its own edges only."""
     i = wp.tid() + index_offset
     if rebuild[0] == 0:
         return
@@ -155,64 +155,67 @@ def compute_cloth_candidates(
     build_x[i] = p
     h_i = cloth_thickness[i]
     sheet_i = cloth_vertex_sheet[i]
-    r = wp.vec3((REACH + skin) * 0.5 * (h_i + thickness_max))
-    lower = p - r
-    upper = p + r
     first = vertex_edge_start[i]
     last = vertex_edge_start[i + 1]
     for e in range(first, last):
-        q = cloth_x[cloth_edge[e][1]]
-        lower = wp.min(lower, q - r)
-        upper = wp.max(upper, q + r)
         edge_candidate_count[e] = 0
     rest = cloth_rest_x
-    query = wp.mesh_query_aabb(mesh, lower, upper)
-    t = int(0)
     found = int(0)
-    while wp.mesh_query_aabb_next(query, t):
-        v = cloth_tri[t]
-        kind = sheet_pair_excluded(sheet_i, cloth_tri_sheet[t], sheet_self_collision)
+    for sheet in range(sheet_mesh.shape[0]):
+        kind = sheet_pair_excluded(sheet_i, sheet, sheet_self_collision)
         if kind == 1:
             continue
-        far = (REACH + skin) * 0.5 * (h_i + cloth_thickness[v[0]])
-        a = cloth_x[v[0]]
-        b = cloth_x[v[1]]
-        c = cloth_x[v[2]]
-        t_lower = wp.min(a, wp.min(b, c)) - r
-        t_upper = wp.max(a, wp.max(b, c)) + r
-        if boxes_apart(t_lower, t_upper, p, p):
-            pass
-        elif v[0] != i and v[1] != i and v[2] != i:
-            excluded = False
-            if kind == 2:
-                excluded = rest_close_vertex_triangle(rest[i], rest[v[0]], rest[v[1]], rest[v[2]], far)
-            if not excluded:
-                if triangle_distance(p, a, b, c) <= far:
-                    if found < VERTEX_SLOTS:
-                        vertex_candidate_tri[i * VERTEX_SLOTS + found] = t
-                    found += 1
-        owned = cloth_tri_edge[t]
+        far = (REACH + skin) * 0.5 * (h_i + sheet_thickness[sheet])
+        r = wp.vec3(far)
+        lower = p - r
+        upper = p + r
         for e in range(first, last):
-            ev = cloth_edge[e]
-            q = cloth_x[ev[1]]
-            if boxes_apart(t_lower, t_upper, wp.min(p, q), wp.max(p, q)):
-                continue  # the triangle's box grown by the reach misses the edge's
-            for k in range(3):
-                f = owned[k]
-                if f <= e:
-                    continue
-                fv = cloth_edge[f]
-                if fv[0] == ev[0] or fv[0] == ev[1] or fv[1] == ev[0] or fv[1] == ev[1]:
-                    continue
+            q = cloth_x[cloth_edge[e][1]]
+            lower = wp.min(lower, q - r)
+            upper = wp.max(upper, q + r)
+        tri_start = sheet_tri_start[sheet]
+        query = wp.mesh_query_aabb(sheet_mesh[sheet], lower, upper)
+        local = int(0)
+        while wp.mesh_query_aabb_next(query, local):
+            t = tri_start + local
+            v = cloth_tri[t]
+            a = cloth_x[v[0]]
+            b = cloth_x[v[1]]
+            c = cloth_x[v[2]]
+            t_lower = wp.min(a, wp.min(b, c)) - r
+            t_upper = wp.max(a, wp.max(b, c)) + r
+            near = not boxes_apart(t_lower, t_upper, p, p)
+            if near and v[0] != i and v[1] != i and v[2] != i:
+                excluded = False
                 if kind == 2:
-                    if rest_close_edge_edge(rest[ev[0]], rest[ev[1]], rest[fv[0]], rest[fv[1]], far):
+                    excluded = rest_close_vertex_triangle(rest[i], rest[v[0]], rest[v[1]], rest[v[2]], far)
+                if not excluded:
+                    if triangle_distance(p, a, b, c) <= far:
+                        if found < VERTEX_SLOTS:
+                            vertex_candidate_tri[i * VERTEX_SLOTS + found] = t
+                        found += 1
+            owned = cloth_tri_edge[t]
+            for e in range(first, last):
+                ev = cloth_edge[e]
+                q = cloth_x[ev[1]]
+                if boxes_apart(t_lower, t_upper, wp.min(p, q), wp.max(p, q)):
+                    continue  # the triangle's box grown by the reach misses the edge's
+                for k in range(3):
+                    f = owned[k]
+                    if f <= e:
                         continue
-                if segment_distance(p, cloth_x[ev[1]], cloth_x[fv[0]], cloth_x[fv[1]]) > far:
-                    continue
-                n = edge_candidate_count[e]
-                if n < EDGE_SLOTS:
-                    edge_candidate_edge[e * EDGE_SLOTS + n] = f
-                edge_candidate_count[e] = n + 1
+                    fv = cloth_edge[f]
+                    if fv[0] == ev[0] or fv[0] == ev[1] or fv[1] == ev[0] or fv[1] == ev[1]:
+                        continue
+                    if kind == 2:
+                        if rest_close_edge_edge(rest[ev[0]], rest[ev[1]], rest[fv[0]], rest[fv[1]], far):
+                            continue
+                    if segment_distance(p, cloth_x[ev[1]], cloth_x[fv[0]], cloth_x[fv[1]]) > far:
+                        continue
+                    n = edge_candidate_count[e]
+                    if n < EDGE_SLOTS:
+                        edge_candidate_edge[e * EDGE_SLOTS + n] = f
+                    edge_candidate_count[e] = n + 1
     vertex_candidate_count[i] = found
 
 
