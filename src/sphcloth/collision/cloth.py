@@ -18,12 +18,16 @@ contact and friction for cloth animation*, SIGGRAPH 2002, resolved in position-b
    it needs no root finding of the cubic coplanarity equation (fragile in float32), and the limit (0.25 h per step,
    e.g. 8.9 m/s for pour's cloth at its 2.2e-4 s step) lies far above the speeds these scenes reach; where it bites,
    a vertex is slowed, which is counted as changed momentum, not as a crossing.
-2. Candidates (broad phase). Warp's BVH over the triangles at the start positions (``wp.Mesh`` over x0, refit every
-   step) gives, for each vertex and each edge, the triangles whose boxes lie within that reach; the exact start
-   distance filters them. Each vertex and edge keeps its candidates in its own slots, so this pass is a gather. Pairs
-   that share a vertex, and pairs of one cloth closer than the reach in the cloth's rest shape (neighbours within a
-   sheet's plane, whose distance the springs keep), are never pairs; ``self_collision = false`` drops all pairs of
-   that cloth with itself; pairs of different cloths are always tested.
+2. Candidates (broad phase, ``collision/cloth_candidates.py``). One BVH per cloth over its triangles (``wp.Mesh`` over
+   the positions) gives each vertex the triangles within (REACH + SKIN) h of it, and each of its edges the edges within
+   that distance, in one query per vertex and cloth; the exact distance filters them. Each vertex keeps them in its own
+   slots and its own edges' slots, so this pass is a gather. The lists are kept over the following steps while no
+   vertex has moved more than SKIN h / 2 (less the move common to all vertices) since they were found: no pair then
+   has closed by more than SKIN h, so every pair within the reach at a step's start is listed, and the search runs
+   only every few dozen steps (on CPU it is not launched in between; the flag rides on the step-limit launch). Pairs
+   that share a vertex, and pairs of one cloth closer than (REACH + SKIN) h in the cloth's rest shape (neighbours
+   within a sheet's plane, whose distance the springs keep), are never pairs; ``self_collision = false`` drops all
+   pairs of that cloth with itself; pairs of different cloths are always tested.
 3. Side. Each pair's side is taken at the start of the step, where the cloth does not intersect itself: a vertex's
    side of a triangle's plane, an edge's direction from the other edge's closest point. At the end a pair is in
    contact when it is closer than its target distance on that side, or on the other side (it crossed).
@@ -35,14 +39,15 @@ contact and friction for cloth animation*, SIGGRAPH 2002, resolved in position-b
    vertices (w = 0) never move.
 5. Friction. Coulomb: the pair's relative tangential displacement over the step is removed up to ``friction`` times
    the normal correction, with the same weights.
-6. Iteration. ``ITERATIONS`` Jacobi sweeps over the candidates at the current end positions; a vertex in c contacts
-   counts its inverse mass c times when lambda is computed (as the coupling does for shared vertices), which keeps
+6. Iteration. ``ITERATIONS`` Jacobi sweeps over the candidates at the current end positions (on CPU only over the
+   vertices and edges that have any, and none while the lists are empty); a vertex in c contacts counts its inverse
+   mass c times when lambda is computed (as the coupling does for shared vertices), which keeps
    the sum of its corrections from overshooting and keeps every pair's exchange equal and opposite.
 
 Thickness h [m] is per cloth (``[[cloth]] thickness``), by default half its mean edge length (below the 0.71 of an edge
 at which a grid's non-adjacent features lie in its plane); a pair of two cloths uses the mean of theirs.
-Limitations: a fold tighter than the reach in the rest shape (a crease within about one edge) is not tested; fluid
-caught between two layers is kept by the fluid coupling, not by this phase.
+Limitations: a fold tighter than (REACH + SKIN) h in the rest shape (a crease within about one edge) is not tested;
+fluid caught between two layers is kept by the fluid coupling, not by this phase.
 """
 
 from __future__ import annotations

@@ -1,15 +1,17 @@
 """Candidate pairs of cloth collision (``collision.cloth``, step 2 of its notes), kept over several steps.
 
-A vertex's candidate triangles and an edge's candidate edges are those within the reach REACH h plus a skin ``skin``
-[m] at the positions where they were last found (``build_x``). While no vertex has moved more than skin / 2 since, no
-point of any triangle or edge has either (a convex combination of its vertices), so no pair left out can have come
-within its reach: the lists hold every pair step 2 would find, and are found again only when a vertex has moved that
-far (the check rides on the step-limit launch as one flag). On CPU the flag is read on the host and the searches are
-not launched at all when it is clear; on CUDA they always run and return at once (a frame is one captured graph).
+A vertex's candidate triangles and its edges' candidate edges are those within (REACH + SKIN) h at the positions where
+they were last found (``build_x``), h the pair's thickness. While every vertex's move since then, less the move c
+common to all (the centre of their box), stays within SKIN h_i / 2, a pair has closed by less than SKIN h (pairs near
+each other move alike; c changes no distance), so no pair left out can have come within its reach REACH h: the lists
+hold every pair a search at this step's start would find. They are found again only when a vertex has moved that far;
+the check rides on the step-limit launch as one flag. On CPU the flag is read on the host and the search is not
+launched while it is clear; on CUDA it always runs and returns at once (a frame is one captured graph).
 
-Most pairs a search meets are rest neighbours of one sheet (a flat sheet meets its own triangles around every vertex),
-so the rest distance is bounded first by the distance of the two features' vertices, which excludes most of them
-without the exact distance.
+A flat sheet meets its own triangles around every vertex, so most pairs a search meets are rest neighbours: the rest
+distance is bounded first by the distances of the two features' vertices, and boxes are compared before distances.
+The skin widens the rest neighbourhood that is never tested from REACH h to (REACH + SKIN) h, as otherwise the lists
+would hold the next ring of a sheet's own features and every sweep would visit them.
 """
 
 from __future__ import annotations
@@ -24,8 +26,8 @@ STEP_LIMIT = 0.25
 REACH = 1.0 + 2.0 * STEP_LIMIT
 """Candidate pairs lie within REACH h at the start of the step: farther ones cannot come within h in the step."""
 SKIN = 0.5
-"""The skin of the candidate lists, as a fraction of the largest thickness: they are found again after a vertex has
-moved half of it (a larger skin finds them less often, each time with more triangles per query)."""
+"""The skin of the candidate lists, as a fraction of the pair's thickness: they are found again after a vertex has moved
+half of its own. 1.0 halved two-sheets' searches but overflowed the slots of a heap (tests/test_cloth_candidates.py)."""
 VERTEX_SLOTS = 24
 """Candidate triangles kept per vertex."""
 EDGE_SLOTS = 32
