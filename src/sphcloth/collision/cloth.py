@@ -344,8 +344,8 @@ row_kernel(apply_cloth_collision_correction, min_split_rows=LIGHT_SPLIT_ROWS, ch
 class ClothCollision:
     """The arrays and launches of cloth self- and cloth-cloth collision for a ``Simulator`` (``sim``).
 
-    One ``wp.Mesh`` per state over that state's cloth positions (no copy), refit when the candidates are found again
-    (``collision.cloth_candidates``) from that state.
+    One ``wp.Mesh`` per cloth and state over that state's cloth positions (no copy), refit when the candidates are
+    found again (``collision.cloth_candidates``) from that state.
     """
 
     def __init__(self, sim):
@@ -392,7 +392,13 @@ class ClothCollision:
         self.moved_bounds = [wp.zeros(1, dtype=wp.vec3, device=d) for _ in range(2)]
         self.rebuild = wp.zeros(1, dtype=int, device=d)
         self.on_host = not wp.get_device(d).is_cuda
-        self._rebuild_host = self.rebuild.numpy() if self.on_host else None  # a view of the flag on CPU
+        if self.on_host:  # views of the arrays on CPU
+            self._rebuild_host = self.rebuild.numpy()
+            self._build_x_host = self.build_x.numpy()
+            self._moved_host = [bounds.numpy() for bounds in self.moved_bounds]
+        self._sweeps = {}
+        """Per start state, on CPU: one sweep's launches recorded (found again with the lists); 5 us a replay where a
+        launch through the launcher costs some 20 us of argument keys, 20 a step."""
         self.rows = [wp.array(np.arange(n, dtype=np.int32), dtype=int, device=d) for n in (nv, self.edge_count)]
         self.row_count = [nv, self.edge_count]
         """The vertices and edges the sweeps visit: on CPU those with candidates (set when the lists are found), on
@@ -400,23 +406,35 @@ class ClothCollision:
 
     def solve(self, s, t):
         """Move the cloth of ``t`` (predicted from ``s``) so that no pair ends within its thickness or crossed."""
-        self.rebuild.zero_()
         # pairs near each other move alike: a move common to all vertices (c) changes no distance, so the lists hold
-        # while every vertex's move less c stays within half the skin; pairs of two vertices then part by < the skin
-        self.moved_bounds[0].fill_(wp.vec3(1.0e30))
-        self.moved_bounds[1].fill_(wp.vec3(-1.0e30))
-        self.sim.launcher.launch_whole(
-            compute_moved_bounds, self.sim.model.cloth_vertex_count, [s.cloth_x, self.build_x], self.moved_bounds
-        )
+        # while every vertex's move less c stays within half its skin; no pair has then closed by its whole skin
+        if self.on_host:  # views of the arrays: no launch
+            self._rebuild_host[0] = 0
+            moved = s.cloth_x.numpy() - self._build_x_host
+            self._moved_host[0][0] = moved.min(axis=0)
+            self._moved_host[1][0] = moved.max(axis=0)
+        else:
+            self.rebuild.zero_()
+            self.moved_bounds[0].fill_(wp.vec3(1.0e30))
+            self.moved_bounds[1].fill_(wp.vec3(-1.0e30))
+            self.sim.launcher.launch_whole(
+                compute_moved_bounds, self.sim.model.cloth_vertex_count, [s.cloth_x, self.build_x], self.moved_bounds
+            )
         self._apply(s, t, self.half_skin)  # the step limit on the prediction itself; is a vertex past the skin?
         if not self.on_host or self._rebuild_host[0] != 0:
             self._find_candidates(s)
         if self.row_count[0] == 0 and self.row_count[1] == 0:
             return
+        sweep = self._sweeps.get(id(s)) if self.on_host else None
+        if sweep is None:
+            for _ in range(ITERATIONS):
+                for count_only in (1, 0):
+                    self._contacts(s, t, count_only)
+                self._apply(s, t, 0.0)
+            return
         for _ in range(ITERATIONS):
-            for count_only in (1, 0):
-                self._contacts(s, t, count_only)
-            self._apply(s, t, 0.0)
+            for command in sweep:
+                command.launch()
 
     def _find_candidates(self, s):
         m, launcher = self.sim.model, self.sim.launcher
@@ -442,31 +460,58 @@ class ClothCollision:
                 rows = np.flatnonzero(count.numpy())
                 self.rows[k].numpy()[: len(rows)] = rows  # a view of the array on CPU
                 self.row_count[k] = len(rows)
+            self._sweeps = {}
+            if any(self.row_count) and m.cloth_vertex_count < 2 * LIGHT_SPLIT_ROWS:  # the correction: one launch
+                self._sweeps = {key: self._record_sweep(s, t) for key, (s, t) in self._state_pairs().items()}
 
-    def _contacts(self, s, t, count_only: int):
-        sim, m = self.sim, self.sim.model
+    def _state_pairs(self):
+        a, b = self.sim.state_0, self.sim.state_1
+        return {id(a): (a, b), id(b): (b, a)}
+
+    def _record_sweep(self, s, t) -> list:
+        recorded = []
+        for count_only in (1, 0):
+            for kernel, dim, inputs, outputs in self._contact_launches(s, t, count_only):
+                if dim > 0:
+                    recorded.append(
+                        wp.launch(
+                            kernel, dim=dim, inputs=inputs, outputs=outputs, record_cmd=True, device=self.sim.device
+                        )
+                    )
+        kernel, inputs, outputs = self._apply_launch(s, t, 0.0)
+        recorded.append(
+            wp.launch(
+                kernel, dim=self.sim.model.cloth_vertex_count, inputs=[0, *inputs], outputs=outputs, record_cmd=True
+            )
+        )
+        return recorded
+
+    def _contact_launches(self, s, t, count_only: int) -> list:
+        m = self.sim.model
         head = [count_only, m.dt, SEPARATION_SPEED, s.cloth_x, t.cloth_x, m.cloth_inv_mass]
         tail = [m.cloth_thickness, m.cloth_friction]
-        sim.launcher.launch_whole(
-            solve_vertex_triangle_contacts,
-            self.row_count[0],
-            inputs=[self.rows[0], *head, m.cloth_tri, *tail, self.vertex_candidate_count, self.vertex_candidate_tri],
-            outputs=[self.contact_count, self.correction],
-        )
-        sim.launcher.launch_whole(
-            solve_edge_edge_contacts,
-            self.row_count[1],
-            inputs=[self.rows[1], *head, self.cloth_edge, *tail, self.edge_candidate_count, self.edge_candidate_edge],
-            outputs=[self.contact_count, self.correction],
+        vt = [self.rows[0], *head, m.cloth_tri, *tail, self.vertex_candidate_count, self.vertex_candidate_tri]
+        ee = [self.rows[1], *head, self.cloth_edge, *tail, self.edge_candidate_count, self.edge_candidate_edge]
+        out = [self.contact_count, self.correction]
+        return [
+            (solve_vertex_triangle_contacts, self.row_count[0], vt, out),
+            (solve_edge_edge_contacts, self.row_count[1], ee, out),
+        ]
+
+    def _contacts(self, s, t, count_only: int):
+        for kernel, dim, inputs, outputs in self._contact_launches(s, t, count_only):
+            self.sim.launcher.launch_whole(kernel, dim, inputs=inputs, outputs=outputs)
+
+    def _apply_launch(self, s, t, half_skin: float):
+        m, p = self.sim.model, self.sim.params
+        inputs = [m.dt, p.domain_lower, p.domain_upper, half_skin, s.cloth_x, m.cloth_inv_mass, m.cloth_thickness]
+        inputs += [self.build_x, *self.moved_bounds]
+        return (
+            apply_cloth_collision_correction,
+            inputs,
+            [self.correction, self.contact_count, t.cloth_x, t.cloth_v, self.rebuild],
         )
 
     def _apply(self, s, t, half_skin: float):
-        sim, m = self.sim, self.sim.model
-        p = sim.params
-        sim.launcher.launch_rows(
-            apply_cloth_collision_correction,
-            m.cloth_vertex_count,
-            inputs=[m.dt, p.domain_lower, p.domain_upper, half_skin, s.cloth_x, m.cloth_inv_mass, m.cloth_thickness]
-            + [self.build_x, *self.moved_bounds],
-            outputs=[self.correction, self.contact_count, t.cloth_x, t.cloth_v, self.rebuild],
-        )
+        kernel, inputs, outputs = self._apply_launch(s, t, half_skin)
+        self.sim.launcher.launch_rows(kernel, self.sim.model.cloth_vertex_count, inputs=inputs, outputs=outputs)
