@@ -481,7 +481,12 @@ class ClothCollision:
         kernel, inputs, outputs = self._apply_launch(s, t, 0.0)
         recorded.append(
             wp.launch(
-                kernel, dim=self.sim.model.cloth_vertex_count, inputs=[0, *inputs], outputs=outputs, record_cmd=True
+                kernel,
+                dim=self.sim.model.cloth_vertex_count,
+                inputs=[0, *inputs],
+                outputs=outputs,
+                record_cmd=True,
+                device=self.sim.device,
             )
         )
         return recorded
