@@ -18,12 +18,16 @@ contact and friction for cloth animation*, SIGGRAPH 2002, resolved in position-b
    it needs no root finding of the cubic coplanarity equation (fragile in float32), and the limit (0.25 h per step,
    e.g. 8.9 m/s for pour's cloth at its 2.2e-4 s step) lies far above the speeds these scenes reach; where it bites,
    a vertex is slowed, which is counted as changed momentum, not as a crossing.
-2. Candidates (broad phase). Warp's BVH over the triangles at the start positions (``wp.Mesh`` over x0, refit every
-   step) gives, for each vertex and each edge, the triangles whose boxes lie within that reach; the exact start
-   distance filters them. Each vertex and edge keeps its candidates in its own slots, so this pass is a gather. Pairs
-   that share a vertex, and pairs of one cloth closer than the reach in the cloth's rest shape (neighbours within a
-   sheet's plane, whose distance the springs keep), are never pairs; ``self_collision = false`` drops all pairs of
-   that cloth with itself; pairs of different cloths are always tested.
+2. Candidates (broad phase, ``collision/cloth_candidates.py``). One BVH per cloth over its triangles (``wp.Mesh`` over
+   the positions) gives each vertex the triangles within (REACH + SKIN) h of it, and each of its edges the edges within
+   that distance, in one query per vertex and cloth; the exact distance filters them. Each vertex keeps them in its own
+   slots and its own edges' slots, so this pass is a gather. The lists are kept over the following steps while no
+   vertex has moved more than SKIN h / 2 (less the move common to all vertices) since they were found: no pair then
+   has closed by more than SKIN h, so every pair within the reach at a step's start is listed, and the search runs
+   only every few dozen steps (on CPU it is not launched in between; the flag rides on the step-limit launch). Pairs
+   that share a vertex, and pairs of one cloth closer than (REACH + SKIN) h in the cloth's rest shape (neighbours
+   within a sheet's plane, whose distance the springs keep), are never pairs; ``self_collision = false`` drops all
+   pairs of that cloth with itself; pairs of different cloths are always tested.
 3. Side. Each pair's side is taken at the start of the step, where the cloth does not intersect itself: a vertex's
    side of a triangle's plane, an edge's direction from the other edge's closest point. At the end a pair is in
    contact when it is closer than its target distance on that side, or on the other side (it crossed).
@@ -35,14 +39,15 @@ contact and friction for cloth animation*, SIGGRAPH 2002, resolved in position-b
    vertices (w = 0) never move.
 5. Friction. Coulomb: the pair's relative tangential displacement over the step is removed up to ``friction`` times
    the normal correction, with the same weights.
-6. Iteration. ``ITERATIONS`` Jacobi sweeps over the candidates at the current end positions; a vertex in c contacts
-   counts its inverse mass c times when lambda is computed (as the coupling does for shared vertices), which keeps
+6. Iteration. ``ITERATIONS`` Jacobi sweeps over the candidates at the current end positions (on CPU only over the
+   vertices and edges that have any, and none while the lists are empty); a vertex in c contacts counts its inverse
+   mass c times when lambda is computed (as the coupling does for shared vertices), which keeps
    the sum of its corrections from overshooting and keeps every pair's exchange equal and opposite.
 
 Thickness h [m] is per cloth (``[[cloth]] thickness``), by default half its mean edge length (below the 0.71 of an edge
 at which a grid's non-adjacent features lie in its plane); a pair of two cloths uses the mean of theirs.
-Limitations: a fold tighter than the reach in the rest shape (a crease within about one edge) is not tested; fluid
-caught between two layers is kept by the fluid coupling, not by this phase.
+Limitations: a fold tighter than (REACH + SKIN) h in the rest shape (a crease within about one edge) is not tested;
+fluid caught between two layers is kept by the fluid coupling, not by this phase.
 """
 
 from __future__ import annotations
@@ -50,21 +55,22 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from ..coupling.exact import closest_point_weights
-from ..parallel import row_kernel
+from ..parallel import LIGHT_SPLIT_ROWS, row_kernel
+from .cloth_candidates import (
+    EDGE_SLOTS,
+    REACH,
+    SKIN,
+    STEP_LIMIT,
+    VERTEX_SLOTS,
+    compute_cloth_candidates,
+    segment_closest_params,
+)
 
-STEP_LIMIT = 0.25
-"""The most a vertex moves in a step, as a fraction of its cloth's thickness (see step 1 of the module notes)."""
-REACH = 1.0 + 2.0 * STEP_LIMIT
-"""Candidate pairs lie within REACH h at the start of the step: farther ones cannot come within h in the step."""
+__all__ = ["REACH", "STEP_LIMIT", "ClothCollision", "cloth_edges", "default_thickness", "needs_cloth_collision"]
 ITERATIONS = 4
 SEPARATION_SPEED = 0.2
 """The fastest a pair found closer than its thickness is parted [m/s]."""
 DEFAULT_FRICTION = 0.3
-VERTEX_SLOTS = 16
-"""Candidate triangles kept per vertex."""
-EDGE_SLOTS = 24
-"""Candidate edges kept per edge."""
 BARY_MARGIN = 0.01
 """How far outside its triangle (in barycentric weight) a vertex's projection may lie and still be a contact."""
 
@@ -93,148 +99,6 @@ def needs_cloth_collision(model) -> bool:
     if not getattr(model, "cloth_collision", False):
         return False
     return model.cloth_sheet_count > 1 or bool(np.any(model.cloth_sheet_self_collision_np))
-
-
-@wp.func
-def segment_closest_params(p1: wp.vec3, q1: wp.vec3, p2: wp.vec3, q2: wp.vec3):
-    """Parameters (s, t) in [0, 1] of the closest points of segments p1q1 and p2q2 (Ericson 2005, 5.1.9)."""
-    d1 = q1 - p1
-    d2 = q2 - p2
-    r = p1 - p2
-    a = wp.dot(d1, d1)
-    e = wp.dot(d2, d2)
-    f = wp.dot(d2, r)
-    s = float(0.0)
-    t = float(0.0)
-    if a <= 1.0e-20 and e <= 1.0e-20:
-        return s, t
-    if a <= 1.0e-20:
-        t = wp.clamp(f / e, 0.0, 1.0)
-        return s, t
-    c = wp.dot(d1, r)
-    if e <= 1.0e-20:
-        s = wp.clamp(-c / a, 0.0, 1.0)
-        return s, t
-    b = wp.dot(d1, d2)
-    denom = a * e - b * b
-    if denom > 1.0e-12 * a * e:
-        s = wp.clamp((b * f - c * e) / denom, 0.0, 1.0)
-    t = (b * s + f) / e
-    if t < 0.0:
-        t = 0.0
-        s = wp.clamp(-c / a, 0.0, 1.0)
-    elif t > 1.0:
-        t = 1.0
-        s = wp.clamp((b - c) / a, 0.0, 1.0)
-    return s, t
-
-
-@wp.func
-def segment_distance(p1: wp.vec3, q1: wp.vec3, p2: wp.vec3, q2: wp.vec3):
-    st = segment_closest_params(p1, q1, p2, q2)
-    return wp.length(p1 + st[0] * (q1 - p1) - p2 - st[1] * (q2 - p2))
-
-
-@wp.func
-def triangle_distance(p: wp.vec3, a: wp.vec3, b: wp.vec3, c: wp.vec3):
-    w = closest_point_weights(a, b, c, p)
-    return wp.length(p - (w[0] * a + w[1] * b + w[2] * c))
-
-
-@wp.func
-def pair_is_excluded(
-    sheet_a: int, sheet_b: int, rest_distance: float, reach: float, sheet_self_collision: wp.array(dtype=int)
-):
-    """Pairs of one cloth: none without self-collision, and none that lie within the reach in the rest shape."""
-    if sheet_a != sheet_b:
-        return False
-    if sheet_self_collision[sheet_a] == 0:
-        return True
-    return rest_distance < reach
-
-
-@wp.kernel
-def compute_vertex_triangle_candidates(
-    index_offset: int,
-    mesh: wp.uint64,
-    query_reach: float,
-    cloth_x: wp.array(dtype=wp.vec3),
-    cloth_rest_x: wp.array(dtype=wp.vec3),
-    cloth_tri: wp.array(dtype=wp.vec3i),
-    cloth_tri_sheet: wp.array(dtype=int),
-    cloth_vertex_sheet: wp.array(dtype=int),
-    cloth_thickness: wp.array(dtype=float),
-    sheet_self_collision: wp.array(dtype=int),
-    vertex_candidate_count: wp.array(dtype=int),
-    vertex_candidate_tri: wp.array(dtype=int),
-):
-    """The triangles each vertex may meet within the step (start distance within REACH h), in its own slots."""
-    i = wp.tid() + index_offset
-    p = cloth_x[i]
-    r = wp.vec3(query_reach)
-    query = wp.mesh_query_aabb(mesh, p - r, p + r)
-    t = int(0)
-    found = int(0)
-    while wp.mesh_query_aabb_next(query, t):
-        v = cloth_tri[t]
-        if v[0] == i or v[1] == i or v[2] == i:
-            continue
-        reach = REACH * 0.5 * (cloth_thickness[i] + cloth_thickness[v[0]])
-        rest = triangle_distance(cloth_rest_x[i], cloth_rest_x[v[0]], cloth_rest_x[v[1]], cloth_rest_x[v[2]])
-        if pair_is_excluded(cloth_vertex_sheet[i], cloth_tri_sheet[t], rest, reach, sheet_self_collision):
-            continue
-        if triangle_distance(p, cloth_x[v[0]], cloth_x[v[1]], cloth_x[v[2]]) > reach:
-            continue
-        if found < VERTEX_SLOTS:
-            vertex_candidate_tri[i * VERTEX_SLOTS + found] = t
-        found += 1
-    vertex_candidate_count[i] = found
-
-
-@wp.kernel
-def compute_edge_edge_candidates(
-    index_offset: int,
-    mesh: wp.uint64,
-    query_reach: float,
-    cloth_x: wp.array(dtype=wp.vec3),
-    cloth_rest_x: wp.array(dtype=wp.vec3),
-    cloth_edge: wp.array(dtype=wp.vec2i),
-    cloth_tri_edge: wp.array(dtype=wp.vec3i),
-    cloth_vertex_sheet: wp.array(dtype=int),
-    cloth_thickness: wp.array(dtype=float),
-    sheet_self_collision: wp.array(dtype=int),
-    edge_candidate_count: wp.array(dtype=int),
-    edge_candidate_edge: wp.array(dtype=int),
-):
-    """The edges of higher index each edge may meet within the step, found through the triangles that own them."""
-    e = wp.tid() + index_offset
-    ev = cloth_edge[e]
-    p0 = cloth_x[ev[0]]
-    p1 = cloth_x[ev[1]]
-    r = wp.vec3(query_reach)
-    query = wp.mesh_query_aabb(mesh, wp.min(p0, p1) - r, wp.max(p0, p1) + r)
-    t = int(0)
-    found = int(0)
-    while wp.mesh_query_aabb_next(query, t):
-        owned = cloth_tri_edge[t]
-        for k in range(3):
-            f = owned[k]
-            if f <= e:
-                continue
-            fv = cloth_edge[f]
-            if fv[0] == ev[0] or fv[0] == ev[1] or fv[1] == ev[0] or fv[1] == ev[1]:
-                continue
-            reach = REACH * 0.5 * (cloth_thickness[ev[0]] + cloth_thickness[fv[0]])
-            rest = segment_distance(cloth_rest_x[ev[0]], cloth_rest_x[ev[1]], cloth_rest_x[fv[0]], cloth_rest_x[fv[1]])
-            sheet_a = cloth_vertex_sheet[ev[0]]
-            if pair_is_excluded(sheet_a, cloth_vertex_sheet[fv[0]], rest, reach, sheet_self_collision):
-                continue
-            if segment_distance(p0, p1, cloth_x[fv[0]], cloth_x[fv[1]]) > reach:
-                continue
-            if found < EDGE_SLOTS:
-                edge_candidate_edge[e * EDGE_SLOTS + found] = f
-            found += 1
-    edge_candidate_count[e] = found
 
 
 @wp.func
@@ -280,6 +144,7 @@ def shared_inv_mass(w: float, count: int):
 
 @wp.kernel
 def solve_vertex_triangle_contacts(
+    rows: wp.array(dtype=int),
     count_only: int,
     dt: float,
     separation_speed: float,
@@ -294,9 +159,9 @@ def solve_vertex_triangle_contacts(
     contact_count: wp.array(dtype=int),
     correction: wp.array(dtype=wp.vec3),
 ):
-    """Vertex-triangle contacts at the end positions, on the start side: counted (``count_only``) or corrected.
-    A scatter into shared vertices: never split."""
-    i = wp.tid()
+    """Vertex-triangle contacts of the vertices ``rows`` at the end positions, on the start side: counted
+    (``count_only``) or corrected. A scatter into shared vertices: never split."""
+    i = rows[wp.tid()]
     n_found = wp.min(vertex_candidate_count[i], VERTEX_SLOTS)
     p0 = cloth_x0[i]
     p1 = cloth_x1[i]
@@ -350,6 +215,7 @@ def solve_vertex_triangle_contacts(
 
 @wp.kernel
 def solve_edge_edge_contacts(
+    rows: wp.array(dtype=int),
     count_only: int,
     dt: float,
     separation_speed: float,
@@ -364,9 +230,9 @@ def solve_edge_edge_contacts(
     contact_count: wp.array(dtype=int),
     correction: wp.array(dtype=wp.vec3),
 ):
-    """Edge-edge contacts at the end positions, on the start side: counted (``count_only``) or corrected.
-    A scatter into shared vertices: never split."""
-    e = wp.tid()
+    """Edge-edge contacts of the edges ``rows`` at the end positions, on the start side: counted (``count_only``)
+    or corrected. A scatter into shared vertices: never split."""
+    e = rows[wp.tid()]
     n_found = wp.min(edge_candidate_count[e], EDGE_SLOTS)
     ev = cloth_edge[e]
     for slot in range(n_found):
@@ -414,16 +280,27 @@ def apply_cloth_collision_correction(
     dt: float,
     domain_lower: wp.vec3,
     domain_upper: wp.vec3,
+    half_skin: float,
     cloth_x0: wp.array(dtype=wp.vec3),
     cloth_inv_mass: wp.array(dtype=float),
     cloth_thickness: wp.array(dtype=float),
+    build_x: wp.array(dtype=wp.vec3),
+    moved_lower: wp.array(dtype=wp.vec3),
+    moved_upper: wp.array(dtype=wp.vec3),
     correction: wp.array(dtype=wp.vec3),
     contact_count: wp.array(dtype=int),
     cloth_x1: wp.array(dtype=wp.vec3),
     cloth_v1: wp.array(dtype=wp.vec3),
+    rebuild: wp.array(dtype=int),
 ):
-    """x1 += correction, the step's displacement kept within STEP_LIMIT h and the box; v1 changes by the move / dt."""
+    """x1 += correction, the step's displacement kept within STEP_LIMIT h and the box; v1 changes by the move / dt.
+    With ``half_skin`` > 0, raise ``rebuild`` where x0 has moved farther than ``half_skin`` h since the candidates
+    were found, less the centre c of all vertices' moves (every thread writes the same 1, so the rows may be split)."""
     i = wp.tid() + index_offset
+    if half_skin > 0.0:
+        c = 0.5 * (moved_lower[0] + moved_upper[0])
+        if wp.length(cloth_x0[i] - build_x[i] - c) > half_skin * cloth_thickness[i]:
+            rebuild[0] = 1
     dx = correction[i]
     correction[i] = wp.vec3(0.0)
     contact_count[i] = 0
@@ -446,15 +323,29 @@ def apply_cloth_collision_correction(
     cloth_v1[i] = cloth_v1[i] + (x_new - x) / dt
 
 
-row_kernel(compute_vertex_triangle_candidates, chunks_per_thread=4)
-row_kernel(compute_edge_edge_candidates, chunks_per_thread=4)
-row_kernel(apply_cloth_collision_correction, chunks_per_thread=1)
+@wp.kernel
+def compute_moved_bounds(
+    cloth_x0: wp.array(dtype=wp.vec3),
+    build_x: wp.array(dtype=wp.vec3),
+    moved_lower: wp.array(dtype=wp.vec3),
+    moved_upper: wp.array(dtype=wp.vec3),
+):
+    """The box of every vertex's move since the candidates were found. A scatter into one value: never split."""
+    i = wp.tid()
+    d = cloth_x0[i] - build_x[i]
+    wp.atomic_min(moved_lower, 0, d)
+    wp.atomic_max(moved_upper, 0, d)
+
+
+# a few nanoseconds a row: a thread hand-off costs more than it saves below LIGHT_SPLIT_ROWS
+row_kernel(apply_cloth_collision_correction, min_split_rows=LIGHT_SPLIT_ROWS, chunks_per_thread=1)
 
 
 class ClothCollision:
     """The arrays and launches of cloth self- and cloth-cloth collision for a ``Simulator`` (``sim``).
 
-    One ``wp.Mesh`` per state over that state's cloth positions (no copy), refit when it is the start of a step.
+    One ``wp.Mesh`` per cloth and state over that state's cloth positions (no copy), refit when the candidates are
+    found again (``collision.cloth_candidates``) from that state.
     """
 
     def __init__(self, sim):
@@ -464,10 +355,28 @@ class ClothCollision:
         self.edge_count = len(edges)
         self.cloth_edge = wp.array(edges, dtype=wp.vec2i, device=d)
         self.cloth_tri_edge = wp.array(tri_edge, dtype=wp.vec3i, device=d)
+        # edges run from their lower vertex, in its order: vertex i owns rows vertex_edge_start[i] to [i + 1]
+        start = np.searchsorted(edges[:, 0], np.arange(m.cloth_vertex_count + 1)).astype(np.int32)
+        self.vertex_edge_start = wp.array(start, dtype=int, device=d)
         self.cloth_rest_x = wp.array(m.cloth_x0, dtype=wp.vec3, device=d)
-        indices = wp.array(m.cloth_tri_np.reshape(-1).astype(np.int32), dtype=int, device=d)
-        self._indices = indices
-        self.meshes = {id(s): wp.Mesh(points=s.cloth_x, indices=indices) for s in (sim.state_0, sim.state_1)}
+        # one BVH per cloth and state over that state's positions (no copy), each queried with its pair's reach
+        tri_sheet = m.cloth_tri_sheet.numpy()
+        starts = np.searchsorted(tri_sheet, np.arange(m.cloth_sheet_count + 1))
+        self.sheet_tri_start = wp.array(starts[:-1].astype(np.int32), dtype=int, device=d)
+        first_vertex = m.cloth_tri_np[starts[:-1], 0]
+        self.sheet_thickness = wp.array(m.cloth_thickness_np[first_vertex], dtype=float, device=d)
+        self._indices = [
+            wp.array(m.cloth_tri_np[a:b].reshape(-1).astype(np.int32), dtype=int, device=d)
+            for a, b in zip(starts[:-1], starts[1:], strict=True)
+        ]
+        self.meshes = {
+            id(s): [wp.Mesh(points=s.cloth_x, indices=indices) for indices in self._indices]
+            for s in (sim.state_0, sim.state_1)
+        }
+        self.mesh_ids = {
+            key: wp.array(np.array([mesh.id for mesh in meshes], np.uint64), dtype=wp.uint64, device=d)
+            for key, meshes in self.meshes.items()
+        }
         nv = m.cloth_vertex_count
         self.vertex_candidate_count = wp.zeros(nv, dtype=int, device=d)
         self.vertex_candidate_tri = wp.zeros(nv * VERTEX_SLOTS, dtype=int, device=d)
@@ -475,70 +384,139 @@ class ClothCollision:
         self.edge_candidate_edge = wp.zeros(self.edge_count * EDGE_SLOTS, dtype=int, device=d)
         self.contact_count = wp.zeros(nv, dtype=int, device=d)
         self.correction = wp.zeros(nv, dtype=wp.vec3, device=d)
-        self.query_reach = REACH * float(m.cloth_thickness_np.max())
+        self.skin = SKIN
+        self.half_skin = 0.5 * SKIN
+        # two vertices far apart in different directions: the lists are found at the first step
+        far = np.where(np.arange(nv)[:, None] == 0, 1.0e6, -1.0e6)
+        self.build_x = wp.array((m.cloth_x0 + far).astype(np.float32), dtype=wp.vec3, device=d)
+        self.moved_bounds = [wp.zeros(1, dtype=wp.vec3, device=d) for _ in range(2)]
+        self.rebuild = wp.zeros(1, dtype=int, device=d)
+        self.on_host = not wp.get_device(d).is_cuda
+        if self.on_host:  # views of the arrays on CPU
+            self._rebuild_host = self.rebuild.numpy()
+            self._build_x_host = self.build_x.numpy()
+            self._moved_host = [bounds.numpy() for bounds in self.moved_bounds]
+        self._sweeps = {}
+        """Per start state, on CPU: one sweep's launches recorded (found again with the lists); 5 us a replay where a
+        launch through the launcher costs some 20 us of argument keys, 20 a step."""
+        self.rows = [wp.array(np.arange(n, dtype=np.int32), dtype=int, device=d) for n in (nv, self.edge_count)]
+        self.row_count = [nv, self.edge_count]
+        """The vertices and edges the sweeps visit: on CPU those with candidates (set when the lists are found), on
+        CUDA all of them (fixed work)."""
 
     def solve(self, s, t):
         """Move the cloth of ``t`` (predicted from ``s``) so that no pair ends within its thickness or crossed."""
-        sim, m = self.sim, self.sim.model
-        launcher = sim.launcher
-        mesh = self.meshes[id(s)]
-        mesh.refit()
+        # pairs near each other move alike: a move common to all vertices (c) changes no distance, so the lists hold
+        # while every vertex's move less c stays within half its skin; no pair has then closed by its whole skin
+        if self.on_host:  # views of the arrays: no launch
+            self._rebuild_host[0] = 0
+            moved = s.cloth_x.numpy() - self._build_x_host
+            self._moved_host[0][0] = moved.min(axis=0)
+            self._moved_host[1][0] = moved.max(axis=0)
+        else:
+            self.rebuild.zero_()
+            self.moved_bounds[0].fill_(wp.vec3(1.0e30))
+            self.moved_bounds[1].fill_(wp.vec3(-1.0e30))
+            self.sim.launcher.launch_whole(
+                compute_moved_bounds, self.sim.model.cloth_vertex_count, [s.cloth_x, self.build_x], self.moved_bounds
+            )
+        self._apply(s, t, self.half_skin)  # the step limit on the prediction itself; is a vertex past the skin?
+        if not self.on_host or self._rebuild_host[0] != 0:
+            self._find_candidates(s)
+        if self.row_count[0] == 0 and self.row_count[1] == 0:
+            return
+        sweep = self._sweeps.get(id(s)) if self.on_host else None
+        if sweep is None:
+            for _ in range(ITERATIONS):
+                for count_only in (1, 0):
+                    self._contacts(s, t, count_only)
+                self._apply(s, t, 0.0)
+            return
+        for _ in range(ITERATIONS):
+            for command in sweep:
+                command.launch()
+
+    def _find_candidates(self, s):
+        m, launcher = self.sim.model, self.sim.launcher
+        for mesh in self.meshes[id(s)]:
+            mesh.refit()
+        head = [self.mesh_ids[id(s)], self.sheet_tri_start, self.sheet_thickness, self.skin, self.rebuild]
+        head += [s.cloth_x, self.cloth_rest_x]
         common = [m.cloth_vertex_sheet, m.cloth_thickness, m.cloth_sheet_self_collision]
         launcher.launch_rows(
-            compute_vertex_triangle_candidates,
+            compute_cloth_candidates,
             m.cloth_vertex_count,
-            inputs=[mesh.id, self.query_reach, s.cloth_x, self.cloth_rest_x, m.cloth_tri, m.cloth_tri_sheet, *common],
-            outputs=[self.vertex_candidate_count, self.vertex_candidate_tri],
-        )
-        launcher.launch_rows(
-            compute_edge_edge_candidates,
-            self.edge_count,
-            inputs=[
-                mesh.id,
-                self.query_reach,
-                s.cloth_x,
-                self.cloth_rest_x,
-                self.cloth_edge,
-                self.cloth_tri_edge,
-                *common,
+            inputs=[*head, m.cloth_tri, self.cloth_tri_edge, self.cloth_edge, self.vertex_edge_start] + common,
+            outputs=[
+                self.vertex_candidate_count,
+                self.vertex_candidate_tri,
+                self.edge_candidate_count,
+                self.edge_candidate_edge,
+                self.build_x,
             ],
-            outputs=[self.edge_candidate_count, self.edge_candidate_edge],
         )
-        self._apply(s, t)  # the step limit on the prediction itself
-        for _ in range(ITERATIONS):
-            for count_only in (1, 0):
-                self._contacts(s, t, count_only)
-            self._apply(s, t)
+        if self.on_host:
+            for k, count in enumerate((self.vertex_candidate_count, self.edge_candidate_count)):
+                rows = np.flatnonzero(count.numpy())
+                self.rows[k].numpy()[: len(rows)] = rows  # a view of the array on CPU
+                self.row_count[k] = len(rows)
+            self._sweeps = {}
+            if any(self.row_count) and m.cloth_vertex_count < 2 * LIGHT_SPLIT_ROWS:  # the correction: one launch
+                self._sweeps = {key: self._record_sweep(s, t) for key, (s, t) in self._state_pairs().items()}
 
-    def _contacts(self, s, t, count_only: int):
-        sim, m = self.sim, self.sim.model
+    def _state_pairs(self):
+        a, b = self.sim.state_0, self.sim.state_1
+        return {id(a): (a, b), id(b): (b, a)}
+
+    def _record_sweep(self, s, t) -> list:
+        recorded = []
+        for count_only in (1, 0):
+            for kernel, dim, inputs, outputs in self._contact_launches(s, t, count_only):
+                if dim > 0:
+                    recorded.append(
+                        wp.launch(
+                            kernel, dim=dim, inputs=inputs, outputs=outputs, record_cmd=True, device=self.sim.device
+                        )
+                    )
+        kernel, inputs, outputs = self._apply_launch(s, t, 0.0)
+        recorded.append(
+            wp.launch(
+                kernel,
+                dim=self.sim.model.cloth_vertex_count,
+                inputs=[0, *inputs],
+                outputs=outputs,
+                record_cmd=True,
+                device=self.sim.device,
+            )
+        )
+        return recorded
+
+    def _contact_launches(self, s, t, count_only: int) -> list:
+        m = self.sim.model
         head = [count_only, m.dt, SEPARATION_SPEED, s.cloth_x, t.cloth_x, m.cloth_inv_mass]
         tail = [m.cloth_thickness, m.cloth_friction]
-        sim.launcher.launch_whole(
-            solve_vertex_triangle_contacts,
-            m.cloth_vertex_count,
-            inputs=[*head, m.cloth_tri, *tail, self.vertex_candidate_count, self.vertex_candidate_tri],
-            outputs=[self.contact_count, self.correction],
-        )
-        sim.launcher.launch_whole(
-            solve_edge_edge_contacts,
-            self.edge_count,
-            inputs=[*head, self.cloth_edge, *tail, self.edge_candidate_count, self.edge_candidate_edge],
-            outputs=[self.contact_count, self.correction],
+        vt = [self.rows[0], *head, m.cloth_tri, *tail, self.vertex_candidate_count, self.vertex_candidate_tri]
+        ee = [self.rows[1], *head, self.cloth_edge, *tail, self.edge_candidate_count, self.edge_candidate_edge]
+        out = [self.contact_count, self.correction]
+        return [
+            (solve_vertex_triangle_contacts, self.row_count[0], vt, out),
+            (solve_edge_edge_contacts, self.row_count[1], ee, out),
+        ]
+
+    def _contacts(self, s, t, count_only: int):
+        for kernel, dim, inputs, outputs in self._contact_launches(s, t, count_only):
+            self.sim.launcher.launch_whole(kernel, dim, inputs=inputs, outputs=outputs)
+
+    def _apply_launch(self, s, t, half_skin: float):
+        m, p = self.sim.model, self.sim.params
+        inputs = [m.dt, p.domain_lower, p.domain_upper, half_skin, s.cloth_x, m.cloth_inv_mass, m.cloth_thickness]
+        inputs += [self.build_x, *self.moved_bounds]
+        return (
+            apply_cloth_collision_correction,
+            inputs,
+            [self.correction, self.contact_count, t.cloth_x, t.cloth_v, self.rebuild],
         )
 
-    def _apply(self, s, t):
-        sim, m = self.sim, self.sim.model
-        sim.launcher.launch_rows(
-            apply_cloth_collision_correction,
-            m.cloth_vertex_count,
-            inputs=[
-                m.dt,
-                sim.params.domain_lower,
-                sim.params.domain_upper,
-                s.cloth_x,
-                m.cloth_inv_mass,
-                m.cloth_thickness,
-            ],
-            outputs=[self.correction, self.contact_count, t.cloth_x, t.cloth_v],
-        )
+    def _apply(self, s, t, half_skin: float):
+        kernel, inputs, outputs = self._apply_launch(s, t, half_skin)
+        self.sim.launcher.launch_rows(kernel, self.sim.model.cloth_vertex_count, inputs=inputs, outputs=outputs)
