@@ -58,10 +58,11 @@ def test_sheet_falling_in_a_heap_never_intersects_itself():
 def crumpled(self_collision: bool):
     sheet = ClothSheet(resolution=(14, 14), size=(0.26, 0.26), center=(0.0, 0.0, 0.3), pin="none", **SHEET)
     sim = cloth_only([ClothSheet(**{**sheet.__dict__, "self_collision": self_collision})], gravity=(0.0, 0.0, 0.0))
-    # crumple it: every vertex thrown towards the centre at up to 1.1 m/s, with random speeds of 1 m/s
+    # crumple it: every vertex thrown towards the centre at up to 2.2 m/s, with random speeds of 2 m/s (gentler, at
+    # 1.1 and 1 m/s, the sheet never crossed itself even without collision)
     x = sim.state.cloth_x.numpy()
     rng = np.random.default_rng(3)
-    v = -6.0 * (x - x.mean(0)) + rng.normal(0.0, 1.0, x.shape)
+    v = -12.0 * (x - x.mean(0)) + rng.normal(0.0, 2.0, x.shape)
     sim.state.cloth_v.assign(v.astype(np.float32))
     return sim
 
@@ -69,6 +70,8 @@ def crumpled(self_collision: bool):
 def test_crumpled_sheet_never_intersects_itself():
     counts = run_checked(crumpled(True), 1500, 50)
     assert counts == [0] * len(counts)
+    # the same crumple without collision does cross itself (7 intersecting pairs at worst when measured)
+    assert max(run_checked(crumpled(False), 1500, 50)) > 0
 
 
 def folding(self_collision: bool):
