@@ -151,19 +151,23 @@ def test_chromium_screenshot_shows_the_scene(chromium, viewer_url, tmp_path):
 
     url, viewer = viewer_url
     # the scene fades in while WebGL (software-rendered here) compiles and the lighting loads; a screenshot can catch
-    # it half-drawn, so up to three browsers are started with longer and longer budgets until one shows the scene
+    # it half-drawn, so up to three browsers are started with longer and longer budgets until one shows the scene; on a
+    # loaded machine a browser may also end without writing one (seen once in a full CI-like run), and the next tries
     seen = []
     for attempt, budget in enumerate((15000, 30000, 45000)):
         shot = tmp_path / f"viewer{attempt}.png"
         screenshot(url, shot, tmp_path / f"chromium-profile{attempt}", budget)
         assert viewer.poll() is None, "the viewer should still be serving"
-        assert shot.exists(), "chromium wrote no screenshot"
+        if not shot.exists():
+            seen.append("no screenshot")
+            continue
         image = iio.imread(shot)[..., :3].astype(int)
         assert image.shape[:2] == (800, 1280)
         seen.append(scene_pixels(image))
         variance, cloth, fluid = seen[-1]
         if variance > 100.0 and cloth > 300 and fluid > 100:
             break
+    assert seen[-1] != "no screenshot", f"chromium wrote no screenshot ({seen})"
     variance, cloth, fluid = seen[-1]
     assert variance > 100.0, f"the 3D view is blank (variance, cloth px, fluid px per attempt: {seen})"
     assert cloth > 300, f"cloth colour missing from the screenshot ({seen})"
