@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from sphcloth import ClothSheet, ModelBuilder, Simulator
-from sphcloth.cloth.bending import bending_energy, bending_stencils
+from sphcloth.cloth.bending import bending_energy, bending_stencils, explicit_bending_stable_dt
 from sphcloth.cloth.sheet import build_sheet, rotation_matrix
 from sphcloth.cloth.solver import edge_strain
 from sphcloth.scene import SceneError, parse_scene
@@ -109,12 +109,8 @@ def test_cantilever_tip_deflection_matches_beam_theory():
     nx, ny, rho = 21, 5, 20.0
     D = beam_tip(nx, ny, rho, 1.0) / (0.05 * 0.2)
     sheet = strip(nx, ny, rho, D, stretch_stiffness=2.0e4, shear_stiffness=1.0e4, damping=30.0)
-    b = build_sheet(sheet)
-    st = bending_stencils(b.x, b.tri, D)
-    # explicit bending's step limit, from a Gershgorin bound on its Hessian (as scene validation does)
-    row = np.repeat(st.stiffness * np.add.reduceat(np.abs(st.weight), st.start[:-1]), 6) * np.abs(st.weight)
-    omega2 = (np.bincount(st.vertex, weights=row, minlength=len(b.x)) / b.mass)[~b.pinned].max()
-    sim = cloth_only(sheet, dt=0.9 * math.sqrt(3.0 / omega2))  # omega dt = 1.56 < 2
+    # explicit bending's step limit (omega dt = sqrt(3), as scene validation uses it), here at omega dt = 1.56 < 2
+    sim = cloth_only(sheet, dt=0.9 * explicit_bending_stable_dt(build_sheet(sheet), D))
     for _ in range(int(0.25 / sim.model.dt)):  # the first mode's period is 0.15 s; damping leaves e^-7.5 of it
         sim.step()
     x = sim.state.cloth_x.numpy().reshape(nx, ny, 3)

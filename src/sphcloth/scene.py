@@ -19,7 +19,7 @@ from typing import Annotated, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from .cloth.bending import bending_stencils
+from .cloth.bending import explicit_bending_stable_dt
 from .cloth.materials import MATERIAL_NAMES, MATERIALS
 from .cloth.mesh import ClothMesh, build_mesh, max_stable_dt_mesh
 from .cloth.sheet import PIN_NAMES, ClothSheet, build_sheet, max_stable_dt, pinned_mask, sheet_corners
@@ -530,19 +530,7 @@ def cloth_stable_dt(c: ClothConfig) -> float:
         springs = max_stable_dt_mesh(built)
     if c.bend_stiffness == 0.0:
         return springs
-    built = built or build_sheet(_sheet(c))
-    st = bending_stencils(built.x, built.tri, c.bend_stiffness)
-    if not len(st):
-        return springs
-    # Gershgorin over the bending Hessian sum_s k_s w_s w_s^T: row j sums k_s |w_sj| sum_i |w_si|
-    size = np.diff(st.start)
-    row = np.repeat(st.stiffness * np.add.reduceat(np.abs(st.weight), st.start[:-1]), size) * np.abs(st.weight)
-    bound = np.bincount(st.vertex, weights=row, minlength=len(built.x))
-    free = ~built.pinned
-    omega2 = float(np.max(bound[free] / built.mass[free])) if free.any() else 0.0
-    if omega2 <= 0.0:
-        return springs
-    bend = math.sqrt(3.0 / omega2)
+    bend = explicit_bending_stable_dt(built or build_sheet(_sheet(c)), c.bend_stiffness)
     return 1.0 / math.sqrt(1.0 / springs**2 + 1.0 / bend**2)
 
 

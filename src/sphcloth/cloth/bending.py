@@ -23,6 +23,7 @@ flat (as the shipped sheets and meshes are); a curved rest mesh would be bent to
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import warp as wp
@@ -113,6 +114,22 @@ def bending_stencils(x: np.ndarray, tri: np.ndarray, bend_stiffness: float) -> B
     stiffness = bend_stiffness * np.repeat(area[keep], 3) * np.tile([1.0, 2.0, 1.0], m)
     start = np.arange(0, 6 * 3 * m + 1, 6, dtype=np.int32)
     return BendingStencils(start, vertex.ravel().astype(np.int32), weight.ravel(), stiffness)
+
+
+def explicit_bending_stable_dt(built, bend_stiffness: float) -> float:
+    """The largest stable step [s] of the explicit bending force on a built cloth (``x``, ``tri``, ``mass``,
+    ``pinned``): Verlet is stable while omega dt < 2, and omega^2 is at most the largest Gershgorin row sum of the
+    bending Hessian sum_s k_s w_s w_s^T over the vertex's mass (row j: sum_s k_s |w_sj| sum_i |w_si|); like the
+    springs' limit (``sheet.max_stable_dt``) it keeps omega dt < sqrt(3) for a fluid contact. inf without bending."""
+    st = bending_stencils(built.x, built.tri, bend_stiffness)
+    free = ~np.asarray(built.pinned, bool)
+    if not len(st) or not free.any():
+        return math.inf
+    size = np.diff(st.start)
+    row = np.repeat(st.stiffness * np.add.reduceat(np.abs(st.weight), st.start[:-1]), size) * np.abs(st.weight)
+    bound = np.bincount(st.vertex, weights=row, minlength=len(built.x))
+    omega2 = float(np.max(bound[free] / np.asarray(built.mass)[free]))
+    return math.sqrt(3.0 / omega2) if omega2 > 0.0 else math.inf
 
 
 def bending_energy(stencils: BendingStencils, x: np.ndarray) -> float:
