@@ -8,7 +8,8 @@ and every node needs the same sphcloth installed (``pip install 'sphcloth[sweep]
 Robustness: a variant that goes unstable or fails is a row (``sweeps.worker``), and the others go on; a worker that
 dies (killed, out of memory, the stall watchdog) has its task retried by Ray, ``retries`` times at most, then the
 variant is recorded as failed; variants whose folders are complete are skipped, so rerunning the same sweep runs only
-the rest; Ctrl-C cancels the tasks in flight and writes the table of what finished (the others ``not run``).
+the rest; Ctrl-C stops the tasks in flight (Ray's shutdown ends them) and writes the table of what finished (the
+others ``not run``).
 """
 
 from __future__ import annotations
@@ -103,8 +104,6 @@ def check_reachable(address: str, timeout_s: float = 10.0):
         ) from None
 
 
-CANCEL_WAIT_S = 10.0
-"""How long Ctrl-C waits for the cancelled tasks to end [s]."""
 LOCAL_OBJECT_STORE_BYTES = 128 << 20
 """A local Ray's shared object store: the tasks pass small dicts only (frames go to disk)."""
 
@@ -254,12 +253,10 @@ def _run_on_ray(
                     bar.update(1)
                     bar.set_postfix(ok=sum(r["status"] == "ok" for r in rows.values()), refresh=False)
     except KeyboardInterrupt:
-        for ref in pending:
-            ray.cancel(ref, force=True)
-        # a cancelled task ends when its worker is killed, which may come after it wrote its last file: wait for the
-        # ends, then take what the folders hold (a variant may have finished before its result reached the driver)
-        if pending:
-            ray.wait(pending, num_returns=len(pending), timeout=CANCEL_WAIT_S)
+        # the tasks in flight are not cancelled one by one: ray.cancel(force=True) sometimes aborted the driver inside
+        # Ray ("Tried to complete task that was not pending", Ray 2.61, about one Ctrl-C in ten here); the shutdown
+        # that follows (RayCluster.close) ends them with their owner. Take what the folders hold: a variant may have
+        # finished before its result reached the driver (result.json is written last, so a folder is whole or not)
         for ref in pending:
             v, spec = refs[ref]
             row = read_result(Path(spec["folder"]), v.id)
