@@ -68,7 +68,8 @@ def _concat_stencils(parts: list[tuple[BendingStencils, int]]) -> BendingStencil
 def _reorder(st: BendingStencils, order: np.ndarray) -> BendingStencils:
     size = np.diff(st.start)[order]
     start = np.concatenate([[0], np.cumsum(size)]).astype(np.int32)
-    take = np.concatenate([np.arange(st.start[s], st.start[s + 1]) for s in order]) if len(order) else np.zeros(0, int)
+    # entry j of new stencil r comes from entry j of old stencil order[r]
+    take = np.repeat(st.start[:-1][order] - start[:-1], size) + np.arange(start[-1])
     return BendingStencils(start, st.vertex[take], st.weight[take], st.stiffness[order])
 
 
@@ -155,7 +156,8 @@ class ClothSolverModel:
         """Each free vertex of a strain-limited flat cloth is tethered to its TETHER_PINS nearest pins, at
         (1 + max_strain) x their rest distance (in the rest plane: the geodesic distance of a flat cloth). A cloth
         whose rest shape is not flat gets no tethers (its edges are still limited)."""
-        pin_lists = [[] for _ in range(vertex_count)]
+        counts = np.zeros(vertex_count, np.int64)
+        pin_parts, length_parts = [np.zeros(0, np.int64)], [np.zeros(0)]
         for b, o, s in zip(built, vertex_offsets, specs, strict=True):
             pins = np.flatnonzero(b.pinned)
             if not math.isfinite(s.max_strain) or not len(pins) or not len(b.x) or (~b.pinned).sum() == 0:
@@ -166,17 +168,17 @@ class ClothSolverModel:
                 continue
             free = np.flatnonzero(~b.pinned)
             k = min(TETHER_PINS, len(pins))
+            counts[free + o] = k
+            # vertices in order, each with its k nearest pins: the CSR rows follow directly
             for chunk in np.array_split(free, max(1, len(free) * len(pins) // 4_000_000 + 1)):
                 d = np.linalg.norm(b.x[chunk, None, :] - b.x[None, pins, :], axis=2)
                 near = np.argpartition(d, k - 1, axis=1)[:, :k]
-                for row, v in enumerate(chunk):
-                    pin_lists[v + o] = [(pins[j] + o, (1.0 + s.max_strain) * d[row, j]) for j in near[row]]
-        counts = np.array([len(p) for p in pin_lists], np.int64)
+                pin_parts.append((pins[near] + o).ravel())
+                length_parts.append(((1.0 + s.max_strain) * np.take_along_axis(d, near, axis=1)).ravel())
         self.tether_count = int(counts.sum())
-        flat = [t for p in pin_lists for t in p]
         self.tether_start = f(np.concatenate([[0], np.cumsum(counts)]).astype(np.int32), int)
-        self.tether_pin = f(np.array([t[0] for t in flat], np.int32), int)
-        self.tether_length = f(np.array([t[1] for t in flat], float))
+        self.tether_pin = f(np.concatenate(pin_parts).astype(np.int32), int)
+        self.tether_length = f(np.concatenate(length_parts))
 
     @property
     def has_constraints(self) -> bool:

@@ -35,7 +35,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from ..fluid.wcsph import FluidParams, wall_penalty, wall_pressure, wall_viscosity
+from ..fluid.wcsph import FluidParams, eval_wall_contact_acceleration
 from .harada2007 import (
     FAR,
     NO_SIDE,
@@ -216,12 +216,17 @@ def eval_fluid_cloth_forces_exact(
         inv_mass += w[k] * w[k] * cloth_inv_mass[v[k]] * float(wp.max(cloth_contact_count[v[k]], 1))
     reduced_mass = p.particle_mass / (1.0 + p.particle_mass * inv_mass)
     n = contact_normal(x, weighted(w, a, b, c), d, side_normal(cloth_x, v, code), p.h)
-    relative_v = point_v - fluid_v[i]
-    f = reduced_mass * wall_penalty(p, d, n, wp.dot(relative_v, n))
-    rho = fluid_density[i]
-    acc = wall_viscosity(p, d, relative_v, rho, wall_viscosity_table)
-    acc += wall_pressure(p, d, n, rho, fluid_pressure[i], wall_pressure_table)
-    fluid_acceleration[i] = f / p.particle_mass + acc
+    fluid_acceleration[i] = eval_wall_contact_acceleration(
+        p,
+        d,
+        n,
+        point_v - fluid_v[i],
+        reduced_mass,
+        fluid_density[i],
+        fluid_pressure[i],
+        wall_viscosity_table,
+        wall_pressure_table,
+    )
 
 
 @wp.kernel

@@ -47,7 +47,7 @@ past the edges of a sheet. The paper leaves this edge discontinuity alone.
 
 import warp as wp
 
-from ..fluid.wcsph import FluidParams, wall_penalty, wall_pressure, wall_viscosity
+from ..fluid.wcsph import FluidParams, eval_wall_contact_acceleration
 from ..grid import GridParams, grid_cell_coord, grid_row_span
 
 NO_SIDE = -1
@@ -369,12 +369,17 @@ def eval_fluid_cloth_forces(
     n = triangle_normal(cloth_x[v[0]], cloth_x[v[1]], cloth_x[v[2]])
     if side_bit(fluid_cloth_side[i]) == 0:
         n = -n
-    relative_v = triangle_v - fluid_v[i]
-    f = reduced_mass * wall_penalty(p, d, n, wp.dot(relative_v, n))
-    rho = fluid_density[i]
-    a = wall_viscosity(p, d, relative_v, rho, wall_viscosity_table)
-    a += wall_pressure(p, d, n, rho, fluid_pressure[i], wall_pressure_table)
-    fluid_acceleration[i] = f / p.particle_mass + a
+    fluid_acceleration[i] = eval_wall_contact_acceleration(
+        p,
+        d,
+        n,
+        triangle_v - fluid_v[i],
+        reduced_mass,
+        fluid_density[i],
+        fluid_pressure[i],
+        wall_viscosity_table,
+        wall_pressure_table,
+    )
 
 
 @wp.kernel

@@ -89,6 +89,27 @@ def wall_pressure(
 
 
 @wp.func
+def eval_wall_contact_acceleration(
+    p: FluidParams,
+    d: float,
+    n: wp.vec3,
+    relative_v: wp.vec3,
+    reduced_mass: float,
+    rho: float,
+    pressure: float,
+    visc_table: wp.array(dtype=float),
+    press_table: wp.array(dtype=float),
+):
+    """A particle's acceleration [m/s^2] from a moving wall (a cloth's contact point) at distance d [m] along the unit
+    normal n: eq. 7's penalty with the pair's ``reduced_mass`` [kg], eq. 8 and the wall pressure; ``relative_v`` is
+    the wall's velocity minus the particle's [m/s]."""
+    f = reduced_mass * wall_penalty(p, d, n, wp.dot(relative_v, n))
+    a = wall_viscosity(p, d, relative_v, rho, visc_table)
+    a += wall_pressure(p, d, n, rho, pressure, press_table)
+    return f / p.particle_mass + a
+
+
+@wp.func
 def box_wall_acceleration(
     p: FluidParams,
     x: wp.vec3,
