@@ -89,11 +89,14 @@ def test_ctrl_c_keeps_what_finished_and_a_rerun_runs_only_the_rest(tmp_path):
     finished = df[df["status"] == "ok"]
     # 2 workers, 3 equal variants: the interrupt came while the third ran
     assert 1 <= len(finished) < 3 and set(df["status"]) <= {"ok", "not run"}
-    before = {v: run_folder_files(out / f) for v, f in zip(finished["id"], finished["folder"], strict=True)}
+    # the table is written after the shutdown that ends the tasks, so it lists every folder finished by then
+    on_disk = {p.parent.name for p in (out / "runs").glob("*/result.json")}
+    assert on_disk == set(finished["id"]), (on_disk, list(finished["id"]))
+    before = {v: run_folder_files(out / "runs" / v) for v in on_disk}
 
     result = sphcloth([*command, *SMALL], cwd=tmp_path)
     assert result.returncode == 0, result.stderr[-3000:]
-    assert f"3 variants ({len(finished)} already finished): 3 ok" in result.stdout
+    assert f"3 variants ({len(on_disk)} already finished): 3 ok" in result.stdout
     for variant_id, files in before.items():
         assert run_folder_files(out / "runs" / variant_id) == files  # not run again: same files, same times
     df = pd.read_parquet(out / "sweep.parquet")

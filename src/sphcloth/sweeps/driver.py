@@ -87,6 +87,7 @@ class RayCluster:
 
     def close(self):
         if self.started:
+            self.started = False
             self.ray.shutdown()
 
 
@@ -176,6 +177,12 @@ def run_sweep(
                 total=len(variants),
             )
         except KeyboardInterrupt:
+            # a task in flight may finish between the interrupt and the shutdown that ends it: the table is written
+            # after the shutdown, from what the folders then hold (result.json is written last and whole)
+            cluster.close()
+            for v in todo:
+                if v.index not in rows and (row := read_result(out / "runs" / v.id, v.id)) is not None:
+                    rows[v.index] = row
             _write_outputs(variants, rows, keys, out, picked)
             raise
         finally:
@@ -252,17 +259,9 @@ def _run_on_ray(
                 if bar is not None:
                     bar.update(1)
                     bar.set_postfix(ok=sum(r["status"] == "ok" for r in rows.values()), refresh=False)
-    except KeyboardInterrupt:
-        # the tasks in flight are not cancelled one by one: ray.cancel(force=True) sometimes aborted the driver inside
-        # Ray ("Tried to complete task that was not pending", Ray 2.61, about one Ctrl-C in ten here); the shutdown
-        # that follows (RayCluster.close) ends them with their owner. Take what the folders hold: a variant may have
-        # finished before its result reached the driver (result.json is written last, so a folder is whole or not)
-        for ref in pending:
-            v, spec = refs[ref]
-            row = read_result(Path(spec["folder"]), v.id)
-            if row is not None:
-                rows[v.index] = row
-        raise
+    # On KeyboardInterrupt the tasks in flight are not cancelled one by one: ray.cancel(force=True) sometimes aborted
+    # the driver inside Ray ("Tried to complete task that was not pending", Ray 2.61, about one Ctrl-C in ten here);
+    # run_sweep's shutdown ends them with their owner, then reads what their folders hold.
     finally:
         if bar is not None:
             bar.close()
