@@ -325,25 +325,37 @@ LEAK_CASES = [
     ("pour", "exact", 4096, 36),
     ("drops", "exact", 4096, 24),
     ("drape", "exact", 4096, 36),
+    # with strain limiting the drops sheet rebounds (frames 15-17) and crumples near its border into flaps turned
+    # over onto it: a particle there faces a flap's back without crossing anything (the side is observed anew)
+    ("drops", "exact", 4096, 24, {"max_strain": 0.1, "strain_iterations": 8}),
     # 262,144 particles (2.4 mm) on the same sheet: 100-340 s on 2 cores, so only with SPHCLOTH_SLOW_TESTS=1
     pytest.param(
         "pour",
         "exact",
         262144,
         9,
+        None,
         marks=pytest.mark.skipif(not os.environ.get("SPHCLOTH_SLOW_TESTS"), reason="slow: set SPHCLOTH_SLOW_TESTS=1"),
     ),
 ]
 
 
+def leak_case_id(case) -> str:
+    if type(case) is not tuple:  # a pytest.param is a tuple too
+        return "pour-exact-262144"
+    return "-".join(map(str, case[:3])) + ("-strain-limited" if len(case) > 4 else "")
+
+
 @pytest.mark.parametrize(
-    "name,coupling,particles,frames",
-    LEAK_CASES,
-    ids=[f"{c[0]}-{c[1]}-{c[2]}" if isinstance(c, tuple) else "pour-exact-262144" for c in LEAK_CASES],
+    "name,coupling,particles,frames,cloth",
+    [c if type(c) is not tuple or len(c) == 5 else (*c, None) for c in LEAK_CASES],
+    ids=[leak_case_id(c) for c in LEAK_CASES],
 )
-def test_no_fluid_leaks_through_the_cloth(name, coupling, particles, frames):
+def test_no_fluid_leaks_through_the_cloth(name, coupling, particles, frames, cloth):
     scene = load_scene(name)
     scene = scene.model_copy(update={"simulation": scene.simulation.model_copy(update={"coupling": coupling})})
+    if cloth:
+        scene = scene.model_copy(update={"cloth": [c.model_copy(update=cloth) for c in scene.cloth]})
     run = Run(scene, device="cpu", particles=particles)
     margin = vertex_border_margin(run.model)
     previous = np.zeros(run.model.fluid_particle_capacity)
