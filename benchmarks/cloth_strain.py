@@ -1,6 +1,7 @@
 """Edge strain of a shipped scene's cloth per frame, with cloth-model keys overridden.
 
     python benchmarks/cloth_strain.py drops 4096 16 '{"max_strain": 0.1, "strain_iterations": 8}'
+    python benchmarks/cloth_strain.py drops 4096 16 paper     # the paper's cloth model (bench.PAPER_CLOTH)
 
 prints, per frame, cloth_strain_max and cloth_strain_mean (stats.json's), ms per step, the lowest cloth vertex and the
 coupling's leak count, then the worst strain over the run.
@@ -11,6 +12,7 @@ import sys
 import time
 
 from sphcloth import Run, load_scene
+from sphcloth.bench import PAPER_CLOTH
 from sphcloth.runtime import init_warp
 
 
@@ -37,4 +39,5 @@ def main(name: str, particles: int, frames: int, overrides: dict):
 
 
 if __name__ == "__main__":
-    main(sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), json.loads(sys.argv[4]) if len(sys.argv) > 4 else {})
+    given = sys.argv[4] if len(sys.argv) > 4 else "{}"
+    main(sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), PAPER_CLOTH if given == "paper" else json.loads(given))

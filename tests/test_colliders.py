@@ -9,6 +9,7 @@ import pytest
 import warp as wp
 
 import sphcloth
+from sphcloth.bench import paper_cloth
 from sphcloth.cloth.sheet import ClothSheet
 from sphcloth.collision.colliders import collider_distance_at, upload_colliders
 from sphcloth.collision.shapes import Collider, axis_angle_matrix, build_collider, posed_vertices
@@ -206,8 +207,9 @@ def test_friction_holds_a_sheet_below_the_friction_angle_and_lets_it_slide_above
 
 def test_a_scene_without_colliders_launches_nothing_new_and_steps_as_before():
     """The steps of today's pipeline (the phases before colliders existed, called in their order) give bit-identical
-    states to Simulator.step, and no collider kernel is launched."""
-    scene = sphcloth.load_scene("pour")
+    states to Simulator.step, and no collider kernel is launched. The paper's cloth model: the shipped sheet's bending
+    and strain limiting are phases of their own, after the colliders' time."""
+    scene = paper_cloth(sphcloth.load_scene("pour"))
     model = sphcloth.build_model_builder(scene, particles=1024).finalize("cpu")
     assert model.collider_count == 0
     a, b = sphcloth.Simulator(model, threads=1), sphcloth.Simulator(model, threads=1)

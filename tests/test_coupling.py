@@ -297,6 +297,14 @@ def vertex_border_margin(model):
     return margin
 
 
+def nearest_points(x: np.ndarray, points: np.ndarray, chunk: int = 4096) -> np.ndarray:
+    """Index of the nearest of ``points`` to each row of x, over all of them: |x - p|^2 = |x|^2 - 2 x.p + |p|^2, whose
+    first term does not change the argmin, as a matrix product, in chunks of x."""
+    p2 = (points**2).sum(1)
+    parts = [np.argmin(p2[None] - 2.0 * x[i : i + chunk] @ points.T, axis=1) for i in range(0, len(x), chunk)]
+    return np.concatenate(parts) if parts else np.zeros(0, np.int64)
+
+
 def brute_force_sides(frame, model, margin):
     """Side of the nearest point of every sheet for particles within h of a sheet and over a triangle at least two
     quads inside its border, else 0."""
@@ -305,7 +313,7 @@ def brute_force_sides(frame, model, margin):
     tri = frame["cloth_tri"]
     corners = cx[tri]
     centroids = corners.mean(1)
-    k = np.argmin(((x[:, None, :] - centroids[None]) ** 2).sum(-1), axis=1)
+    k = nearest_points(x, centroids)
     a, b, c = corners[k, 0], corners[k, 1], corners[k, 2]
     n = np.cross(b - a, c - a)
     n /= np.linalg.norm(n, axis=1, keepdims=True)
@@ -323,11 +331,10 @@ LEAK_CASES = [
     # the exact coupling: particles 2.4 cm wide on 1.56 cm quads (1,024), and the irregular tablecloth
     ("pour", "exact", 1024, 36),
     ("pour", "exact", 4096, 36),
+    # the shipped sheets limit strain: drops rebounds (frames 15-17) and crumples near its border into flaps turned over
+    # onto it, where a particle faces a flap's back without crossing anything (the side is observed anew)
     ("drops", "exact", 4096, 24),
     ("drape", "exact", 4096, 36),
-    # with strain limiting the drops sheet rebounds (frames 15-17) and crumples near its border into flaps turned
-    # over onto it: a particle there faces a flap's back without crossing anything (the side is observed anew)
-    ("drops", "exact", 4096, 24, {"max_strain": 0.1, "strain_iterations": 8}),
     # 262,144 particles (2.4 mm) on the same sheet: 100-340 s on 2 cores, so only with SPHCLOTH_SLOW_TESTS=1
     pytest.param(
         "pour",
@@ -343,7 +350,7 @@ LEAK_CASES = [
 def leak_case_id(case) -> str:
     if type(case) is not tuple:  # a pytest.param is a tuple too
         return "pour-exact-262144"
-    return "-".join(map(str, case[:3])) + ("-strain-limited" if len(case) > 4 else "")
+    return "-".join(map(str, case[:3])) + ("-paper-cloth" if len(case) > 4 else "")
 
 
 @pytest.mark.parametrize(

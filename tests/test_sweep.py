@@ -219,8 +219,9 @@ def test_an_unstable_variant_is_recorded_with_its_step_and_the_others_complete(t
 
     gravities = [[0.0, 0.0, -9.81], [0.0, 0.0, -20.0], [0.0, 0.0, -40.0], [0.0, 0.0, -78.0]]
     # g = 78 m/s^2 validates (fluid falling the 1.4 m box reaches 14.8 m/s < c = 15 m/s) but the balls hit the sheet
-    # at about 5 m/s in frame 4 and the pressure throws particles past c (measured: 22 m/s)
-    vary = {"fluid.gravity": gravities}
+    # at about 5 m/s in frame 4 and the pressure throws particles past c (measured: 22 m/s), on the paper's cloth (no
+    # bending, a strain limit never reached): the shipped fabric sheet holds the balls without that
+    vary = {"fluid.gravity": gravities, "cloth.0.bend_stiffness": [0.0], "cloth.0.max_strain": [1.0e9]}
     df = sphcloth.sweep("drops", vary=vary, frames=5, particles=1024, device="cpu", out=tmp_path)
     assert list(df["status"]) == ["ok", "ok", "ok", "unstable"]
     assert list(df["frames_written"][:3]) == [5, 5, 5]

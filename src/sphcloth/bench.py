@@ -9,6 +9,7 @@ per-phase breakdown from a separate, synchronised pass.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import resource
@@ -21,6 +22,7 @@ import numpy as np
 import warp as wp
 
 from .cloth.sheet import rotation_matrix
+from .cloth.spec import ClothModelSpec
 from .coupling.harada2007 import FAR
 from .model import ModelBuilder
 from .parallel import default_thread_count
@@ -125,11 +127,22 @@ def phase_breakdown(sim: Simulator, steps: int) -> dict:
     return {k: 1e3 * v / steps for k, v in totals.items()}
 
 
+PAPER_CLOTH = {f.name: f.default for f in dataclasses.fields(ClothModelSpec)}
+"""The paper's cloth model (mass-spring, no bending, no strain limit): Table 1's rows use it whatever the scene says."""
+
+
+def paper_cloth(scene):
+    """The scene with every sheet's cloth model reset to the paper's (its springs, masses and pins unchanged)."""
+    return scene.model_copy(update={"cloth": [c.model_copy(update=PAPER_CLOTH) for c in scene.cloth]})
+
+
 def bench_case(
     scene_name: str, particles: int, *, device: str, steps: int, repeats: int, threads, coupling: str = "harada2007"
 ) -> dict:
     scene = load_scene(scene_name)
     scene = scene.model_copy(update={"simulation": scene.simulation.model_copy(update={"coupling": coupling})})
+    if coupling == "harada2007":
+        scene = paper_cloth(scene)
     model = bench_builder(scene, particles).finalize(device)
     sim = Simulator(model, threads=threads)
     for _ in range(max(4, steps // 4)):  # compile and settle the first contacts
@@ -145,6 +158,8 @@ def bench_case(
     result = {
         "scene": scene_name,
         "coupling": coupling if model.cloth_tri_count else None,
+        # Table 1 (the paper's coupling) with the paper's cloth; the other couplings with the scene's own cloth model
+        "cloth_model": ("paper" if coupling == "harada2007" else "scene") if model.cloth_tri_count else None,
         "label": scene_name if coupling == "harada2007" or not model.cloth_tri_count else f"{scene_name}/{coupling}",
         "particles": int(model.fluid_particle_capacity),
         "cloth_triangles": int(model.cloth_tri_count),
