@@ -30,3 +30,16 @@ def test_bench_writes_every_field(tmp_path, capsys):
             assert r["coupled_particle_count"] > 0, r["scene"]
             assert r["force_on_cloth_n"] > 0.0, r["scene"]
             assert r["cloth_triangles"] >= 8192
+            # Table 1 (the paper's coupling) runs the paper's cloth; the exact coupling the scene's fabric sheet
+            assert r["cloth_model"] == ("paper" if r["coupling"] == "harada2007" else "scene")
+            assert not r["cloth_collision"]
+
+
+def test_bench_times_cloth_collision_when_asked(tmp_path, capsys):
+    out = tmp_path / "bench.json"
+    args = ["bench", "--steps", "2", "--repeats", "1", "--particles", "4096", "--scenes", "two-sheets"]
+    assert main([*args, "--coupling", "exact", "--cloth-collision", "--json", str(out)]) == 0
+    (r,) = json.loads(out.read_text())["results"]
+    assert r["cloth_collision"] and r["label"] == "two-sheets/exact+collision"
+    assert r["phases_ms"]["self_collision"] > 0 and 0 < r["collision_share"] < 1
+    assert "collision" in capsys.readouterr().out

@@ -137,10 +137,19 @@ def paper_cloth(scene):
 
 
 def bench_case(
-    scene_name: str, particles: int, *, device: str, steps: int, repeats: int, threads, coupling: str = "harada2007"
+    scene_name: str,
+    particles: int,
+    *,
+    device: str,
+    steps: int,
+    repeats: int,
+    threads,
+    coupling: str = "harada2007",
+    cloth_collision: bool = False,
 ) -> dict:
     scene = load_scene(scene_name)
-    scene = scene.model_copy(update={"simulation": scene.simulation.model_copy(update={"coupling": coupling})})
+    simulation = {"coupling": coupling, **({"cloth_collision": True} if cloth_collision else {})}
+    scene = scene.model_copy(update={"simulation": scene.simulation.model_copy(update=simulation)})
     if coupling == "harada2007":
         scene = paper_cloth(scene)
     model = bench_builder(scene, particles).finalize(device)
@@ -160,7 +169,9 @@ def bench_case(
         "coupling": coupling if model.cloth_tri_count else None,
         # Table 1 (the paper's coupling) with the paper's cloth; the other couplings with the scene's own cloth model
         "cloth_model": ("paper" if coupling == "harada2007" else "scene") if model.cloth_tri_count else None,
-        "label": scene_name if coupling == "harada2007" or not model.cloth_tri_count else f"{scene_name}/{coupling}",
+        "label": (scene_name if coupling == "harada2007" or not model.cloth_tri_count else f"{scene_name}/{coupling}")
+        + ("+collision" if sim.cloth_collision is not None else ""),
+        "cloth_collision": sim.cloth_collision is not None,
         "particles": int(model.fluid_particle_capacity),
         "cloth_triangles": int(model.cloth_tri_count),
         "steps": steps,
@@ -172,6 +183,7 @@ def bench_case(
         "phases_ms": phases,
         # the cloth's own phases (integration, bending, XPBD and strain limiting) in the synchronised pass
         "cloth_share": (phases["cloth"] + phases["cloth_constraints"]) / max(sum(phases.values()), 1e-12),
+        "collision_share": phases["self_collision"] / max(sum(phases.values()), 1e-12),
         "near_cloth_count": near,
         "force_on_cloth_n": force,
         "coupled_particle_count": coupled,
@@ -207,10 +219,11 @@ def environment(device: str) -> dict:
 def format_table(results: list[dict], counts: list[int]) -> str:
     scenes = list(dict.fromkeys(r["label"] for r in results))
     by = {(r["label"], r["requested_particles"]): r for r in results}
-    head = f"{'scene':16s}" + "".join(f" | {n:>10,d} particles: steps/s  ms/step (min-max)" for n in counts)
+    w = max([16, *(len(s) for s in scenes)])
+    head = f"{'scene':{w}s}" + "".join(f" | {n:>10,d} particles: steps/s  ms/step (min-max)" for n in counts)
     lines = [head, "-" * len(head)]
     for s in scenes:
-        row = f"{s:16s}"
+        row = f"{s:{w}s}"
         for n in counts:
             r = by.get((s, n))
             row += (
@@ -234,9 +247,10 @@ def format_table(results: list[dict], counts: list[int]) -> str:
     lines.append("per-phase ms/step (synchronised pass): " + ", ".join(PHASES))
     for r in results:
         lines.append(
-            f"  {r['label']:16s} {r['particles']:>7d}: "
+            f"  {r['label']:{w}s} {r['particles']:>7d}: "
             + "  ".join(f"{k} {v:.2f}" for k, v in r["phases_ms"].items())
-            + f"  | cloth {100 * r['cloth_share']:.1f} %, {r['device_bytes_per_particle']:.0f} B/particle, "
+            + f"  | cloth {100 * r['cloth_share']:.1f} %, collision {100 * r['collision_share']:.1f} %, "
+            f"{r['device_bytes_per_particle']:.0f} B/particle, "
             f"{r['coupled_particle_count']} particles within h of the cloth, {r['force_on_cloth_n']:.1f} N on it"
         )
     return "\n".join(lines)
@@ -265,7 +279,14 @@ def main(args) -> int:
         for c in couplings if load_scene(s).cloth else couplings[:1]:
             for n in counts:
                 r = bench_case(
-                    s, n, device=device, steps=args.steps, repeats=args.repeats, threads=args.threads, coupling=c
+                    s,
+                    n,
+                    device=device,
+                    steps=args.steps,
+                    repeats=args.repeats,
+                    threads=args.threads,
+                    coupling=c,
+                    cloth_collision=args.cloth_collision,
                 )
                 r["requested_particles"] = n
                 results.append(r)

@@ -164,6 +164,11 @@ def build_parser() -> argparse.ArgumentParser:
         default="harada2007,exact",
         help="comma-separated coupling methods: harada2007 (the paper's, Table 1) and exact (default: both)",
     )
+    bench.add_argument(
+        "--cloth-collision",
+        action="store_true",
+        help="cloth against itself and other cloth on in every scene (the self_collision phase; off in Table 1)",
+    )
     bench.add_argument("--steps", type=positive_int, default=20, help="timed steps per repeat")
     bench.add_argument("--repeats", type=positive_int, default=3, help="repeats (median, min and max reported)")
     bench.add_argument("--threads", type=thread_count, help="CPU worker threads (default: all cores)")
