@@ -10,6 +10,7 @@ from test_coupling import closest_triangles, point_triangle_distance
 
 from sphcloth import Run, Simulator, parse_scene
 from sphcloth.cloth.mesh import ClothMesh
+from sphcloth.cloth.sheet import ClothSheet
 from sphcloth.coupling.exact import closest_point_weights
 from sphcloth.coupling.harada2007 import FAR
 from sphcloth.model import ModelBuilder
@@ -201,3 +202,50 @@ def test_fluid_slides_off_a_tilted_sheet_without_leaking():
         assert sum(f["leak_count"] for f in stats) == 0
     finally:
         run.close()
+
+
+def test_side_is_observed_anew_over_a_flap_folded_onto_the_sheet():
+    # a sheet with its right part folded over by 180 degrees about x = 0.04, the flap lying 2 mm above the rest: a
+    # particle above the stack faces the flap's back. Its kept side (above the sheet under it) does not carry over to
+    # the flap, whose normal points the other way, without any crossing: observed anew, not a leak (a leak there was
+    # pushed through the flap by the penalty: drops with strain limiting, before the fix)
+    sheet = ClothSheet(resolution=(17, 17), size=(0.32, 0.32), center=(0.0, 0.0, 0.0), pin="all")
+    pts = np.array([[-0.005, 0.003, 0.009], [-0.005, 0.003, 0.009]])
+    b = ModelBuilder(
+        domain_lower=(-0.5, -0.5, -0.5), domain_upper=(0.5, 0.5, 0.5), spacing=0.01, dt=2e-4, coupling="exact"
+    )
+    b._add_points(pts, (0.0, 0.0, 0.0))
+    b.add_cloth_sheet(sheet)
+    sim = Simulator(b.finalize("cpu"), threads=1)
+    m = sim.model
+    x = m.cloth_x0.astype(np.float64)
+    flap = x[:, 0] > 0.04 + 1e-9
+    x[flap, 0] = 0.08 - x[flap, 0]
+    x[flap, 2] = 0.002
+    for st in (sim.state_0, sim.state_1):
+        st.cloth_x.assign(x.astype(np.float32))
+        st.cloth_v.zero_()
+    corners = x[m.cloth_tri_np]
+    normals = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    centroid = corners.mean(1)
+    up, down = normals[:, 2] > 0, normals[:, 2] < 0
+    assert up.sum() and down.sum()
+    planar = ((centroid[:, :2] - pts[0, :2]) ** 2).sum(1)
+    under = int(np.flatnonzero(up)[np.argmin(planar[up])])  # the sheet's triangle under the particle, facing up
+    over = np.flatnonzero(down)[np.argsort(planar[down])[:2]]  # the flap's two triangles nearest, facing down
+    h = m.fluid_smoothing_length
+    assert pts[0, 2] - 0.002 < h
+
+    def step_sides(codes):
+        side = np.full(m.fluid_particle_capacity, -1, np.int32)
+        side[: len(codes)] = codes
+        sim.state_0.fluid_cloth_side.assign(side)
+        closest, d = closest_triangles(sim)
+        return closest, sim.state_1.fluid_cloth_side.numpy()[np.argsort(sim.state_1.fluid_id.numpy()[:2])], d
+
+    # 0: kept above the sheet's triangle (facing up); 1: kept on the normal's side of a flap triangle (facing down,
+    # the same way as the closest), where the particle is not: that is still a leak
+    closest, codes, d = step_sides([4 * under + 2 + 1, 4 * int(over[1]) + 2 + 1])
+    assert np.all(down[closest]), closest  # the closest triangle is the flap's
+    assert codes[0] % 2 == 0 and d[0] > 0, (codes, d)  # observed anew: on the flap's back, in contact, no leak
+    assert d[1] < 0  # kept across two flap triangles facing the same way: a leak
