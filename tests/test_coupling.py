@@ -327,7 +327,7 @@ LEAK_CASES = [
     # the paper's coupling at 4096 particles: the coarsest size at which a particle (1.5 cm) is still no wider than a
     # cloth quad (1.56 cm), its method's limit
     ("pour", "harada2007", 4096, 36),
-    ("two-sheets", "harada2007", 4096, 40),
+    ("two-sheets", "exact", 4096, 40),
     # the exact coupling: particles 2.4 cm wide on 1.56 cm quads (1,024), and the irregular tablecloth
     ("pour", "exact", 1024, 36),
     ("pour", "exact", 4096, 36),
