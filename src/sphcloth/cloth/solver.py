@@ -249,14 +249,17 @@ class ClothSolver:
                     inputs=[*inputs, sm.bend_compliance, dt],
                     outputs=[self.bend_lambda, self.cloth_dx],
                 )
+        if sm.strain_iterations and sm.tether_count:
+            # once, before the sweeps: each vertex moves alone towards its pins, so the long-range bound needs no
+            # iteration across vertices; the edges' sweeps then settle the local stretch (run in every sweep, the
+            # tethers cost more than the edges did)
+            lr(
+                solve_cloth_tethers,
+                sm.vertex_count,
+                inputs=[s.cloth_x, inv_mass, sm.tether_start, sm.tether_pin, sm.tether_length],
+                outputs=[self.cloth_dx],
+            )
         for _ in range(sm.strain_iterations):
-            if sm.tether_count:
-                lr(
-                    solve_cloth_tethers,
-                    sm.vertex_count,
-                    inputs=[s.cloth_x, inv_mass, sm.tether_start, sm.tether_pin, sm.tether_length],
-                    outputs=[self.cloth_dx],
-                )
             for begin, end in zip(sm.strain_colors[:-1], sm.strain_colors[1:], strict=True):
                 inputs = [begin, s.cloth_x, inv_mass, sm.strain_pair, sm.strain_rest, sm.strain_max, sm.strain_min]
                 lr(solve_cloth_strain_limit, end - begin, inputs=inputs, outputs=[self.cloth_dx])

@@ -22,10 +22,11 @@ triangle whose centroid is nearest (eq. 5-6), which assumes small, nearly unifor
 
 Sides (``fluid_cloth_side`` = 4 t + 2 c + s, as in ``harada2007``): the side is observed from the angle-weighted
 pseudo-normal at q (right on faces, edges and vertices alike, where one face's plane may disagree at a fold), and kept
-while the particle stays in contact, across a change of closest triangle between triangles that face the same way: a
-mesh made consistently oriented (``cloth.mesh``) has two sides as a whole, and the swept test keeps particles from
-crossing. Across a fold of more than 90 degrees (a flap turned over onto the sheet) it is observed anew: there a
-particle can face the flap's back without having crossed anything. A particle observed on
+while the particle stays in contact. Across a change of closest triangle it is kept only if the particle is past the
+kept triangle's plane too (as in ``harada2007``) and the two triangles face the same way: a mesh made consistently
+oriented (``cloth.mesh``) has two sides as a whole, and the swept test keeps particles from crossing, but where the
+sheet bends sharply or a flap has turned over onto it a particle can face the other side of the new triangle without
+having crossed anything; there it is observed anew. A particle observed on
 the other side than its kept one has leaked (negative distance, counted). As in ``harada2007`` a particle whose
 projection falls beyond a border edge of its closest triangle feels no force (fluid falls past a sheet's edges).
 Both methods give the same per-particle outputs (``fluid_cloth_distance``, ``fluid_cloth_side``) to the density and
@@ -156,24 +157,32 @@ def compute_closest_cloth_point(
     if wp.length(r) >= h or outside_border(a, b, c, n, x - wp.dot(n, x - a) * n, cloth_tri_boundary[t]):
         fluid_cloth_side[i] = side_code(t, 0, observed)
         return
-    # the mesh is consistently oriented, so while the particle stays in contact it keeps its side across a change of
-    # closest triangle (the swept test stops it crossing), and a particle observed on the other side has leaked; but
-    # only where the two triangles face the same way. Where the sheet has folded over between them (a flap turned
-    # onto the sheet, normals more than 90 degrees apart) the particle faces the flap's back without having crossed
-    # anything: kept, that side made it a "leak" that the penalty then pushed through the flap (drops at 4,096 with
-    # strain limiting: 2 cm above a stack of two triangles with opposite normals). There the side is observed anew.
-    # Likewise where q lies on an edge or a vertex and the pseudo-normal disagrees with the kept side: in a crumpled
-    # region (triangles turned over) the pseudo-normal averages faces of opposite orientation, and its sign flipped
-    # from one step to the next for a particle that stayed 0.5 h from the cloth. A particle that did cross the face
-    # itself is past its plane with q inside: that is a leak (the swept test should have stopped it), kept and counted.
+    # While the particle stays in contact it keeps its side (the swept test stops it crossing), and a particle observed
+    # on the other side has leaked; but only where it could have crossed. When the closest triangle changes, the side
+    # carries over only if the particle is past the kept triangle's plane too (as in harada2007) and the two triangles
+    # face the same way: where the sheet bends sharply or has folded over (a flap turned onto the sheet), a particle
+    # can face the other side of the new triangle without having crossed anything, and kept, that side read as a leak
+    # that the penalty then pushed through the cloth (drops at 4,096 with strain limiting: 2 cm above a stack of two
+    # triangles with opposite normals, and 0.5 h from a crumpled patch of turned-over triangles whose planes pass
+    # within 0.1 h of it; sphere-drape at 8,192: 0.64 h below one triangle and above its neighbour, 66 degrees apart).
+    # On the same triangle, where q lies on an edge or a vertex and the pseudo-normal disagrees with the kept side,
+    # it is observed anew too: in a crumpled region the pseudo-normal averages faces of opposite orientation, and its
+    # sign flipped from one step to the next for a particle that stayed 0.5 h from the cloth. A particle that did
+    # cross the face itself is past its plane with q inside: that is a leak (the swept test should have stopped it),
+    # kept and counted.
     side = observed
     if kept >= 0 and side_in_contact(kept) == 1 and cloth_tri_sheet[side_triangle(kept)] == cloth_tri_sheet[t]:
-        kv = cloth_tri[side_triangle(kept)]
-        ka = cloth_x[kv[0]]
-        same_facing = wp.dot(wp.cross(cloth_x[kv[1]] - ka, cloth_x[kv[2]] - ka), n) > 0.0
-        on_face = wp.min(wq[0], wp.min(wq[1], wq[2])) > 0.0
-        if same_facing and (on_face or side_bit(kept) == observed):
-            side = side_bit(kept)
+        kt = side_triangle(kept)
+        if kt == t:
+            if wp.min(wq[0], wp.min(wq[1], wq[2])) > 0.0 or side_bit(kept) == observed:
+                side = side_bit(kept)
+        else:
+            kv = cloth_tri[kt]
+            ka = cloth_x[kv[0]]
+            kn = wp.cross(cloth_x[kv[1]] - ka, cloth_x[kv[2]] - ka)
+            past_kept = (wp.dot(kn, x - ka) >= 0.0) != (side_bit(kept) == 1)
+            if past_kept and wp.dot(kn, n) > 0.0:
+                side = side_bit(kept)
     fluid_cloth_side[i] = side_code(t, 1, side)
     d = wp.length(r)
     if side != observed:
