@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 
 from sphcloth import load_scene
+from sphcloth.cloth.solver import triangle_edges
 from sphcloth.model import ModelBuilder
 from sphcloth.scene import build_model_builder, shipped_scenes
 
@@ -42,7 +43,7 @@ def frame_strain(frame_file: Path, x0: np.ndarray, limit: np.ndarray) -> tuple[f
     """A frame's largest edge strain (length / rest - 1), and its largest excess over the edge's max_strain."""
     with np.load(frame_file) as f:
         x, tri = f["cloth_x"].astype(np.float64), f["cloth_tri"]
-    edges = np.unique(np.sort(np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]]), axis=1), axis=0)
+    edges = triangle_edges(tri)
     rest = np.linalg.norm(x0[edges[:, 1]] - x0[edges[:, 0]], axis=1)
     strain = np.linalg.norm(x[edges[:, 1]] - x[edges[:, 0]], axis=1) / rest - 1.0
     return float(strain.max()), float(np.max(strain - limit[edges[:, 0]]))
