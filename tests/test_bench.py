@@ -43,3 +43,16 @@ def test_bench_times_cloth_collision_when_asked(tmp_path, capsys):
     assert r["cloth_collision"] and r["label"] == "two-sheets/exact+collision"
     assert r["phases_ms"]["self_collision"] > 0 and 0 < r["collision_share"] < 1
     assert "collision" in capsys.readouterr().out
+
+
+def test_bench_runs_the_coupling_on_the_papers_cloth_when_asked(tmp_path):
+    # --cloth paper: the exact coupling's cost against fluid-only without the fabric's constraints; the rounds pair the
+    # repeats of every case, so the ratio is taken per round
+    out = tmp_path / "bench.json"
+    args = ["bench", "--steps", "2", "--repeats", "3", "--particles", "4096", "--scenes", "pour,fluid-only"]
+    assert main([*args, "--coupling", "exact", "--cloth", "paper", "--json", str(out)]) == 0
+    pour, fluid = json.loads(out.read_text())["results"]
+    assert pour["cloth_model"] == "paper" and pour["label"] == "pour/exact (paper cloth)"
+    assert fluid["cloth_model"] is None
+    assert len(pour["ms_per_step_repeats"]) == len(fluid["ms_per_step_repeats"]) == 3
+    assert sorted(pour["ms_per_step_repeats"])[1] == pour["ms_per_step_median"]

@@ -4,7 +4,8 @@ Each scene is benchmarked in a state where the fluid is already on the cloth, so
 emitter's particles start as one block under the nozzle, each column resting on the top sheet's plane (tilted or not;
 on the floor without cloth), and balls of fluid are lowered until the lowest touches that plane. After a warm-up
 (kernel compilation excluded) K steps are timed, several times; the median, minimum and maximum are reported, with a
-per-phase breakdown from a separate, synchronised pass.
+per-phase breakdown from a separate, synchronised pass. The cases of one particle count are built together and their
+repeats timed in rounds, one repeat of each case a round; a ratio to fluid-only is the median of the rounds' ratios.
 """
 
 from __future__ import annotations
@@ -136,63 +137,94 @@ def paper_cloth(scene):
     return scene.model_copy(update={"cloth": [c.model_copy(update=PAPER_CLOTH) for c in scene.cloth]})
 
 
-def bench_case(
-    scene_name: str,
-    particles: int,
-    *,
-    device: str,
-    steps: int,
-    repeats: int,
-    threads,
-    coupling: str = "harada2007",
-    cloth_collision: bool = False,
-) -> dict:
-    scene = load_scene(scene_name)
-    simulation = {"coupling": coupling, **({"cloth_collision": True} if cloth_collision else {})}
-    scene = scene.model_copy(update={"simulation": scene.simulation.model_copy(update=simulation)})
-    if coupling == "harada2007":
-        scene = paper_cloth(scene)
-    model = bench_builder(scene, particles).finalize(device)
-    sim = Simulator(model, threads=threads)
-    for _ in range(max(4, steps // 4)):  # compile and settle the first contacts
-        sim.step()
-    graph = capture(sim, steps)
-    times = [time_steps(sim, steps, graph) for _ in range(repeats)]
-    phases = phase_breakdown(sim, max(2, steps // 2))
-    near = int(sim.stat_near_count.numpy()[0])
-    force = float(np.linalg.norm(sim.stat_force_on_cloth.numpy()[0]))
-    coupled = int((sim.fluid_cloth_distance.numpy()[: model.fluid_particle_capacity] < FAR).sum())
-    memory = simulator_bytes(sim)
-    ms = sorted(1e3 * t for t in times)
-    result = {
-        "scene": scene_name,
-        "coupling": coupling if model.cloth_tri_count else None,
-        # Table 1 (the paper's coupling) with the paper's cloth; the other couplings with the scene's own cloth model
-        "cloth_model": ("paper" if coupling == "harada2007" else "scene") if model.cloth_tri_count else None,
-        "label": (scene_name if coupling == "harada2007" or not model.cloth_tri_count else f"{scene_name}/{coupling}")
-        + ("+collision" if sim.cloth_collision is not None else ""),
-        "cloth_collision": sim.cloth_collision is not None,
-        "particles": int(model.fluid_particle_capacity),
-        "cloth_triangles": int(model.cloth_tri_count),
-        "steps": steps,
-        "repeats": repeats,
-        "ms_per_step_median": ms[len(ms) // 2],
-        "ms_per_step_min": ms[0],
-        "ms_per_step_max": ms[-1],
-        "steps_per_s": 1e3 / ms[len(ms) // 2],
-        "phases_ms": phases,
-        # the cloth's own phases (integration, bending, XPBD and strain limiting) in the synchronised pass
-        "cloth_share": (phases["cloth"] + phases["cloth_constraints"]) / max(sum(phases.values()), 1e-12),
-        "collision_share": phases["self_collision"] / max(sum(phases.values()), 1e-12),
-        "near_cloth_count": near,
-        "force_on_cloth_n": force,
-        "coupled_particle_count": coupled,
-        "cuda_graph": graph is not None,
-        "device_bytes": memory,
-        "device_bytes_per_particle": memory / max(model.fluid_particle_capacity, 1),
-    }
-    sim.close()
-    return result
+class BenchCase:
+    """One row of the table: a scene at a particle count, built, compiled and settled, timed in repeats of K steps.
+
+    ``sphcloth bench`` builds every case of a particle count first and then times their repeats in turn (case 1, case
+    2, ..., case 1, ...), so that a machine whose speed drifts over seconds (a shared or throttled CPU) slows every case
+    alike and the ratios between them hold.
+    """
+
+    def __init__(
+        self,
+        scene_name: str,
+        particles: int,
+        *,
+        device: str,
+        steps: int,
+        threads,
+        coupling: str = "harada2007",
+        cloth_collision: bool = False,
+        cloth: str = "auto",
+    ):
+        scene = load_scene(scene_name)
+        simulation = {"coupling": coupling, **({"cloth_collision": True} if cloth_collision else {})}
+        scene = scene.model_copy(update={"simulation": scene.simulation.model_copy(update=simulation)})
+        if cloth == "auto":
+            cloth = "paper" if coupling == "harada2007" else "scene"
+        if cloth == "paper":
+            scene = paper_cloth(scene)
+        self.scene_name, self.coupling, self.cloth, self.steps = scene_name, coupling, cloth, steps
+        self.model = bench_builder(scene, particles).finalize(device)
+        self.sim = Simulator(self.model, threads=threads)
+        for _ in range(max(4, steps // 4)):  # compile and settle the first contacts
+            self.sim.step()
+        self.graph = capture(self.sim, steps)
+        self.times: list[float] = []
+
+    def time(self):
+        self.times.append(time_steps(self.sim, self.steps, self.graph))
+
+    def finish(self) -> dict:
+        sim, model, cloth, coupling, steps = self.sim, self.model, self.cloth, self.coupling, self.steps
+        phases = phase_breakdown(sim, max(2, steps // 2))
+        near = int(sim.stat_near_count.numpy()[0])
+        force = float(np.linalg.norm(sim.stat_force_on_cloth.numpy()[0]))
+        coupled = int((sim.fluid_cloth_distance.numpy()[: model.fluid_particle_capacity] < FAR).sum())
+        memory = simulator_bytes(sim)
+        ms = sorted(1e3 * t for t in self.times)
+        default_cloth = "paper" if coupling == "harada2007" else "scene"
+        has_cloth = model.cloth_tri_count > 0
+        result = {
+            "scene": self.scene_name,
+            "coupling": coupling if has_cloth else None,
+            # by default Table 1 (the paper's coupling) with the paper's cloth, the other couplings with the scene's own
+            "cloth_model": cloth if has_cloth else None,
+            "label": (self.scene_name if coupling == "harada2007" or not has_cloth else f"{self.scene_name}/{coupling}")
+            + ("+collision" if sim.cloth_collision is not None else "")
+            + (f" ({cloth} cloth)" if has_cloth and cloth != default_cloth else ""),
+            "cloth_collision": sim.cloth_collision is not None,
+            "particles": int(model.fluid_particle_capacity),
+            "cloth_triangles": int(model.cloth_tri_count),
+            "steps": steps,
+            "repeats": len(ms),
+            "ms_per_step_median": ms[len(ms) // 2],
+            "ms_per_step_min": ms[0],
+            "ms_per_step_max": ms[-1],
+            "steps_per_s": 1e3 / ms[len(ms) // 2],
+            # in the order timed: repeat k of every case ran in the same round (the ratios to fluid-only pair them)
+            "ms_per_step_repeats": [1e3 * t for t in self.times],
+            "phases_ms": phases,
+            # the cloth's own phases (integration, bending, XPBD and strain limiting) in the synchronised pass
+            "cloth_share": (phases["cloth"] + phases["cloth_constraints"]) / max(sum(phases.values()), 1e-12),
+            "collision_share": phases["self_collision"] / max(sum(phases.values()), 1e-12),
+            "near_cloth_count": near,
+            "force_on_cloth_n": force,
+            "coupled_particle_count": coupled,
+            "cuda_graph": self.graph is not None,
+            "device_bytes": memory,
+            "device_bytes_per_particle": memory / max(model.fluid_particle_capacity, 1),
+        }
+        sim.close()
+        return result
+
+
+def bench_cases(cases: list[BenchCase], repeats: int) -> list[dict]:
+    """Time ``repeats`` rounds of every case in turn, then each case's phases; the cases' results, in order."""
+    for _ in range(repeats):
+        for case in cases:
+            case.time()
+    return [case.finish() for case in cases]
 
 
 def environment(device: str) -> dict:
@@ -216,6 +248,14 @@ def environment(device: str) -> dict:
     return env
 
 
+def paired_ratio(case: dict, base: dict) -> float:
+    """The median over rounds of case / base time (each round timed both back to back), else the medians' ratio."""
+    a, b = case.get("ms_per_step_repeats", []), base.get("ms_per_step_repeats", [])
+    if a and len(a) == len(b):
+        return float(np.median(np.asarray(a) / np.asarray(b)))
+    return case["ms_per_step_median"] / base["ms_per_step_median"]
+
+
 def format_table(results: list[dict], counts: list[int]) -> str:
     scenes = list(dict.fromkeys(r["label"] for r in results))
     by = {(r["label"], r["requested_particles"]): r for r in results}
@@ -236,11 +276,7 @@ def format_table(results: list[dict], counts: list[int]) -> str:
     for n in counts:
         base = by.get(("fluid-only", n))
         if base:
-            ratios = [
-                f"{s} {by[(s, n)]['ms_per_step_median'] / base['ms_per_step_median']:.2f}"
-                for s in scenes
-                if s != "fluid-only" and (s, n) in by
-            ]
+            ratios = [f"{s} {paired_ratio(by[(s, n)], base):.2f}" for s in scenes if s != "fluid-only" and (s, n) in by]
             if ratios:
                 lines.append(f"coupled / fluid-only time at {n:,d}: " + ", ".join(ratios))
     lines.append("")
@@ -274,23 +310,26 @@ def main(args) -> int:
         if c not in COUPLING_NAMES:
             raise ModelError(f"--coupling: '{c}' is not one of {', '.join(COUPLING_NAMES)}")
     results = []
-    for s in scenes:
-        # Table 1 is the paper's method; the other couplings are reported beside it (fluid-only has no cloth)
-        for c in couplings if load_scene(s).cloth else couplings[:1]:
-            for n in counts:
-                r = bench_case(
-                    s,
-                    n,
-                    device=device,
-                    steps=args.steps,
-                    repeats=args.repeats,
-                    threads=args.threads,
-                    coupling=c,
-                    cloth_collision=args.cloth_collision,
-                )
-                r["requested_particles"] = n
-                results.append(r)
-                print(f"  {r['label']} at {n}: {r['ms_per_step_median']:.2f} ms/step", file=sys.stderr, flush=True)
+    for n in counts:
+        cases = [
+            BenchCase(
+                s,
+                n,
+                device=device,
+                steps=args.steps,
+                threads=args.threads,
+                coupling=c,
+                cloth_collision=args.cloth_collision,
+                cloth=getattr(args, "cloth", "auto"),
+            )
+            for s in scenes
+            # Table 1 is the paper's method; the other couplings are reported beside it (fluid-only has no cloth)
+            for c in (couplings if load_scene(s).cloth else couplings[:1])
+        ]
+        for r in bench_cases(cases, args.repeats):
+            r["requested_particles"] = n
+            results.append(r)
+            print(f"  {r['label']} at {n}: {r['ms_per_step_median']:.2f} ms/step", file=sys.stderr, flush=True)
     env = environment(device)
     env["threads"] = 1 if wp.get_device(device).is_cuda else (args.threads or default_thread_count())
     if wp.get_device(device).is_cuda:

@@ -169,6 +169,13 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="cloth against itself and other cloth on in every scene (the self_collision phase; off in Table 1)",
     )
+    bench.add_argument(
+        "--cloth",
+        choices=("auto", "paper", "scene"),
+        default="auto",
+        help="cloth model of every row: the paper's (springs only) or the scene's own (strain limit, bending); "
+        "auto: the paper's for harada2007 (Table 1), the scene's for the other couplings",
+    )
     bench.add_argument("--steps", type=positive_int, default=20, help="timed steps per repeat")
     bench.add_argument("--repeats", type=positive_int, default=3, help="repeats (median, min and max reported)")
     bench.add_argument("--threads", type=thread_count, help="CPU worker threads (default: all cores)")

@@ -28,6 +28,7 @@ from .collision.colliders import Colliders, compute_collider_density, solve_clot
 from .coupling.exact import (
     ExactCoupling,
     compute_closest_cloth_point,
+    compute_fluid_cloth_crossing,
     eval_fluid_cloth_forces_exact,
 )
 from .coupling.harada2007 import (
@@ -53,6 +54,7 @@ for _kernel in (compute_fluid_density, eval_fluid_forces, compute_collider_densi
 # eq. 5's work is in the few layers of fluid within a voxel of the cloth: dealt finer
 row_kernel(compute_closest_triangle, chunks_per_thread=4)
 row_kernel(compute_closest_cloth_point, chunks_per_thread=4)
+row_kernel(compute_fluid_cloth_crossing, chunks_per_thread=4)
 for _kernel in (
     eval_fluid_cloth_forces,
     eval_fluid_cloth_forces_exact,

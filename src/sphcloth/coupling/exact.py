@@ -132,9 +132,20 @@ def compute_closest_cloth_point(
         return
     x = fluid_x[i]
     kept = fluid_cloth_side[i]
+    # The closest point is searched within h, or within the distance to the particle's triangle of the step before
+    # where that is nearer: an upper bound on the closest distance (so the result is the same) that prunes most of the
+    # BVH for a particle resting on the cloth (pour at 16,384: the query 1.4 -> x ms).
+    radius = h
+    if kept >= 0:
+        pv = cloth_tri[side_triangle(kept)]
+        pa = cloth_x[pv[0]]
+        pb = cloth_x[pv[1]]
+        pc = cloth_x[pv[2]]
+        d_prev = wp.length(x - weighted(closest_point_weights(pa, pb, pc, x), pa, pb, pc))
+        radius = wp.min(h, d_prev * 1.001 + 1.0e-6 * h)
     # the side from the angle-weighted pseudo-normal at the closest point (Baerentzen and Aanaes 2005): right at edges
     # and vertices too, where one face's normal can disagree with the other side of a fold
-    query = wp.mesh_query_point_sign_normal(mesh, x, h)
+    query = wp.mesh_query_point_sign_normal(mesh, x, radius)
     if not query.result:
         fluid_cloth_side[i] = NO_SIDE
         return
@@ -289,34 +300,31 @@ def eval_cloth_reaction_exact(
 
 
 @wp.kernel
-def solve_fluid_cloth_crossing(
+def compute_fluid_cloth_crossing(
+    index_offset: int,
     dt: float,
     gap: float,
-    particle_mass: float,
     mesh: wp.uint64,
     active_count: wp.array(dtype=int),
     fluid_cloth_side: wp.array(dtype=int),
     cloth_x_old: wp.array(dtype=wp.vec3),
     cloth_x_new: wp.array(dtype=wp.vec3),
     cloth_tri: wp.array(dtype=wp.vec3i),
-    cloth_inv_mass: wp.array(dtype=float),
-    fluid_x: wp.array(dtype=wp.vec3),
     fluid_v: wp.array(dtype=wp.vec3),
-    cloth_v_new: wp.array(dtype=wp.vec3),
-    crossing_count: wp.array(dtype=int),
+    fluid_x: wp.array(dtype=wp.vec3),
+    fluid_crossing_face: wp.array(dtype=int),
 ):
-    """Stop each particle that would pass through the cloth within the step just short of it, on its side; the
-    momentum its velocity loses goes to the hit triangle's vertices by the hit point's weights, so the exchange
-    conserves momentum. A scatter into shared vertices: never split."""
-    i = wp.tid()
+    """Each particle that would pass through the cloth within the step is stopped just short of it, on its side, and
+    the triangle it hit is kept for ``solve_fluid_cloth_crossing`` (-1 if none). Thread i writes row i only."""
+    i = wp.tid() + index_offset
+    fluid_crossing_face[i] = -1
     if i >= active_count[0]:
         return
     code = fluid_cloth_side[i]
     if code < 0:
         return
     x_new = fluid_x[i]
-    vel = fluid_v[i]
-    x_old = x_new - vel * dt  # symplectic Euler moved it by v dt
+    x_old = x_new - fluid_v[i] * dt  # symplectic Euler moved it by v dt
     v = cloth_tri[side_triangle(code)]
     a0 = cloth_x_old[v[0]]
     b0 = cloth_x_old[v[1]]
@@ -344,22 +352,58 @@ def solve_fluid_cloth_crossing(
     p0 = cloth_x_new[f[0]]
     p1 = cloth_x_new[f[1]]
     p2 = cloth_x_new[f[2]]
-    hit_w = closest_point_weights(p0, p1, p2, start + hit.t * direction)
-    surface = weighted(hit_w, p0, p1, p2)
-    point_v = weighted(hit_w, cloth_v_new[f[0]], cloth_v_new[f[1]], cloth_v_new[f[2]])
+    surface = weighted(closest_point_weights(p0, p1, p2, start + hit.t * direction), p0, p1, p2)
     fluid_x[i] = surface + n_from * gap
+    fluid_crossing_face[i] = hit.face
+
+
+@wp.kernel
+def solve_fluid_cloth_crossing(
+    particle_mass: float,
+    active_count: wp.array(dtype=int),
+    fluid_crossing_face: wp.array(dtype=int),
+    fluid_x: wp.array(dtype=wp.vec3),
+    cloth_x: wp.array(dtype=wp.vec3),
+    cloth_tri: wp.array(dtype=wp.vec3i),
+    cloth_inv_mass: wp.array(dtype=float),
+    fluid_v: wp.array(dtype=wp.vec3),
+    cloth_v: wp.array(dtype=wp.vec3),
+    crossing_count: wp.array(dtype=int),
+):
+    """The velocity into the surface, relative to the cloth there, that each stopped particle loses to an inelastic
+    impulse; its opposite goes to the hit triangle's vertices by the hit point's weights (momentum conserved). A
+    scatter into shared vertices, in particle order: never split."""
+    i = wp.tid()
+    if i >= active_count[0]:
+        return
+    face = fluid_crossing_face[i]
+    if face < 0:
+        return
     wp.atomic_add(crossing_count, 0, 1)
-    approach = wp.dot(vel - point_v, n_from)
+    f = cloth_tri[face]
+    p0 = cloth_x[f[0]]
+    p1 = cloth_x[f[1]]
+    p2 = cloth_x[f[2]]
+    x = fluid_x[i]
+    # the particle was left on the face's normal through the hit point: the closest point gives back its weights
+    w = closest_point_weights(p0, p1, p2, x)
+    n_from = x - weighted(w, p0, p1, p2)
+    n_len = wp.length(n_from)
+    if n_len < 1.0e-20:
+        return
+    n_from = n_from / n_len
+    vel = fluid_v[i]
+    approach = wp.dot(vel - weighted(w, cloth_v[f[0]], cloth_v[f[1]], cloth_v[f[2]]), n_from)
     if approach < 0.0:
         # an inelastic impact of the particle on the point of the cloth it hits: the impulse [kg m/s] that stops the
         # approach, through the pair's reduced mass (the point's inverse mass is sum_k w_k^2 / m_k)
         point_inv_mass = float(0.0)
         for k in range(3):
-            point_inv_mass += hit_w[k] * hit_w[k] * cloth_inv_mass[f[k]]
+            point_inv_mass += w[k] * w[k] * cloth_inv_mass[f[k]]
         impulse = (-approach / (1.0 / particle_mass + point_inv_mass)) * n_from
         fluid_v[i] = vel + impulse / particle_mass
         for k in range(3):
-            wp.atomic_sub(cloth_v_new, f[k], impulse * (hit_w[k] * cloth_inv_mass[f[k]]))
+            wp.atomic_sub(cloth_v, f[k], impulse * (w[k] * cloth_inv_mass[f[k]]))
 
 
 class ExactCoupling:
@@ -376,6 +420,7 @@ class ExactCoupling:
         indices = wp.array(m.cloth_tri_np.reshape(-1).astype(np.int32), dtype=int, device=sim.device)
         self.meshes = {id(s): wp.Mesh(points=s.cloth_x, indices=indices) for s in (sim.state_0, sim.state_1)}
         self._indices = indices
+        self.fluid_crossing_face = wp.zeros(m.fluid_particle_capacity, dtype=int, device=sim.device)
 
     def mesh(self, state) -> wp.Mesh:
         return self.meshes[id(state)]
@@ -457,20 +502,34 @@ class ExactCoupling:
         sim, m = self.sim, self.sim.model
         mesh = self.mesh(t)
         mesh.refit()
-        sim.launcher.launch_whole(
-            solve_fluid_cloth_crossing,
+        # the ray casts split over threads, the impulses into shared vertices in one launch
+        sim.launcher.launch_rows(
+            compute_fluid_cloth_crossing,
             m.fluid_particle_capacity,
             inputs=[
                 m.dt,
                 CROSSING_GAP * m.fluid_spacing,
-                m.fluid_particle_mass,
                 mesh.id,
                 t.fluid_active_count,
                 t.fluid_cloth_side,
                 s.cloth_x,
                 t.cloth_x,
                 m.cloth_tri,
+                t.fluid_v,
+            ],
+            outputs=[t.fluid_x, self.fluid_crossing_face],
+        )
+        sim.launcher.launch_whole(
+            solve_fluid_cloth_crossing,
+            m.fluid_particle_capacity,
+            inputs=[
+                m.fluid_particle_mass,
+                t.fluid_active_count,
+                self.fluid_crossing_face,
+                t.fluid_x,
+                t.cloth_x,
+                m.cloth_tri,
                 m.cloth_inv_mass,
             ],
-            outputs=[t.fluid_x, t.fluid_v, t.cloth_v, sim.stat_crossing_count],
+            outputs=[t.fluid_v, t.cloth_v, sim.stat_crossing_count],
         )
