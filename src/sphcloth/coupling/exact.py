@@ -132,20 +132,9 @@ def compute_closest_cloth_point(
         return
     x = fluid_x[i]
     kept = fluid_cloth_side[i]
-    # The closest point is searched within h, or within the distance to the particle's triangle of the step before
-    # where that is nearer: an upper bound on the closest distance (so the result is the same) that prunes most of the
-    # BVH for a particle resting on the cloth (pour at 16,384: the query 1.4 -> x ms).
-    radius = h
-    if kept >= 0:
-        pv = cloth_tri[side_triangle(kept)]
-        pa = cloth_x[pv[0]]
-        pb = cloth_x[pv[1]]
-        pc = cloth_x[pv[2]]
-        d_prev = wp.length(x - weighted(closest_point_weights(pa, pb, pc, x), pa, pb, pc))
-        radius = wp.min(h, d_prev * 1.001 + 1.0e-6 * h)
     # the side from the angle-weighted pseudo-normal at the closest point (Baerentzen and Aanaes 2005): right at edges
     # and vertices too, where one face's normal can disagree with the other side of a fold
-    query = wp.mesh_query_point_sign_normal(mesh, x, radius)
+    query = wp.mesh_query_point_sign_normal(mesh, x, h)
     if not query.result:
         fluid_cloth_side[i] = NO_SIDE
         return
