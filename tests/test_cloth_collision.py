@@ -206,9 +206,19 @@ def test_builder_refuses_bad_thickness():
 
 
 def test_cloth_collision_off_runs_no_phase_even_for_two_cloths():
-    # [simulation] cloth_collision = false (the default): no pair is tested, whatever the cloths' self_collision
+    # ModelBuilder(cloth_collision=False), its default as the paper's, and a scene's [simulation] cloth_collision =
+    # false: no pair is tested, whatever the cloths' self_collision
     b = ModelBuilder(domain_lower=(-1, -1, -1), domain_upper=(1, 1, 1), spacing=0.05, dt=1e-4)
     for z in (0.0, 0.1):
         b.add_cloth_sheet(ClothSheet(resolution=(5, 5), size=(0.2, 0.2), center=(0.0, 0.0, z)))
     sim = Simulator(b.finalize("cpu"), threads=1)
     assert sim.cloth_collision is None
+
+
+def test_a_scene_collides_its_cloth_unless_it_says_not_to():
+    # [simulation] cloth_collision defaults to true in scene files: two sheets written without the key collide
+    scene = stacked_scene()
+    del scene["simulation"]["cloth_collision"]
+    assert Simulator(build_model_builder(parse_scene(scene)).finalize("cpu"), threads=1).cloth_collision is not None
+    scene["simulation"]["cloth_collision"] = False
+    assert Simulator(build_model_builder(parse_scene(scene)).finalize("cpu"), threads=1).cloth_collision is None

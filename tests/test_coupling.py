@@ -335,22 +335,25 @@ LEAK_CASES = [
     # onto it, where a particle faces a flap's back without crossing anything (the side is observed anew)
     ("drops", "exact", 4096, 24),
     ("drape", "exact", 4096, 36),
-    # 262,144 particles (2.4 mm) on the same sheet: 100-340 s on 2 cores, so only with SPHCLOTH_SLOW_TESTS=1
-    pytest.param(
-        "pour",
-        "exact",
-        262144,
-        9,
-        None,
-        marks=pytest.mark.skipif(not os.environ.get("SPHCLOTH_SLOW_TESTS"), reason="slow: set SPHCLOTH_SLOW_TESTS=1"),
+    # 262,144 particles (3.8 mm) and 1,000,000 (2.4 mm, a tenth of the 1.56 cm quads) on the same sheet, to a frame or
+    # two after the jet lands: 100-340 s and about x s on 2 cores, so only with SPHCLOTH_SLOW_TESTS=1
+    *(
+        pytest.param(
+            "pour",
+            "exact",
+            particles,
+            frames,
+            None,
+            marks=pytest.mark.skipif(not os.environ.get("SPHCLOTH_SLOW_TESTS"), reason="slow: set SPHCLOTH_SLOW_TESTS=1"),
+        )
+        for particles, frames in ((262144, 9), (1000000, 11))
     ),
 ]
 
 
 def leak_case_id(case) -> str:
-    if type(case) is not tuple:  # a pytest.param is a tuple too
-        return "pour-exact-262144"
-    return "-".join(map(str, case[:3])) + ("-paper-cloth" if len(case) > 4 else "")
+    values = case if type(case) is tuple else case.values  # a pytest.param is a tuple too
+    return "-".join(map(str, values[:3])) + ("-paper-cloth" if len(values) > 4 and values[4] else "")
 
 
 @pytest.mark.parametrize(
@@ -382,8 +385,8 @@ def test_no_fluid_leaks_through_the_cloth(name, coupling, particles, frames, clo
     # frame later (falling from rest it drops 0.5 g t^2 = 5 mm < h in 1/30 s); one that goes round the border, as
     # fluid may, takes longer or is seen over the border rows.
     assert flips == 0
-    # and the cloth visibly sags under the fluid (the 262,144 run stops as the jet lands)
-    sag = 0.05 if frames > 9 else 0.002
+    # and the cloth visibly sags under the fluid (the runs of 262,144 and more stop as the jet lands)
+    sag = 0.05 if particles <= 65536 else 0.002
     assert frame["cloth_x"][:, 2].min() < run.model.cloth_x0[:, 2].min() - sag
 
 

@@ -158,7 +158,8 @@ class BenchCase:
         cloth: str = "auto",
     ):
         scene = load_scene(scene_name)
-        simulation = {"coupling": coupling, **({"cloth_collision": True} if cloth_collision else {})}
+        # collision is on in the scenes by default, off in Table 1 (the paper's cloth passes through itself)
+        simulation = {"coupling": coupling, "cloth_collision": bool(cloth_collision)}
         scene = scene.model_copy(update={"simulation": scene.simulation.model_copy(update=simulation)})
         if cloth == "auto":
             cloth = "paper" if coupling == "harada2007" else "scene"

@@ -69,7 +69,7 @@ class SimulationConfig(Strict):
         "exact", description="particle-cloth coupling: the exact closest point (default) or the paper's approximation"
     )
     cloth_collision: bool = Field(
-        False, description="cloth against itself (per cloth: self_collision) and other cloth; off: no such phase"
+        True, description="cloth against itself (per cloth: self_collision) and other cloth; off: no such phase"
     )
 
 
