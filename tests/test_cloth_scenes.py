@@ -64,6 +64,11 @@ def check_scene(name: str, particles: int, frames: int | None, out: Path):
     assert len(files) == len(stats["frames"]) > 0
     strain, over = np.array([frame_strain(f, x0, limit) for f in files]).T
     worst = int(np.argmax(over))
+    leaks = [f["leak_count"] for f in stats["frames"]]
+    print(
+        f"{name} at {particles}: {len(files)} frames, worst strain {strain.max():.4f} in frame {int(np.argmax(strain))}, "
+        f"leak count {sum(leaks)} (frames {[k for k, n in enumerate(leaks) if n]})"
+    )
     assert over.max() <= TOLERANCE, f"{name} at {particles}: frame {worst} stretches {over[worst]:.4f} past max_strain"
     # the run's own statistic agrees with the files (float32 positions: 1e-4 of strain)
     np.testing.assert_allclose(strain, [f["cloth_strain_max"] for f in stats["frames"]], atol=2e-4)
