@@ -3,8 +3,9 @@
 A checkpoint is ``out_dir/checkpoints/checkpoint_<frames_done:05d>.npz`` (uncompressed ``np.savez``) holding
 
     state0_* / state1_*: every array of both double-buffered States (fluid_x, fluid_v, fluid_id, fluid_cloth_side,
-        cloth_x, cloth_v) as they are, rows in cell order; the shared fluid_active_count and step_index;
-    emitter<k>_emitted: each emitter's counter;
+        cloth_x, cloth_v, and with wet cloth fluid_mass and cloth_water) as they are, rows in cell order; the shared
+        fluid_active_count and step_index;
+    emitter<k>_emitted: each emitter's counter; wetting_absorbed, wetting_dripped: the wet cloth's counters;
     meta: JSON with sim.step_count, run.frames_done, the fluid parameters that a viewer may change (viscosity,
         gravity), the statistics so far, the run options (scene source, particles, seed, frames, exports,
         checkpoint interval), a fingerprint and a sha256 digest of the arrays.
@@ -47,6 +48,14 @@ CHECKPOINT_FOLDER = "checkpoints"
 FORMAT_VERSION = 4  # 4: cloth_v for cloth_x_prev; 3: fluid_cloth_side = 4 t + 2 c + side (2: 2 t + side)
 STATE_ARRAYS = ("fluid_x", "fluid_v", "fluid_id", "fluid_cloth_side", "cloth_x", "cloth_v")
 SHARED_ARRAYS = ("fluid_active_count", "step_index")
+WET_ARRAYS = ("fluid_mass", "cloth_water")
+"""State arrays of wet cloth (``coupling.wetting``), saved where the scene has them."""
+
+
+def _state_names(sim) -> tuple[str, ...]:
+    return STATE_ARRAYS + (WET_ARRAYS if sim.wetting is not None else ())
+
+
 _NAME = re.compile(r"^checkpoint_(\d{5,})\.npz$")
 
 
@@ -89,12 +98,15 @@ def _state_arrays(run) -> dict:
     sim = run.sim
     arrays = {}
     for k, state in enumerate((sim.state_0, sim.state_1)):
-        for name in STATE_ARRAYS:
+        for name in _state_names(sim):
             arrays[f"state{k}_{name}"] = getattr(state, name).numpy().copy()
     for name in SHARED_ARRAYS:
         arrays[name] = getattr(sim.state_0, name).numpy().copy()
     for k, emitted in enumerate(sim.emitter_emitted):
         arrays[f"emitter{k}_emitted"] = emitted.numpy().copy()
+    if sim.wetting is not None:
+        arrays["wetting_absorbed"] = sim.wetting.absorbed_count.numpy().copy()
+        arrays["wetting_dripped"] = sim.wetting.drip_count.numpy().copy()
     return arrays
 
 
@@ -225,8 +237,12 @@ def restore_checkpoint(run, checkpoint: Checkpoint):
                 f"expected {value.shape} {value.dtype}"
             )
     for k, state in enumerate((sim.state_0, sim.state_1)):
-        for name in STATE_ARRAYS:
+        for name in _state_names(sim):
             getattr(state, name).assign(a[f"state{k}_{name}"])
+    if sim.wetting is not None:
+        sim.wetting.absorbed_count.assign(a["wetting_absorbed"])
+        sim.wetting.drip_count.assign(a["wetting_dripped"])
+        sim.wetting.update_inverse_mass(sim.state_0)
     for name in SHARED_ARRAYS:
         getattr(sim.state_0, name).assign(a[name])  # shared by both states
     for k, emitted in enumerate(sim.emitter_emitted):

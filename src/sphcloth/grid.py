@@ -147,6 +147,35 @@ def compute_cell_keys(
     values[i] = i
 
 
+@wp.kernel
+def apply_removed_keys(
+    index_offset: int,
+    active_count: wp.array(dtype=int),
+    alive: wp.array(dtype=float),
+    key_count: int,
+    keys: wp.array(dtype=int),
+):
+    """Active points whose ``alive`` is not positive (a fluid particle soaked up by the cloth) get the sentinel key:
+    they sort to the end with the inactive ones."""
+    i = wp.tid() + index_offset
+    if i < active_count[0] and alive[i] <= 0.0:
+        keys[i] = key_count
+
+
+@wp.kernel
+def compute_live_count(key_count: int, keys: wp.array(dtype=int), active_count: wp.array(dtype=int)):
+    """After the sort: the active count becomes the first sorted position holding the sentinel (binary search)."""
+    lo = int(0)
+    hi = active_count[0]
+    while lo < hi:
+        mid = (lo + hi) / 2
+        if keys[mid] < key_count:
+            lo = mid + 1
+        else:
+            hi = mid
+    active_count[0] = lo
+
+
 CELL_START_CHUNKS = 256
 MAX_ROW_POINTS = 65535  # most points a row of cells may hold: cell offsets are uint16
 
@@ -228,6 +257,7 @@ def apply_point_order(
 
 
 row_kernel(compute_cell_keys, min_split_rows=LIGHT_SPLIT_ROWS, chunks_per_thread=1)
+row_kernel(apply_removed_keys, min_split_rows=LIGHT_SPLIT_ROWS, chunks_per_thread=1)
 row_kernel(compute_cell_start, min_split_rows=1, chunks_per_thread=1)  # thread c writes the entries of chunk c only
 row_kernel(apply_point_order, min_split_rows=LIGHT_SPLIT_ROWS, chunks_per_thread=1)
 
@@ -302,10 +332,19 @@ class UniformGrid:
         self.cell_offset = wp.zeros(self.row_count * (nx + 1), dtype=wp.uint16, device=device)
         self.row_overflow = wp.zeros(1, dtype=int, device=device)
 
-    def build(self, points: wp.array, active_count: wp.array, launcher: StepLauncher, sorted_points=None, beside=None):
+    def build(
+        self,
+        points: wp.array,
+        active_count: wp.array,
+        launcher: StepLauncher,
+        sorted_points=None,
+        beside=None,
+        alive=None,
+    ):
         """Sort ``points[:active_count]`` by cell key and fill the table (and ``sorted_points`` if given, with the
         points in sorted order); no host synchronisation. ``beside``, if given, is called while the keys sort, on
-        another CPU thread (``StepLauncher.run_beside``).
+        another CPU thread (``StepLauncher.run_beside``). With ``alive`` (a float per point), active points whose
+        value is not positive are removed: they sort after the others and ``active_count`` drops by their number.
 
         All are row kernels: a thread writes its own key, its own chunk of the table, or its own sorted point, so the
         launcher may split them over CPU threads.
@@ -317,6 +356,10 @@ class UniformGrid:
             inputs=[self.params, points, active_count, self.key_count],
             outputs=[self.keys, self.sorted_index],
         )
+        if alive is not None:
+            launcher.launch_rows(
+                apply_removed_keys, self.capacity, inputs=[active_count, alive, self.key_count], outputs=[self.keys]
+            )
 
         # keys run up to the sentinel key_count: sorting only the bits that can be set saves radix passes
         def sort():
@@ -326,6 +369,8 @@ class UniformGrid:
             sort()
         else:
             launcher.run_beside(sort, beside)
+        if alive is not None:
+            launcher.launch_whole(compute_live_count, 1, inputs=[self.key_count, self.keys], outputs=[active_count])
         launcher.launch_rows(
             compute_cell_start,
             (self.row_count + self.rows_per_chunk) // self.rows_per_chunk,

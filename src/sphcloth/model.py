@@ -18,6 +18,7 @@ from .cloth.sheet import ClothSheet, build_sheet
 from .cloth.solver import ClothSolverModel, spec_of
 from .collision.cloth import default_thickness
 from .collision.shapes import Collider, build_collider
+from .coupling.wetting import build_wet_model
 from .sph_kernels import kernel_coefficients
 from .wall_tables import compute_wall_tables, lattice_kernel_sum
 
@@ -114,6 +115,7 @@ class Model:
     Colliders (``collision``): collider_count; colliders (host ``shapes.BuiltCollider`` list); collider_params (device
         array of ``colliders.ColliderParams``, None without colliders); collider_meshes (the ``wp.Mesh`` of each mesh
         collider, kept alive here).
+    wet: the wet cloth's arrays (``coupling.wetting.WetModel``), None where every cloth is waterproof.
     coupling: the particle-cloth coupling method, one of COUPLING_NAMES.
     cloth_collision: whether cloth collides with itself and other cloth (``collision.cloth``).
     """
@@ -133,6 +135,9 @@ class State:
         (capacity,), int32 (``coupling.harada2007``).
     cloth_x, cloth_v: cloth vertex positions [m] and velocities [m/s] (eq. 3 in velocity form), shape (vertex_count,),
         vec3.
+    fluid_mass: each particle's mass [kg], shape (capacity,), float32, with wet cloth (``coupling.wetting``), else
+        None (every particle has the model's fluid_particle_mass).
+    cloth_water: water held by each cloth vertex [kg], shape (vertex_count,), float32, with wet cloth, else None.
     fluid_active_count: active particles (rows 0..n-1 of every fluid array), shape (1,), int32; shared by the two
         states of a simulator.
     step_index: steps taken, shape (1,), int32; shared like fluid_active_count.
@@ -142,6 +147,8 @@ class State:
     fluid_v: wp.array
     fluid_id: wp.array
     fluid_cloth_side: wp.array
+    fluid_mass: wp.array | None = None
+    cloth_water: wp.array | None = None
     cloth_x: wp.array
     cloth_v: wp.array
     fluid_active_count: wp.array
@@ -310,6 +317,13 @@ class ModelBuilder:
         m.emitters = self.emitters
         m.emitter_disc_offsets = [wp.array(e.disc_offsets, dtype=wp.vec3, device=device) for e in self.emitters]
         self._finalize_cloth(m, device)
+        if m.wet is not None:
+            # slots for the drips of the water the cloth may hold (``coupling.wetting``), parked mid-domain
+            extra = m.wet.drip_slots
+            centre = 0.5 * (self.domain_lower + self.domain_upper)
+            m.fluid_x0 = np.concatenate([m.fluid_x0, np.tile(centre, (extra, 1)).astype(np.float32)])
+            m.fluid_v0 = np.concatenate([m.fluid_v0, np.zeros((extra, 3), np.float32)])
+            m.fluid_particle_capacity += extra
         return m
 
     def _finalize_colliders(self, m: Model, device, initial: np.ndarray, initial_v: np.ndarray):
@@ -393,6 +407,16 @@ class ModelBuilder:
             np.concatenate([stiff, stiff])[order].astype(np.float32), dtype=float, device=device
         )
         m.cloth_solver = ClothSolverModel(built, specs, offsets, m.cloth_vertex_count, device)
+        m.wet = build_wet_model(
+            built,
+            self.sheets,
+            offsets,
+            m.cloth_vertex_mass_np,
+            m.fluid_particle_mass,
+            m.dt,
+            m.fluid_particle_capacity,
+            device,
+        )
         centroid_spacing = max((b.centroid_spacing for b in built), default=m.fluid_smoothing_length)
         # a particle within h of a flat sheet has its closest centroid within sqrt(h^2 + r^2), r the farthest a point
         # of the sheet lies from every centroid: 0.527 of a square quad's side for two triangles per quad (sampled);

@@ -6,6 +6,9 @@ failure, so what was written stays valid). ``frame`` is a dict of numpy arrays w
     time (s), fluid_x, fluid_v (float32, (N, 3), active particles in creation order), fluid_rho (N), fluid_mass (N),
     cloth_x, cloth_v ((V, 3)), cloth_mass (V), cloth_pinned (V, bool), cloth_tri ((T, 3) int32)
 
+(``fluid_mass``: each particle's own mass where cloth absorbs; then also cloth_water (V) [kg] and cloth_saturation
+(V), water / capacity, see ``coupling.wetting``)
+
 plus ``frame_index`` (int), and in a scene with colliders ``collider_x`` ((C, 3) float32, every collider's surface
 at the frame's time) and ``collider_tri`` ((K, 3) int32). ``run_info`` is a dict with ``out_dir`` (Path or None),
 ``scene`` (name), ``frame_rate``, ``frames``, ``spacing`` [m], ``domain_lower``, ``domain_upper``, ``cloth_sheets``

@@ -30,6 +30,8 @@ def frame_snapshot(sim: Simulator, frame_index: int) -> dict:
     n = int(s.fluid_active_count.numpy()[0])
     ids = s.fluid_id.numpy()[:n]
     order = np.argsort(ids, kind="stable")
+    if s.fluid_mass is not None:  # wet cloth: a particle soaked up in the last step leaves at the next sort
+        order = order[s.fluid_mass.numpy()[:n][order] > 0.0]
     cloth_x = s.cloth_x.numpy().copy()  # on CPU .numpy() is a view the next steps overwrite
     frame = {
         "frame_index": frame_index,
@@ -37,13 +39,21 @@ def frame_snapshot(sim: Simulator, frame_index: int) -> dict:
         "fluid_x": s.fluid_x.numpy()[:n][order],
         "fluid_v": s.fluid_v.numpy()[:n][order],
         "fluid_rho": sim.fluid_density.numpy()[:n][order],
-        "fluid_mass": np.full(n, m.fluid_particle_mass, dtype=np.float32),
+        "fluid_mass": (
+            s.fluid_mass.numpy()[:n][order]
+            if s.fluid_mass is not None
+            else np.full(n, m.fluid_particle_mass, np.float32)
+        ),
         "cloth_x": cloth_x,
         "cloth_v": s.cloth_v.numpy().copy(),
         "cloth_mass": m.cloth_vertex_mass_np.astype(np.float32),
         "cloth_pinned": m.cloth_pinned_np.copy(),
         "cloth_tri": m.cloth_tri_np.copy(),
     }
+    if s.cloth_water is not None:  # water held by each vertex [kg] and its saturation (coupling.wetting)
+        frame["cloth_water"] = s.cloth_water.numpy().copy()
+        capacity = m.wet.capacity_np
+        frame["cloth_saturation"] = np.where(capacity > 0, frame["cloth_water"] / np.maximum(capacity, 1e-30), 0.0)
     if m.collider_count:  # the colliders' surfaces at the frame's time (collision.shapes)
         frame["collider_x"], frame["collider_tri"] = collider_surfaces(m.colliders, float(frame["time"]))
     return frame
@@ -201,6 +211,20 @@ class Run:
             # edge length / rest - 1 over every triangle edge (cloth.solver.edge_strain)
             "cloth_strain_max": float(strain.max()),
             "cloth_strain_mean": float(strain.mean()),
+            **self._water_stats(frame),
+        }
+
+    def _water_stats(self, frame: dict) -> dict:
+        """Wet cloth: the water in the particles and in the cloth [kg] (float64 sums), and the counts so far."""
+        wet = self.sim.wetting
+        if wet is None:
+            return {}
+        return {
+            "water_in_fluid_kg": float(frame["fluid_mass"].astype(np.float64).sum()),
+            "water_in_cloth_kg": float(frame["cloth_water"].astype(np.float64).sum()),
+            "cloth_saturation_max": float(frame["cloth_saturation"].max()),
+            "particles_absorbed": int(wet.absorbed_count.numpy()[0]),
+            "particles_dripped": int(wet.drip_count.numpy()[0]),
         }
 
     def close(self):

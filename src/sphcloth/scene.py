@@ -172,6 +172,17 @@ class ClothConfig(Strict):
     self_collision: bool = Field(True, description="collide with itself (other cloths are always collided with)")
     thickness: PositiveFloat | None = Field(None, description="collision thickness [m]; default half the mean edge")
     friction: NonNegativeFloat = Field(0.3, description="Coulomb friction coefficient of cloth-cloth contact")
+    absorbency: NonNegativeFloat = Field(
+        0.0, description="water held at saturation [kg per kg of dry cloth]; 0: waterproof (cloth.wetting)"
+    )
+    absorption_rate: PositiveFloat = Field(
+        20.0, description="share of a touching particle's mass soaked up a second [1/s]"
+    )
+    wicking: NonNegativeFloat = Field(2.0e-4, description="diffusion coefficient of the water along the cloth [m^2/s]")
+    drainage: NonNegativeFloat = Field(5.0e-3, description="speed at which held water runs down a vertical cloth [m/s]")
+    drip_threshold: Annotated[float, Field(gt=0.0, le=1.0)] = Field(
+        0.9, description="saturation above which water drips out of the cloth"
+    )
 
     @field_validator("pin")
     @classmethod

@@ -37,6 +37,15 @@ from .coupling.harada2007 import (
     compute_cloth_centroids,
     eval_fluid_cloth_forces,
 )
+from .coupling.wetting import (
+    Wetting,
+    apply_absorbed_momentum,
+    apply_mass_order,
+    apply_wicking,
+    compute_absorption_factor,
+    compute_wet_inverse_mass,
+    compute_wicking_limit,
+)
 from .fluid.emitter import apply_emitter, apply_emitter_count, apply_step_count
 from .fluid.wcsph import (
     FluidParams,
@@ -74,8 +83,14 @@ for _kernel in (
     compute_cloth_centroids,
     compute_cloth_displacement,
     apply_cloth_displacement,
+    apply_mass_order,
+    compute_absorption_factor,
+    apply_absorbed_momentum,
+    compute_wet_inverse_mass,
 ):
     row_kernel(_kernel, min_split_rows=LIGHT_SPLIT_ROWS, chunks_per_thread=1)
+for _kernel in (compute_wicking_limit, apply_wicking):
+    row_kernel(_kernel, chunks_per_thread=1)
 
 KERNEL_MODULES = tuple(
     sys.modules[name]
@@ -90,6 +105,7 @@ KERNEL_MODULES = tuple(
         "sphcloth.cloth.xpbd",
         "sphcloth.collision.cloth",
         "sphcloth.collision.colliders",
+        "sphcloth.coupling.wetting",
     )
 )
 
@@ -106,6 +122,7 @@ PHASES = (
     "integrate",
     "crossings",
     "colliders",
+    "wetting",
 )
 COUPLINGS = {"harada2007": Harada2007Coupling, "exact": ExactCoupling}
 """Particle-cloth coupling methods by the name a scene gives (``simulation.coupling``), a file each in ``coupling``."""
@@ -164,6 +181,11 @@ class Simulator:
         """Cloth self- and cloth-cloth collision (``collision.cloth``), None where no cloth pair can meet."""
         self.colliders = Colliders(self) if model.collider_count > 0 else None
         """The colliders' fluid boundary and cloth contact (``collision.colliders``), None without colliders."""
+        self.wetting = Wetting(self) if model.wet is not None else None
+        """Wet cloth: absorption, wicking, drainage and drips (``coupling.wetting``); None if no cloth absorbs."""
+        self.cloth_inv_mass = self.wetting.inv_mass if self.wetting is not None else model.cloth_inv_mass
+        """Each cloth vertex's inverse mass [1/kg] in the step's phases: the model's, or with the water held."""
+        self._no_masses = wp.zeros(1, dtype=float, device=d)
 
     # -- construction -------------------------------------------------------------------------------------------
     def _fluid_params(self) -> FluidParams:
@@ -182,7 +204,12 @@ class Simulator:
         p.contact_speed = 0.1 * m.fluid_speed_of_sound
         p.poly6_coefficient, p.spiky_coefficient, p.viscosity_coefficient = m.kernel_coefficients
         p.wall_table_inv_step = m.wall_table_inv_step
+        p.variable_mass = int(m.wet is not None)
         return p
+
+    def masses(self, state: State) -> wp.array:
+        """The particles' own masses where they have them (wet cloth), else a placeholder the kernels never read."""
+        return state.fluid_mass if state.fluid_mass is not None else self._no_masses
 
     def _new_state(self, active, step_index, initial: bool) -> State:
         m, d = self.model, self.device
@@ -196,6 +223,9 @@ class Simulator:
         s.cloth_v = wp.zeros(m.cloth_vertex_count, dtype=wp.vec3, device=d)
         s.fluid_active_count = active
         s.step_index = step_index
+        if m.wet is not None:
+            s.fluid_mass = wp.full(n, m.fluid_particle_mass, dtype=float, device=d)
+            s.cloth_water = wp.zeros(m.cloth_vertex_count, dtype=float, device=d)
         return s
 
     @property
@@ -227,6 +257,7 @@ class Simulator:
         self.integrate_fluid(t)
         self.solve_colliders(t)
         self.solve_cloth_crossings(s, t)
+        self.solve_wetting(s, t)
         self.state_0, self.state_1 = t, s
         self.step_count += 1
 
@@ -277,13 +308,16 @@ class Simulator:
     def build_fluid_grid(self, s: State, t: State, beside=None):
         """Sort the fluid by cell and write it, cell-ordered, into ``t`` (``beside``: see ``UniformGrid.build``)."""
         self._phase("fluid_grid")
-        self.fluid_grid.build(s.fluid_x, s.fluid_active_count, self.launcher, beside=beside)
+        # particles soaked up by the cloth (no mass left) sort to the end and leave the active rows
+        self.fluid_grid.build(s.fluid_x, s.fluid_active_count, self.launcher, beside=beside, alive=s.fluid_mass)
         self.launcher.launch_rows(
             apply_cell_order,
             self.model.fluid_particle_capacity,
             inputs=[self.fluid_grid.sorted_index, s.fluid_x, s.fluid_v, s.fluid_id, s.fluid_cloth_side],
             outputs=[t.fluid_x, t.fluid_v, t.fluid_id, t.fluid_cloth_side],
         )
+        if self.wetting is not None:
+            self.wetting.order_masses(s, t)
 
     def build_cloth_grid(self, s: State):
         """The coupling's structure over the cloth in ``s``: the centroid grid (harada2007) or the BVH (exact)."""
@@ -309,6 +343,7 @@ class Simulator:
                 self.fluid_grid.cell_offset,
                 t.fluid_active_count,
                 t.fluid_x,
+                self.masses(t),
                 self.fluid_cloth_distance,
                 self.model.wall_density_table,
             ],
@@ -347,6 +382,7 @@ class Simulator:
                 t.fluid_active_count,
                 t.fluid_x,
                 t.fluid_v,
+                self.masses(t),
                 self.fluid_density,
                 self.fluid_pressure,
                 int(self.model.cloth_tri_count > 0),
@@ -371,7 +407,7 @@ class Simulator:
                 s.cloth_v,
                 self.cloth_fluid_force,
                 extra,
-                m.cloth_inv_mass,
+                self.cloth_inv_mass,
                 m.cloth_damping,
                 m.cloth_vertex_spring_start,
                 m.cloth_spring_neighbor,
@@ -389,9 +425,7 @@ class Simulator:
         """XPBD springs and bending, then strain limiting (``cloth.xpbd``), on the integrated cloth in ``t``."""
         self._phase("cloth_constraints")
         p = self.params
-        self.cloth_solver.solve_constraints(
-            s, t, self.model.cloth_inv_mass, p.domain_lower, p.domain_upper, self.model.dt
-        )
+        self.cloth_solver.solve_constraints(s, t, self.cloth_inv_mass, p.domain_lower, p.domain_upper, self.model.dt)
 
     def solve_cloth_collisions(self, s: State, t: State):
         """Cloth against itself and other cloth: the cloth moved from ``s`` to ``t`` keeps its thickness, uncrossed."""
@@ -421,6 +455,12 @@ class Simulator:
         self._phase("crossings")
         if self.coupling is not None:
             self.coupling.solve_crossings(s, t)
+
+    def solve_wetting(self, s: State, t: State):
+        """Wet cloth: the fluid in contact soaks in, the water wicks, drains and drips (``coupling.wetting``)."""
+        self._phase("wetting")
+        if self.wetting is not None:
+            self.wetting.solve(s, t)
 
     def close(self):
         self.launcher.close()

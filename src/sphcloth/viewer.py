@@ -75,7 +75,7 @@ class ViserRecorder(Recorder):
         self.colliders = []
 
     def log_frame(self, frame: dict):
-        from .render.video import speed_colors
+        from .render.video import WET_DARKENING, speed_colors
 
         scene = self.server.scene
         x = np.asarray(frame["fluid_x"], np.float32)
@@ -95,6 +95,11 @@ class ViserRecorder(Recorder):
                 self.cloth = scene.add_mesh_simple("/cloth", cloth_x, tri, color=CLOTH_RGB, side="double")
             elif len(tri):
                 self.cloth.vertices = cloth_x
+            if self.cloth is not None and "cloth_saturation" in frame:
+                # wet cloth darkens as it soaks (one colour per mesh here: the mean saturation; the video and the USD
+                # export shade each vertex)
+                shade = 1.0 - WET_DARKENING * float(np.clip(np.mean(frame["cloth_saturation"]), 0.0, 1.0))
+                self.cloth.color = tuple(int(round(c * shade)) for c in CLOTH_RGB)
             self._log_colliders(frame)
         self.server.flush()
 

@@ -29,6 +29,13 @@ class ClothSpec(ClothModelSpec):
     self_collision: bool = True
     thickness: float | None = None
     friction: float = 0.3
+    # wet cloth (``cloth.wetting``): absorbency [kg of water per kg of dry cloth at saturation] (0: waterproof),
+    # absorption_rate [1/s], wicking D [m^2/s], drainage speed [m/s] and drip_threshold (a saturation)
+    absorbency: float = 0.0
+    absorption_rate: float = 20.0
+    wicking: float = 2.0e-4
+    drainage: float = 5.0e-3
+    drip_threshold: float = 0.9
 
 
 def spec_keys(source) -> dict:

@@ -493,7 +493,7 @@ class ClothCollision:
 
     def _contact_launches(self, s, t, count_only: int) -> list:
         m = self.sim.model
-        head = [count_only, m.dt, SEPARATION_SPEED, s.cloth_x, t.cloth_x, m.cloth_inv_mass]
+        head = [count_only, m.dt, SEPARATION_SPEED, s.cloth_x, t.cloth_x, self.sim.cloth_inv_mass]
         tail = [m.cloth_thickness, m.cloth_friction]
         vt = [self.rows[0], *head, m.cloth_tri, *tail, self.vertex_candidate_count, self.vertex_candidate_tri]
         ee = [self.rows[1], *head, self.cloth_edge, *tail, self.edge_candidate_count, self.edge_candidate_edge]
@@ -509,7 +509,15 @@ class ClothCollision:
 
     def _apply_launch(self, s, t, half_skin: float):
         m, p = self.sim.model, self.sim.params
-        inputs = [m.dt, p.domain_lower, p.domain_upper, half_skin, s.cloth_x, m.cloth_inv_mass, m.cloth_thickness]
+        inputs = [
+            m.dt,
+            p.domain_lower,
+            p.domain_upper,
+            half_skin,
+            s.cloth_x,
+            self.sim.cloth_inv_mass,
+            m.cloth_thickness,
+        ]
         inputs += [self.build_x, *self.moved_bounds]
         return (
             apply_cloth_collision_correction,

@@ -382,7 +382,7 @@ class Colliders:
             sim.launcher.launch_rows(
                 solve_cloth_colliders,
                 m.cloth_vertex_count,
-                inputs=[m.dt, m.collider_params, t.step_index, m.cloth_inv_mass, m.cloth_thickness],
+                inputs=[m.dt, m.collider_params, t.step_index, sim.cloth_inv_mass, m.cloth_thickness],
                 outputs=[t.cloth_x, t.cloth_v],
             )
         sim.launcher.launch_rows(

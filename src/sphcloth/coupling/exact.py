@@ -38,7 +38,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from ..fluid.wcsph import FluidParams, eval_wall_contact_acceleration
+from ..fluid.wcsph import FluidParams, eval_wall_contact_acceleration, fluid_particle_mass
 from .harada2007 import (
     FAR,
     NO_SIDE,
@@ -206,6 +206,7 @@ def eval_fluid_cloth_forces_exact(
     active_count: wp.array(dtype=int),
     fluid_x: wp.array(dtype=wp.vec3),
     fluid_v: wp.array(dtype=wp.vec3),
+    fluid_mass: wp.array(dtype=float),
     fluid_density: wp.array(dtype=float),
     fluid_pressure: wp.array(dtype=float),
     fluid_cloth_distance: wp.array(dtype=float),
@@ -238,7 +239,8 @@ def eval_fluid_cloth_forces_exact(
     inv_mass = float(0.0)
     for k in range(3):
         inv_mass += w[k] * w[k] * cloth_inv_mass[v[k]] * float(wp.max(cloth_contact_count[v[k]], 1))
-    reduced_mass = p.particle_mass / (1.0 + p.particle_mass * inv_mass)
+    mass = fluid_particle_mass(p, fluid_mass, i)
+    reduced_mass = mass / (1.0 + mass * inv_mass)
     n = contact_normal(x, weighted(w, a, b, c), d, side_normal(cloth_x, v, code), p.h)
     fluid_acceleration[i] = eval_wall_contact_acceleration(
         p,
@@ -246,6 +248,7 @@ def eval_fluid_cloth_forces_exact(
         n,
         point_v - fluid_v[i],
         reduced_mass,
+        mass,
         fluid_density[i],
         fluid_pressure[i],
         wall_viscosity_table,
@@ -256,7 +259,8 @@ def eval_fluid_cloth_forces_exact(
 @wp.kernel
 def eval_cloth_reaction_exact(
     eps: float,
-    particle_mass: float,
+    p: FluidParams,
+    fluid_mass: wp.array(dtype=float),
     active_count: wp.array(dtype=int),
     fluid_x: wp.array(dtype=wp.vec3),
     fluid_cloth_distance: wp.array(dtype=float),
@@ -276,7 +280,7 @@ def eval_cloth_reaction_exact(
     d = fluid_cloth_distance[i]
     if d >= FAR:
         return
-    f = fluid_acceleration[i] * (-particle_mass)
+    f = fluid_acceleration[i] * (-fluid_particle_mass(p, fluid_mass, i))
     v = cloth_tri[side_triangle(fluid_cloth_side[i])]
     w = closest_point_weights(cloth_x[v[0]], cloth_x[v[1]], cloth_x[v[2]], fluid_x[i])
     for k in range(3):
@@ -348,7 +352,8 @@ def compute_fluid_cloth_crossing(
 
 @wp.kernel
 def solve_fluid_cloth_crossing(
-    particle_mass: float,
+    p: FluidParams,
+    fluid_mass: wp.array(dtype=float),
     active_count: wp.array(dtype=int),
     fluid_crossing_face: wp.array(dtype=int),
     fluid_x: wp.array(dtype=wp.vec3),
@@ -382,6 +387,7 @@ def solve_fluid_cloth_crossing(
         return
     n_from = n_from / n_len
     vel = fluid_v[i]
+    particle_mass = fluid_particle_mass(p, fluid_mass, i)
     approach = wp.dot(vel - weighted(w, cloth_v[f[0]], cloth_v[f[1]], cloth_v[f[2]]), n_from)
     if approach < 0.0:
         # an inelastic impact of the particle on the point of the cloth it hits: the impulse [kg m/s] that stops the
@@ -454,6 +460,7 @@ class ExactCoupling:
                 t.fluid_active_count,
                 t.fluid_x,
                 t.fluid_v,
+                sim.masses(t),
                 sim.fluid_density,
                 sim.fluid_pressure,
                 sim.fluid_cloth_distance,
@@ -461,7 +468,7 @@ class ExactCoupling:
                 s.cloth_x,
                 s.cloth_v,
                 m.cloth_tri,
-                m.cloth_inv_mass,
+                sim.cloth_inv_mass,
                 sim.cloth_contact_count,
                 m.wall_viscosity_table,
                 m.wall_pressure_table,
@@ -474,7 +481,8 @@ class ExactCoupling:
             m.fluid_particle_capacity,
             inputs=[
                 m.fluid_spacing,
-                m.fluid_particle_mass,
+                sim.params,
+                sim.masses(t),
                 t.fluid_active_count,
                 t.fluid_x,
                 sim.fluid_cloth_distance,
@@ -512,13 +520,14 @@ class ExactCoupling:
             solve_fluid_cloth_crossing,
             m.fluid_particle_capacity,
             inputs=[
-                m.fluid_particle_mass,
+                sim.params,
+                sim.masses(t),
                 t.fluid_active_count,
                 self.fluid_crossing_face,
                 t.fluid_x,
                 t.cloth_x,
                 m.cloth_tri,
-                m.cloth_inv_mass,
+                sim.cloth_inv_mass,
             ],
             outputs=[t.fluid_v, t.cloth_v, sim.stat_crossing_count],
         )

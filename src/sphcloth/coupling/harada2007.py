@@ -47,7 +47,7 @@ past the edges of a sheet. The paper leaves this edge discontinuity alone.
 
 import warp as wp
 
-from ..fluid.wcsph import FluidParams, eval_wall_contact_acceleration
+from ..fluid.wcsph import FluidParams, eval_wall_contact_acceleration, fluid_particle_mass
 from ..grid import GridParams, grid_cell_coord, grid_row_span
 
 NO_SIDE = -1
@@ -336,6 +336,7 @@ def eval_fluid_cloth_forces(
     p: FluidParams,
     active_count: wp.array(dtype=int),
     fluid_v: wp.array(dtype=wp.vec3),
+    fluid_mass: wp.array(dtype=float),
     fluid_density: wp.array(dtype=float),
     fluid_pressure: wp.array(dtype=float),
     fluid_cloth_distance: wp.array(dtype=float),
@@ -364,7 +365,8 @@ def eval_fluid_cloth_forces(
     w = 0.0
     for k in range(3):
         w += cloth_inv_mass[v[k]] * float(wp.max(cloth_contact_count[v[k]], 1))
-    reduced_mass = p.particle_mass / (1.0 + p.particle_mass * w / 9.0)
+    mass = fluid_particle_mass(p, fluid_mass, i)
+    reduced_mass = mass / (1.0 + mass * w / 9.0)
     # the unit normal towards the kept side, recomputed rather than stored (12 B per particle)
     n = triangle_normal(cloth_x[v[0]], cloth_x[v[1]], cloth_x[v[2]])
     if side_bit(fluid_cloth_side[i]) == 0:
@@ -375,6 +377,7 @@ def eval_fluid_cloth_forces(
         n,
         triangle_v - fluid_v[i],
         reduced_mass,
+        mass,
         fluid_density[i],
         fluid_pressure[i],
         wall_viscosity_table,
@@ -406,7 +409,8 @@ def compute_cloth_contact_count(
 @wp.kernel
 def eval_cloth_reaction(
     eps: float,
-    particle_mass: float,
+    p: FluidParams,
+    fluid_mass: wp.array(dtype=float),
     active_count: wp.array(dtype=int),
     fluid_cloth_distance: wp.array(dtype=float),
     fluid_cloth_side: wp.array(dtype=int),
@@ -427,7 +431,7 @@ def eval_cloth_reaction(
     d = fluid_cloth_distance[i]
     if d >= FAR:
         return
-    f = fluid_acceleration[i] * (-particle_mass)
+    f = fluid_acceleration[i] * (-fluid_particle_mass(p, fluid_mass, i))
     v = cloth_tri[side_triangle(fluid_cloth_side[i])]
     f_vertex = f * (1.0 / 3.0)
     wp.atomic_add(cloth_fluid_force, v[0], f_vertex)
@@ -529,6 +533,7 @@ class Harada2007Coupling:
                 sim.params,
                 t.fluid_active_count,
                 t.fluid_v,
+                sim.masses(t),
                 sim.fluid_density,
                 sim.fluid_pressure,
                 sim.fluid_cloth_distance,
@@ -536,7 +541,7 @@ class Harada2007Coupling:
                 s.cloth_x,
                 s.cloth_v,
                 m.cloth_tri,
-                m.cloth_inv_mass,
+                sim.cloth_inv_mass,
                 sim.cloth_contact_count,
                 m.wall_viscosity_table,
                 m.wall_pressure_table,
@@ -549,7 +554,8 @@ class Harada2007Coupling:
             m.fluid_particle_capacity,
             inputs=[
                 m.fluid_spacing,
-                m.fluid_particle_mass,
+                sim.params,
+                sim.masses(t),
                 t.fluid_active_count,
                 sim.fluid_cloth_distance,
                 t.fluid_cloth_side,

@@ -7,7 +7,8 @@ Layout (``/World`` is the default prim; metres (``metersPerUnit = 1``), Z up, ``
                         particle diameter), ids (creation index), primvars:density [kg/m^3]; the particle count may
                         change from frame to frame (emitters), every time-sampled array has that frame's length.
     /World/Cloth/Sheet<k>  UsdGeomMesh, double sided: static topology, time-sampled points [m], velocities [m/s] and
-                        vertex normals.
+                        vertex normals; with wet cloth, primvars:wetness (per vertex: water held / capacity, 0 dry,
+                        1 saturated, a little above where water gathers to drip).
     /World/Colliders/Collider<k>  UsdGeomMesh of each collider's surface (its tessellation for analytic shapes):
                         static topology; points [m] time-sampled for a moving collider, a default value otherwise.
     /World/FluidSurface UsdGeomMesh, only for frames whose dict holds ``surface_vertices`` (M, 3) [m] and
@@ -93,7 +94,7 @@ class UsdExporter(Recorder):
         self.last_frame = int(max(samples)) if samples else -1
 
     def log_frame(self, frame: dict):
-        from pxr import Usd, UsdGeom, Vt
+        from pxr import Sdf, Usd, UsdGeom, Vt
 
         t = float(frame["frame_index"])
         x = np.ascontiguousarray(frame["fluid_x"], dtype=np.float32)
@@ -122,6 +123,14 @@ class UsdExporter(Recorder):
             mesh.GetVelocitiesAttr().Set(Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(velocities)), t)
             mesh.GetNormalsAttr().Set(Vt.Vec3fArray.FromNumpy(vertex_normals(p, tri)), t)
             mesh.GetExtentAttr().Set(_extent(p), t)
+            if "cloth_saturation" in frame:
+                v0, v1 = self.info["cloth_sheets"][k]["vertices"]
+                wetness = UsdGeom.PrimvarsAPI(mesh).CreatePrimvar(
+                    "wetness", Sdf.ValueTypeNames.FloatArray, UsdGeom.Tokens.vertex
+                )
+                wetness.Set(
+                    Vt.FloatArray.FromNumpy(np.ascontiguousarray(frame["cloth_saturation"][v0:v1], np.float32)), t
+                )
         for k, _shape, moves, points, tri in colliders(frame, self.info):
             mesh = self.colliders[k]
             first = not mesh.GetFaceVertexIndicesAttr().HasAuthoredValue()

@@ -1,7 +1,8 @@
 """VTK XML for ParaView (via ``meshio``): ``.vtu`` files per object per output frame and a ``.pvd`` time series each.
 
     out_dir/vtk/fluid_00000.vtu     vertex cells; point data velocity [m/s] (N, 3), density [kg/m^3], mass [kg]
-    out_dir/vtk/cloth<k>_00000.vtu  triangle cells; point data velocity, normal, pinned (uint8)
+    out_dir/vtk/cloth<k>_00000.vtu  triangle cells; point data velocity, normal, pinned (uint8), and with wet cloth
+                                    water [kg] and wetness (saturation)
     out_dir/vtk/collider<k>_00000.vtu  triangle cells of each collider's surface (its tessellation for analytic shapes)
     out_dir/vtk/fluid.pvd, out_dir/vtk/cloth<k>.pvd, out_dir/vtk/collider<k>.pvd
                                     collections: one DataSet per frame, timestep = time [s]
@@ -84,6 +85,9 @@ class VtkExporter(Recorder):
                 "normal": vertex_normals(points, tri),
                 "pinned": frame["cloth_pinned"][v0:v1].astype(np.uint8),
             }
+            if "cloth_water" in frame:  # wet cloth (coupling.wetting): water held [kg] and saturation
+                point_data["water"] = frame["cloth_water"][v0:v1]
+                point_data["wetness"] = frame["cloth_saturation"][v0:v1].astype(np.float32)
             self._write(f"cloth{k}", i, time, points, [("triangle", tri.astype(np.int64))], point_data)
         for k, _shape, _moves, points, tri in colliders(frame, self.info):
             point_data = {"normal": vertex_normals(points, tri)}

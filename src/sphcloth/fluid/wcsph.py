@@ -47,6 +47,24 @@ class FluidParams:
     spiky_coefficient: float
     viscosity_coefficient: float
     wall_table_inv_step: float
+    variable_mass: int
+    """1 where particles have masses of their own (``fluid_mass``, wet cloth), else 0: all particle_mass."""
+
+
+@wp.func
+def neighbor_mass_share(p: FluidParams, fluid_mass: wp.array(dtype=float), j: int):
+    """m_j / particle_mass: exactly 1.0 (an exact factor) unless particles have masses of their own."""
+    if p.variable_mass != 0:
+        return fluid_mass[j] / p.particle_mass
+    return 1.0
+
+
+@wp.func
+def fluid_particle_mass(p: FluidParams, fluid_mass: wp.array(dtype=float), i: int):
+    """m_i [kg]."""
+    if p.variable_mass != 0:
+        return fluid_mass[i]
+    return p.particle_mass
 
 
 @wp.func
@@ -95,18 +113,19 @@ def eval_wall_contact_acceleration(
     n: wp.vec3,
     relative_v: wp.vec3,
     reduced_mass: float,
+    particle_mass: float,
     rho: float,
     pressure: float,
     visc_table: wp.array(dtype=float),
     press_table: wp.array(dtype=float),
 ):
     """A particle's acceleration [m/s^2] from a moving wall (a cloth's contact point) at distance d [m] along the unit
-    normal n: eq. 7's penalty with the pair's ``reduced_mass`` [kg], eq. 8 and the wall pressure; ``relative_v`` is
-    the wall's velocity minus the particle's [m/s]."""
+    normal n: eq. 7's penalty with the pair's ``reduced_mass`` [kg] on the particle of ``particle_mass`` [kg], eq. 8
+    and the wall pressure; ``relative_v`` is the wall's velocity minus the particle's [m/s]."""
     f = reduced_mass * wall_penalty(p, d, n, wp.dot(relative_v, n))
     a = wall_viscosity(p, d, relative_v, rho, visc_table)
     a += wall_pressure(p, d, n, rho, pressure, press_table)
-    return f / p.particle_mass + a
+    return f / particle_mass + a
 
 
 @wp.func
@@ -151,6 +170,7 @@ def compute_fluid_density(
     cell_offset: wp.array(dtype=wp.uint16),
     active_count: wp.array(dtype=int),
     fluid_x: wp.array(dtype=wp.vec3),
+    fluid_mass: wp.array(dtype=float),
     fluid_cloth_distance: wp.array(dtype=float),
     wall_density_table: wp.array(dtype=float),
     fluid_density: wp.array(dtype=float),
@@ -167,7 +187,7 @@ def compute_fluid_density(
     for k in range(9):
         for j in range(begin[k], end[k]):
             r = xi - fluid_x[j]
-            kernel_sum += poly6(wp.dot(r, r), h2, p.poly6_coefficient)
+            kernel_sum += neighbor_mass_share(p, fluid_mass, j) * poly6(wp.dot(r, r), h2, p.poly6_coefficient)
     rho = p.particle_mass * kernel_sum + box_wall_density(p, xi, wall_density_table)
     rho += lookup_wall_table(wall_density_table, fluid_cloth_distance[i], p.wall_table_inv_step)
     fluid_density[i] = rho
@@ -184,6 +204,7 @@ def eval_fluid_forces(
     active_count: wp.array(dtype=int),
     fluid_x: wp.array(dtype=wp.vec3),
     fluid_v: wp.array(dtype=wp.vec3),
+    fluid_mass: wp.array(dtype=float),
     fluid_density: wp.array(dtype=float),
     fluid_pressure: wp.array(dtype=float),
     add_coupling: int,
@@ -212,10 +233,11 @@ def eval_fluid_forces(
                 continue
             d = wp.sqrt(r2)
             rho_j = fluid_density[j]
-            a_pressure -= (p_i_over_rho2 + fluid_pressure[j] / (rho_j * rho_j)) * spiky_gradient(
+            share = neighbor_mass_share(p, fluid_mass, j)
+            a_pressure -= (share * (p_i_over_rho2 + fluid_pressure[j] / (rho_j * rho_j))) * spiky_gradient(
                 r, d, p.h, p.spiky_coefficient
             )
-            a_viscous += (viscosity_laplacian(d, p.h, p.viscosity_coefficient) / rho_j) * (fluid_v[j] - vi)
+            a_viscous += (share * viscosity_laplacian(d, p.h, p.viscosity_coefficient) / rho_j) * (fluid_v[j] - vi)
     a = p.particle_mass * (a_pressure + (p.viscosity / rho_i) * a_viscous) + p.gravity
     a += box_wall_acceleration(p, xi, vi, rho_i, fluid_pressure[i], wall_viscosity_table, wall_pressure_table)
     if add_coupling != 0:

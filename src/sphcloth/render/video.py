@@ -27,6 +27,8 @@ from ..recorder import Recorder, atomic_write_bytes
 CLOTH_COLOR = (0.92, 0.42, 0.12)
 """Cloth, front and back (RGB 0..1): an orange no fluid colour comes near."""
 CLOTH_BACK_COLOR = (0.80, 0.33, 0.10)
+WET_DARKENING = 0.55
+"""Wet cloth is drawn darker: its colour times 1 - WET_DARKENING x saturation (as wet fabric looks)."""
 FLOOR_COLOR = (0.62, 0.62, 0.60)
 COLLIDER_COLOR = (0.58, 0.62, 0.70)
 """Colliders: a blue-grey between the floor and the fluid; mesh colliders (containers, often) are drawn see-through."""
@@ -35,6 +37,12 @@ SURFACE_COLOR = (0.20, 0.50, 0.95)
 BACKGROUND = ((0.97, 0.97, 0.97), (0.80, 0.80, 0.82))
 SPEED_STOPS = np.array([[0.05, 0.20, 0.65], [0.10, 0.55, 0.95], [0.55, 0.90, 1.00]], dtype=np.float32)
 """Fluid colour from slow (dark blue) through blue to fast (pale cyan)."""
+
+
+def wet_cloth_colors(saturation: np.ndarray) -> np.ndarray:
+    """RGB (V, 3) uint8 of cloth vertices at ``saturation`` (0 dry .. 1 saturated, clipped)."""
+    shade = 1.0 - WET_DARKENING * np.clip(np.asarray(saturation, np.float64), 0.0, 1.0)
+    return np.round(255.0 * shade[:, None] * np.asarray(CLOTH_COLOR)[None]).astype(np.uint8)
 
 
 def speed_colors(v: np.ndarray, speed_max: float) -> np.ndarray:
@@ -154,7 +162,7 @@ class SceneRenderer:
             self.collider_actors.append((c, actor))
         self.plotter = p
 
-    def _set_mesh(self, actor, x: np.ndarray, tri: np.ndarray, smooth: bool = True):
+    def _set_mesh(self, actor, x: np.ndarray, tri: np.ndarray, smooth: bool = True, colors=None):
         pv = self.pv
         if len(tri) == 0:
             actor.visibility = False
@@ -164,7 +172,16 @@ class SceneRenderer:
         if smooth:  # flat shading (VTK's face normals) keeps the sharp edges of boxes and meshes
             mesh.point_data["Normals"] = vertex_normals(np.asarray(x, np.float32), tri)
             mesh.point_data.active_normals_name = "Normals"
-        actor.mapper.SetInputData(mesh)
+        mapper = actor.mapper
+        if colors is not None:  # per-vertex RGB (wet cloth), drawn as they are on both faces
+            mesh.point_data["rgb"] = colors
+            mapper.SetScalarModeToUsePointFieldData()
+            mapper.SelectColorArray("rgb")
+            mapper.SetColorModeToDirectScalars()
+            mapper.ScalarVisibilityOn()
+        else:
+            mapper.ScalarVisibilityOff()
+        mapper.SetInputData(mesh)
         actor.visibility = True
 
     def render(self, frame: dict, surface_mesh=None) -> np.ndarray:
@@ -184,7 +201,9 @@ class SceneRenderer:
             self.fluid_actor.visibility = True
         else:
             self.fluid_actor.visibility = False
-        self._set_mesh(self.cloth_actor, frame["cloth_x"], frame["cloth_tri"])
+        wet = frame.get("cloth_saturation")
+        colors = wet_cloth_colors(wet) if wet is not None else None
+        self._set_mesh(self.cloth_actor, frame["cloth_x"], frame["cloth_tri"], colors=colors)
         for c, actor in self.collider_actors:
             (v0, v1), (t0, t1) = c["vertices"], c["triangles"]
             smooth = c["shape"] in ("sphere", "capsule")
@@ -269,7 +288,8 @@ class VideoRecorder(Recorder):
             self._thread.start()
 
     def log_frame(self, frame: dict):
-        keys = ("frame_index", "fluid_x", "fluid_v", "cloth_x", "cloth_tri", "collider_x", "collider_tri")
+        keys = ("frame_index", "fluid_x", "fluid_v", "cloth_x", "cloth_tri", "cloth_saturation", "collider_x")
+        keys += ("collider_tri",)
         frame = {k: np.array(frame[k]) for k in keys if k in frame}
         if not self.background:
             self._render_one(frame)
