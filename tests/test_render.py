@@ -9,7 +9,7 @@ from helpers import viscous_copy
 from sphcloth.cli import main
 from sphcloth.recorder import Recorder
 from sphcloth.render.surface import SurfaceMesher, decode_ply, encode_ply
-from sphcloth.render.video import VideoRecorder, frame_camera, speed_colors
+from sphcloth.render.video import SceneRenderer, VideoRecorder, frame_camera, speed_colors
 from sphcloth.run import run_scene
 from sphcloth.scene import load_scene
 
@@ -86,6 +86,24 @@ def test_render_cost_is_measured_and_reported(rendered):
     _, video, _ = rendered
     assert len(video.render_seconds) == FRAMES and all(s > 0 for s in video.render_seconds)
     assert "ms/frame" in video.summary()
+
+
+def test_wet_cloth_is_drawn_darker(rendered):
+    # the same frame with its cloth dry and saturated (cloth_saturation 0 and 1, coupling.wetting): the cloth's pixels
+    # keep their hue and lose brightness, by WET_DARKENING (0.55) of the colour before lighting
+    out, video, frame = rendered
+    renderer = SceneRenderer(video.run_info)
+    try:
+        images = []
+        for s in (0.0, 1.0):
+            images.append(renderer.render({**frame, "cloth_saturation": np.full(len(frame["cloth_x"]), s)}))
+    finally:
+        renderer.close()
+    dry, wet = images
+    where = cloth_mask(dry)
+    assert where.sum() > 2000
+    ratio = wet[where].astype(float).sum() / dry[where].astype(float).sum()
+    assert 0.3 < ratio < 0.6, ratio
 
 
 def test_camera_frames_the_domain():

@@ -90,7 +90,7 @@ def build_wet_model(
 ):
     """The WetModel of cloths ``built`` (``cloth.sheet.BuiltSheet`` and meshes) with ``specs`` (their ClothSpec), or
     None if every cloth is waterproof. Drip slots: enough for the water the cloth holds in the lightest drips, at most
-    the fluid's own particle budget (``fluid_budget``)."""
+    a quarter of the fluid's own particle budget (``fluid_budget``); water with no free row waits in the cloth."""
     if not any(s.absorbency > 0.0 for s in specs):
         return None
     nv = len(vertex_mass)
@@ -126,7 +126,9 @@ def build_wet_model(
     worst = float(np.max(rate_out[wet] / capacity[wet])) if wet.any() else 0.0
     substeps = int(min(MAX_SUBSTEPS, max(1, math.ceil(2.0 * dt * worst))))
     held = float(capacity.sum())
-    drip_slots = min(int(math.ceil(held / (DRIP_FRACTION * particle_mass))), int(fluid_budget)) + 64
+    # every row is sorted and visited each step: a quarter of the fluid's budget at most (soaked-up particles free
+    # their rows too)
+    drip_slots = min(int(math.ceil(held / (DRIP_FRACTION * particle_mass))), int(fluid_budget) // 4) + 64
     f = lambda a: wp.array(np.asarray(a, np.float32), dtype=float, device=device)  # noqa: E731
     return WetModel(
         vertex_capacity=f(capacity),
