@@ -1,7 +1,9 @@
 """Wet cloth (``coupling/wetting.py``): water conserved, saturation, wicking against the diffusion equation, the load
 a wet sheet carries, drips born outside the cloth, and a waterproof cloth unchanged."""
 
+import json
 import math
+import shutil
 import subprocess
 import sys
 
@@ -229,3 +231,32 @@ def test_bad_wet_keys_exit_2_with_one_line(tmp_path, field, value):
     assert done.returncode == 2, done
     lines = done.stderr.strip().splitlines()
     assert len(lines) == 1 and f"cloth.0.{field}" in lines[0], done.stderr
+
+
+def test_a_wet_run_resumed_from_a_checkpoint_is_bit_identical(tmp_path):
+    # the particles' masses, the water in the cloth and the wet counters are state: saved in the checkpoint and put
+    # back, the resumed frames are the uninterrupted run's (CLI in subprocesses, as users run it)
+    def sphcloth(*args):
+        done = subprocess.run(
+            [sys.executable, "-m", "sphcloth.cli", *args, "--no-progress", "--no-video"],
+            capture_output=True,
+            text=True,
+            timeout=600,
+        )
+        assert done.returncode == 0, done.stderr[-2000:]
+
+    straight, resumed = tmp_path / "straight", tmp_path / "resumed"
+    common = ["--particles", "2048", "--device", "cpu", "--frames", "14"]
+    sphcloth("run", "wet", *common, "--out", str(straight), "--checkpoint-every", "9")
+    shutil.copytree(straight, resumed)
+    for f in sorted((resumed / "frames").glob("frame_*.npz"))[9:]:
+        f.unlink()
+    sphcloth("run", "--resume", str(resumed), "--frames", "14")
+    names = sorted(p.name for p in (straight / "frames").glob("frame_*.npz"))
+    assert len(names) == 14
+    for name in names[9:]:
+        with np.load(straight / "frames" / name) as a, np.load(resumed / "frames" / name) as b:
+            for key in ("fluid_x", "fluid_v", "fluid_mass", "cloth_x", "cloth_water"):
+                assert np.array_equal(a[key], b[key]), (name, key)
+    stats = json.loads((straight / "stats.json").read_text())["frames"]
+    assert stats[8]["water_in_cloth_kg"] > 0, "the water must be in the towel by the checkpoint"
