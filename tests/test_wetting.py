@@ -107,9 +107,9 @@ def test_wicking_spreads_water_as_the_diffusion_equation_predicts():
 
 
 def test_drips_start_above_the_threshold_and_are_born_below_the_cloth():
-    # a sheet held flat, its water set by hand: below the threshold nothing leaves it; above, each vertex with a tenth
-    # of a particle's mass over the threshold releases a drip one spacing below it, outside the cloth (no leak count),
-    # and the water in the cloth drops by what the drips carry
+    # a sheet held flat, its water set by hand: below the threshold nothing leaves it; above, each vertex with
+    # DRIP_FRACTION of a particle's mass over the threshold releases a drip one spacing below it, outside the cloth
+    # (no leak count), and the water in the cloth drops by what the drips carry
     b = ModelBuilder(domain_lower=(-0.3, -0.3, 0.0), domain_upper=(0.3, 0.3, 0.6), spacing=0.01, dt=2e-4)
     b.add_fluid_block((-0.05, -0.05, 0.02), (0.05, 0.05, 0.06))  # some fluid on the floor, far from the sheet
     b.add_cloth_sheet(

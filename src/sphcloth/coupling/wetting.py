@@ -44,9 +44,10 @@ from .harada2007 import FAR, side_in_contact, side_triangle
 
 REMOVE_FRACTION = 0.05
 """A particle with less than this share of the nominal mass left gives the rest to the cloth and is removed."""
-DRIP_FRACTION = 0.1
-"""A vertex drips once its water above the threshold makes at least this share of a nominal particle (a vertex of a
-fine cloth may hold less than a particle: its drips are lighter particles)."""
+DRIP_FRACTION = 0.5
+"""A vertex drips once its water above the threshold makes at least this share of a nominal particle: drips are
+half a particle to a whole one (a cloth whose vertices hold less than that above the threshold drips only where
+drainage gathers water past saturation)."""
 MAX_SUBSTEPS = 64
 
 
