@@ -66,7 +66,8 @@ def check_scene(name: str, particles: int, frames: int | None, out: Path):
     worst = int(np.argmax(over))
     leaks = [f["leak_count"] for f in stats["frames"]]
     print(
-        f"{name} at {particles}: {len(files)} frames, worst strain {strain.max():.4f} in frame {int(np.argmax(strain))}, "
+        f"{name} at {particles}: {len(files)} frames, worst strain {strain.max():.4f} "
+        f"in frame {int(np.argmax(strain))}, "
         f"leak count {sum(leaks)} (frames {[k for k, n in enumerate(leaks) if n]})"
     )
     assert over.max() <= TOLERANCE, f"{name} at {particles}: frame {worst} stretches {over[worst]:.4f} past max_strain"

@@ -323,6 +323,8 @@ def brute_force_sides(frame, model, margin):
     return np.where(near & inside, np.sign(d) * (1 + model.cloth_tri_sheet.numpy()[k]), 0)
 
 
+SLOW = pytest.mark.skipif(not os.environ.get("SPHCLOTH_SLOW_TESTS"), reason="slow: set SPHCLOTH_SLOW_TESTS=1")
+
 LEAK_CASES = [
     # the paper's coupling at 4096 particles: the coarsest size at which a particle (1.5 cm) is still no wider than a
     # cloth quad (1.56 cm), its method's limit
@@ -344,7 +346,7 @@ LEAK_CASES = [
             particles,
             frames,
             None,
-            marks=pytest.mark.skipif(not os.environ.get("SPHCLOTH_SLOW_TESTS"), reason="slow: set SPHCLOTH_SLOW_TESTS=1"),
+            marks=SLOW,
         )
         for particles, frames in ((262144, 9), (1000000, 11))
     ),
