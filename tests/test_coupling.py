@@ -392,7 +392,7 @@ def test_no_fluid_leaks_through_the_cloth(name, coupling, particles, frames, clo
     assert frame["cloth_x"][:, 2].min() < run.model.cloth_x0[:, 2].min() - sag
 
 
-@pytest.mark.parametrize("name", ["pour", "two-sheets", "drops", "fluid-only", "dam-break", "drape"])
+@pytest.mark.parametrize("name", ["pour", "two-sheets", "drops", "fluid-only", "dam-break", "drape", "wet"])
 def test_every_shipped_scene_runs_a_few_frames(name):
     run = Run(load_scene(name), device="cpu", particles=2048)
     for _ in range(2):
