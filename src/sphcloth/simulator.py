@@ -124,6 +124,9 @@ PHASES = (
     "colliders",
     "wetting",
 )
+ROW_QUANTUM = 4096
+"""On CPU the neighbour passes launch over the active rows rounded up to this (``Simulator.fluid_rows``): few distinct
+sizes, so few recorded launches."""
 COUPLINGS = {"harada2007": Harada2007Coupling, "exact": ExactCoupling}
 """Particle-cloth coupling methods by the name a scene gives (``simulation.coupling``), a file each in ``coupling``."""
 
@@ -186,6 +189,7 @@ class Simulator:
         self.cloth_inv_mass = self.wetting.inv_mass if self.wetting is not None else model.cloth_inv_mass
         """Each cloth vertex's inverse mass [1/kg] in the step's phases: the model's, or with the water held."""
         self._no_masses = wp.zeros(1, dtype=float, device=d)
+        self._active_host = None if wp.get_device(d).is_cuda else active.numpy()  # a view of the count on CPU
 
     # -- construction -------------------------------------------------------------------------------------------
     def _fluid_params(self) -> FluidParams:
@@ -206,6 +210,20 @@ class Simulator:
         p.wall_table_inv_step = m.wall_table_inv_step
         p.variable_mass = int(m.wet is not None)
         return p
+
+    def fluid_rows(self) -> int:
+        """Rows the neighbour passes (density, forces) launch over, kernels that write nothing past the active
+        count: all of them on CUDA (a captured graph has fixed sizes); on CPU the active ones rounded up to
+        ``ROW_QUANTUM``, so that an inactive tail (emitter and drip slots) does not leave a thread its share of empty
+        rows (the wet scene's 25 % of drip rows made the density pass 20 % slower at 16,384 particles)."""
+        n = self.model.fluid_particle_capacity
+        if self._active_host is None:
+            return n
+        return min(n, -(-int(self._active_host[0]) // ROW_QUANTUM) * ROW_QUANTUM)
+
+    def mass_shares(self) -> wp.array:
+        """m / m0 of each row after the cell sort where particles have masses of their own, else a placeholder."""
+        return self.wetting.fluid_mass_share if self.wetting is not None else self._no_masses
 
     def masses(self, state: State) -> wp.array:
         """The particles' own masses where they have them (wet cloth), else a placeholder the kernels never read."""
@@ -335,7 +353,7 @@ class Simulator:
         self._phase("density")
         self.launcher.launch_rows(
             compute_fluid_density,
-            self.model.fluid_particle_capacity,
+            self.fluid_rows(),
             inputs=[
                 self.params,
                 self.fluid_grid.params,
@@ -343,7 +361,7 @@ class Simulator:
                 self.fluid_grid.cell_offset,
                 t.fluid_active_count,
                 t.fluid_x,
-                self.masses(t),
+                self.mass_shares(),
                 self.fluid_cloth_distance,
                 self.model.wall_density_table,
             ],
@@ -373,7 +391,7 @@ class Simulator:
         self._phase("forces")
         self.launcher.launch_rows(
             eval_fluid_forces,
-            self.model.fluid_particle_capacity,
+            self.fluid_rows(),
             inputs=[
                 self.params,
                 self.fluid_grid.params,
@@ -382,7 +400,7 @@ class Simulator:
                 t.fluid_active_count,
                 t.fluid_x,
                 t.fluid_v,
-                self.masses(t),
+                self.mass_shares(),
                 self.fluid_density,
                 self.fluid_pressure,
                 int(self.model.cloth_tri_count > 0),

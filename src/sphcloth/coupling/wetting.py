@@ -436,13 +436,16 @@ def apply_mass_order(
     active_count: wp.array(dtype=int),
     fluid_mass: wp.array(dtype=float),
     fluid_mass_out: wp.array(dtype=float),
+    fluid_mass_share: wp.array(dtype=float),
 ):
-    """The particles' masses in cell order; every free slot holds a nominal particle for the emitters."""
+    """The particles' masses in cell order, every free slot a nominal particle for the emitters, and each one's share
+    m / m0 for the neighbour sums (one division a particle, not one a neighbour; exactly 1.0 for a whole one)."""
     i = wp.tid() + index_offset
+    mass = nominal_mass
     if i < active_count[0]:
-        fluid_mass_out[i] = fluid_mass[sorted_index[i]]
-    else:
-        fluid_mass_out[i] = nominal_mass
+        mass = fluid_mass[sorted_index[i]]
+    fluid_mass_out[i] = mass
+    fluid_mass_share[i] = mass / nominal_mass
 
 
 class Wetting:
@@ -454,6 +457,8 @@ class Wetting:
         self.wm: WetModel = m.wet
         nv, n = m.cloth_vertex_count, m.fluid_particle_capacity
         self.fluid_absorb = wp.zeros(n, dtype=float, device=d)
+        self.fluid_mass_share = wp.ones(n, dtype=float, device=d)
+        """m / m0 of each row after the step's cell sort, for the density and force sums."""
         self.vertex_demand = wp.zeros(nv, dtype=float, device=d)
         self.vertex_factor = wp.zeros(nv, dtype=float, device=d)
         self.vertex_gain = wp.zeros(nv, dtype=float, device=d)
@@ -482,7 +487,7 @@ class Wetting:
             apply_mass_order,
             m.fluid_particle_capacity,
             inputs=[m.fluid_particle_mass, sim.fluid_grid.sorted_index, t.fluid_active_count, s.fluid_mass],
-            outputs=[t.fluid_mass],
+            outputs=[t.fluid_mass, self.fluid_mass_share],
         )
 
     def solve(self, s, t):

@@ -52,10 +52,11 @@ class FluidParams:
 
 
 @wp.func
-def neighbor_mass_share(p: FluidParams, fluid_mass: wp.array(dtype=float), j: int):
-    """m_j / particle_mass: exactly 1.0 (an exact factor) unless particles have masses of their own."""
+def neighbor_mass_share(p: FluidParams, fluid_mass_share: wp.array(dtype=float), j: int):
+    """m_j / particle_mass (``fluid_mass_share``, computed once a step): exactly 1.0 (an exact factor) unless particles
+    have masses of their own."""
     if p.variable_mass != 0:
-        return fluid_mass[j] / p.particle_mass
+        return fluid_mass_share[j]
     return 1.0
 
 
@@ -170,7 +171,7 @@ def compute_fluid_density(
     cell_offset: wp.array(dtype=wp.uint16),
     active_count: wp.array(dtype=int),
     fluid_x: wp.array(dtype=wp.vec3),
-    fluid_mass: wp.array(dtype=float),
+    fluid_mass_share: wp.array(dtype=float),
     fluid_cloth_distance: wp.array(dtype=float),
     wall_density_table: wp.array(dtype=float),
     fluid_density: wp.array(dtype=float),
@@ -187,7 +188,7 @@ def compute_fluid_density(
     for k in range(9):
         for j in range(begin[k], end[k]):
             r = xi - fluid_x[j]
-            kernel_sum += neighbor_mass_share(p, fluid_mass, j) * poly6(wp.dot(r, r), h2, p.poly6_coefficient)
+            kernel_sum += neighbor_mass_share(p, fluid_mass_share, j) * poly6(wp.dot(r, r), h2, p.poly6_coefficient)
     rho = p.particle_mass * kernel_sum + box_wall_density(p, xi, wall_density_table)
     rho += lookup_wall_table(wall_density_table, fluid_cloth_distance[i], p.wall_table_inv_step)
     fluid_density[i] = rho
@@ -204,7 +205,7 @@ def eval_fluid_forces(
     active_count: wp.array(dtype=int),
     fluid_x: wp.array(dtype=wp.vec3),
     fluid_v: wp.array(dtype=wp.vec3),
-    fluid_mass: wp.array(dtype=float),
+    fluid_mass_share: wp.array(dtype=float),
     fluid_density: wp.array(dtype=float),
     fluid_pressure: wp.array(dtype=float),
     add_coupling: int,
@@ -233,7 +234,7 @@ def eval_fluid_forces(
                 continue
             d = wp.sqrt(r2)
             rho_j = fluid_density[j]
-            share = neighbor_mass_share(p, fluid_mass, j)
+            share = neighbor_mass_share(p, fluid_mass_share, j)
             a_pressure -= (share * (p_i_over_rho2 + fluid_pressure[j] / (rho_j * rho_j))) * spiky_gradient(
                 r, d, p.h, p.spiky_coefficient
             )
