@@ -21,6 +21,24 @@ def require_program(path: Path, install: str) -> Path:
     return path
 
 
+def validate_in_subprocess(path, timeout: float = 120):
+    """``sphcloth validate path`` as users run it: the completed process."""
+    import subprocess
+    import sys
+
+    return subprocess.run(
+        [sys.executable, "-m", "sphcloth.cli", "validate", str(path)], capture_output=True, text=True, timeout=timeout
+    )
+
+
+def assert_refused_in_one_line(path, field: str):
+    """``sphcloth validate`` exits 2 with one line that names ``field``."""
+    done = validate_in_subprocess(path)
+    assert done.returncode == 2, done
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and field in lines[0], done.stderr
+
+
 def fluid_scene(**overrides) -> dict:
     scene = {
         "name": "test-fluid",

@@ -6,13 +6,11 @@ checks can fail.
 """
 
 import math
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 from cloth_intersections import intersecting_pairs
-from helpers import fluid_scene, merge
+from helpers import assert_refused_in_one_line, fluid_scene, merge
 from test_scene_validation import write_scene
 
 from sphcloth import ClothSheet, ModelBuilder, Simulator
@@ -188,13 +186,7 @@ def test_off_for_one_cloth_costs_nothing_and_changes_nothing(monkeypatch):
 def test_bad_collision_keys_exit_2_with_one_line(tmp_path, field, value):
     scene = stacked_scene()
     scene["cloth"][0][field] = value
-    path = write_scene(tmp_path, scene)
-    done = subprocess.run(
-        [sys.executable, "-m", "sphcloth.cli", "validate", str(path)], capture_output=True, text=True, timeout=120
-    )
-    assert done.returncode == 2, done
-    lines = done.stderr.strip().splitlines()
-    assert len(lines) == 1 and f"cloth.0.{field}" in lines[0], done.stderr
+    assert_refused_in_one_line(write_scene(tmp_path, scene), f"cloth.0.{field}")
 
 
 def test_builder_refuses_bad_thickness():

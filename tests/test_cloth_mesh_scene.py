@@ -3,14 +3,12 @@
 from __future__ import annotations
 
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import tomli_w
-from helpers import fluid_scene, merge
+from helpers import fluid_scene, merge, validate_in_subprocess
 
 from sphcloth import Run, load_scene
 from sphcloth.cloth.mesh import read_mesh
@@ -81,9 +79,7 @@ def test_bad_mesh_cloth_is_refused_in_one_line(tmp_path, cloth, expected):
     path = mesh_scene(tmp_path, **cloth)
     with pytest.raises(SceneError, match=expected):
         load_scene(path)
-    result = subprocess.run(
-        [sys.executable, "-m", "sphcloth.cli", "validate", str(path)], capture_output=True, text=True, timeout=60
-    )
+    result = validate_in_subprocess(path, timeout=60)
     assert result.returncode == 2 and len(result.stderr.strip().splitlines()) == 1, result.stderr
 
 

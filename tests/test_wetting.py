@@ -9,7 +9,7 @@ import sys
 
 import numpy as np
 import pytest
-from helpers import ball_scene
+from helpers import assert_refused_in_one_line, ball_scene
 from test_scene_validation import write_scene
 
 from sphcloth import ClothSheet, ModelBuilder, Run, Simulator
@@ -224,13 +224,7 @@ def test_a_cloth_that_stays_dry_steps_bit_for_bit_as_a_waterproof_one():
 def test_bad_wet_keys_exit_2_with_one_line(tmp_path, field, value):
     scene = wet_ball_scene()
     scene["cloth"][0][field] = value
-    path = write_scene(tmp_path, scene)
-    done = subprocess.run(
-        [sys.executable, "-m", "sphcloth.cli", "validate", str(path)], capture_output=True, text=True, timeout=120
-    )
-    assert done.returncode == 2, done
-    lines = done.stderr.strip().splitlines()
-    assert len(lines) == 1 and f"cloth.0.{field}" in lines[0], done.stderr
+    assert_refused_in_one_line(write_scene(tmp_path, scene), f"cloth.0.{field}")
 
 
 def test_a_wet_run_resumed_from_a_checkpoint_is_bit_identical(tmp_path):
