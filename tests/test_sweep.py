@@ -68,8 +68,15 @@ def run_folder_files(folder: Path) -> dict[str, int]:
 def test_ctrl_c_keeps_what_finished_and_a_rerun_runs_only_the_rest(tmp_path):
     out = tmp_path / "sweep"
     command = ["sweep", "drops", "--vary", "fluid.viscosity=1.5,2,3", "--frames", 2, "--workers", 2, "--out", out]
+    # Python leaves SIGINT ignored in a process that inherits it ignored (a test run started with & by a non-interactive
+    # shell: seen, the sweep never saw the interrupt and finished all three, exit 0): the child sets Ctrl-C's usual
+    # handler itself before it runs the command line, as a terminal's process has it
+    bootstrap = (
+        "import runpy, signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+        "sys.argv[0] = 'sphcloth'; runpy.run_module('sphcloth.cli', run_name='__main__')"
+    )
     process = subprocess.Popen(
-        [sys.executable, "-m", "sphcloth.cli", *map(str, command), *SMALL],
+        [sys.executable, "-c", bootstrap, *map(str, command), *SMALL],
         cwd=tmp_path,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
