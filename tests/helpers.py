@@ -21,6 +21,10 @@ def require_program(path: Path, install: str) -> Path:
     return path
 
 
+SLOW = pytest.mark.skipif(not os.environ.get("SPHCLOTH_SLOW_TESTS"), reason="slow: set SPHCLOTH_SLOW_TESTS=1")
+"""Tests of hours on CPU, run with SPHCLOTH_SLOW_TESTS=1."""
+
+
 def validate_in_subprocess(path, timeout: float = 120):
     """``sphcloth validate path`` as users run it: the completed process."""
     import subprocess

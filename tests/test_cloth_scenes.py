@@ -10,13 +10,13 @@ sheet as built, before any step), independently of the run's own ``cloth_strain_
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import SLOW
 
 from sphcloth import load_scene
 from sphcloth.cloth.solver import triangle_edges
@@ -24,7 +24,6 @@ from sphcloth.model import ModelBuilder
 from sphcloth.scene import build_model_builder, shipped_scenes
 
 TOLERANCE = 0.02
-SLOW = pytest.mark.skipif(not os.environ.get("SPHCLOTH_SLOW_TESTS"), reason="slow: set SPHCLOTH_SLOW_TESTS=1")
 CLOTH_SCENES = [name for name in shipped_scenes() if load_scene(name).cloth]
 
 

@@ -1,10 +1,9 @@
 """Fluid-cloth coupling of Harada 2007 (sections 5-6): distance, Newton's third law, momentum, weight, leaks."""
 
-import os
-
 import numpy as np
 import pytest
 import warp as wp
+from helpers import SLOW
 
 from sphcloth import ClothSheet, ModelBuilder, Run, Simulator, load_scene
 from sphcloth.cloth.sheet import rotation_matrix
@@ -323,8 +322,6 @@ def brute_force_sides(frame, model, margin):
     return np.where(near & inside, np.sign(d) * (1 + model.cloth_tri_sheet.numpy()[k]), 0)
 
 
-SLOW = pytest.mark.skipif(not os.environ.get("SPHCLOTH_SLOW_TESTS"), reason="slow: set SPHCLOTH_SLOW_TESTS=1")
-
 LEAK_CASES = [
     # the paper's coupling at 4096 particles: the coarsest size at which a particle (1.5 cm) is still no wider than a
     # cloth quad (1.56 cm), its method's limit
@@ -338,7 +335,7 @@ LEAK_CASES = [
     ("drops", "exact", 4096, 24),
     ("drape", "exact", 4096, 36),
     # 262,144 particles (3.8 mm) and 1,000,000 (2.4 mm, a tenth of the 1.56 cm quads) on the same sheet, to a frame or
-    # two after the jet lands: 100-340 s and about x s on 2 cores, so only with SPHCLOTH_SLOW_TESTS=1
+    # two after the jet lands: 100-340 s and 980 s on 2 cores, so only with SPHCLOTH_SLOW_TESTS=1
     *(
         pytest.param(
             "pour",

@@ -161,8 +161,9 @@ class BenchCase:
         # collision is on in the scenes by default, off in Table 1 (the paper's cloth passes through itself)
         simulation = {"coupling": coupling, "cloth_collision": bool(cloth_collision)}
         scene = scene.model_copy(update={"simulation": scene.simulation.model_copy(update=simulation)})
-        if cloth == "auto":
-            cloth = "paper" if coupling == "harada2007" else "scene"
+        # by default Table 1 (the paper's coupling) with the paper's cloth, the other couplings with the scene's own
+        self.default_cloth = "paper" if coupling == "harada2007" else "scene"
+        cloth = self.default_cloth if cloth == "auto" else cloth
         if cloth == "paper":
             scene = paper_cloth(scene)
         self.scene_name, self.coupling, self.cloth, self.steps = scene_name, coupling, cloth, steps
@@ -184,16 +185,14 @@ class BenchCase:
         coupled = int((sim.fluid_cloth_distance.numpy()[: model.fluid_particle_capacity] < FAR).sum())
         memory = simulator_bytes(sim)
         ms = sorted(1e3 * t for t in self.times)
-        default_cloth = "paper" if coupling == "harada2007" else "scene"
         has_cloth = model.cloth_tri_count > 0
         result = {
             "scene": self.scene_name,
             "coupling": coupling if has_cloth else None,
-            # by default Table 1 (the paper's coupling) with the paper's cloth, the other couplings with the scene's own
             "cloth_model": cloth if has_cloth else None,
             "label": (self.scene_name if coupling == "harada2007" or not has_cloth else f"{self.scene_name}/{coupling}")
             + ("+collision" if sim.cloth_collision is not None else "")
-            + (f" ({cloth} cloth)" if has_cloth and cloth != default_cloth else ""),
+            + (f" ({cloth} cloth)" if has_cloth and cloth != self.default_cloth else ""),
             "cloth_collision": sim.cloth_collision is not None,
             "particles": int(model.fluid_particle_capacity),
             "cloth_triangles": int(model.cloth_tri_count),

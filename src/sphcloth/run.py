@@ -30,8 +30,11 @@ def frame_snapshot(sim: Simulator, frame_index: int) -> dict:
     n = int(s.fluid_active_count.numpy()[0])
     ids = s.fluid_id.numpy()[:n]
     order = np.argsort(ids, kind="stable")
-    if s.fluid_mass is not None:  # wet cloth: a particle soaked up in the last step leaves at the next sort
-        order = order[s.fluid_mass.numpy()[:n][order] > 0.0]
+    if s.fluid_mass is None:
+        mass = np.full(n, m.fluid_particle_mass, np.float32)
+    else:  # wet cloth: a particle soaked up in the last step leaves at the next sort
+        mass = s.fluid_mass.numpy()[:n][order]
+        order, mass = order[mass > 0.0], mass[mass > 0.0]
     cloth_x = s.cloth_x.numpy().copy()  # on CPU .numpy() is a view the next steps overwrite
     frame = {
         "frame_index": frame_index,
@@ -39,11 +42,7 @@ def frame_snapshot(sim: Simulator, frame_index: int) -> dict:
         "fluid_x": s.fluid_x.numpy()[:n][order],
         "fluid_v": s.fluid_v.numpy()[:n][order],
         "fluid_rho": sim.fluid_density.numpy()[:n][order],
-        "fluid_mass": (
-            s.fluid_mass.numpy()[:n][order]
-            if s.fluid_mass is not None
-            else np.full(n, m.fluid_particle_mass, np.float32)
-        ),
+        "fluid_mass": mass,
         "cloth_x": cloth_x,
         "cloth_v": s.cloth_v.numpy().copy(),
         "cloth_mass": m.cloth_vertex_mass_np.astype(np.float32),

@@ -75,7 +75,7 @@ class ViserRecorder(Recorder):
         self.colliders = []
 
     def log_frame(self, frame: dict):
-        from .render.video import WET_DARKENING, speed_colors
+        from .render.video import speed_colors, wet_shade
 
         scene = self.server.scene
         x = np.asarray(frame["fluid_x"], np.float32)
@@ -98,7 +98,7 @@ class ViserRecorder(Recorder):
             if self.cloth is not None and "cloth_saturation" in frame:
                 # wet cloth darkens as it soaks (one colour per mesh here: the mean saturation; the video and the USD
                 # export shade each vertex)
-                shade = 1.0 - WET_DARKENING * float(np.clip(np.mean(frame["cloth_saturation"]), 0.0, 1.0))
+                shade = float(wet_shade(np.mean(frame["cloth_saturation"])))
                 self.cloth.color = tuple(int(round(c * shade)) for c in CLOTH_RGB)
             self._log_colliders(frame)
         self.server.flush()

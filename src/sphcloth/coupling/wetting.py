@@ -468,7 +468,7 @@ class Wetting:
         self.drip_count = wp.zeros(1, dtype=int, device=d)
         g = np.asarray(m.gravity, float)
         self.down = wp.vec3(*(g / np.linalg.norm(g) if np.linalg.norm(g) > 0 else np.array([0.0, 0.0, -1.0])))
-        self.inv_mass = wp.array(m.cloth_inv_mass.numpy(), dtype=float, device=d)
+        self.inv_mass = wp.clone(m.cloth_inv_mass)
         """The cloth's inverse masses with the water it holds (the simulator's ``cloth_inv_mass``)."""
 
     def update_inverse_mass(self, s):

@@ -39,10 +39,14 @@ SPEED_STOPS = np.array([[0.05, 0.20, 0.65], [0.10, 0.55, 0.95], [0.55, 0.90, 1.0
 """Fluid colour from slow (dark blue) through blue to fast (pale cyan)."""
 
 
+def wet_shade(saturation) -> np.ndarray:
+    """The factor on the cloth's colour at ``saturation`` (0 dry .. 1 saturated, clipped)."""
+    return 1.0 - WET_DARKENING * np.clip(np.asarray(saturation, np.float64), 0.0, 1.0)
+
+
 def wet_cloth_colors(saturation: np.ndarray) -> np.ndarray:
-    """RGB (V, 3) uint8 of cloth vertices at ``saturation`` (0 dry .. 1 saturated, clipped)."""
-    shade = 1.0 - WET_DARKENING * np.clip(np.asarray(saturation, np.float64), 0.0, 1.0)
-    return np.round(255.0 * shade[:, None] * np.asarray(CLOTH_COLOR)[None]).astype(np.uint8)
+    """RGB (V, 3) uint8 of cloth vertices at ``saturation``."""
+    return np.round(255.0 * wet_shade(saturation)[:, None] * np.asarray(CLOTH_COLOR)[None]).astype(np.uint8)
 
 
 def speed_colors(v: np.ndarray, speed_max: float) -> np.ndarray:
