@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import os
 import random
+import shutil
 import signal
 import subprocess
 import sys
@@ -124,6 +125,23 @@ def test_watchdog_ends_a_stalled_run_with_stacks(tmp_path, mode):
     for f in stats["frames"]:
         with np.load(out / "frames" / f"frame_{f['frame']:05d}.npz") as frame:
             assert frame["fluid_x"].shape[1] == 3
+
+
+def test_an_output_folder_removed_during_a_run_ends_it_in_one_line(tmp_path):
+    # the run writes a frame file every frame; once one is there its folder goes, and the next write fails
+    out = tmp_path / "run"
+    args = [sys.executable, "-m", "sphcloth.cli", "run", "drops", "--particles", "1024", "--device", "cpu"]
+    args += ["--no-video", "--no-progress", "--frames", "60", "--out", str(out)]
+    process = subprocess.Popen(args, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + RUN_TIMEOUT_S
+    while not list((out / "frames").glob("frame_*.npz")) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    shutil.rmtree(out / "frames")
+    _, stderr = process.communicate(timeout=RUN_TIMEOUT_S)
+    assert process.returncode == 5, stderr[-2000:]
+    assert "Traceback" not in stderr
+    lines = stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("sphcloth: error: file error on ") and "frames" in lines[0]
 
 
 def write_variant(folder: Path, name: str, pattern: str, replacement: str) -> Path:

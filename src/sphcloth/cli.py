@@ -8,6 +8,7 @@ import sys
 EXIT_BAD_INPUT = 2
 EXIT_UNSTABLE = 3
 EXIT_STALLED = 4  # watchdog.EXIT_STALLED
+EXIT_FILE_ERROR = 5
 MAX_THREADS = 1024
 
 
@@ -350,6 +351,13 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("sphcloth: interrupted; files written so far are kept", file=sys.stderr)
         return 130
+    except OSError as e:
+        # the machine's, not the input's: an output folder removed during the run, a full disk
+        where = f" {e.filename}" if e.filename else ""
+        print(
+            f"sphcloth: error: file error on{where}: {e.strerror or e}; files written so far are kept", file=sys.stderr
+        )
+        return EXIT_FILE_ERROR
     except Exception as e:
         from .run import SimulationUnstable
 
