@@ -30,8 +30,7 @@ having crossed anything; there it is observed anew. A particle observed on
 the other side than its kept one has leaked (negative distance, counted). As in ``harada2007`` a particle whose
 projection falls beyond a border edge of its closest triangle feels no force (fluid falls past a sheet's edges).
 Both methods give the same per-particle outputs (``fluid_cloth_distance``, ``fluid_cloth_side``) to the density and
-the fluid forces. With this one, the fluid's sums also leave out a neighbour across the sheet (``FluidParams.
-cloth_separates``, ``sides.separated_by_cloth``): the sheet's wall table already stands for the far side.
+the fluid forces.
 """
 
 from __future__ import annotations
