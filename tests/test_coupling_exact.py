@@ -12,7 +12,7 @@ from sphcloth import Run, Simulator, parse_scene
 from sphcloth.cloth.mesh import ClothMesh
 from sphcloth.cloth.sheet import ClothSheet
 from sphcloth.coupling.exact import closest_point_weights
-from sphcloth.coupling.sides import FAR
+from sphcloth.coupling.harada2007 import FAR
 from sphcloth.model import ModelBuilder
 from sphcloth.scene import shipped_scenes
 
@@ -251,66 +251,3 @@ def test_side_is_observed_anew_over_a_flap_folded_onto_the_sheet():
     assert np.all(down[closest]), closest  # the closest triangle is the flap's
     assert codes[0] % 2 == 0 and d[0] > 0, (codes, d)  # observed anew: on the flap's back, in contact, no leak
     assert d[1] < 0  # kept across two flap triangles facing the same way: a leak
-
-
-def sandwich_scene(coupling: str, below: bool) -> dict:
-    """A pinned sheet at z = 0.2 m between two slabs of fluid at rest, without gravity: the layers next to the sheet lie
-    half a spacing from it on either side, a spacing apart across it (within h = 2 spacings)."""
-    blocks = [{"lower": [-0.095, -0.095, 0.2], "upper": [0.095, 0.095, 0.23]}]  # 19 x 19 x 3 at 1 cm
-    if below:
-        blocks.append({"lower": [-0.095, -0.095, 0.17], "upper": [0.095, 0.095, 0.2]})
-    return {
-        "name": "sandwich",
-        "simulation": {"dt": 1e-4, "frame_rate": 60.0, "frames": 1, "coupling": coupling, "cloth_collision": False},
-        "domain": {"lower": [-0.2, -0.2, 0.0], "upper": [0.2, 0.2, 0.4]},
-        "fluid": {
-            "particle_count": 1083 * len(blocks),
-            "spacing": 0.01,
-            "speed_of_sound": 15.0,
-            "viscosity": 1.0,
-            "gravity": [0.0, 0.0, 0.0],
-            "blocks": blocks,
-        },
-        "cloth": [
-            {
-                "resolution": [31, 31],
-                "size": [0.3, 0.3],
-                "center": [0.0, 0.0, 0.2],
-                "stretch_stiffness": 2000.0,
-                "shear_stiffness": 1000.0,
-                "pin": "all",
-            }
-        ],
-    }
-
-
-def densities_by_position(coupling: str, below: bool) -> dict:
-    """Each particle's density [kg/m^3] in the first step, keyed by its initial position (rounded to 0.1 mm)."""
-    run = Run(parse_scene(sandwich_scene(coupling, below)), device="cpu")
-    sim = run.sim
-    s, t = sim.state_0, sim.state_1
-    sim.emit_fluid(s)
-    sim.build_grids(s, t)
-    sim.compute_cloth_distance(t, s)
-    sim.compute_fluid_density(t)
-    n = int(t.fluid_active_count.numpy()[0])
-    x0 = run.model.fluid_x0[t.fluid_id.numpy()[:n]]
-    rho = sim.fluid_density.numpy()[:n]
-    return {tuple(np.round(x * 1e4).astype(int)): float(r) for x, r in zip(x0, rho, strict=True)}
-
-
-def test_a_sheet_separates_the_fluid_on_its_two_sides():
-    # Reference: the sheet is a wall to each side (its wall table stands for the virtual particles behind it), so a
-    # particle next to it must have the density it has with no fluid at all on the far side. Counting the far side's
-    # layer too (the paper's coupling, which has fluid on one side only) puts the layer against the sheet well above
-    # rho0: that excess is what threw particles off at several m/s in fold at 65,536 particles.
-    one_side = densities_by_position("exact", below=False)
-    both = densities_by_position("exact", below=True)
-    paper = densities_by_position("harada2007", below=True)
-    assert len(both) == 2 * len(one_side)
-    near = [k for k in one_side if k[2] == 2050]  # the layer half a spacing above the sheet
-    assert len(near) > 300
-    for k in near:
-        assert both[k] == pytest.approx(one_side[k], rel=1e-6)
-    excess = np.array([paper[k] / one_side[k] - 1.0 for k in near])
-    assert excess.min() > 0.1, f"the far side should add to the density without the separation: {excess.min():.3f}"

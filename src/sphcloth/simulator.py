@@ -209,7 +209,6 @@ class Simulator:
         p.poly6_coefficient, p.spiky_coefficient, p.viscosity_coefficient = m.kernel_coefficients
         p.wall_table_inv_step = m.wall_table_inv_step
         p.variable_mass = int(m.wet is not None)
-        p.cloth_separates = int(m.coupling == "exact" and m.cloth_tri_count > 0)
         return p
 
     def fluid_rows(self) -> int:
@@ -364,8 +363,6 @@ class Simulator:
                 t.fluid_x,
                 self.mass_shares(),
                 self.fluid_cloth_distance,
-                t.fluid_cloth_side,
-                self.model.cloth_tri_sheet,
                 self.model.wall_density_table,
             ],
             outputs=[self.fluid_density, self.fluid_pressure],
@@ -406,9 +403,6 @@ class Simulator:
                 self.mass_shares(),
                 self.fluid_density,
                 self.fluid_pressure,
-                self.fluid_cloth_distance,
-                t.fluid_cloth_side,
-                self.model.cloth_tri_sheet,
                 int(self.model.cloth_tri_count > 0),
                 self.model.wall_viscosity_table,
                 self.model.wall_pressure_table,

@@ -39,8 +39,16 @@ import numpy as np
 import warp as wp
 
 from ..fluid.wcsph import FluidParams, eval_wall_contact_acceleration, fluid_particle_mass
-from .harada2007 import compute_cloth_contact_count, outside_border
-from .sides import FAR, NO_SIDE, side_bit, side_code, side_in_contact, side_triangle
+from .harada2007 import (
+    FAR,
+    NO_SIDE,
+    compute_cloth_contact_count,
+    outside_border,
+    side_bit,
+    side_code,
+    side_in_contact,
+    side_triangle,
+)
 
 CROSSING_GAP = 0.05
 """How far short of the surface a particle stopped at the cloth is left, as a fraction of the spacing."""

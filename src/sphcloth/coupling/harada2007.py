@@ -49,7 +49,9 @@ import warp as wp
 
 from ..fluid.wcsph import FluidParams, eval_wall_contact_acceleration, fluid_particle_mass
 from ..grid import GridParams, grid_cell_coord, grid_row_span
-from .sides import FAR, NO_SIDE, side_bit, side_code, side_in_contact, side_triangle
+
+NO_SIDE = -1
+FAR = 1.0e9
 
 
 @wp.kernel
@@ -83,6 +85,27 @@ def compute_cloth_bounds(
         wp.atomic_max(cloth_bounds, 3 + k, c[k])
         wp.atomic_min(cloth_bounds, 6 * (s + 1) + k, u[k])
         wp.atomic_max(cloth_bounds, 6 * (s + 1) + 3 + k, u[k])
+
+
+@wp.func
+def side_code(t: int, in_contact: int, side: int):
+    """``fluid_cloth_side`` of a particle whose nearest triangle is t: 4 t + 2 in_contact + side (see the notes)."""
+    return 4 * t + 2 * in_contact + side
+
+
+@wp.func
+def side_triangle(code: int):
+    return code / 4
+
+
+@wp.func
+def side_in_contact(code: int):
+    return (code / 2) % 2
+
+
+@wp.func
+def side_bit(code: int):
+    return code % 2
 
 
 @wp.func

@@ -23,7 +23,6 @@ rest stands on its pressure and not on the penalty. Kernels whose threads write 
 
 import warp as wp
 
-from ..coupling.sides import FAR, NO_SIDE, separated_by_cloth
 from ..grid import GridParams, grid_cell_coord, grid_neighbor_spans
 from ..sph_kernels import poly6, spiky_gradient, viscosity_laplacian
 from ..wall_tables import lookup_wall_table
@@ -50,9 +49,6 @@ class FluidParams:
     wall_table_inv_step: float
     variable_mass: int
     """1 where particles have masses of their own (``fluid_mass``, wet cloth), else 0: all particle_mass."""
-    cloth_separates: int
-    """1 where a sheet separates the fluid on its two sides (``coupling.sides.separated_by_cloth``; the exact
-    coupling), else 0 (the paper's, whose scenes have fluid on one side only)."""
 
 
 @wp.func
@@ -70,16 +66,6 @@ def fluid_particle_mass(p: FluidParams, fluid_mass: wp.array(dtype=float), i: in
     if p.variable_mass != 0:
         return fluid_mass[i]
     return p.particle_mass
-
-
-@wp.func
-def fluid_cloth_code(
-    p: FluidParams, fluid_cloth_distance: wp.array(dtype=float), fluid_cloth_side: wp.array(dtype=int), i: int
-):
-    """Particle i's side code where the cloth may hide some of its neighbours, else ``NO_SIDE``."""
-    if p.cloth_separates != 0 and fluid_cloth_distance[i] < FAR:
-        return fluid_cloth_side[i]
-    return NO_SIDE
 
 
 @wp.func
@@ -187,8 +173,6 @@ def compute_fluid_density(
     fluid_x: wp.array(dtype=wp.vec3),
     fluid_mass_share: wp.array(dtype=float),
     fluid_cloth_distance: wp.array(dtype=float),
-    fluid_cloth_side: wp.array(dtype=int),
-    cloth_tri_sheet: wp.array(dtype=int),
     wall_density_table: wp.array(dtype=float),
     fluid_density: wp.array(dtype=float),
     fluid_pressure: wp.array(dtype=float),
@@ -199,14 +183,10 @@ def compute_fluid_density(
     xi = fluid_x[i]
     h2 = p.h * p.h
     c = grid_cell_coord(grid, xi)
-    code = fluid_cloth_code(p, fluid_cloth_distance, fluid_cloth_side, i)
     kernel_sum = float(0.0)
     begin, end = grid_neighbor_spans(grid, row_start, cell_offset, c)
     for k in range(9):
         for j in range(begin[k], end[k]):
-            if code >= 0:
-                if separated_by_cloth(code, fluid_cloth_side[j], cloth_tri_sheet):
-                    continue
             r = xi - fluid_x[j]
             kernel_sum += neighbor_mass_share(p, fluid_mass_share, j) * poly6(wp.dot(r, r), h2, p.poly6_coefficient)
     rho = p.particle_mass * kernel_sum + box_wall_density(p, xi, wall_density_table)
@@ -228,9 +208,6 @@ def eval_fluid_forces(
     fluid_mass_share: wp.array(dtype=float),
     fluid_density: wp.array(dtype=float),
     fluid_pressure: wp.array(dtype=float),
-    fluid_cloth_distance: wp.array(dtype=float),
-    fluid_cloth_side: wp.array(dtype=int),
-    cloth_tri_sheet: wp.array(dtype=int),
     add_coupling: int,
     wall_viscosity_table: wp.array(dtype=float),
     wall_pressure_table: wp.array(dtype=float),
@@ -248,7 +225,6 @@ def eval_fluid_forces(
     c = grid_cell_coord(grid, xi)
     a_pressure = wp.vec3(0.0)
     a_viscous = wp.vec3(0.0)
-    code = fluid_cloth_code(p, fluid_cloth_distance, fluid_cloth_side, i)
     begin, end = grid_neighbor_spans(grid, row_start, cell_offset, c)
     for k in range(9):
         for j in range(begin[k], end[k]):
@@ -256,9 +232,6 @@ def eval_fluid_forces(
             r2 = wp.dot(r, r)
             if r2 >= h2 or j == i:
                 continue
-            if code >= 0:
-                if separated_by_cloth(code, fluid_cloth_side[j], cloth_tri_sheet):
-                    continue
             d = wp.sqrt(r2)
             rho_j = fluid_density[j]
             share = neighbor_mass_share(p, fluid_mass_share, j)
