@@ -251,3 +251,67 @@ def test_side_is_observed_anew_over_a_flap_folded_onto_the_sheet():
     assert np.all(down[closest]), closest  # the closest triangle is the flap's
     assert codes[0] % 2 == 0 and d[0] > 0, (codes, d)  # observed anew: on the flap's back, in contact, no leak
     assert d[1] < 0  # kept across two flap triangles facing the same way: a leak
+
+
+def sandwich_scene(cloth: bool) -> dict:
+    """Two slabs of fluid at rest, without gravity, 19 x 19 x 3 particles at 1 cm each, on either side of z = 0.2 m:
+    the layers next to that plane lie half a spacing from it; with ``cloth``, a pinned sheet lies in it."""
+    scene = {
+        "name": "sandwich",
+        "simulation": {"dt": 1e-4, "frame_rate": 60.0, "frames": 1, "coupling": "exact", "cloth_collision": False},
+        "domain": {"lower": [-0.2, -0.2, 0.0], "upper": [0.2, 0.2, 0.4]},
+        "fluid": {
+            "particle_count": 2 * 1083,
+            "spacing": 0.01,
+            "speed_of_sound": 15.0,
+            "viscosity": 1.0,
+            "gravity": [0.0, 0.0, 0.0],
+            "blocks": [
+                # 3 mm off the sheet's 1 cm grid, so that particles project inside its faces
+                {"lower": [-0.092, -0.092, 0.2], "upper": [0.098, 0.098, 0.23]},
+                {"lower": [-0.092, -0.092, 0.17], "upper": [0.098, 0.098, 0.2]},
+            ],
+        },
+    }
+    if cloth:
+        sheet = {"resolution": [31, 31], "size": [0.3, 0.3], "center": [0.0, 0.0, 0.2], "pin": "all"}
+        scene["cloth"] = [{**sheet, "stretch_stiffness": 2000.0, "shear_stiffness": 1000.0}]
+    return scene
+
+
+def test_a_particle_that_has_leaked_counts_no_wall_density():
+    # Reference: a particle that has leaked through a sheet is in the fluid on the sheet's far side, where its
+    # neighbours' sum is its density; the sheet's wall table stands for fluid on that side too, so it must not be
+    # added as well. Added (at d = 0: the table's largest value), it put such a particle at about 1.5 rho0 and its
+    # pressure threw it off at 8-14 m/s (fold at 65,536 particles, step 2951). Here the lower slab is made to have
+    # leaked (its kept side flipped to the upper one's), and its densities must be the ones with no sheet at all.
+    def densities(cloth: bool) -> dict:
+        run = Run(parse_scene(sandwich_scene(cloth)), device="cpu")
+        sim = run.sim
+        s, t = sim.state_0, sim.state_1
+        sim.emit_fluid(s)
+        sim.build_grids(s, t)
+        sim.compute_cloth_distance(t, s)
+        n = int(t.fluid_active_count.numpy()[0])
+        x0 = run.model.fluid_x0[t.fluid_id.numpy()[:n]]
+        if cloth:
+            codes = t.fluid_cloth_side.numpy()
+            below = np.nonzero(x0[:, 2] < 0.2)[0]
+            codes[below] ^= 1  # the other side kept: observed below, they now count as leaked
+            wp.copy(t.fluid_cloth_side, wp.array(codes, dtype=int))
+            sim.compute_cloth_distance(t, s)
+        sim.compute_fluid_density(t)
+        d = sim.fluid_cloth_distance.numpy()[:n]
+        rho = sim.fluid_density.numpy()[:n]
+        keys = [tuple(np.round(x * 1e4).astype(int)) for x in x0]
+        return {k: (float(r), float(dd)) for k, r, dd in zip(keys, rho, d, strict=True)}
+
+    bare, sheet = densities(False), densities(True)
+    leaked = [k for k, (_, d) in sheet.items() if d < 0.0]
+    assert len(leaked) > 300  # the lower slab's layers within h of the sheet, over its faces
+    assert all(k[2] < 2000 for k in leaked)
+    for k in leaked:
+        assert sheet[k][0] == pytest.approx(bare[k][0], rel=1e-6)
+    # and the upper slab, on its kept side, does count the sheet's wall
+    above = [k for k, (_, d) in sheet.items() if k[2] == 2050 and 0.0 <= d < FAR]
+    assert len(above) > 300 and all(sheet[k][0] > bare[k][0] + 100.0 for k in above)

@@ -190,7 +190,12 @@ def compute_fluid_density(
             r = xi - fluid_x[j]
             kernel_sum += neighbor_mass_share(p, fluid_mass_share, j) * poly6(wp.dot(r, r), h2, p.poly6_coefficient)
     rho = p.particle_mass * kernel_sum + box_wall_density(p, xi, wall_density_table)
-    rho += lookup_wall_table(wall_density_table, fluid_cloth_distance[i], p.wall_table_inv_step)
+    d_cloth = fluid_cloth_distance[i]
+    # the sheet's wall table stands for the fluid beyond it, seen from the particle's kept side; one that has leaked
+    # (d < 0) is in that fluid, whose particles it already sums: read at d = 0 the table put it near 1.5 rho0, and the
+    # pressure threw it off at 8-14 m/s (fold at 65,536 particles)
+    if d_cloth >= 0.0:
+        rho += lookup_wall_table(wall_density_table, d_cloth, p.wall_table_inv_step)
     fluid_density[i] = rho
     fluid_pressure[i] = tait_pressure(p, rho)
 
