@@ -192,8 +192,9 @@ def compute_fluid_density(
     rho = p.particle_mass * kernel_sum + box_wall_density(p, xi, wall_density_table)
     d_cloth = fluid_cloth_distance[i]
     # the sheet's wall table stands for the fluid beyond it, seen from the particle's kept side; one that has leaked
-    # (d < 0) is in that fluid, whose particles it already sums: read at d = 0 the table put it near 1.5 rho0, and the
-    # pressure threw it off at 8-14 m/s (fold at 65,536 particles)
+    # (d < 0) is in that fluid, whose particles it already sums: read at d = 0 the table doubled a leaked slab's density
+    # (tests/test_coupling_exact.py), and in an experiment on fold at 65,536 particles such a particle at 1.5 rho0 was
+    # thrown off at 13 m/s
     if d_cloth >= 0.0:
         rho += lookup_wall_table(wall_density_table, d_cloth, p.wall_table_inv_step)
     fluid_density[i] = rho
