@@ -282,8 +282,8 @@ def sandwich_scene(cloth: bool) -> dict:
 def test_a_particle_that_has_leaked_counts_no_wall_density():
     # Reference: a particle that has leaked through a sheet is in the fluid on the sheet's far side, where its
     # neighbours' sum is its density; the sheet's wall table stands for fluid on that side too, so it must not be
-    # added as well (at d = 0, the table's largest value, it doubled the density here). Here the lower slab is made to have
-    # leaked (its kept side flipped to the upper one's), and its densities must be the ones with no sheet at all.
+    # added as well (at d = 0, the table's largest value, it doubled the density here). Here the lower slab is made
+    # to have leaked (its kept side flipped to the upper one's), and its densities must be the ones with no sheet.
     def densities(cloth: bool) -> dict:
         run = Run(parse_scene(sandwich_scene(cloth)), device="cpu")
         sim = run.sim
