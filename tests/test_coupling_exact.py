@@ -314,3 +314,52 @@ def test_a_particle_that_has_leaked_counts_no_wall_density():
     # and the upper slab, on its kept side, does count the sheet's wall
     above = [k for k, (_, d) in sheet.items() if k[2] == 2050 and 0.0 <= d < FAR]
     assert len(above) > 300 and all(sheet[k][0] > bare[k][0] + 100.0 for k in above)
+
+
+def pressed_scene(coupling: str, depth: float) -> dict:
+    """A slab of fluid at rest, without gravity, 19 x 19 x 3 particles at 1 cm, on a pinned sheet in z = 0.2 m with
+    its lowest layer ``depth`` [m] above the sheet: at 1 cm, the rest spacing, it rests; nearer, it is in contact."""
+    lower = 0.2 + depth - 0.005  # a block's layers lie half a spacing inside it
+    return {
+        "name": "pressed",
+        "simulation": {"dt": 1e-4, "frame_rate": 60.0, "frames": 1, "coupling": coupling, "cloth_collision": False},
+        "domain": {"lower": [-0.2, -0.2, 0.0], "upper": [0.2, 0.2, 0.4]},
+        "fluid": {
+            "particle_count": 1083,
+            "spacing": 0.01,
+            "speed_of_sound": 15.0,
+            "viscosity": 1.0,
+            "gravity": [0.0, 0.0, 0.0],
+            "blocks": [{"lower": [-0.092, -0.092, lower], "upper": [0.098, 0.098, lower + 0.03]}],
+        },
+        "cloth": [
+            {
+                "resolution": [31, 31],
+                "size": [0.3, 0.3],
+                "center": [0.0, 0.0, 0.2],
+                "pin": "all",
+                "stretch_stiffness": 2000.0,
+                "shear_stiffness": 1000.0,
+            }
+        ],
+    }
+
+
+@pytest.mark.parametrize("coupling", ["exact", "harada2007"])
+@pytest.mark.parametrize("depth", [0.001, 0.005])
+def test_a_slab_pressed_into_a_sheet_leaves_it_no_faster_than_the_contact_speed(coupling, depth):
+    # Reference: eq. 7, made an inelastic contact, resolves a depth at no more than contact_speed = 0.1 c = 1.5 m/s:
+    # the pressed layer leaves the sheet at that speed, a piston into the slab at rest, which moves the slab at it;
+    # the wave's reflection at the slab's free top doubles the speed there, so no particle should exceed
+    # 2 x 1.5 m/s. Before the contact set the particle's speed (it added its push on top of the particle's own
+    # separation every step) and the sheet's wall density was read at the pressed distance (810 kg/m^3 at d = 0
+    # against 195 at the rest spacing), these slabs were thrown at 17.8 and 12.5 m/s within 40 steps (exact coupling).
+    run = Run(parse_scene(pressed_scene(coupling, depth)), device="cpu")
+    sim = run.sim
+    fastest = 0.0
+    for _ in range(40):
+        sim.step()
+        n = int(sim.state_0.fluid_active_count.numpy()[0])
+        fastest = max(fastest, float(np.linalg.norm(sim.state_0.fluid_v.numpy()[:n], axis=1).max()))
+    assert fastest <= 2.0 * 1.5, fastest
+    assert sim.state_0.fluid_x.numpy()[:n, 2].min() > 0.2  # and nothing went through

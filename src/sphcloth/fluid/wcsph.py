@@ -84,13 +84,16 @@ def wall_penalty(p: FluidParams, d: float, n: wp.vec3, approach_speed: float):
     ``approach_speed`` = -(v - v_wall).n [m/s], positive when the particle closes in. Eq. 7 alone is an undamped
     spring at omega = 1 / dt: it returns every particle at its impact speed and, where a moving sheet catches a
     particle deep (its border sweeping over it, where the distance of eq. 6 jumps), fires it off at (eps - d) / dt,
-    tens of m/s. So the approach velocity is removed in the step (``max(approach_speed, 0) / dt``) and the depth is
-    resolved at no more than ``contact_speed``.
+    tens of m/s. So the contact sets the particle's speed away from the wall, within the step, to the one that resolves
+    the depth at no more than ``contact_speed``, min(eps - d, contact_speed dt) / dt: the approach velocity is removed,
+    and a particle already leaving that fast gets nothing. Adding the depth's push on top of the particle's own
+    separation every step, as before, threw a layer released half a spacing deep off at 12 m/s
+    (tests/test_coupling_exact.py).
     """
     if d >= p.spacing:
         return wp.vec3(0.0)
-    depth = wp.min(p.spacing - d, p.contact_speed * p.dt) / (p.dt * p.dt)
-    return (depth + wp.max(approach_speed, 0.0) / p.dt) * n
+    target = wp.min(p.spacing - d, p.contact_speed * p.dt) / p.dt
+    return (wp.max(target + approach_speed, 0.0) / p.dt) * n
 
 
 @wp.func
@@ -122,10 +125,12 @@ def eval_wall_contact_acceleration(
 ):
     """A particle's acceleration [m/s^2] from a moving wall (a cloth's contact point) at distance d [m] along the unit
     normal n: eq. 7's penalty with the pair's ``reduced_mass`` [kg] on the particle of ``particle_mass`` [kg], eq. 8
-    and the wall pressure; ``relative_v`` is the wall's velocity minus the particle's [m/s]."""
+    and the wall pressure; ``relative_v`` is the wall's velocity minus the particle's [m/s]. Nearer than the rest
+    spacing the particle is in contact, which eq. 7 resolves: the wall pressure is read at the spacing, as the sheet's
+    wall density is (``compute_fluid_density``)."""
     f = reduced_mass * wall_penalty(p, d, n, wp.dot(relative_v, n))
     a = wall_viscosity(p, d, relative_v, rho, visc_table)
-    a += wall_pressure(p, d, n, rho, pressure, press_table)
+    a += wall_pressure(p, wp.max(d, p.spacing), n, rho, pressure, press_table)
     return f / particle_mass + a
 
 
@@ -195,8 +200,12 @@ def compute_fluid_density(
     # (d < 0) is in that fluid, whose particles it already sums: read at d = 0 the table doubled a leaked slab's density
     # (tests/test_coupling_exact.py), and in an experiment on fold at 65,536 particles such a particle at 1.5 rho0 was
     # thrown off at 13 m/s
+    # Nearer than the rest spacing a particle is in contact with the sheet, which eq. 7 resolves; the table is read at
+    # the spacing there, the fluid's own layering at rest. Read at d, the virtual layer's overlap (810 kg/m^3 at d = 0
+    # against 195 at the spacing) raised particles that a moving sheet pressed to 0.01-0.1 h to 1.3-1.6 rho0, and
+    # Tait's pressure threw them off in one step (fold at 16,384 particles: 6-13 m/s, with the sheet at 3 m/s).
     if d_cloth >= 0.0:
-        rho += lookup_wall_table(wall_density_table, d_cloth, p.wall_table_inv_step)
+        rho += lookup_wall_table(wall_density_table, wp.max(d_cloth, p.spacing), p.wall_table_inv_step)
     fluid_density[i] = rho
     fluid_pressure[i] = tait_pressure(p, rho)
 
