@@ -202,8 +202,8 @@ def compute_fluid_density(
     # thrown off at 13 m/s
     # Nearer than the rest spacing a particle is in contact with the sheet, which eq. 7 resolves; the table is read at
     # the spacing there, the fluid's own layering at rest. Read at d, the virtual layer's overlap (810 kg/m^3 at d = 0
-    # against 195 at the spacing) raised particles that a moving sheet pressed to 0.01-0.1 h to 1.3-1.6 rho0, and
-    # Tait's pressure threw them off in one step (fold at 16,384 particles: 6-13 m/s, with the sheet at 3 m/s).
+    # against 195 at the spacing) raised particles that a moving sheet pressed to 0.01-0.1 h to 1.25-1.65 rho0, and
+    # Tait's pressure threw them off (fold at 16,384 particles: 3-12 m/s gained in one step, the sheet at 3-4 m/s).
     if d_cloth >= 0.0:
         rho += lookup_wall_table(wall_density_table, wp.max(d_cloth, p.spacing), p.wall_table_inv_step)
     fluid_density[i] = rho
