@@ -253,30 +253,32 @@ def test_side_is_observed_anew_over_a_flap_folded_onto_the_sheet():
     assert d[1] < 0  # kept across two flap triangles facing the same way: a leak
 
 
-def sandwich_scene(cloth: bool) -> dict:
-    """Two slabs of fluid at rest, without gravity, 19 x 19 x 3 particles at 1 cm each, on either side of z = 0.2 m:
-    the layers next to that plane lie half a spacing from it; with ``cloth``, a pinned sheet lies in it."""
+def slabs_scene(name: str, bottoms: list[float], cloth: bool = True, coupling: str = "exact") -> dict:
+    """Slabs of fluid at rest, without gravity, each 19 x 19 x 3 particles at 1 cm from its bottom z in ``bottoms``
+    [m] (a block's layers lie half a spacing inside it), 3 mm off the sheet's 1 cm grid so that particles project
+    inside its faces; with ``cloth``, a pinned sheet lies in z = 0.2 m."""
     scene = {
-        "name": "sandwich",
-        "simulation": {"dt": 1e-4, "frame_rate": 60.0, "frames": 1, "coupling": "exact", "cloth_collision": False},
+        "name": name,
+        "simulation": {"dt": 1e-4, "frame_rate": 60.0, "frames": 1, "coupling": coupling, "cloth_collision": False},
         "domain": {"lower": [-0.2, -0.2, 0.0], "upper": [0.2, 0.2, 0.4]},
         "fluid": {
-            "particle_count": 2 * 1083,
+            "particle_count": len(bottoms) * 1083,
             "spacing": 0.01,
             "speed_of_sound": 15.0,
             "viscosity": 1.0,
             "gravity": [0.0, 0.0, 0.0],
-            "blocks": [
-                # 3 mm off the sheet's 1 cm grid, so that particles project inside its faces
-                {"lower": [-0.092, -0.092, 0.2], "upper": [0.098, 0.098, 0.23]},
-                {"lower": [-0.092, -0.092, 0.17], "upper": [0.098, 0.098, 0.2]},
-            ],
+            "blocks": [{"lower": [-0.092, -0.092, z], "upper": [0.098, 0.098, z + 0.03]} for z in bottoms],
         },
     }
     if cloth:
         sheet = {"resolution": [31, 31], "size": [0.3, 0.3], "center": [0.0, 0.0, 0.2], "pin": "all"}
         scene["cloth"] = [{**sheet, "stretch_stiffness": 2000.0, "shear_stiffness": 1000.0}]
     return scene
+
+
+def sandwich_scene(cloth: bool) -> dict:
+    """Two slabs on either side of z = 0.2 m, the layers next to that plane half a spacing from it (``slabs_scene``)."""
+    return slabs_scene("sandwich", [0.2, 0.17], cloth)
 
 
 def test_a_particle_that_has_leaked_counts_no_wall_density():
@@ -317,32 +319,9 @@ def test_a_particle_that_has_leaked_counts_no_wall_density():
 
 
 def pressed_scene(coupling: str, depth: float) -> dict:
-    """A slab of fluid at rest, without gravity, 19 x 19 x 3 particles at 1 cm, on a pinned sheet in z = 0.2 m with
-    its lowest layer ``depth`` [m] above the sheet: at 1 cm, the rest spacing, it rests; nearer, it is in contact."""
-    lower = 0.2 + depth - 0.005  # a block's layers lie half a spacing inside it
-    return {
-        "name": "pressed",
-        "simulation": {"dt": 1e-4, "frame_rate": 60.0, "frames": 1, "coupling": coupling, "cloth_collision": False},
-        "domain": {"lower": [-0.2, -0.2, 0.0], "upper": [0.2, 0.2, 0.4]},
-        "fluid": {
-            "particle_count": 1083,
-            "spacing": 0.01,
-            "speed_of_sound": 15.0,
-            "viscosity": 1.0,
-            "gravity": [0.0, 0.0, 0.0],
-            "blocks": [{"lower": [-0.092, -0.092, lower], "upper": [0.098, 0.098, lower + 0.03]}],
-        },
-        "cloth": [
-            {
-                "resolution": [31, 31],
-                "size": [0.3, 0.3],
-                "center": [0.0, 0.0, 0.2],
-                "pin": "all",
-                "stretch_stiffness": 2000.0,
-                "shear_stiffness": 1000.0,
-            }
-        ],
-    }
+    """One slab on the pinned sheet in z = 0.2 m with its lowest layer ``depth`` [m] above it (``slabs_scene``): at
+    1 cm, the rest spacing, it rests; nearer, it is in contact."""
+    return slabs_scene("pressed", [0.2 + depth - 0.005], coupling=coupling)
 
 
 @pytest.mark.parametrize("coupling", ["exact", "harada2007"])

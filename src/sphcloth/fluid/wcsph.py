@@ -199,7 +199,7 @@ def compute_fluid_density(
     # the sheet's wall table stands for the fluid beyond it, seen from the particle's kept side; one that has leaked
     # (d < 0) is in that fluid, whose particles it already sums: read at d = 0 the table doubled a leaked slab's density
     # (tests/test_coupling_exact.py), and in an experiment on fold at 65,536 particles such a particle at 1.5 rho0 was
-    # thrown off at 13 m/s
+    # thrown off at 13 m/s.
     # Nearer than the rest spacing a particle is in contact with the sheet, which eq. 7 resolves; the table is read at
     # the spacing there, the fluid's own layering at rest. Read at d, the virtual layer's overlap (810 kg/m^3 at d = 0
     # against 195 at the spacing) raised particles that a moving sheet pressed to 0.01-0.1 h to 1.25-1.65 rho0, and
