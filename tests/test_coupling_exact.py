@@ -253,6 +253,42 @@ def test_side_is_observed_anew_over_a_flap_folded_onto_the_sheet():
     assert d[1] < 0  # kept across two flap triangles facing the same way: a leak
 
 
+def test_a_kept_side_counts_a_leak_only_within_one_step_of_the_face():
+    # Reference: a particle crosses the cloth at most LEAK_REACH h a step (CFL: 0.4 h at the speed of sound), so one
+    # found on the other side of a face from its kept side, with the closest point inside the face, has leaked only
+    # if it lies within that reach of the face. Farther it cannot have crossed since the last step: its kept side was
+    # wrong (adopted at a fold's crease, where the pseudo-normal averages faces of opposite orientation: fold at
+    # 65,536 particles, 0.79 h) and it is observed anew, not counted and not pushed through the cloth.
+    sheet = ClothSheet(resolution=(17, 17), size=(0.32, 0.32), center=(0.0, 0.0, 0.0), pin="all")
+    b = ModelBuilder(
+        domain_lower=(-0.5, -0.5, -0.5), domain_upper=(0.5, 0.5, 0.5), spacing=0.01, dt=2e-4, coupling="exact"
+    )
+    h = 2.0 * 0.01
+    heights = [0.79 * h, 0.3 * h, 0.79 * h]
+    pts = np.array([[-0.005 + 0.04 * k, 0.003, z] for k, z in enumerate(heights)])
+    b._add_points(pts, (0.0, 0.0, 0.0))
+    b.add_cloth_sheet(sheet)
+    sim = Simulator(b.finalize("cpu"), threads=1)
+    assert sim.model.fluid_smoothing_length == pytest.approx(h)
+    tri = sim.model.cloth_tri_np
+    x = sim.model.cloth_x0.astype(np.float64)
+    corners = x[tri]
+    assert np.all(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])[:, 2] > 0)  # facing up
+    closest, _ = closest_triangles(sim)
+    # kept below (side bit 0) for the first two, in contact; the third keeps the side it is on
+    codes = [4 * int(closest[0]) + 2, 4 * int(closest[1]) + 2, 4 * int(closest[2]) + 2 + 1]
+    side = np.full(sim.model.fluid_particle_capacity, -1, np.int32)
+    side[:3] = codes
+    sim.state_0.fluid_cloth_side.assign(side)
+    closest, d = closest_triangles(sim)
+    t = sim.state_1
+    out = t.fluid_cloth_side.numpy()[np.argsort(t.fluid_id.numpy()[:3])]
+    np.testing.assert_allclose(np.abs(d), heights, rtol=1e-5)
+    assert out[0] % 2 == 1 and d[0] > 0, (out, d)  # beyond the reach: observed anew, above, no leak
+    assert out[1] % 2 == 0 and d[1] < 0, (out, d)  # within it: kept below, a leak
+    assert out[2] % 2 == 1 and d[2] > 0, (out, d)
+
+
 def slabs_scene(name: str, bottoms: list[float], cloth: bool = True, coupling: str = "exact") -> dict:
     """Slabs of fluid at rest, without gravity, each 19 x 19 x 3 particles at 1 cm from its bottom z in ``bottoms``
     [m] (a block's layers lie half a spacing inside it), 3 mm off the sheet's 1 cm grid so that particles project
@@ -309,8 +345,10 @@ def test_a_particle_that_has_leaked_counts_no_wall_density():
 
     bare, sheet = densities(False), densities(True)
     leaked = [k for k, (_, d) in sheet.items() if d < 0.0]
-    assert len(leaked) > 300  # the lower slab's layers within h of the sheet, over its faces
-    assert all(k[2] < 2000 for k in leaked)
+    # the lower slab's layer next to the sheet (0.25 h below it), over its faces; the next layer, 0.75 h below, is
+    # farther than a particle crosses in one step (LEAK_REACH): observed anew on its own side, not leaked
+    assert len(leaked) > 140
+    assert all(k[2] == 1950 for k in leaked)
     for k in leaked:
         assert sheet[k][0] == pytest.approx(bare[k][0], rel=1e-6)
     # and the upper slab, on its kept side, does count the sheet's wall

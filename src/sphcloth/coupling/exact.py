@@ -26,11 +26,11 @@ while the particle stays in contact. Across a change of closest triangle it is k
 kept triangle's plane too (as in ``harada2007``) and the two triangles face the same way: a mesh made consistently
 oriented (``cloth.mesh``) has two sides as a whole, and the swept test keeps particles from crossing, but where the
 sheet bends sharply or a flap has turned over onto it a particle can face the other side of the new triangle without
-having crossed anything; there it is observed anew. A particle observed on
-the other side than its kept one has leaked (negative distance, counted). As in ``harada2007`` a particle whose
-projection falls beyond a border edge of its closest triangle feels no force (fluid falls past a sheet's edges).
-Both methods give the same per-particle outputs (``fluid_cloth_distance``, ``fluid_cloth_side``) to the density and
-the fluid forces.
+having crossed anything; there it is observed anew. A particle observed on the other side than its kept one has leaked
+(negative distance, counted) if it is near enough to have crossed within the step (``LEAK_REACH``); farther, the kept
+side was wrong, and it is observed anew. As in ``harada2007`` a particle whose projection falls beyond a border edge of
+its closest triangle feels no force (fluid falls past a sheet's edges). Both methods give the same per-particle
+outputs (``fluid_cloth_distance``, ``fluid_cloth_side``) to the density and the fluid forces.
 """
 
 from __future__ import annotations
@@ -52,6 +52,11 @@ from .harada2007 import (
 
 CROSSING_GAP = 0.05
 """How far short of the surface a particle stopped at the cloth is left, as a fraction of the spacing."""
+
+LEAK_REACH = wp.constant(0.5)
+"""How far past the cloth [fraction of h] a particle on the other side from its kept one can be and still have
+crossed within the step: at the CFL bound a particle moves 0.4 h a step at the speed of sound. Farther, its kept side
+was not what it faces (see ``compute_closest_cloth_point``) and it is observed anew."""
 
 
 @wp.func
@@ -169,7 +174,11 @@ def compute_closest_cloth_point(
     # it is observed anew too: in a crumpled region the pseudo-normal averages faces of opposite orientation, and its
     # sign flipped from one step to the next for a particle that stayed 0.5 h from the cloth. A particle that did
     # cross the face itself is past its plane with q inside: that is a leak (the swept test should have stopped it),
-    # kept and counted.
+    # kept and counted. But only within the reach of one step (``LEAK_REACH``): a side adopted at an edge of a fold,
+    # where the pseudo-normal averages faces of opposite orientation, can disagree with the face that the particle
+    # then faces, with no crossing (fold at 65,536: a particle between the two layers of a fold, 0.79 h from each,
+    # kept the side that the crease's pseudo-normal gave it; one step later q lay inside the face, 0.79 h on the
+    # face's other side, and it read as a leak that the penalty would push through the layer).
     side = observed
     if kept >= 0 and side_in_contact(kept) == 1 and cloth_tri_sheet[side_triangle(kept)] == cloth_tri_sheet[t]:
         kt = side_triangle(kept)
@@ -183,8 +192,10 @@ def compute_closest_cloth_point(
             past_kept = (wp.dot(kn, x - ka) >= 0.0) != (side_bit(kept) == 1)
             if past_kept and wp.dot(kn, n) > 0.0:
                 side = side_bit(kept)
-    fluid_cloth_side[i] = side_code(t, 1, side)
     d = wp.length(r)
+    if side != observed and d >= LEAK_REACH * h:
+        side = observed
+    fluid_cloth_side[i] = side_code(t, 1, side)
     if side != observed:
         d = -d  # on the far side from the kept one: a leak
     fluid_cloth_distance[i] = d
