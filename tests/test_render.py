@@ -1,5 +1,7 @@
 """Rendered preview and fluid surface: a small run renders a decodable, non-blank video; the surface mesh is right."""
 
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -8,7 +10,8 @@ from helpers import viscous_copy
 
 from sphcloth.cli import main
 from sphcloth.recorder import Recorder
-from sphcloth.render.surface import SurfaceMesher, decode_ply, encode_ply
+from sphcloth.render import SURFACE_METHODS
+from sphcloth.render.surface import decode_ply, encode_ply, make_surface_mesher
 from sphcloth.render.video import SceneRenderer, VideoRecorder, frame_camera, speed_colors
 from sphcloth.run import run_scene
 from sphcloth.scene import load_scene
@@ -120,30 +123,70 @@ def test_speed_colours_run_from_dark_to_light_blue():
     assert c[1].sum() > c[0].sum()
 
 
-def test_surface_of_a_ball_of_particles_is_a_sphere_of_its_radius():
-    # a ball of radius 0.1 m sampled on a cubic lattice of spacing s
+# per method: how far the median vertex may lie from the ball's radius, and the largest spread of the vertices' radii,
+# in spacings. The colour field's level set is bumpy at the particle scale (measured spread 0.60 s); splashsurf's
+# smoothing flattens the bumps (0.35 s) and shrinks the ball a little (median radius 0.992 R)
+BALL_TOLERANCES = {"colour-field": (1.0, 1.5), "splashsurf": (0.5, 0.6)}
+
+
+@pytest.mark.parametrize("method", SURFACE_METHODS)
+def test_surface_of_a_ball_of_particles_is_a_sphere_of_its_radius(method):
+    # a ball of radius 0.1 m sampled on a cubic lattice of spacing s: the surface is a closed sphere of radius about
+    # R, wound outwards, enclosing the ball's volume 4/3 pi R^3 (the particles' own volume n s^3 is 0.994 of it)
     s, radius = 0.01, 0.1
     g = np.arange(-radius, radius + s / 2, s)
     x = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
     x = x[np.linalg.norm(x, axis=1) <= radius].astype(np.float32)
-    vertices, triangles = SurfaceMesher(s).extract(x)
+    vertices, triangles = make_surface_mesher(s, method).extract(x)
+    assert vertices.dtype == np.float32 and triangles.dtype == np.int32
     assert len(triangles) > 500
     assert triangles.min() >= 0 and triangles.max() < len(vertices)
     r = np.linalg.norm(vertices, axis=1)
-    # the 0.5 level of the colour field lies about half a spacing outside the outermost particles
-    assert abs(np.median(r) - radius) < 1.0 * s
-    assert r.max() - r.min() < 1.5 * s
+    off, spread = BALL_TOLERANCES[method]
+    assert abs(np.median(r) - radius) < off * s
+    assert r.max() - r.min() < spread * s
     # closed: every edge is shared by two triangles
     edges = np.sort(np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]]), axis=1)
     _, counts = np.unique(edges, axis=0, return_counts=True)
     assert np.all(counts == 2)
+    # wound outwards, enclosing the ball's volume (measured: 0.98 of it for the colour field, 0.97 for splashsurf)
+    v = vertices.astype(np.float64)
+    volume = np.einsum("ij,ij->i", v[triangles[:, 0]], np.cross(v[triangles[:, 1]], v[triangles[:, 2]])).sum() / 6.0
+    assert volume == pytest.approx(4.0 / 3.0 * np.pi * radius**3, rel=0.05)
     v2, t2 = decode_ply(encode_ply(vertices, triangles))
     assert np.array_equal(v2, vertices) and np.array_equal(t2, triangles)
 
 
-def test_surface_of_no_fluid_is_empty():
-    vertices, triangles = SurfaceMesher(0.01).extract(np.zeros((0, 3), np.float32))
+@pytest.mark.parametrize("method", SURFACE_METHODS)
+def test_surface_of_no_fluid_is_empty(method):
+    vertices, triangles = make_surface_mesher(0.01, method).extract(np.zeros((0, 3), np.float32))
     assert vertices.shape == (0, 3) and triangles.shape == (0, 3)
+
+
+def test_unknown_surface_method_is_refused():
+    with pytest.raises(ValueError, match="surface method 'anisotropic'"):
+        make_surface_mesher(0.01, "anisotropic")
+
+
+def test_surface_methods_from_the_command_line(tmp_path):
+    # as users run it, in a subprocess: both methods write one closed-ish PLY per frame; a wrong name exits 2 in one
+    # line naming the option and the value
+    scene = small_drops(tmp_path)
+    for method in SURFACE_METHODS:
+        out = tmp_path / method
+        args = ["run", str(scene), "--particles", "2048", "--frames", "2", "--surface", "--no-video", "--no-progress"]
+        args += ["--surface-method", method, "--out", str(out), "--device", "cpu"]
+        result = subprocess.run([sys.executable, "-m", "sphcloth.cli", *args], capture_output=True, text=True)
+        assert result.returncode == 0, result.stderr[-2000:]
+        meshes = sorted((out / "surface").glob("surface_*.ply"))
+        assert [m.name for m in meshes] == ["surface_00000.ply", "surface_00001.ply"], method
+        vertices, triangles = decode_ply(meshes[-1].read_bytes())
+        assert len(triangles) > 100 and triangles.max() < len(vertices), method
+    args = ["run", str(scene), "--surface", "--surface-method", "anisotropic", "--out", str(tmp_path / "bad")]
+    result = subprocess.run([sys.executable, "-m", "sphcloth.cli", *args], capture_output=True, text=True)
+    assert result.returncode == 2
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and "--surface-method" in lines[0] and "anisotropic" in lines[0], result.stderr
 
 
 def test_cli_surface_writes_meshes_and_renders_them(tmp_path, capsys):

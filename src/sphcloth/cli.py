@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from .render import SURFACE_METHODS
+
 EXIT_BAD_INPUT = 2
 EXIT_UNSTABLE = 3
 EXIT_STALLED = 4  # watchdog.EXIT_STALLED
@@ -99,6 +101,12 @@ def build_parser() -> argparse.ArgumentParser:
     # -- preview (sphcloth.render) --
     run.add_argument("--no-video", action="store_true", help="write no preview.mp4 / preview.png")
     run.add_argument("--surface", action="store_true", help="render the fluid surface; save surface/surface_NNNNN.ply")
+    run.add_argument(
+        "--surface-method",
+        choices=SURFACE_METHODS,
+        default=SURFACE_METHODS[0],
+        help="how --surface meshes the fluid: splashsurf (smoothed, the default) or colour-field (Warp marching cubes)",
+    )
     # -- end preview --
     # -- exports and checkpoints (sphcloth.export, sphcloth.checkpoint) --
     run.add_argument("--export", default=None, help="also write these formats, comma-separated: usd, ply, vtk")
@@ -213,11 +221,11 @@ def preview_recorders(args) -> list:
     if not args.no_video:
         from .render.video import VideoRecorder
 
-        return [VideoRecorder(surface=args.surface, save_surface=args.surface)]
+        return [VideoRecorder(surface=args.surface, save_surface=args.surface, surface_method=args.surface_method)]
     if args.surface:
         from .render.surface import SurfaceWriter
 
-        return [SurfaceWriter()]
+        return [SurfaceWriter(args.surface_method)]
     return []
 
 

@@ -3,7 +3,10 @@
 Both are Recorders. Importing this package is cheap: pyvista, VTK and imageio load when a recorder first renders.
 """
 
-__all__ = ["SurfaceMesher", "SurfaceWriter", "VideoRecorder"]
+__all__ = ["SURFACE_METHODS", "SurfaceMesher", "SurfaceWriter", "VideoRecorder"]
+
+SURFACE_METHODS = ("splashsurf", "colour-field")
+"""Fluid surface reconstruction methods by name (``surface.make_surface_mesher``); the first is the default."""
 
 
 def __getattr__(name):

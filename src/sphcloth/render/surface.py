@@ -1,4 +1,6 @@
-"""The fluid surface: a smoothed colour field of the particles on a node grid, meshed by Warp's marching cubes.
+"""The fluid surface. Two methods, chosen by name (``SURFACE_METHODS``, ``make_surface_mesher``): ``splashsurf``
+(the default, ``splashsurf.py``) and ``colour-field``, this module's own: a smoothed colour field of the particles on
+a node grid, meshed by Warp's marching cubes.
 
 The colour field is c(x) = sum_j V_j W(|x - x_j|, R) with the rest volume V_j = s^3 of a particle of spacing s and
 the poly6 kernel W(r, R) = 315 / (64 pi R^3) (1 - r^2 / R^2)^3 of radius R = ``radius_ratio`` s (Müller, Charypar,
@@ -9,6 +11,7 @@ hold more than ``max_nodes`` nodes. Marching cubes is ``warp.geometry.IsoSurface
 and CUDA alike in Warp 1.19.
 
 Limitations: blobby at the particle scale (isotropic kernel), and thin sheets thinner than about one spacing vanish.
+splashsurf smooths those bumps away at about the same cost or less (``benchmarks/surface.py``), hence the default.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ import numpy as np
 import warp as wp
 
 from ..recorder import Recorder, atomic_write_bytes
+from . import SURFACE_METHODS
 
 
 @wp.kernel
@@ -109,7 +113,22 @@ class SurfaceMesher:
         verts, indices = IsoSurfaceMarchingCubes.extract(
             field, self.threshold, lower=tuple(lower.tolist()), upper=tuple(top.tolist())
         )
-        return verts.numpy().astype(np.float32), indices.numpy().reshape(-1, 3).astype(np.int32)
+        # Warp's marching cubes winds its triangles inwards (a ball's signed volume came out negative): turned outwards,
+        # as the PLY files' readers expect
+        triangles = indices.numpy().reshape(-1, 3)[:, ::-1].astype(np.int32)
+        return verts.numpy().astype(np.float32), np.ascontiguousarray(triangles)
+
+
+def make_surface_mesher(spacing: float, method: str = SURFACE_METHODS[0]):
+    """The mesher of ``method`` (``SURFACE_METHODS``) for particles of spacing ``spacing`` [m]: an object whose
+    ``extract(fluid_x)`` returns (vertices, triangles)."""
+    if method == "splashsurf":
+        from .splashsurf import SplashsurfMesher
+
+        return SplashsurfMesher(spacing)
+    if method == "colour-field":
+        return SurfaceMesher(spacing)
+    raise ValueError(f"surface method {method!r}: expected one of {', '.join(SURFACE_METHODS)}")
 
 
 def encode_ply(vertices: np.ndarray, triangles: np.ndarray) -> bytes:
@@ -142,27 +161,33 @@ def surface_path(out_dir, frame_index: int) -> Path:
     return Path(out_dir) / "surface" / f"surface_{frame_index:05d}.ply"
 
 
-def load_surface_kernels(device: str = "cpu"):
-    """Load (compile if needed) the colour-field and marching-cubes kernels on this thread, the main one: a Warp
-    module first loaded on a renderer's thread could deadlock against an import on the main thread (``runtime``).
-
-    Warp's marching cubes lives in a module ``wp.load_module`` does not list, so a tiny surface is extracted instead.
-    """
+def load_surface_kernels(device: str = "cpu", method: str = SURFACE_METHODS[0]):
+    """Load ``method``'s code on this thread, the main one: a C extension or a Warp module first loaded on a
+    renderer's thread could deadlock against an import on the main thread (``runtime``). For the colour field,
+    compile its kernels and Warp's marching cubes, which lives in a module ``wp.load_module`` does not list, by
+    extracting a tiny surface; for splashsurf, import its extension and run it once (its thread pool starts then)."""
     spacing = 0.01
     cube = np.stack(np.meshgrid(*[np.arange(3) * spacing] * 3, indexing="ij"), -1).reshape(-1, 3)
-    SurfaceMesher(spacing, device=device).extract(cube)
+    if method == "colour-field":
+        SurfaceMesher(spacing, device=device).extract(cube)
+    else:
+        make_surface_mesher(spacing, method).extract(cube)
 
 
 class SurfaceWriter(Recorder):
-    """Writes the fluid surface of every frame as ``out_dir/surface/surface_00000.ply`` ... (binary PLY, metres)."""
+    """Writes the fluid surface of every frame as ``out_dir/surface/surface_00000.ply`` ... (binary PLY, metres), by
+    ``method`` (``SURFACE_METHODS``)."""
+
+    def __init__(self, method: str = SURFACE_METHODS[0]):
+        self.method = method
 
     def prepare(self):
-        load_surface_kernels()
+        load_surface_kernels(method=self.method)
 
     def begin(self, run_info: dict):
         self.out_dir = Path(run_info["out_dir"])
         (self.out_dir / "surface").mkdir(parents=True, exist_ok=True)
-        self.mesher = SurfaceMesher(run_info["spacing"])
+        self.mesher = make_surface_mesher(run_info["spacing"], self.method)
 
     def log_frame(self, frame: dict):
         vertices, triangles = self.mesher.extract(frame["fluid_x"])

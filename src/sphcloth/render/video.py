@@ -237,6 +237,7 @@ class VideoRecorder(Recorder):
         fps: frames per second of the video.
         surface: render the fluid surface instead of spheres.
         save_surface: also write each frame's surface mesh to ``out_dir/surface/surface_00000.ply`` ...
+        surface_method: how the surface is made (``surface.SURFACE_METHODS``; default splashsurf).
         background: render in a background thread (the default), else inside ``log_frame``.
         queue_size: frames that may wait for the renderer before ``log_frame`` blocks.
     """
@@ -248,6 +249,7 @@ class VideoRecorder(Recorder):
         fps: int = 30,
         surface: bool = False,
         save_surface: bool = False,
+        surface_method: str = "splashsurf",
         background: bool = True,
         queue_size: int = 8,
     ):
@@ -257,6 +259,7 @@ class VideoRecorder(Recorder):
         self.fps = int(fps)
         self.surface = surface
         self.save_surface = save_surface
+        self.surface_method = surface_method
         self.background = background
         self.queue_size = queue_size
         self.render_seconds: list[float] = []
@@ -274,7 +277,7 @@ class VideoRecorder(Recorder):
         if self.surface or self.save_surface:
             from .surface import load_surface_kernels
 
-            load_surface_kernels()
+            load_surface_kernels(method=self.surface_method)
 
     def begin(self, run_info: dict):
         self.run_info = run_info
@@ -342,10 +345,10 @@ class VideoRecorder(Recorder):
             self._renderer = SceneRenderer(self.run_info, size=self.size, surface=self.surface)
         mesh = None
         if self.surface or self.save_surface:
-            from .surface import SurfaceMesher, encode_ply, surface_path
+            from .surface import encode_ply, make_surface_mesher, surface_path
 
             if self._mesher is None:
-                self._mesher = SurfaceMesher(self.run_info["spacing"])
+                self._mesher = make_surface_mesher(self.run_info["spacing"], self.surface_method)
                 (self.out_dir / "surface").mkdir(parents=True, exist_ok=True)
             mesh = self._mesher.extract(frame["fluid_x"])
             if self.save_surface:
