@@ -28,6 +28,12 @@ def test_column_at_rest_is_hydrostatic():
     assert speed.max() < 0.05 * v_ref, (speed.max(), v_ref)
     # weakly compressible: mean density within 1 % of rho0 (the Tait EOS allows ~ g H / c^2 = 0.8 % here)
     assert abs(rho.mean() / rho0 - 1.0) < 0.01
+    # stats.json's compression is max(rho - rho0, 0) / rho0, its mean and max over the particles
+    stats = run.stats["frames"][-1]
+    compression = np.maximum(rho.astype(np.float64) / rho0 - 1.0, 0.0)
+    assert stats["compression_mean"] == pytest.approx(compression.mean(), rel=1e-5, abs=1e-9)
+    assert stats["compression_max"] == pytest.approx(compression.max(), rel=1e-5)
+    assert stats["dt"] == run.model.dt
     # p = rho0 g (H - z): fit the slope of pressure against depth below the free surface, away from the surface
     # and the side walls (within h of them the kernel sum is incomplete); WCSPH pressure is noisy at the 10 % level
     sim = run.sim
@@ -40,6 +46,13 @@ def test_column_at_rest_is_hydrostatic():
     inner = (depth > h) & np.all((xs[:, :2] > h) & (xs[:, :2] < 0.12 - h), axis=1)
     slope, _ = np.polyfit(depth[inner], p[inner], 1)
     assert abs(slope / (rho0 * G) - 1.0) < 0.15, slope / (rho0 * G)
+    # and the compression there follows the linearised Tait EOS, rho / rho0 - 1 = p / (rho0 c^2) = g d / c^2 (measured
+    # median ratio 1.14: WCSPH's noise, and the depth taken from the top particle, half a spacing below the surface);
+    # at the box's bottom edges, where two walls' tables add, it is 2.2-2.7 times the bottom's g H / c^2
+    c = run.model.fluid_speed_of_sound
+    rho_inner = sim.fluid_density.numpy()[:n][inner]
+    ratio = np.median(np.maximum(rho_inner / rho0 - 1.0, 0.0) / (G * depth[inner] / c**2))
+    assert 0.85 < ratio < 1.3, ratio
 
 
 def test_dam_break_stays_in_box_and_keeps_its_particles(tmp_path):

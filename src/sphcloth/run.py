@@ -192,6 +192,7 @@ class Run:
         force = sim.stat_force_on_cloth.numpy()[0]
         cs = self.model.cloth_solver
         strain = edge_strain(frame["cloth_x"], cs.stat_edges, cs.stat_rest) if len(cs.stat_edges) else np.zeros(1)
+        compression = np.maximum(rho.astype(np.float64) - rho0, 0.0) / rho0
         return {
             "frame": self.frames_done,
             "time": float(frame["time"]),
@@ -202,6 +203,10 @@ class Run:
             "max_speed": float(np.sqrt((v * v).sum(1).max())) if len(v) else 0.0,
             "density_error_mean": float(np.mean(np.abs(rho - rho0)) / rho0) if len(rho) else 0.0,
             "density_error_max": float(np.max(rho - rho0) / rho0) if len(rho) else 0.0,
+            # mean and max over the particles of max(rho - rho0, 0) / rho0, the compression SPlisHSPlasH reports
+            "compression_mean": float(np.mean(compression)) if len(rho) else 0.0,
+            "compression_max": float(np.max(compression)) if len(rho) else 0.0,
+            "dt": float(self.model.dt),
             "near_cloth_count": int(sim.stat_near_count.numpy()[0]),
             "force_on_cloth": [float(c) for c in force],
             "force_on_cloth_norm": float(np.linalg.norm(force)),
