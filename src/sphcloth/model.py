@@ -13,12 +13,14 @@ import math
 import numpy as np
 import warp as wp
 
-from .cloth.mesh import ClothMesh, build_mesh
+from .cloth.mesh import ClothMesh, build_mesh, max_stable_dt_mesh
 from .cloth.sheet import ClothSheet, build_sheet
 from .sph_kernels import kernel_coefficients
-from .wall_tables import compute_wall_tables, lattice_kernel_sum
+from .wall_tables import compute_edge_tables, compute_wall_gradient_table, compute_wall_tables, lattice_kernel_sum
 
 COUPLING_NAMES = ("harada2007", "exact")
+PRESSURE_NAMES = ("wcsph", "dfsph")
+"""Pressure solvers (``fluid/<name>.py``): weakly compressible (Tait), or divergence-free (DFSPH)."""
 """Particle-cloth coupling methods (``coupling/<name>.py``): the paper's approximate distance, or the exact one."""
 
 
@@ -105,6 +107,10 @@ class Model:
         domain_lower, domain_upper [m]: the box walls.
     Cloth (mass-spring, section 4): see ``cloth_*`` attributes, all empty when the scene has no cloth.
     coupling: the particle-cloth coupling method, one of COUPLING_NAMES.
+    fluid_pressure_solver: the pressure solver, one of PRESSURE_NAMES; for ``dfsph``: fluid_max_density_error and
+        fluid_max_divergence_error (mean relative errors), fluid_max_iterations, fluid_cfl (dt = cfl spacing / max
+        speed, capped by dt), fluid_xsph (XSPH coefficient), wall_gradient_table [kg/m^4] (``wall_tables``).
+    cloth_stable_dt [s]: the cloth springs' stable step (inf without cloth); a longer fluid step substeps the cloth.
     """
 
     def __init__(self):
@@ -155,6 +161,12 @@ class ModelBuilder:
         seed: int = 0,
         jitter: float = 0.0,
         coupling: str = "harada2007",
+        pressure: str = "wcsph",
+        max_density_error: float = 0.001,
+        max_divergence_error: float = 0.001,
+        max_iterations: int = 100,
+        cfl: float = 0.4,
+        xsph: float = 0.0,
     ):
         self.domain_lower = np.asarray(domain_lower, dtype=np.float64)
         self.domain_upper = np.asarray(domain_upper, dtype=np.float64)
@@ -170,6 +182,14 @@ class ModelBuilder:
         if coupling not in COUPLING_NAMES:
             raise ModelError(f"coupling: '{coupling}' is not one of {', '.join(COUPLING_NAMES)}")
         self.coupling = coupling
+        if pressure not in PRESSURE_NAMES:
+            raise ModelError(f"pressure: '{pressure}' is not one of {', '.join(PRESSURE_NAMES)}")
+        self.pressure = pressure
+        self.max_density_error = float(max_density_error)
+        self.max_divergence_error = float(max_divergence_error)
+        self.max_iterations = int(max_iterations)
+        self.cfl = float(cfl)
+        self.xsph = float(xsph)
         self.fluid_points: list[np.ndarray] = []
         self.fluid_velocities: list[np.ndarray] = []
         self.emitters: list[Emitter] = []
@@ -255,6 +275,12 @@ class ModelBuilder:
         m.gravity = self.gravity.copy()
         m.dt = self.dt
         m.coupling = self.coupling
+        m.fluid_pressure_solver = self.pressure
+        m.fluid_max_density_error = self.max_density_error
+        m.fluid_max_divergence_error = self.max_divergence_error
+        m.fluid_max_iterations = self.max_iterations
+        m.fluid_cfl = self.cfl
+        m.fluid_xsph = self.xsph
         m.domain_lower = self.domain_lower.copy()
         m.domain_upper = self.domain_upper.copy()
         m.kernel_coefficients = kernel_coefficients(h)
@@ -263,6 +289,14 @@ class ModelBuilder:
         m.wall_density_table = wp.array(rho_wall, dtype=float, device=device)
         m.wall_viscosity_table = wp.array(visc_wall, dtype=float, device=device)
         m.wall_pressure_table = wp.array(press_wall, dtype=float, device=device)
+        grad_wall = compute_wall_gradient_table(s, h, m.fluid_particle_mass)
+        m.wall_gradient_table = wp.array(grad_wall, dtype=float, device=device)
+        rho_edge, grad_edge = compute_edge_tables(s, h, m.fluid_particle_mass) if self.pressure == "dfsph" else (
+            np.zeros((2, 2)),
+            np.zeros((2, 2)),
+        )
+        m.wall_edge_density_table = wp.array(rho_edge, dtype=float, device=device)
+        m.wall_edge_gradient_table = wp.array(grad_edge, dtype=float, device=device)
 
         rng = np.random.default_rng(self.seed)
         initial = np.concatenate(self.fluid_points) if self.fluid_points else np.zeros((0, 3))
@@ -291,6 +325,7 @@ class ModelBuilder:
 
     def _finalize_cloth(self, m: Model, device):
         built = [build_mesh(s) if isinstance(s, ClothMesh) else build_sheet(s) for s in self.sheets]
+        m.cloth_stable_dt = min((max_stable_dt_mesh(b) for b in built), default=math.inf)
         vertex_offset = 0
         x, mass, pinned, tri, tri_sheet, tri_boundary, damping = [], [], [], [], [], [], []
         springs = []

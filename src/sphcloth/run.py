@@ -31,7 +31,7 @@ def frame_snapshot(sim: Simulator, frame_index: int) -> dict:
     cloth_x = s.cloth_x.numpy().copy()  # on CPU .numpy() is a view the next steps overwrite
     frame = {
         "frame_index": frame_index,
-        "time": np.float64(sim.step_count * m.dt),
+        "time": np.float64(sim.time),
         "fluid_x": s.fluid_x.numpy()[:n][order],
         "fluid_v": s.fluid_v.numpy()[:n][order],
         "fluid_rho": sim.fluid_density.numpy()[:n][order],
@@ -87,6 +87,12 @@ class Run:
         """Called after every step (every frame under a CUDA graph): ``watchdog.Watchdog.beat``."""
         # an even count of substeps leaves the two double-buffered states where they began, as a replayed graph needs
         self._use_graph = wp.get_device(self.model.device).is_cuda and self.substeps % 2 == 0
+        # an adaptive step (DFSPH) is chosen on the host and its solvers read their errors back: no graph
+        self.adaptive = self.sim.fluid_solver.adaptive
+        if self.adaptive:
+            self._use_graph = False
+        self._frame_steps = []
+        """(dt [s], divergence iterations, density iterations) of each step of the frame in progress."""
         self._frame_graph = None
         self.stats = {
             "scene": scene.name,
@@ -136,6 +142,10 @@ class Run:
             # the capture recorded the steps without running them
             sim.state_0, sim.state_1, sim.step_count = before
         beat = self.heartbeat
+        self._frame_steps = []
+        if self.adaptive:
+            self._step_frame_adaptive(beat)
+            return
         if self._frame_graph is not None:
             wp.capture_launch(self._frame_graph)
             sim.step_count += self.substeps
@@ -147,6 +157,27 @@ class Run:
                 sim.step()
                 if beat is not None:
                     beat()
+
+    def _step_frame_adaptive(self, beat):
+        """Steps of dt = min(cfl spacing / max speed, simulation.dt) that land on the frame's end exactly: the frame
+        is cut into equal steps, and cut again for the rest of it when the flow speeds up (equal steps keep the
+        launches' recorded arguments, parallel notes)."""
+        sim = self.sim
+        end = (self.frames_done + 1) * self.frame_dt
+        dt = self.frame_dt / math.ceil(self.frame_dt / sim.fluid_solver.stable_dt() * (1.0 - 1e-9))
+        while True:
+            remaining = end - sim.time
+            if remaining <= 1e-9 * self.frame_dt:
+                break
+            limit = sim.fluid_solver.stable_dt()
+            if dt > limit * (1.0 + 1e-9) or dt > remaining * (1.0 + 1e-6):
+                dt = remaining / math.ceil(remaining / limit * (1.0 - 1e-9))
+            sim.set_dt(min(dt, remaining))
+            sim.step()
+            self._frame_steps.append((sim.dt, *sim.fluid_solver.iterations))
+            if beat is not None:
+                beat()
+        sim.time = end
 
     def _check(self, frame: dict):
         where = f"step {self.sim.step_count} (frame {self.frames_done}, t = {float(frame['time']):.4f} s)"
@@ -176,16 +207,27 @@ class Run:
         rho = frame["fluid_rho"]
         rho0 = self.model.fluid_rest_density
         force = sim.stat_force_on_cloth.numpy()[0]
+        compression = np.maximum(rho - rho0, 0.0) / rho0 if len(rho) else np.zeros(1)
+        steps = self._frame_steps or [(self.model.dt, 0, 0)] * self.substeps
+        substeps = len(steps)
         return {
             "frame": self.frames_done,
             "time": float(frame["time"]),
             "step": sim.step_count,
             "wall_time_s": wall,
-            "ms_per_step": 1e3 * wall / self.substeps,
+            "ms_per_step": 1e3 * wall / substeps,
+            "steps": substeps,
+            "dt": float(np.mean([s[0] for s in steps])),
+            "dt_min": float(min(s[0] for s in steps)),
+            "solver_iterations": float(np.mean([s[1] + s[2] for s in steps])),
+            "divergence_iterations": float(np.mean([s[1] for s in steps])),
+            "density_iterations": float(np.mean([s[2] for s in steps])),
             "fluid_active_count": int(len(v)),
             "max_speed": float(np.sqrt((v * v).sum(1).max())) if len(v) else 0.0,
             "density_error_mean": float(np.mean(np.abs(rho - rho0)) / rho0) if len(rho) else 0.0,
             "density_error_max": float(np.max(rho - rho0) / rho0) if len(rho) else 0.0,
+            "compression_mean": float(compression.mean()),
+            "compression_max": float(compression.max()),
             "near_cloth_count": int(sim.stat_near_count.numpy()[0]),
             "force_on_cloth": [float(c) for c in force],
             "force_on_cloth_norm": float(np.linalg.norm(force)),

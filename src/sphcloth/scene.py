@@ -118,7 +118,33 @@ class FluidConfig(Strict):
     blocks: list[FluidBlock] = []
     spheres: list[FluidSphere] = []
     emitters: list[EmitterConfig] = []
-    pressure: Literal["wcsph"] = "wcsph"
+    pressure: Literal["wcsph", "dfsph"] = Field(
+        "wcsph", description="pressure solver: weakly compressible (Tait, the paper's) or divergence-free (DFSPH)"
+    )
+    max_density_error: Annotated[float, Field(gt=0, le=0.1)] = Field(
+        0.001, description="dfsph: mean compression the constant-density solver stops at (0.001 = 0.1 %)"
+    )
+    max_divergence_error: Annotated[float, Field(gt=0, le=0.1)] = Field(
+        0.001, description="dfsph: mean dt |D rho / Dt| / rho0 the divergence solver stops at"
+    )
+    max_iterations: Annotated[int, Field(ge=1, le=10000)] = Field(100, description="dfsph: iterations per solve")
+    cfl: Annotated[float, Field(gt=0, le=1.0)] = Field(
+        0.4, description="dfsph: dt = cfl spacing / max speed, capped by simulation.dt"
+    )
+    xsph: Annotated[float, Field(ge=0, le=0.5)] = Field(
+        0.0, description="dfsph: XSPH velocity smoothing coefficient (0: the physical viscosity alone)"
+    )
+
+    @model_validator(mode="after")
+    def _dfsph_only(self):
+        if self.pressure != "dfsph":
+            for key in DFSPH_ONLY:
+                if key in self.model_fields_set:
+                    raise ValueError(f"{key} applies to pressure = 'dfsph' only (pressure is '{self.pressure}')")
+        return self
+
+
+DFSPH_ONLY = ("max_density_error", "max_divergence_error", "max_iterations", "cfl", "xsph")
 
 
 MESH_ONLY = ("mesh", "scale", "pin_vertices", "pin_box")
@@ -356,13 +382,17 @@ def check_scene(scene: Scene, source: str = "scene", particles: int | None = Non
     n, spacing, dt = resolution(scene, particles)
     h = spacing * f.smoothing_ratio
     viscosity_floor = MIN_VISCOSITY_NUMBER * f.rest_density * f.speed_of_sound * h
-    if f.viscosity < viscosity_floor:
+    # the floor is WCSPH's: DFSPH has no acoustic modes to damp
+    if f.pressure == "wcsph" and f.viscosity < viscosity_floor:
         raise SceneError(
             f"{source}: fluid.viscosity: {f.viscosity:.4g} Pa s is below {viscosity_floor:.3g} Pa s = "
             f"{MIN_VISCOSITY_NUMBER} rho0 c h, under which the weakly compressible fluid does not damp its own "
             f"acoustic modes and goes unstable" + (f" at {n} particles" if particles is not None else "")
         )
     for name, limit in stable_dt_limits(scene, spacing).items():
+        # DFSPH has no speed of sound in its step (it adapts dt to the flow) and substeps the cloth
+        if f.pressure == "dfsph" and (name == "speed_of_sound" or name.startswith("cloth.")):
+            continue
         if dt > limit * (1.0 + 1e-9):
             scaled = "" if dt == scene.simulation.dt else f" ({dt:.4g} s at {n} particles, spacing {spacing:.4g} m)"
             words = LIMIT_WORDS.get(name) or f"the springs of {name}"
@@ -379,11 +409,13 @@ def check_speeds(scene: Scene, source: str, h: float, dt: float):
     """Initial and emitter speeds the time step can carry: |v| dt <= 0.4 h (CFL) and |v| below the speed of sound
     (above it the run stops as unstable); and fluid falling the domain's height stays below the speed of sound."""
     f = scene.fluid
-    limit = min(CFL_NUMBER * h / dt, f.speed_of_sound)
+    limit = min(CFL_NUMBER * h / dt, f.speed_of_sound) if f.pressure == "wcsph" else f.speed_of_sound
     why = (
         f"the most the time step carries: min(0.4 h / dt, c) = min({CFL_NUMBER * h / dt:.4g}, {f.speed_of_sound:.4g})"
         " m/s"
     )
+    if f.pressure == "dfsph":
+        why = f"fluid.speed_of_sound = {f.speed_of_sound:.4g} m/s, above which a run stops as unstable"
     speeds = [(f"fluid.blocks.{k}.velocity", float(np.linalg.norm(b.velocity))) for k, b in enumerate(f.blocks)]
     speeds += [(f"fluid.spheres.{k}.velocity", float(np.linalg.norm(s.velocity))) for k, s in enumerate(f.spheres)]
     speeds += [(f"fluid.emitters.{k}.speed", float(e.speed)) for k, e in enumerate(f.emitters)]
@@ -522,6 +554,12 @@ def build_model_builder(scene: Scene, *, particles: int | None = None, seed: int
         seed=scene.simulation.seed if seed is None else seed,
         jitter=scene.simulation.jitter,
         coupling=scene.simulation.coupling,
+        pressure=f.pressure,
+        max_density_error=f.max_density_error,
+        max_divergence_error=f.max_divergence_error,
+        max_iterations=f.max_iterations,
+        cfl=f.cfl,
+        xsph=f.xsph,
     )
     for b in f.blocks:
         builder.add_fluid_block(b.lower, b.upper, b.velocity)

@@ -8,6 +8,7 @@ is preallocated here; a step allocates nothing, copies nothing to the host and i
 
 from __future__ import annotations
 
+import math
 import sys
 
 import numpy as np
@@ -25,9 +26,17 @@ from .coupling.harada2007 import (
     compute_cloth_centroids,
     eval_fluid_cloth_forces,
 )
-from .fluid.emitter import apply_emitter, apply_emitter_count, apply_step_count
+from .fluid.dfsph import DFSPHSolver
+from .fluid.emitter import (
+    apply_emitter,
+    apply_emitter_count,
+    apply_emitter_count_timed,
+    apply_emitter_timed,
+    apply_step_count,
+)
 from .fluid.wcsph import (
     FluidParams,
+    WCSPHSolver,
     apply_cell_order,
     compute_fluid_density,
     eval_fluid_forces,
@@ -53,6 +62,8 @@ KERNEL_MODULES = tuple(
     for name in (
         "sphcloth.grid",
         "sphcloth.fluid.wcsph",
+        "sphcloth.fluid.dfsph",
+        "sphcloth.coupling.boundary",
         "sphcloth.fluid.emitter",
         "sphcloth.coupling.harada2007",
         "sphcloth.coupling.exact",
@@ -60,9 +71,24 @@ KERNEL_MODULES = tuple(
     )
 )
 
-PHASES = ("fluid_grid", "cloth_grid", "distance", "density", "coupling", "forces", "cloth", "integrate", "crossings")
+PHASES = (
+    "fluid_grid",
+    "cloth_grid",
+    "distance",
+    "density",
+    "divergence",
+    "coupling",
+    "forces",
+    "cloth",
+    "integrate",
+    "crossings",
+)
 COUPLINGS = {"harada2007": Harada2007Coupling, "exact": ExactCoupling}
 """Particle-cloth coupling methods by the name a scene gives (``simulation.coupling``), a file each in ``coupling``."""
+FLUID_SOLVERS = {"wcsph": WCSPHSolver, "dfsph": DFSPHSolver}
+"""Pressure solvers by the name a scene gives (``fluid.pressure``), a file each in ``fluid``."""
+CLOTH_DT_SAFETY = 0.9
+"""The cloth's substep stays below this share of its springs' stable step (as ``scene.resolution`` caps dt)."""
 
 
 class Simulator:
@@ -112,6 +138,16 @@ class Simulator:
         self.phase_hook = None
         self.coupling = COUPLINGS[model.coupling](self) if nt > 0 else None
         """The particle-cloth coupling method (``coupling.harada2007`` or ``coupling.exact``), None without cloth."""
+        self.dt = model.dt
+        """The time step [s] the next step takes: model.dt, or for an adaptive solver what ``set_dt`` gave."""
+        self._time = 0.0
+        self._previous_time = -1.0
+        self.fluid_solver = FLUID_SOLVERS[getattr(model, "fluid_pressure_solver", "wcsph")](self)
+        """The pressure solver (``fluid.wcsph`` or ``fluid.dfsph``): the fluid's phases of the step."""
+        # a fluid step longer than the cloth's stable one runs the cloth in substeps, through a spare buffer
+        self._cloth_spare = None
+        if self.fluid_solver.adaptive and nv > 0:
+            self._cloth_spare = (wp.zeros(nv, dtype=wp.vec3, device=d), wp.zeros(nv, dtype=wp.vec3, device=d))
 
     # -- construction -------------------------------------------------------------------------------------------
     def _fluid_params(self) -> FluidParams:
@@ -147,6 +183,22 @@ class Simulator:
         return s
 
     @property
+    def time(self) -> float:
+        """Simulated time [s] of the current state."""
+        if self.fluid_solver.adaptive:
+            return self._time
+        return self.step_count * self.model.dt
+
+    @time.setter
+    def time(self, value: float):
+        self._time = float(value)
+
+    def set_dt(self, dt: float):
+        """The next steps' time step [s] (adaptive solvers; ``run.Run`` picks it from ``fluid_solver.stable_dt``)."""
+        self.dt = float(dt)
+        self.params.dt = self.dt
+
+    @property
     def state(self) -> State:
         """The current state (after the last step)."""
         return self.state_0
@@ -160,12 +212,13 @@ class Simulator:
 
     # -- the step -----------------------------------------------------------------------------------------------
     def step(self):
-        """Advance one time step of ``model.dt`` seconds."""
+        """Advance one time step of ``self.dt`` seconds (``model.dt`` unless an adaptive solver's ``set_dt``)."""
         s, t = self.state_0, self.state_1
         self.emit_fluid(s)
         self.build_grids(s, t)
         self.compute_cloth_distance(t, s)
         self.compute_fluid_density(t)
+        self.solve_fluid_divergence(t)
         self.eval_coupling_forces(t, s)
         self.eval_fluid_forces(t)
         self.integrate_cloth(s, t)
@@ -173,6 +226,8 @@ class Simulator:
         self.solve_cloth_crossings(s, t)
         self.state_0, self.state_1 = t, s
         self.step_count += 1
+        self._previous_time = self._time
+        self._time += self.dt
 
     def _phase(self, name: str):
         if self.phase_hook is not None:
@@ -180,6 +235,9 @@ class Simulator:
 
     def emit_fluid(self, s: State):
         m = self.model
+        if self.fluid_solver.adaptive:
+            self._emit_fluid_timed(s)
+            return
         for e, offsets, emitted in zip(m.emitters, m.emitter_disc_offsets, self.emitter_emitted, strict=True):
             common = [s.step_index, m.dt]
             timing = [e.start, e.stop, e.layer_spacing / e.speed, e.capacity, m.fluid_particle_capacity]
@@ -202,6 +260,27 @@ class Simulator:
                 apply_emitter_count,
                 1,
                 inputs=[*common, *timing, len(e.disc_offsets)],
+                outputs=[emitted, s.fluid_active_count],
+            )
+        self.launcher.launch_whole(apply_step_count, 1, inputs=[], outputs=[s.step_index])
+
+    def _emit_fluid_timed(self, s: State):
+        """Emitters under a varying time step: discs due between the last step's time and this one's."""
+        m = self.model
+        for e, offsets, emitted in zip(m.emitters, m.emitter_disc_offsets, self.emitter_emitted, strict=True):
+            clock = [self._time, self._previous_time]
+            timing = [e.start, e.stop, e.layer_spacing / e.speed, e.capacity, m.fluid_particle_capacity]
+            self.launcher.launch_whole(
+                apply_emitter_timed,
+                len(e.disc_offsets),
+                inputs=[*clock, wp.vec3(*e.position), wp.vec3(*e.direction), e.speed, *timing, offsets, emitted,
+                        s.fluid_active_count],
+                outputs=[s.fluid_x, s.fluid_v, s.fluid_cloth_side],
+            )
+            self.launcher.launch_whole(
+                apply_emitter_count_timed,
+                1,
+                inputs=[*clock, *timing, len(e.disc_offsets)],
                 outputs=[emitted, s.fluid_active_count],
             )
         self.launcher.launch_whole(apply_step_count, 1, inputs=[], outputs=[s.step_index])
@@ -242,22 +321,14 @@ class Simulator:
             self.coupling.compute_distance(t, s)
 
     def compute_fluid_density(self, t: State):
+        """Density with the walls' and the cloth's contributions (and the pressure solver's per-particle factors)."""
         self._phase("density")
-        self.launcher.launch_rows(
-            compute_fluid_density,
-            self.model.fluid_particle_capacity,
-            inputs=[
-                self.params,
-                self.fluid_grid.params,
-                self.fluid_grid.row_start,
-                self.fluid_grid.cell_offset,
-                t.fluid_active_count,
-                t.fluid_x,
-                self.fluid_cloth_distance,
-                self.model.wall_density_table,
-            ],
-            outputs=[self.fluid_density, self.fluid_pressure],
-        )
+        self.fluid_solver.compute_density(t)
+
+    def solve_fluid_divergence(self, t: State):
+        """The divergence-free solve on the last step's velocities (DFSPH); nothing for WCSPH."""
+        self._phase("divergence")
+        self.fluid_solver.solve_divergence(t)
 
     def eval_coupling_forces(self, t: State, s: State):
         """Eq. 7-9 on the fluid (into ``fluid_acceleration``), then eq. 10-11 on the cloth and the step's counters."""
@@ -272,38 +343,35 @@ class Simulator:
         self.stat_force_on_cloth.zero_()
 
     def eval_fluid_forces(self, t: State):
-        """The SPH and box-wall forces (eq. 1-2, 7-9 at the walls), added to the coupling acceleration if any."""
+        """The SPH and box-wall forces (eq. 1-2, 7-9 at the walls), added to the coupling acceleration if any; for
+        DFSPH the non-pressure forces and the constant-density solve."""
         self._phase("forces")
-        self.launcher.launch_rows(
-            eval_fluid_forces,
-            self.model.fluid_particle_capacity,
-            inputs=[
-                self.params,
-                self.fluid_grid.params,
-                self.fluid_grid.row_start,
-                self.fluid_grid.cell_offset,
-                t.fluid_active_count,
-                t.fluid_x,
-                t.fluid_v,
-                self.fluid_density,
-                self.fluid_pressure,
-                int(self.model.cloth_tri_count > 0),
-                self.model.wall_viscosity_table,
-                self.model.wall_pressure_table,
-            ],
-            outputs=[self.fluid_acceleration],
-        )
+        self.fluid_solver.eval_forces(t)
 
     def integrate_cloth(self, s: State, t: State):
-        """Damped Verlet (eq. 3) of the cloth, ``s`` -> ``t``, with the springs (eq. 4) and the fluid's reaction."""
+        """Damped Verlet (eq. 3) of the cloth, ``s`` -> ``t``, with the springs (eq. 4) and the fluid's reaction; in
+        equal substeps when the step is longer than the springs allow (the fluid's force held over them)."""
         self._phase("cloth")
+        m = self.model
+        substeps = 1
+        if self._cloth_spare is not None and self.dt > CLOTH_DT_SAFETY * m.cloth_stable_dt:
+            substeps = math.ceil(self.dt / (CLOTH_DT_SAFETY * m.cloth_stable_dt))
+        dt = self.dt / substeps
+        source = (s.cloth_x, s.cloth_v)
+        for k in range(substeps):
+            # alternate so that the last substep lands in t
+            target = (t.cloth_x, t.cloth_v) if (substeps - k) % 2 == 1 else self._cloth_spare
+            self._integrate_cloth_once(source, target, dt)
+            source = target
+
+    def _integrate_cloth_once(self, source, target, dt: float):
         m, p = self.model, self.params
         self.launcher.launch_rows(
             integrate_cloth,
             m.cloth_vertex_count,
             inputs=[
-                s.cloth_x,
-                s.cloth_v,
+                source[0],
+                source[1],
                 self.cloth_fluid_force,
                 m.cloth_inv_mass,
                 m.cloth_damping,
@@ -314,20 +382,15 @@ class Simulator:
                 p.gravity,
                 p.domain_lower,
                 p.domain_upper,
-                m.dt,
+                dt,
             ],
-            outputs=[t.cloth_x, t.cloth_v],
+            outputs=[target[0], target[1]],
         )
 
     def integrate_fluid(self, t: State):
         """Symplectic Euler for the fluid, in place in ``t``."""
         self._phase("integrate")
-        self.launcher.launch_rows(
-            integrate_fluid,
-            self.model.fluid_particle_capacity,
-            inputs=[t.fluid_active_count, self.fluid_acceleration, self.model.dt],
-            outputs=[t.fluid_x, t.fluid_v],
-        )
+        self.fluid_solver.integrate(t)
 
     def solve_cloth_crossings(self, s: State, t: State):
         """Continuous contact (exact coupling): no particle passes through the cloth within the step."""

@@ -22,7 +22,7 @@ linear interpolation (``lookup_wall_table``).
 import numpy as np
 import warp as wp
 
-from .sph_kernels import poly6_np, viscosity_laplacian_np
+from .sph_kernels import poly6_np, spiky_gradient_np, viscosity_laplacian_np
 
 TABLE_SIZE = 64
 
@@ -60,6 +60,31 @@ def compute_wall_tables(spacing: float, h: float, particle_mass: float, rest_den
     return distances, density, viscosity, pressure
 
 
+def compute_wall_gradient_table(spacing: float, h: float, particle_mass: float) -> np.ndarray:
+    """grad_wall(d) = -m sum_j grad W_spiky(x - x_j) . n [kg/m^4], (TABLE_SIZE,), over the same virtual lattice.
+
+    The boundary term of a pressure solver that uses the spiky gradient (``fluid.dfsph``): the wall's particles
+    contribute sum_j m grad W = -grad_wall(d) n to a fluid particle at distance d along the wall's normal n (towards
+    the fluid), so the wall pushes back along n. Consistent with that solver's fluid-fluid gradient, where
+    ``press_wall`` is the derivative of the poly6 density.
+    """
+    distances = np.linspace(0.0, h, TABLE_SIZE)
+    k = int(np.ceil(h / spacing)) + 1
+    lateral = np.arange(-k, k + 1) * spacing
+    depth = -np.arange(0, k + 1) * spacing
+    gx, gy, gz = np.meshgrid(lateral, lateral, depth, indexing="ij")
+    wall = np.stack([gx.ravel(), gy.ravel(), gz.ravel()], axis=1)
+    offsets = (np.arange(4) + 0.5) / 4.0 * spacing
+    gradient = np.zeros(TABLE_SIZE)
+    for ox in offsets:
+        for oy in offsets:
+            for t, d in enumerate(distances):
+                gradient[t] -= spiky_gradient_np(np.array([ox, oy, d]) - wall, h)[:, 2].sum()
+    gradient *= particle_mass / len(offsets) ** 2
+    gradient[-1] = 0.0
+    return gradient
+
+
 @wp.func
 def lookup_wall_table(table: wp.array(dtype=float), d: float, inv_step: float):
     """Linear interpolation of a wall table at distance ``d`` [m]; zero at and beyond the support."""
@@ -70,3 +95,49 @@ def lookup_wall_table(table: wp.array(dtype=float), d: float, inv_step: float):
     k = int(q)
     t = q - float(k)
     return table[k] * (1.0 - t) + table[k + 1] * t
+
+
+def compute_edge_tables(spacing: float, h: float, particle_mass: float):
+    """Where two box walls meet, the overlap of their virtual lattices: the quarter space behind both, which the two
+    plane tables count twice. Returns (rho_edge [kg/m^3], grad_edge [kg/m^4]), each (TABLE_SIZE, TABLE_SIZE) over the
+    distances (d_a, d_b) to the two walls in [0, h]: the overlap's density, and -m sum grad W_spiky . n_a, its
+    gradient along wall a's normal (along b's it is grad_edge[j, i] by symmetry). A particle near an edge has
+    rho = rho_wall(d_a) + rho_wall(d_b) - rho_edge(d_a, d_b), and the gradients likewise (``fluid.dfsph``). The
+    three-wall corner's octant, counted once too few, is left out: its nearest point lies 0.87 h from a particle at
+    rest in the corner, 1.6 % of W(0)."""
+    distances = np.linspace(0.0, h, TABLE_SIZE)
+    k = int(np.ceil(h / spacing)) + 1
+    depth = -np.arange(0, k + 1) * spacing
+    lateral = np.arange(-k, k + 1) * spacing
+    ga, gb, gz = np.meshgrid(depth, depth, lateral, indexing="ij")
+    wall = np.stack([ga.ravel(), gb.ravel(), gz.ravel()], axis=1)
+    offsets = (np.arange(4) + 0.5) / 4.0 * spacing
+    da, db = np.meshgrid(distances, distances, indexing="ij")
+    density = np.zeros((TABLE_SIZE, TABLE_SIZE))
+    gradient = np.zeros((TABLE_SIZE, TABLE_SIZE))
+    for oz in offsets:
+        x = np.stack([da, db, np.full_like(da, oz)], axis=-1)[:, :, None, :] - wall[None, None]
+        density += poly6_np(np.linalg.norm(x, axis=-1), h).sum(-1)
+        gradient -= spiky_gradient_np(x, h)[..., 0].sum(-1)
+    density *= particle_mass / len(offsets)
+    gradient *= particle_mass / len(offsets)
+    density[-1, :] = density[:, -1] = 0.0
+    gradient[-1, :] = gradient[:, -1] = 0.0
+    return density, gradient
+
+
+@wp.func
+def lookup_edge_table(table: wp.array2d(dtype=float), da: float, db: float, inv_step: float):
+    """Bilinear interpolation of an edge table at distances (da, db) [m]; zero at and beyond the support."""
+    last = table.shape[0] - 1
+    qa = wp.max(da, 0.0) * inv_step
+    qb = wp.max(db, 0.0) * inv_step
+    if qa >= float(last) or qb >= float(last):
+        return 0.0
+    ka = int(qa)
+    kb = int(qb)
+    ta = qa - float(ka)
+    tb = qb - float(kb)
+    low = table[ka, kb] * (1.0 - tb) + table[ka, kb + 1] * tb
+    high = table[ka + 1, kb] * (1.0 - tb) + table[ka + 1, kb + 1] * tb
+    return low * (1.0 - ta) + high * ta

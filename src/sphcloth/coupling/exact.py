@@ -432,7 +432,7 @@ class ExactCoupling:
             solve_fluid_cloth_crossing,
             m.fluid_particle_capacity,
             inputs=[
-                m.dt,
+                sim.dt,
                 CROSSING_GAP * m.fluid_spacing,
                 m.fluid_particle_mass,
                 mesh.id,

@@ -87,3 +87,68 @@ def apply_emitter_count(
 @wp.kernel
 def apply_step_count(step_index: wp.array(dtype=int)):
     step_index[0] = step_index[0] + 1
+
+
+@wp.func
+def emitter_releases_between(time: float, previous_time: float, start: float, stop: float, interval: float):
+    """A disc is due at ``time`` [s] when its index changed since ``previous_time`` (negative: the first step)."""
+    layer = emitter_layer(time, start, stop, interval)
+    previous = -1
+    if previous_time >= 0.0:
+        previous = emitter_layer(previous_time, start, stop, interval)
+    return layer >= 0 and layer != previous
+
+
+@wp.kernel
+def apply_emitter_timed(
+    time: float,
+    previous_time: float,
+    position: wp.vec3,
+    direction: wp.vec3,
+    speed: float,
+    start: float,
+    stop: float,
+    interval: float,
+    budget: int,
+    capacity: int,
+    disc_offsets: wp.array(dtype=wp.vec3),
+    emitted: wp.array(dtype=int),
+    active_count: wp.array(dtype=int),
+    fluid_x: wp.array(dtype=wp.vec3),
+    fluid_v: wp.array(dtype=wp.vec3),
+    fluid_cloth_side: wp.array(dtype=int),
+):
+    """``apply_emitter`` for a time step that varies (``fluid.dfsph``): the host gives the times."""
+    k = wp.tid()
+    if not emitter_releases_between(time, previous_time, start, stop, interval):
+        return
+    if k >= budget - emitted[0]:
+        return
+    slot = active_count[0] + k
+    if slot >= capacity:
+        return
+    elapsed = time - (start + float(emitter_layer(time, start, stop, interval)) * interval)
+    fluid_x[slot] = position + disc_offsets[k] + direction * (speed * elapsed)
+    fluid_v[slot] = direction * speed
+    fluid_cloth_side[slot] = -1
+
+
+@wp.kernel
+def apply_emitter_count_timed(
+    time: float,
+    previous_time: float,
+    start: float,
+    stop: float,
+    interval: float,
+    budget: int,
+    capacity: int,
+    disc_count: int,
+    emitted: wp.array(dtype=int),
+    active_count: wp.array(dtype=int),
+):
+    if not emitter_releases_between(time, previous_time, start, stop, interval):
+        return
+    n = wp.min(disc_count, wp.min(budget - emitted[0], capacity - active_count[0]))
+    if n > 0:
+        emitted[0] = emitted[0] + n
+        active_count[0] = active_count[0] + n

@@ -166,11 +166,15 @@ def eval_fluid_forces(
     fluid_density: wp.array(dtype=float),
     fluid_pressure: wp.array(dtype=float),
     add_coupling: int,
+    pressure_terms: int,
     wall_viscosity_table: wp.array(dtype=float),
     wall_pressure_table: wp.array(dtype=float),
     fluid_acceleration: wp.array(dtype=wp.vec3),
 ):
-    """Writes each particle's acceleration [m/s^2]; with ``add_coupling`` it adds to the coupling's, already there."""
+    """Writes each particle's acceleration [m/s^2]; with ``add_coupling`` it adds to the coupling's, already there.
+
+    ``pressure_terms`` 0 leaves out the pressure gradient (a pressure solver such as ``fluid.dfsph`` applies it):
+    viscosity, gravity and the walls' penalty and viscosity only."""
     i = wp.tid() + index_offset
     if i >= active_count[0]:
         return
@@ -191,9 +195,10 @@ def eval_fluid_forces(
                 continue
             d = wp.sqrt(r2)
             rho_j = fluid_density[j]
-            a_pressure -= (p_i_over_rho2 + fluid_pressure[j] / (rho_j * rho_j)) * spiky_gradient(
-                r, d, p.h, p.spiky_coefficient
-            )
+            if pressure_terms != 0:
+                a_pressure -= (p_i_over_rho2 + fluid_pressure[j] / (rho_j * rho_j)) * spiky_gradient(
+                    r, d, p.h, p.spiky_coefficient
+                )
             a_viscous += (viscosity_laplacian(d, p.h, p.viscosity_coefficient) / rho_j) * (fluid_v[j] - vi)
     a = p.particle_mass * (a_pressure + (p.viscosity / rho_i) * a_viscous) + p.gravity
     a += box_wall_acceleration(p, xi, vi, rho_i, fluid_pressure[i], wall_viscosity_table, wall_pressure_table)
@@ -238,3 +243,71 @@ def apply_cell_order(
     fluid_v_out[i] = fluid_v[j]
     fluid_id_out[i] = fluid_id[j]
     fluid_cloth_side_out[i] = fluid_cloth_side[j]
+
+
+class WCSPHSolver:
+    """WCSPH for a ``Simulator`` (``sim``): the phases ``Simulator.step`` calls (density with the Tait pressure,
+    forces, symplectic Euler) at the model's fixed time step. No divergence phase, no iterations."""
+
+    name = "wcsph"
+    adaptive = False
+    iterations = (0, 0)
+
+    def __init__(self, sim):
+        self.sim = sim
+
+    def stable_dt(self) -> float:
+        return self.sim.model.dt
+
+    def _grid(self):
+        g = self.sim.fluid_grid
+        return [g.params, g.row_start, g.cell_offset]
+
+    def compute_density(self, t):
+        sim, m = self.sim, self.sim.model
+        sim.launcher.launch_rows(
+            compute_fluid_density,
+            m.fluid_particle_capacity,
+            inputs=[
+                sim.params,
+                *self._grid(),
+                t.fluid_active_count,
+                t.fluid_x,
+                sim.fluid_cloth_distance,
+                m.wall_density_table,
+            ],
+            outputs=[sim.fluid_density, sim.fluid_pressure],
+        )
+
+    def solve_divergence(self, t):
+        """Weakly compressible: the Tait pressure of the next phase is all there is."""
+
+    def eval_forces(self, t):
+        sim, m = self.sim, self.sim.model
+        sim.launcher.launch_rows(
+            eval_fluid_forces,
+            m.fluid_particle_capacity,
+            inputs=[
+                sim.params,
+                *self._grid(),
+                t.fluid_active_count,
+                t.fluid_x,
+                t.fluid_v,
+                sim.fluid_density,
+                sim.fluid_pressure,
+                int(m.cloth_tri_count > 0),
+                1,
+                m.wall_viscosity_table,
+                m.wall_pressure_table,
+            ],
+            outputs=[sim.fluid_acceleration],
+        )
+
+    def integrate(self, t):
+        sim, m = self.sim, self.sim.model
+        sim.launcher.launch_rows(
+            integrate_fluid,
+            m.fluid_particle_capacity,
+            inputs=[t.fluid_active_count, sim.fluid_acceleration, sim.dt],
+            outputs=[t.fluid_x, t.fluid_v],
+        )

@@ -1,0 +1,99 @@
+"""The cloth as a pressure solver's boundary: per particle, the contact normal and the cloth's velocity there, and the
+reaction of the pressure the solver applies through it (``fluid.dfsph``).
+
+Both couplings leave per particle the distance to the cloth, signed towards the kept side, and the side code
+(``fluid_cloth_side`` = 4 t + 2 c + s) naming its triangle t. From them:
+
+- ``harada2007``: the normal is the triangle's unit normal turned to the kept side, the velocity the mean of its
+  vertices', and the reaction goes a third to each vertex (eq. 10-11);
+- ``exact``: the normal is along the line from the closest point q to the particle (``exact.contact_normal``), the
+  velocity the cloth's at q, and the reaction goes by q's barycentric weights.
+
+This is what the coupling's own force kernels compute for eq. 7-9; it is kept per particle here because a pressure
+solver reads it in every iteration.
+"""
+
+import warp as wp
+
+from ..wall_tables import lookup_wall_table
+from .exact import closest_point_weights, contact_normal, side_normal, weighted
+from .harada2007 import FAR, side_bit, side_triangle, triangle_normal
+
+
+@wp.kernel
+def compute_fluid_cloth_boundary(
+    index_offset: int,
+    exact: int,
+    h: float,
+    active_count: wp.array(dtype=int),
+    fluid_x: wp.array(dtype=wp.vec3),
+    fluid_cloth_distance: wp.array(dtype=float),
+    fluid_cloth_side: wp.array(dtype=int),
+    cloth_x: wp.array(dtype=wp.vec3),
+    cloth_v: wp.array(dtype=wp.vec3),
+    cloth_tri: wp.array(dtype=wp.vec3i),
+    fluid_cloth_normal: wp.array(dtype=wp.vec3),
+    fluid_cloth_velocity: wp.array(dtype=wp.vec3),
+):
+    """Unit normal towards the kept side and the cloth's velocity [m/s] at each particle in contact; zero elsewhere."""
+    i = wp.tid() + index_offset
+    fluid_cloth_normal[i] = wp.vec3(0.0)
+    fluid_cloth_velocity[i] = wp.vec3(0.0)
+    if i >= active_count[0]:
+        return
+    d = fluid_cloth_distance[i]
+    if d >= FAR:
+        return
+    code = fluid_cloth_side[i]
+    v = cloth_tri[side_triangle(code)]
+    a = cloth_x[v[0]]
+    b = cloth_x[v[1]]
+    c = cloth_x[v[2]]
+    if exact != 0:
+        x = fluid_x[i]
+        w = closest_point_weights(a, b, c, x)
+        fluid_cloth_normal[i] = contact_normal(x, weighted(w, a, b, c), d, side_normal(cloth_x, v, code), h)
+        fluid_cloth_velocity[i] = weighted(w, cloth_v[v[0]], cloth_v[v[1]], cloth_v[v[2]])
+    else:
+        n = triangle_normal(a, b, c)
+        if side_bit(code) == 0:
+            n = -n
+        fluid_cloth_normal[i] = n
+        fluid_cloth_velocity[i] = (cloth_v[v[0]] + cloth_v[v[1]] + cloth_v[v[2]]) / 3.0
+
+
+@wp.kernel
+def eval_cloth_pressure_reaction(
+    exact: int,
+    particle_mass: float,
+    table_inv_step: float,
+    active_count: wp.array(dtype=int),
+    fluid_x: wp.array(dtype=wp.vec3),
+    fluid_cloth_distance: wp.array(dtype=float),
+    fluid_cloth_side: wp.array(dtype=int),
+    fluid_cloth_normal: wp.array(dtype=wp.vec3),
+    divergence_stiffness: wp.array(dtype=float),
+    density_stiffness: wp.array(dtype=float),
+    wall_gradient_table: wp.array(dtype=float),
+    cloth_x: wp.array(dtype=wp.vec3),
+    cloth_tri: wp.array(dtype=wp.vec3i),
+    cloth_fluid_force: wp.array(dtype=wp.vec3),
+    force_on_cloth: wp.array(dtype=wp.vec3),
+):
+    """The cloth's share of the step's pressure [N]: minus m (k_div + k_density) grad_wall(d) n, the force the
+    solvers applied to the particle through the cloth's virtual particles. A scatter: never split."""
+    i = wp.tid()
+    if i >= active_count[0]:
+        return
+    d = fluid_cloth_distance[i]
+    if d >= FAR:
+        return
+    k = divergence_stiffness[i] + density_stiffness[i]
+    f = (-particle_mass * k * lookup_wall_table(wall_gradient_table, d, table_inv_step)) * fluid_cloth_normal[i]
+    v = cloth_tri[side_triangle(fluid_cloth_side[i])]
+    w = wp.vec3(1.0 / 3.0)
+    if exact != 0:
+        w = closest_point_weights(cloth_x[v[0]], cloth_x[v[1]], cloth_x[v[2]], fluid_x[i])
+    for c in range(3):
+        wp.atomic_add(cloth_fluid_force, v[c], f * w[c])
+    wp.atomic_add(force_on_cloth, 0, f)
