@@ -15,7 +15,13 @@ import warp as wp
 
 from .cloth.mesh import ClothMesh, build_mesh, max_stable_dt_mesh
 from .cloth.sheet import ClothSheet, build_sheet
-from .sph_kernels import kernel_coefficients
+from .sph_kernels import (
+    cubic_coefficients,
+    cubic_spline_gradient_np,
+    cubic_spline_np,
+    kernel_coefficients,
+    poly6_np,
+)
 from .wall_tables import compute_edge_tables, compute_wall_gradient_table, compute_wall_tables, lattice_kernel_sum
 
 COUPLING_NAMES = ("harada2007", "exact")
@@ -268,7 +274,10 @@ class ModelBuilder:
         m.fluid_smoothing_length = h
         m.fluid_rest_density = self.rest_density
         # mass such that a particle inside a rest lattice has exactly rho0 by summation
-        m.fluid_particle_mass = self.rest_density / lattice_kernel_sum(s, h)
+        # DFSPH sums density with the cubic spline, whose gradient it uses (sph_kernels)
+        dfsph = self.pressure == "dfsph"
+        density_kernel = cubic_spline_np if dfsph else poly6_np
+        m.fluid_particle_mass = self.rest_density / lattice_kernel_sum(s, h, density_kernel)
         m.fluid_speed_of_sound = self.speed_of_sound
         m.fluid_stiffness = self.rest_density * self.speed_of_sound**2 / 7.0
         m.fluid_viscosity = self.viscosity
@@ -284,17 +293,22 @@ class ModelBuilder:
         m.domain_lower = self.domain_lower.copy()
         m.domain_upper = self.domain_upper.copy()
         m.kernel_coefficients = kernel_coefficients(h)
-        _, rho_wall, visc_wall, press_wall = compute_wall_tables(s, h, m.fluid_particle_mass, self.rest_density)
+        _, rho_wall, visc_wall, press_wall = compute_wall_tables(
+            s, h, m.fluid_particle_mass, self.rest_density, density_kernel
+        )
         m.wall_table_inv_step = (len(rho_wall) - 1) / h
         m.wall_density_table = wp.array(rho_wall, dtype=float, device=device)
         m.wall_viscosity_table = wp.array(visc_wall, dtype=float, device=device)
         m.wall_pressure_table = wp.array(press_wall, dtype=float, device=device)
-        grad_wall = compute_wall_gradient_table(s, h, m.fluid_particle_mass)
+        m.cubic_coefficients = cubic_coefficients(h)
+        if dfsph:
+            grad_wall = compute_wall_gradient_table(s, h, m.fluid_particle_mass, cubic_spline_gradient_np)
+            rho_edge, grad_edge = compute_edge_tables(
+                s, h, m.fluid_particle_mass, cubic_spline_np, cubic_spline_gradient_np
+            )
+        else:
+            grad_wall, rho_edge, grad_edge = np.zeros(2), np.zeros((2, 2)), np.zeros((2, 2))
         m.wall_gradient_table = wp.array(grad_wall, dtype=float, device=device)
-        rho_edge, grad_edge = compute_edge_tables(s, h, m.fluid_particle_mass) if self.pressure == "dfsph" else (
-            np.zeros((2, 2)),
-            np.zeros((2, 2)),
-        )
         m.wall_edge_density_table = wp.array(rho_edge, dtype=float, device=device)
         m.wall_edge_gradient_table = wp.array(grad_edge, dtype=float, device=device)
 

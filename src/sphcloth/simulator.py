@@ -166,6 +166,7 @@ class Simulator:
         p.contact_speed = 0.1 * m.fluid_speed_of_sound
         p.poly6_coefficient, p.spiky_coefficient, p.viscosity_coefficient = m.kernel_coefficients
         p.wall_table_inv_step = m.wall_table_inv_step
+        p.cubic_coefficient, p.cubic_gradient_coefficient = m.cubic_coefficients
         return p
 
     def _new_state(self, active, step_index, initial: bool) -> State:
@@ -273,8 +274,16 @@ class Simulator:
             self.launcher.launch_whole(
                 apply_emitter_timed,
                 len(e.disc_offsets),
-                inputs=[*clock, wp.vec3(*e.position), wp.vec3(*e.direction), e.speed, *timing, offsets, emitted,
-                        s.fluid_active_count],
+                inputs=[
+                    *clock,
+                    wp.vec3(*e.position),
+                    wp.vec3(*e.direction),
+                    e.speed,
+                    *timing,
+                    offsets,
+                    emitted,
+                    s.fluid_active_count,
+                ],
                 outputs=[s.fluid_x, s.fluid_v, s.fluid_cloth_side],
             )
             self.launcher.launch_whole(

@@ -27,16 +27,18 @@ from .sph_kernels import poly6_np, spiky_gradient_np, viscosity_laplacian_np
 TABLE_SIZE = 64
 
 
-def lattice_kernel_sum(spacing: float, h: float) -> float:
-    """sum_j W_poly6 over an infinite cubic lattice of ``spacing`` around a lattice site (self included) [1/m^3]."""
+def lattice_kernel_sum(spacing: float, h: float, kernel=poly6_np) -> float:
+    """sum_j W over an infinite cubic lattice of ``spacing`` around a lattice site (self included) [1/m^3]; W is
+    poly6 unless ``kernel`` (a numpy kernel of (r, h)) says otherwise."""
     k = int(np.ceil(h / spacing)) + 1
     r = np.arange(-k, k + 1) * spacing
     gx, gy, gz = np.meshgrid(r, r, r, indexing="ij")
-    return float(poly6_np(np.sqrt(gx**2 + gy**2 + gz**2), h).sum())
+    return float(kernel(np.sqrt(gx**2 + gy**2 + gz**2), h).sum())
 
 
-def compute_wall_tables(spacing: float, h: float, particle_mass: float, rest_density: float):
-    """Return (distances [m], rho_wall [kg/m^3], visc_wall [1/m^2], press_wall [kg/m^4]), each (TABLE_SIZE,)."""
+def compute_wall_tables(spacing: float, h: float, particle_mass: float, rest_density: float, kernel=poly6_np):
+    """Return (distances [m], rho_wall [kg/m^3], visc_wall [1/m^2], press_wall [kg/m^4]), each (TABLE_SIZE,); the
+    density with ``kernel`` (poly6 unless a numpy kernel of (r, h) is given)."""
     distances = np.linspace(0.0, h, TABLE_SIZE)
     k = int(np.ceil(h / spacing)) + 1
     lateral = np.arange(-k, k + 1) * spacing
@@ -50,7 +52,7 @@ def compute_wall_tables(spacing: float, h: float, particle_mass: float, rest_den
         for oy in offsets:
             for t, d in enumerate(distances):
                 r = np.linalg.norm(np.array([ox, oy, d]) - wall, axis=1)
-                density[t] += poly6_np(r, h).sum()
+                density[t] += kernel(r, h).sum()
                 viscosity[t] += viscosity_laplacian_np(r, h).sum()
     samples = len(offsets) ** 2
     density *= particle_mass / samples
@@ -60,7 +62,9 @@ def compute_wall_tables(spacing: float, h: float, particle_mass: float, rest_den
     return distances, density, viscosity, pressure
 
 
-def compute_wall_gradient_table(spacing: float, h: float, particle_mass: float) -> np.ndarray:
+def compute_wall_gradient_table(
+    spacing: float, h: float, particle_mass: float, gradient=spiky_gradient_np
+) -> np.ndarray:
     """grad_wall(d) = -m sum_j grad W_spiky(x - x_j) . n [kg/m^4], (TABLE_SIZE,), over the same virtual lattice.
 
     The boundary term of a pressure solver that uses the spiky gradient (``fluid.dfsph``): the wall's particles
@@ -75,14 +79,14 @@ def compute_wall_gradient_table(spacing: float, h: float, particle_mass: float) 
     gx, gy, gz = np.meshgrid(lateral, lateral, depth, indexing="ij")
     wall = np.stack([gx.ravel(), gy.ravel(), gz.ravel()], axis=1)
     offsets = (np.arange(4) + 0.5) / 4.0 * spacing
-    gradient = np.zeros(TABLE_SIZE)
+    table = np.zeros(TABLE_SIZE)
     for ox in offsets:
         for oy in offsets:
             for t, d in enumerate(distances):
-                gradient[t] -= spiky_gradient_np(np.array([ox, oy, d]) - wall, h)[:, 2].sum()
-    gradient *= particle_mass / len(offsets) ** 2
-    gradient[-1] = 0.0
-    return gradient
+                table[t] -= gradient(np.array([ox, oy, d]) - wall, h)[:, 2].sum()
+    table *= particle_mass / len(offsets) ** 2
+    table[-1] = 0.0
+    return table
 
 
 @wp.func
@@ -97,7 +101,7 @@ def lookup_wall_table(table: wp.array(dtype=float), d: float, inv_step: float):
     return table[k] * (1.0 - t) + table[k + 1] * t
 
 
-def compute_edge_tables(spacing: float, h: float, particle_mass: float):
+def compute_edge_tables(spacing: float, h: float, particle_mass: float, kernel=poly6_np, gradient=spiky_gradient_np):
     """Where two box walls meet, the overlap of their virtual lattices: the quarter space behind both, which the two
     plane tables count twice. Returns (rho_edge [kg/m^3], grad_edge [kg/m^4]), each (TABLE_SIZE, TABLE_SIZE) over the
     distances (d_a, d_b) to the two walls in [0, h]: the overlap's density, and -m sum grad W_spiky . n_a, its
@@ -114,16 +118,16 @@ def compute_edge_tables(spacing: float, h: float, particle_mass: float):
     offsets = (np.arange(4) + 0.5) / 4.0 * spacing
     da, db = np.meshgrid(distances, distances, indexing="ij")
     density = np.zeros((TABLE_SIZE, TABLE_SIZE))
-    gradient = np.zeros((TABLE_SIZE, TABLE_SIZE))
+    grad = np.zeros((TABLE_SIZE, TABLE_SIZE))
     for oz in offsets:
         x = np.stack([da, db, np.full_like(da, oz)], axis=-1)[:, :, None, :] - wall[None, None]
-        density += poly6_np(np.linalg.norm(x, axis=-1), h).sum(-1)
-        gradient -= spiky_gradient_np(x, h)[..., 0].sum(-1)
+        density += kernel(np.linalg.norm(x, axis=-1), h).sum(-1)
+        grad -= gradient(x, h)[..., 0].sum(-1)
     density *= particle_mass / len(offsets)
-    gradient *= particle_mass / len(offsets)
+    grad *= particle_mass / len(offsets)
     density[-1, :] = density[:, -1] = 0.0
-    gradient[-1, :] = gradient[:, -1] = 0.0
-    return density, gradient
+    grad[-1, :] = grad[:, -1] = 0.0
+    return density, grad
 
 
 @wp.func

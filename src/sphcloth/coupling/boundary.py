@@ -80,7 +80,7 @@ def eval_cloth_pressure_reaction(
     cloth_fluid_force: wp.array(dtype=wp.vec3),
     force_on_cloth: wp.array(dtype=wp.vec3),
 ):
-    """The cloth's share of the step's pressure [N]: minus m (k_div + k_density) grad_wall(d) n, the force the
+    """The cloth's share of the step's pressure [N]: minus 2 m (k_div + k_density) grad_wall(d) n, the force the
     solvers applied to the particle through the cloth's virtual particles. A scatter: never split."""
     i = wp.tid()
     if i >= active_count[0]:
@@ -88,7 +88,7 @@ def eval_cloth_pressure_reaction(
     d = fluid_cloth_distance[i]
     if d >= FAR:
         return
-    k = divergence_stiffness[i] + density_stiffness[i]
+    k = 2.0 * (divergence_stiffness[i] + density_stiffness[i])  # mirrored: fluid.dfsph.BOUNDARY_PRESSURE
     f = (-particle_mass * k * lookup_wall_table(wall_gradient_table, d, table_inv_step)) * fluid_cloth_normal[i]
     v = cloth_tri[side_triangle(fluid_cloth_side[i])]
     w = wp.vec3(1.0 / 3.0)

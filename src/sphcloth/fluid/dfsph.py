@@ -44,7 +44,7 @@ from ..coupling.boundary import compute_fluid_cloth_boundary, eval_cloth_pressur
 from ..coupling.harada2007 import FAR
 from ..grid import GridParams, grid_cell_coord, grid_neighbor_spans
 from ..parallel import LIGHT_SPLIT_ROWS, row_kernel
-from ..sph_kernels import poly6, spiky_gradient
+from ..sph_kernels import cubic_spline, cubic_spline_gradient
 from ..wall_tables import lookup_edge_table, lookup_wall_table
 from .wcsph import FluidParams, box_wall_density, eval_fluid_forces
 
@@ -52,6 +52,10 @@ DIVERGENCE, DENSITY = 0, 1
 MIN_DIVERGENCE_ITERATIONS = 1
 MIN_DENSITY_ITERATIONS = 2
 WARM_START = 0.5
+BOUNDARY_PRESSURE = wp.constant(2.0)
+"""The boundary's virtual particles carry the particle's own stiffness (pressure mirroring, Akinci et al. 2012): a_i
+gets -2 k_i sum_b Psi_b grad W_ib, so that a uniform pressure pushes a particle at a wall neither into it nor off it
+(with k_i alone the fluid's side, 2 k_i, wins and the fluid sinks into the walls)."""
 PENALTY_DISTANCE = 0.5
 """eq. 7's eps as a share of the spacing under DFSPH (``fluid.wcsph.wall_penalty``)."""
 DIVERGENCE_MIN_DENSITY = wp.constant(0.95)
@@ -157,17 +161,20 @@ def compute_dfsph_density(
             r2 = wp.dot(r, r)
             if r2 >= h2:
                 continue
-            kernel_sum += poly6(r2, h2, p.poly6_coefficient)
+            d = wp.sqrt(r2)
+            kernel_sum += cubic_spline(d, p.h, p.cubic_coefficient)
             if j != i:
-                g = p.particle_mass * spiky_gradient(r, wp.sqrt(r2), p.h, p.spiky_coefficient)
+                g = p.particle_mass * cubic_spline_gradient(r, d, p.h, p.cubic_gradient_coefficient)
                 gradient_sum += g
                 gradient_square_sum += wp.dot(g, g)
     d_cloth = fluid_cloth_distance[i]
     rho = p.particle_mass * kernel_sum + box_density(p, xi, wall_density_table, wall_edge_density_table)
     rho += lookup_wall_table(wall_density_table, d_cloth, p.wall_table_inv_step)
     n_cloth = cloth_normal_at(fluid_cloth_normal, i, d_cloth)
-    gradient_sum += boundary_gradient(p, xi, d_cloth, n_cloth, wall_gradient_table, wall_edge_gradient_table)
-    denominator = wp.dot(gradient_sum, gradient_sum) + gradient_square_sum
+    boundary = boundary_gradient(p, xi, d_cloth, n_cloth, wall_gradient_table, wall_edge_gradient_table)
+    # the boundary's pressure is mirrored (2 k_i, see the module notes), so its share of the factor is too
+    mirrored = wp.dot(gradient_sum + BOUNDARY_PRESSURE * boundary, gradient_sum + boundary)
+    denominator = wp.max(mirrored, 0.0) + gradient_square_sum
     alpha = float(0.0)
     if denominator > 0.0:
         alpha = 1.0 / denominator
@@ -217,7 +224,7 @@ def eval_density_change(
             r2 = wp.dot(r, r)
             if r2 >= h2 or j == i:
                 continue
-            change += wp.dot(vi - fluid_v[j], spiky_gradient(r, wp.sqrt(r2), p.h, p.spiky_coefficient))
+            change += wp.dot(vi - fluid_v[j], cubic_spline_gradient(r, wp.sqrt(r2), p.h, p.cubic_gradient_coefficient))
     change *= p.particle_mass
     d_cloth = fluid_cloth_distance[i]
     # the walls are at rest; the cloth moves at its velocity at the closest point
@@ -275,11 +282,13 @@ def apply_pressure_velocity(
                 continue
             kk = ki + stiffness_increment[j]
             if kk != 0.0:
-                a -= kk * spiky_gradient(r, wp.sqrt(r2), p.h, p.spiky_coefficient)
+                a -= kk * cubic_spline_gradient(r, wp.sqrt(r2), p.h, p.cubic_gradient_coefficient)
     a *= p.particle_mass
     d_cloth = fluid_cloth_distance[i]
     n_cloth = cloth_normal_at(fluid_cloth_normal, i, d_cloth)
-    a -= ki * boundary_gradient(p, xi, d_cloth, n_cloth, wall_gradient_table, wall_edge_gradient_table)
+    a -= (BOUNDARY_PRESSURE * ki) * boundary_gradient(
+        p, xi, d_cloth, n_cloth, wall_gradient_table, wall_edge_gradient_table
+    )
     fluid_v[i] = fluid_v[i] + dt * a
     fluid_stiffness[i] = fluid_stiffness[i] + ki
 
@@ -362,7 +371,7 @@ def compute_xsph_velocity(
             r2 = wp.dot(r, r)
             if r2 >= h2 or j == i:
                 continue
-            dv += (poly6(r2, h2, p.poly6_coefficient) / fluid_density[j]) * (fluid_v[j] - vi)
+            dv += (cubic_spline(wp.sqrt(r2), p.h, p.cubic_coefficient) / fluid_density[j]) * (fluid_v[j] - vi)
     fluid_v_out[i] = vi + (coefficient * p.particle_mass) * dv
 
 

@@ -47,6 +47,8 @@ class FluidParams:
     spiky_coefficient: float
     viscosity_coefficient: float
     wall_table_inv_step: float
+    cubic_coefficient: float
+    cubic_gradient_coefficient: float
 
 
 @wp.func
