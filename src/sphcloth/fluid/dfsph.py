@@ -412,6 +412,7 @@ def compute_dfsph_pressure(
 
 for _kernel in (compute_dfsph_density, eval_density_change, apply_pressure_velocity, compute_xsph_velocity):
     row_kernel(_kernel)
+row_kernel(compute_fluid_cloth_boundary, chunks_per_thread=4)  # the work is in the few layers near the cloth
 for _kernel in (
     apply_warm_start,
     apply_stiffness_order,
