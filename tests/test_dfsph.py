@@ -4,9 +4,13 @@ import math
 
 import numpy as np
 import pytest
+import warp as wp
 from helpers import fluid_scene
 
 from sphcloth import Run, SceneError, parse_scene
+from sphcloth.coupling.harada2007 import FAR
+from sphcloth.fluid.dfsph_boundary import boundary_gradient, box_density, box_moment
+from sphcloth.fluid.wcsph import FluidParams
 from sphcloth.sph_kernels import cubic_spline_gradient_np, cubic_spline_np
 from sphcloth.wall_tables import (
     compute_edge_tables,
@@ -74,10 +78,76 @@ def test_adaptive_step_lands_on_frame_times_and_keeps_the_fluid_incompressible()
         assert f["compression_max"] < 0.1
 
 
+@wp.kernel
+def eval_box_boundary(
+    p: FluidParams,
+    x: wp.array(dtype=wp.vec3),
+    density_table: wp.array(dtype=float),
+    gradient_table: wp.array(dtype=float),
+    edge_density_table: wp.array2d(dtype=float),
+    edge_gradient_table: wp.array2d(dtype=float),
+    corner_table: wp.array4d(dtype=float),
+    corner_inv_step: float,
+    moment_table: wp.array2d(dtype=float),
+    edge_moment_table: wp.array3d(dtype=float),
+    rho: wp.array(dtype=float),
+    gradient: wp.array(dtype=wp.vec3),
+    moment_z: wp.array(dtype=wp.vec3),
+):
+    i = wp.tid()
+    rho[i] = box_density(p, x[i], density_table, edge_density_table, corner_table, corner_inv_step)
+    gradient[i] = boundary_gradient(
+        p, x[i], FAR, wp.vec3(0.0), gradient_table, edge_gradient_table, corner_table, corner_inv_step
+    )
+    moment_z[i] = box_moment(p, x[i], moment_table, edge_moment_table, corner_table, corner_inv_step) * wp.vec3(
+        0.0, 0.0, 1.0
+    )
+
+
+def test_box_boundary_sums_match_the_virtual_lattice():
+    # Reference: brute-force sums over the fluid's rest lattice continued three layers beyond every wall (Akinci-style
+    # virtual particles), at the column's particles, faces, edges and corners alike. The tables (plane + edge + corner
+    # inclusion-exclusion, fluid/dfsph_boundary.py) average each surface over lateral offsets to the lattice, so they
+    # differ from a particle sitting on it by the offset spread: measured 0.44 kg/m^3 in density (0.05 %), 2.3 % of
+    # the wall's gradient at contact, 2 % of M_bulk in the moment; the bounds leave a margin over those.
+    run = Run(parse_scene(dfsph_scene(viscosity=0.001)), device="cpu")
+    m, sim = run.model, run.sim
+    b = sim.fluid_solver.boundary
+    s, h, mass = m.fluid_spacing, m.fluid_smoothing_length, m.fluid_particle_mass
+    n = int(sim.state_0.fluid_active_count.numpy()[0])
+    x = sim.state_0.fluid_x.numpy()[:n].astype(np.float64)
+    x = x[x[:, 2] < 0.1][::3]
+    rho, grad, mz = (wp.zeros(len(x), dtype=t, device="cpu") for t in (float, wp.vec3, wp.vec3))
+    tables = [m.wall_density_table, m.wall_gradient_table, m.wall_edge_density_table, m.wall_edge_gradient_table]
+    wp.launch(
+        eval_box_boundary,
+        len(x),
+        inputs=[sim.params, wp.array(x, dtype=wp.vec3, device="cpu"), *tables, b.corner, b.corner_inv_step]
+        + [b.moment, b.edge_moment],
+        outputs=[rho, grad, mz],
+        device="cpu",
+    )
+    rho, grad, mz = rho.numpy(), grad.numpy(), mz.numpy() * b.bulk_moment
+    lo, hi = np.asarray(m.domain_lower), np.asarray(m.domain_upper)
+    side = np.arange(-3, round(hi[0] / s) + 4) * s
+    virtual = np.stack(np.meshgrid(side, side, np.arange(-3, 14) * s, indexing="ij"), -1).reshape(-1, 3)
+    virtual = virtual[np.any((virtual < lo + 1e-9) | (virtual > hi - 1e-9), axis=1)]
+    scale = float(np.max(np.abs(grad)))
+    for i, xi in enumerate(x):
+        r = xi - virtual
+        d = np.linalg.norm(r, axis=1)
+        near = d < h
+        g = cubic_spline_gradient_np(r[near], h)
+        assert rho[i] == pytest.approx(mass * cubic_spline_np(d[near], h).sum(), abs=1.0)
+        assert np.abs(grad[i] - mass * g.sum(0)).max() < 0.03 * scale
+        assert np.abs(mz[i] + mass * (g * r[near][:, 2:3]).sum(0)).max() < 0.03 * b.bulk_moment
+
+
 @pytest.mark.xfail(
     strict=True,
-    reason="known: at water's viscosity the box walls' mirrored pressure lacks the gradient along the wall, so fluid "
-    "sinks along the walls and rises in the middle (a convection of ~0.3 m/s); see fluid/dfsph.py",
+    reason="known: the column at rest develops flow of 0.5-1.3 m/s within 0.3 s, at 0.001 Pa s and still at 1 Pa s; "
+    "the walls' hydrostatic extrapolation (fluid/dfsph_boundary.py) gives face and edge particles the bulk's support, "
+    "so the cause is in the solver: see the notes in fluid/dfsph.py",
 )
 def test_column_at_water_viscosity_is_at_rest():
     scene = parse_scene(dfsph_scene(viscosity=0.001))

@@ -62,7 +62,8 @@ KERNEL_MODULES = tuple(
     for name in (
         "sphcloth.grid",
         "sphcloth.fluid.wcsph",
-        "sphcloth.fluid.dfsph",
+        "sphcloth.fluid.dfsph_boundary",
+        "sphcloth.fluid.dfsph_kernels",
         "sphcloth.coupling.boundary",
         "sphcloth.fluid.emitter",
         "sphcloth.coupling.harada2007",

@@ -1,0 +1,341 @@
+"""The kernels of ``fluid.dfsph`` (the method and its notation are in that module's notes): density and the DFSPH
+factor, the density change the two solvers iterate on, the pressure's velocity update, warm start, XSPH and the
+integration. Gather kernels writing their own row only, so all but the cloth reaction split over CPU threads."""
+
+import warp as wp
+
+from ..coupling.boundary import compute_fluid_cloth_boundary
+from ..coupling.harada2007 import FAR
+from ..grid import GridParams, grid_cell_coord, grid_neighbor_spans
+from ..parallel import LIGHT_SPLIT_ROWS, row_kernel
+from ..sph_kernels import cubic_spline, cubic_spline_gradient
+from ..wall_tables import lookup_wall_table
+from .dfsph_boundary import apply_boundary_hydrostatic, boundary_gradient, box_density, cloth_normal_at
+from .wcsph import FluidParams
+
+BOUNDARY_PRESSURE = wp.constant(2.0)
+"""The boundary's virtual particles carry the particle's own stiffness (pressure mirroring, Akinci et al. 2012): a_i
+gets -2 k_i sum_b Psi_b grad W_ib, so that a uniform pressure pushes a particle at a wall neither into it nor off it
+(with k_i alone the fluid's side, 2 k_i, wins and the fluid sinks into the walls)."""
+DIVERGENCE_MIN_DENSITY = wp.constant(0.95)
+"""A particle less dense than this share of rho0 lacks neighbours (a free surface, a spray droplet): its divergence is
+not corrected, as SPlisHSPlasH skips particles with too few neighbours."""
+
+
+@wp.kernel
+def compute_dfsph_density(
+    index_offset: int,
+    p: FluidParams,
+    grid: GridParams,
+    row_start: wp.array(dtype=int),
+    cell_offset: wp.array(dtype=wp.uint16),
+    active_count: wp.array(dtype=int),
+    fluid_x: wp.array(dtype=wp.vec3),
+    fluid_cloth_distance: wp.array(dtype=float),
+    fluid_cloth_normal: wp.array(dtype=wp.vec3),
+    wall_density_table: wp.array(dtype=float),
+    wall_gradient_table: wp.array(dtype=float),
+    wall_edge_density_table: wp.array2d(dtype=float),
+    wall_edge_gradient_table: wp.array2d(dtype=float),
+    corner_table: wp.array4d(dtype=float),
+    corner_inv_step: float,
+    fluid_density: wp.array(dtype=float),
+    fluid_alpha: wp.array(dtype=float),
+    fluid_pressure: wp.array(dtype=float),
+):
+    """Density [kg/m^3] (poly6, walls, cloth) and the DFSPH factor alpha [m^8/kg^2]; the pressure the coupling
+    applies at the cloth is zero (the solvers apply it)."""
+    i = wp.tid() + index_offset
+    fluid_pressure[i] = 0.0
+    if i >= active_count[0]:
+        fluid_alpha[i] = 0.0
+        return
+    xi = fluid_x[i]
+    h2 = p.h * p.h
+    c = grid_cell_coord(grid, xi)
+    kernel_sum = float(0.0)
+    gradient_sum = wp.vec3(0.0)
+    gradient_square_sum = float(0.0)
+    begin, end = grid_neighbor_spans(grid, row_start, cell_offset, c)
+    for k in range(9):
+        for j in range(begin[k], end[k]):
+            r = xi - fluid_x[j]
+            r2 = wp.dot(r, r)
+            if r2 >= h2:
+                continue
+            d = wp.sqrt(r2)
+            kernel_sum += cubic_spline(d, p.h, p.cubic_coefficient)
+            if j != i:
+                g = p.particle_mass * cubic_spline_gradient(r, d, p.h, p.cubic_gradient_coefficient)
+                gradient_sum += g
+                gradient_square_sum += wp.dot(g, g)
+    d_cloth = fluid_cloth_distance[i]
+    rho = p.particle_mass * kernel_sum + box_density(
+        p, xi, wall_density_table, wall_edge_density_table, corner_table, corner_inv_step
+    )
+    rho += lookup_wall_table(wall_density_table, d_cloth, p.wall_table_inv_step)
+    n_cloth = cloth_normal_at(fluid_cloth_normal, i, d_cloth)
+    boundary = boundary_gradient(
+        p, xi, d_cloth, n_cloth, wall_gradient_table, wall_edge_gradient_table, corner_table, corner_inv_step
+    )
+    # the boundary's pressure is mirrored (2 k_i, see the module notes), so its share of the factor is too
+    mirrored = wp.dot(gradient_sum + BOUNDARY_PRESSURE * boundary, gradient_sum + boundary)
+    denominator = wp.max(mirrored, 0.0) + gradient_square_sum
+    alpha = float(0.0)
+    if denominator > 0.0:
+        alpha = 1.0 / denominator
+    fluid_density[i] = rho
+    fluid_alpha[i] = alpha
+
+
+@wp.kernel
+def eval_density_change(
+    index_offset: int,
+    p: FluidParams,
+    grid: GridParams,
+    row_start: wp.array(dtype=int),
+    cell_offset: wp.array(dtype=wp.uint16),
+    active_count: wp.array(dtype=int),
+    mode: int,
+    dt: float,
+    fluid_x: wp.array(dtype=wp.vec3),
+    fluid_v: wp.array(dtype=wp.vec3),
+    fluid_density: wp.array(dtype=float),
+    fluid_alpha: wp.array(dtype=float),
+    fluid_cloth_distance: wp.array(dtype=float),
+    fluid_cloth_normal: wp.array(dtype=wp.vec3),
+    fluid_cloth_velocity: wp.array(dtype=wp.vec3),
+    wall_gradient_table: wp.array(dtype=float),
+    wall_edge_gradient_table: wp.array2d(dtype=float),
+    corner_table: wp.array4d(dtype=float),
+    corner_inv_step: float,
+    stiffness_increment: wp.array(dtype=float),
+    fluid_error: wp.array(dtype=float),
+):
+    """D rho / Dt = sum_j m (v_i - v_j) . grad W_ij + sum_b Psi_b (v_i - v_b) . grad W_ib, then the solver's residual:
+    the stiffness increment [m^5/(kg s^2)] that cancels it on its own, and its relative error (mode DIVERGENCE: dt
+    D rho / Dt / rho0; DENSITY: (rho + dt D rho / Dt - rho0) / rho0; both counted when positive only)."""
+    i = wp.tid() + index_offset
+    stiffness_increment[i] = 0.0
+    fluid_error[i] = 0.0
+    if i >= active_count[0]:
+        return
+    xi = fluid_x[i]
+    vi = fluid_v[i]
+    h2 = p.h * p.h
+    c = grid_cell_coord(grid, xi)
+    change = float(0.0)
+    begin, end = grid_neighbor_spans(grid, row_start, cell_offset, c)
+    for k in range(9):
+        for j in range(begin[k], end[k]):
+            r = xi - fluid_x[j]
+            r2 = wp.dot(r, r)
+            if r2 >= h2 or j == i:
+                continue
+            change += wp.dot(vi - fluid_v[j], cubic_spline_gradient(r, wp.sqrt(r2), p.h, p.cubic_gradient_coefficient))
+    change *= p.particle_mass
+    d_cloth = fluid_cloth_distance[i]
+    # the walls are at rest; the cloth moves at its velocity at the closest point
+    walls = boundary_gradient(
+        p, xi, FAR, wp.vec3(0.0), wall_gradient_table, wall_edge_gradient_table, corner_table, corner_inv_step
+    )
+    change += wp.dot(vi, walls)
+    if d_cloth < FAR:
+        cloth = -lookup_wall_table(wall_gradient_table, d_cloth, p.wall_table_inv_step) * fluid_cloth_normal[i]
+        change += wp.dot(vi - fluid_cloth_velocity[i], cloth)
+    rho = fluid_density[i]
+    if mode == 0:
+        residual = wp.max(change, 0.0)
+        if rho < DIVERGENCE_MIN_DENSITY * p.rest_density:
+            residual = 0.0
+        stiffness_increment[i] = residual * fluid_alpha[i] / dt
+        fluid_error[i] = residual * dt / p.rest_density
+    else:
+        residual = wp.max(rho + dt * change - p.rest_density, 0.0)
+        stiffness_increment[i] = residual * fluid_alpha[i] / (dt * dt)
+        fluid_error[i] = residual / p.rest_density
+
+
+@wp.kernel
+def apply_pressure_velocity(
+    index_offset: int,
+    p: FluidParams,
+    grid: GridParams,
+    row_start: wp.array(dtype=int),
+    cell_offset: wp.array(dtype=wp.uint16),
+    active_count: wp.array(dtype=int),
+    dt: float,
+    fluid_x: wp.array(dtype=wp.vec3),
+    fluid_cloth_distance: wp.array(dtype=float),
+    fluid_cloth_normal: wp.array(dtype=wp.vec3),
+    wall_gradient_table: wp.array(dtype=float),
+    wall_edge_gradient_table: wp.array2d(dtype=float),
+    corner_table: wp.array4d(dtype=float),
+    corner_inv_step: float,
+    stiffness_increment: wp.array(dtype=float),
+    fluid_v: wp.array(dtype=wp.vec3),
+    fluid_stiffness: wp.array(dtype=float),
+):
+    """v_i += dt a_i for the increment's pressure (the module's a_i), and the increment added to the stiffness."""
+    i = wp.tid() + index_offset
+    if i >= active_count[0]:
+        return
+    xi = fluid_x[i]
+    ki = stiffness_increment[i]
+    h2 = p.h * p.h
+    c = grid_cell_coord(grid, xi)
+    a = wp.vec3(0.0)
+    begin, end = grid_neighbor_spans(grid, row_start, cell_offset, c)
+    for k in range(9):
+        for j in range(begin[k], end[k]):
+            r = xi - fluid_x[j]
+            r2 = wp.dot(r, r)
+            if r2 >= h2 or j == i:
+                continue
+            kk = ki + stiffness_increment[j]
+            if kk != 0.0:
+                a -= kk * cubic_spline_gradient(r, wp.sqrt(r2), p.h, p.cubic_gradient_coefficient)
+    a *= p.particle_mass
+    d_cloth = fluid_cloth_distance[i]
+    n_cloth = cloth_normal_at(fluid_cloth_normal, i, d_cloth)
+    a -= (BOUNDARY_PRESSURE * ki) * boundary_gradient(
+        p, xi, d_cloth, n_cloth, wall_gradient_table, wall_edge_gradient_table, corner_table, corner_inv_step
+    )
+    fluid_v[i] = fluid_v[i] + dt * a
+    fluid_stiffness[i] = fluid_stiffness[i] + ki
+
+
+@wp.kernel
+def apply_warm_start(
+    index_offset: int,
+    active_count: wp.array(dtype=int),
+    warm: float,
+    fluid_stiffness: wp.array(dtype=float),
+    stiffness_increment: wp.array(dtype=float),
+):
+    """The first increment is ``warm`` of the last step's stiffness; the stiffness restarts from zero."""
+    i = wp.tid() + index_offset
+    k = float(0.0)
+    if i < active_count[0]:
+        k = warm * fluid_stiffness[i]
+    stiffness_increment[i] = k
+    fluid_stiffness[i] = 0.0
+
+
+@wp.kernel
+def apply_stiffness_order(
+    index_offset: int,
+    sorted_index: wp.array(dtype=int),
+    stiffness_a: wp.array(dtype=float),
+    stiffness_b: wp.array(dtype=float),
+    stiffness_a_out: wp.array(dtype=float),
+    stiffness_b_out: wp.array(dtype=float),
+):
+    """The two solvers' stiffness follow their particles into cell order (as ``apply_cell_order``)."""
+    i = wp.tid() + index_offset
+    j = sorted_index[i]
+    stiffness_a_out[i] = stiffness_a[j]
+    stiffness_b_out[i] = stiffness_b[j]
+
+
+@wp.kernel
+def integrate_fluid_velocity(
+    index_offset: int,
+    active_count: wp.array(dtype=int),
+    fluid_acceleration: wp.array(dtype=wp.vec3),
+    dt: float,
+    fluid_v: wp.array(dtype=wp.vec3),
+):
+    """v* = v + dt a for the non-pressure forces."""
+    i = wp.tid() + index_offset
+    if i >= active_count[0]:
+        return
+    fluid_v[i] = fluid_v[i] + fluid_acceleration[i] * dt
+
+
+@wp.kernel
+def compute_xsph_velocity(
+    index_offset: int,
+    p: FluidParams,
+    grid: GridParams,
+    row_start: wp.array(dtype=int),
+    cell_offset: wp.array(dtype=wp.uint16),
+    active_count: wp.array(dtype=int),
+    coefficient: float,
+    fluid_x: wp.array(dtype=wp.vec3),
+    fluid_v: wp.array(dtype=wp.vec3),
+    fluid_density: wp.array(dtype=float),
+    fluid_v_out: wp.array(dtype=wp.vec3),
+):
+    """XSPH (Monaghan 1989): v_i + c sum_j (m / rho_j) (v_j - v_i) W_ij into ``fluid_v_out``."""
+    i = wp.tid() + index_offset
+    if i >= active_count[0]:
+        return
+    xi = fluid_x[i]
+    vi = fluid_v[i]
+    h2 = p.h * p.h
+    c = grid_cell_coord(grid, xi)
+    dv = wp.vec3(0.0)
+    begin, end = grid_neighbor_spans(grid, row_start, cell_offset, c)
+    for k in range(9):
+        for j in range(begin[k], end[k]):
+            r = xi - fluid_x[j]
+            r2 = wp.dot(r, r)
+            if r2 >= h2 or j == i:
+                continue
+            dv += (cubic_spline(wp.sqrt(r2), p.h, p.cubic_coefficient) / fluid_density[j]) * (fluid_v[j] - vi)
+    fluid_v_out[i] = vi + (coefficient * p.particle_mass) * dv
+
+
+@wp.kernel
+def integrate_fluid_position(
+    index_offset: int,
+    active_count: wp.array(dtype=int),
+    fluid_v: wp.array(dtype=wp.vec3),
+    dt: float,
+    fluid_x: wp.array(dtype=wp.vec3),
+    fluid_speed2: wp.array(dtype=float),
+):
+    """x += dt v, and |v|^2 [m^2/s^2] for the next step's CFL limit (0 in inactive rows)."""
+    i = wp.tid() + index_offset
+    if i >= active_count[0]:
+        fluid_speed2[i] = 0.0
+        return
+    v = fluid_v[i]
+    fluid_x[i] = fluid_x[i] + v * dt
+    fluid_speed2[i] = wp.dot(v, v)
+
+
+@wp.kernel
+def compute_dfsph_pressure(
+    index_offset: int,
+    active_count: wp.array(dtype=int),
+    fluid_density: wp.array(dtype=float),
+    fluid_stiffness: wp.array(dtype=float),
+    fluid_pressure: wp.array(dtype=float),
+):
+    """p = k rho^2 [Pa] of the constant-density solve, for output (after the coupling phase has read zero)."""
+    i = wp.tid() + index_offset
+    if i >= active_count[0]:
+        return
+    rho = fluid_density[i]
+    fluid_pressure[i] = fluid_stiffness[i] * rho * rho
+
+
+for _kernel in (
+    compute_dfsph_density,
+    eval_density_change,
+    apply_pressure_velocity,
+    compute_xsph_velocity,
+    apply_boundary_hydrostatic,
+):
+    row_kernel(_kernel)
+row_kernel(compute_fluid_cloth_boundary, chunks_per_thread=4)  # the work is in the few layers near the cloth
+for _kernel in (
+    apply_warm_start,
+    apply_stiffness_order,
+    integrate_fluid_velocity,
+    integrate_fluid_position,
+    compute_dfsph_pressure,
+):
+    row_kernel(_kernel, min_split_rows=LIGHT_SPLIT_ROWS, chunks_per_thread=1)
