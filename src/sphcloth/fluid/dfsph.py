@@ -8,7 +8,9 @@ Pressure acts through a stiffness per particle, k_i = p_i / rho_i^2 [m^5 / (kg s
 
 so that a Jacobi step on particle i alone changes its density by -dt^2 k_i / alpha_i, with the DFSPH factor
 
-    alpha_i = 1 / ((G_i + 2 B_i) . (G_i + B_i) + sum_j |m grad W_ij|^2),  G_i = sum_j m grad W_ij, B_i = sum_b Psi_b grad W_ib
+    alpha_i = 1 / ((G_i + 2 B_i) . (G_i + B_i) + sum_j |m grad W_ij|^2)
+
+with G_i = sum_j m grad W_ij and B_i = sum_b Psi_b grad W_ib
 
 (the boundary mirrors the particle's stiffness, ``dfsph_kernels.BOUNDARY_PRESSURE``).
 
@@ -28,14 +30,15 @@ box's planes, edges and corners and, through the coupling's closest distance, no
 acceleration per step, ``apply_boundary_hydrostatic``). The cloth's boundary terms are pressure forces on the fluid;
 their reaction goes to the cloth's vertices (eq. 10-11) by the coupling's weights. Kernels: ``fluid.dfsph_kernels``.
 
-Known problem (tests/test_dfsph.py, the column at rest, xfail): the column does not stay at rest. Measured on it
-(2,299 particles, dt 2 ms; scripts in the commit message): (1) the Jacobi iteration matrix D^-1 A of the density
-solve has a largest eigenvalue of 2.69 on the rest lattice (power iteration on the kernels' linear response), above
-2, so unrelaxed Jacobi diverges in its stiffest modes: the first iterations of a solve raise the mean error; (2) the
-stopping rule on the mean error lets the column sink until the mean compression reaches the tolerance, then kicks it
-up at about tolerance x H / dt (a bounce of +-8 mm/s at g = 2 m/s^2 that grows); (3) with 200 iterations per solve,
-relaxation 0.5, projected (two-sided, k >= 0) Jacobi, a full or a compressed-only warm start, a softened position
-correction, or at 1 Pa s, an internal flow still grows from a few mm/s, doubling every ~10 steps. Not yet found.
+Known problem (tests/test_dfsph.py, the column at rest, xfail): the column does not stay at rest. Measured with
+``python tools/dfsph_column.py`` (2,299 particles, dt 2 ms, 0.001 Pa s unless said): (1) the Jacobi iteration matrix
+D^-1 A of the density solve has a largest eigenvalue of 2.69 on the rest lattice, above 2, so unrelaxed Jacobi
+diverges in its stiffest modes; (2) the mean speed grows from 24 mm/s after 10 steps to 120 mm/s after 60, with the
+whole column bouncing (mean v_z +19 to -20 mm/s); at g = 2 m/s^2 it still grows (5 to 22 mm/s), and at 1 Pa s too
+(``--viscosity 1``: 52-97 mm/s after 40-60 steps). Relaxed (0.5) or projected (two-sided, k >= 0) Jacobi, full or
+compressed-only warm starts, a softened position correction and 200 iterations per solve were tried and did not stop
+the growth; the cause is not yet found.
+
 Viscosity is the physical one (Müller's Laplacian with mu, the same loop as ``fluid.wcsph``) plus XSPH smoothing
 (Monaghan 1989) v_i += c sum_j (m / rho_j) (v_j - v_i) W_ij with c = ``xsph`` after each step; the divergence solve
 needs no artificial viscosity for stability, and at c = 0 the fluid runs at mu alone (see the README's effective

@@ -1,0 +1,101 @@
+"""Diagnostics of DFSPH on the column at rest of tests/test_dfsph.py (the notes of ``sphcloth.fluid.dfsph``).
+
+    python tools/dfsph_column.py [--steps 100] [--viscosity 0.001] [--gravity 9.81]
+
+Prints (1) the largest eigenvalue of the density solve's Jacobi iteration matrix D^-1 A on the rest lattice, by power
+iteration on the kernels' linear response (Jacobi without relaxation converges only below 2), and (2) per 10 steps the
+mean vertical velocity (a bounce of the whole column), the mean speed (any flow) and the density solve's iterations.
+"""
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+
+from helpers import fluid_scene  # noqa: E402
+
+from sphcloth.runtime import init_warp  # noqa: E402
+
+init_warp(verbose=False)
+
+import warp as wp  # noqa: E402
+
+from sphcloth import Run, parse_scene  # noqa: E402
+from sphcloth.fluid import dfsph_kernels as K  # noqa: E402
+
+
+def jacobi_eigenvalue(run, iterations: int = 40) -> float:
+    """lambda_max(D^-1 A): k -> -(change of the predicted density) alpha / dt^2, every particle made compressed so
+    that no clamp acts and the response is linear."""
+    sim, m = run.sim, run.model
+    fs = sim.fluid_solver
+    s, t = sim.state_0, sim.state_1
+    sim.emit_fluid(s)
+    sim.build_grids(s, t)
+    sim.compute_cloth_distance(t, s)
+    sim.compute_fluid_density(t)
+    cap = m.fluid_particle_capacity
+    n = int(t.fluid_active_count.numpy()[0])
+    dt = sim.dt
+    density = sim.fluid_density.numpy().copy()
+    density[:n] += 50.0
+    wp.copy(sim.fluid_density, wp.array(density, dtype=float))
+    v0 = wp.clone(t.fluid_v)
+
+    def predicted():
+        sim.launcher.launch_rows(
+            K.eval_density_change,
+            cap,
+            inputs=[sim.params, *fs._grid(), t.fluid_active_count, 1, dt, t.fluid_x, t.fluid_v, sim.fluid_density]
+            + [fs.fluid_alpha, sim.fluid_cloth_distance, fs.fluid_cloth_normal, fs.fluid_cloth_velocity]
+            + [m.wall_gradient_table, m.wall_edge_gradient_table, *fs._corner()],
+            outputs=[fs.stiffness_increment, fs.fluid_error],
+        )
+        return fs.fluid_error.numpy()[:n].astype(np.float64) * m.fluid_rest_density
+
+    base = predicted()
+    alpha = fs.fluid_alpha.numpy()[:n].astype(np.float64)
+    k = np.random.default_rng(0).standard_normal(n)
+    eigenvalue = 0.0
+    for _ in range(iterations):
+        k /= np.abs(k).max()
+        increment = np.zeros(cap)
+        increment[:n] = 1e-4 * k
+        wp.copy(fs.stiffness_increment, wp.array(increment, dtype=float))
+        fs._apply(t, wp.zeros(cap, dtype=float))
+        response = -(predicted() - base) * alpha / dt**2 / 1e-4
+        eigenvalue = float(response @ k / (k @ k))
+        wp.copy(t.fluid_v, v0)
+        k = response
+    return eigenvalue
+
+
+def main():
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--steps", type=int, default=100)
+    parser.add_argument("--viscosity", type=float, default=0.001)
+    parser.add_argument("--gravity", type=float, default=9.81)
+    a = parser.parse_args()
+    fluid = {"pressure": "dfsph", "viscosity": a.viscosity, "gravity": [0.0, 0.0, -a.gravity]}
+    scene = parse_scene(fluid_scene(simulation={"frames": 3, "frame_rate": 10.0, "dt": 2e-3}, fluid=fluid))
+    print(f"lambda_max(D^-1 A) on the rest lattice: {jacobi_eigenvalue(Run(scene, device='cpu')):.3f}")
+    run = Run(scene, device="cpu")
+    sim = run.sim
+    n = int(sim.state_0.fluid_active_count.numpy()[0])
+    for step in range(a.steps):
+        sim.set_dt(2e-3)
+        sim.step()
+        if step % 10 == 9:
+            v = sim.state_0.fluid_v.numpy()[:n]
+            print(
+                f"step {step + 1:4d}: mean v_z {1e3 * v[:, 2].mean():+8.2f} mm/s, mean speed "
+                f"{1e3 * np.linalg.norm(v, axis=1).mean():7.2f} mm/s, "
+                f"density iterations {sim.fluid_solver.iterations[1]}"
+            )
+
+
+if __name__ == "__main__":
+    main()
