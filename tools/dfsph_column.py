@@ -8,6 +8,7 @@ mean vertical velocity (a bounce of the whole column), the mean speed (any flow)
 """
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -78,22 +79,31 @@ def main():
     parser.add_argument("--steps", type=int, default=100)
     parser.add_argument("--viscosity", type=float, default=0.001)
     parser.add_argument("--gravity", type=float, default=9.81)
+    parser.add_argument("--dt", type=float, default=2e-3)
+    parser.add_argument("--fluid", default="{}", help="more [fluid] keys, as JSON")
+    parser.add_argument("--no-eigenvalue", action="store_true")
     a = parser.parse_args()
-    fluid = {"pressure": "dfsph", "viscosity": a.viscosity, "gravity": [0.0, 0.0, -a.gravity]}
+    fluid = {"pressure": "dfsph", "viscosity": a.viscosity, "gravity": [0.0, 0.0, -a.gravity], **json.loads(a.fluid)}
     scene = parse_scene(fluid_scene(simulation={"frames": 3, "frame_rate": 10.0, "dt": 2e-3}, fluid=fluid))
-    print(f"lambda_max(D^-1 A) on the rest lattice: {jacobi_eigenvalue(Run(scene, device='cpu')):.3f}")
+    if not a.no_eigenvalue:
+        print(f"lambda_max(D^-1 A) on the rest lattice: {jacobi_eigenvalue(Run(scene, device='cpu')):.3f}")
     run = Run(scene, device="cpu")
     sim = run.sim
     n = int(sim.state_0.fluid_active_count.numpy()[0])
     for step in range(a.steps):
-        sim.set_dt(2e-3)
+        sim.set_dt(a.dt)
         sim.step()
         if step % 10 == 9:
             v = sim.state_0.fluid_v.numpy()[:n]
+            x = sim.state_0.fluid_x.numpy()[:n]
+            speed = np.linalg.norm(v, axis=1)
             print(
                 f"step {step + 1:4d}: mean v_z {1e3 * v[:, 2].mean():+8.2f} mm/s, mean speed "
                 f"{1e3 * np.linalg.norm(v, axis=1).mean():7.2f} mm/s, "
-                f"density iterations {sim.fluid_solver.iterations[1]}"
+                f"density iterations {sim.fluid_solver.iterations[1]}, min z {x[:, 2].min():.4f} m, "
+                f"mean z {x[:, 2].mean():.5f} m, speed median {1e3 * np.median(speed):.1f} "
+                f"p99 {1e3 * np.percentile(speed, 99):.0f} max {1e3 * speed.max():.0f} mm/s "
+                f"at {np.round(x[np.argmax(speed)], 3)}"
             )
 
 

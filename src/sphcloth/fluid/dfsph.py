@@ -30,14 +30,33 @@ box's planes, edges and corners and, through the coupling's closest distance, no
 acceleration per step, ``apply_boundary_hydrostatic``). The cloth's boundary terms are pressure forces on the fluid;
 their reaction goes to the cloth's vertices (eq. 10-11) by the coupling's weights. Kernels: ``fluid.dfsph_kernels``.
 
-Known problem (tests/test_dfsph.py, the column at rest, xfail): the column does not stay at rest. Measured with
-``python tools/dfsph_column.py`` (2,299 particles, dt 2 ms, 0.001 Pa s unless said): (1) the Jacobi iteration matrix
-D^-1 A of the density solve has a largest eigenvalue of 2.69 on the rest lattice, above 2, so unrelaxed Jacobi
-diverges in its stiffest modes; (2) the mean speed grows from 24 mm/s after 10 steps to 120 mm/s after 60, with the
-whole column bouncing (mean v_z +19 to -20 mm/s); at g = 2 m/s^2 it still grows (5 to 22 mm/s), and at 1 Pa s too
-(``--viscosity 1``: 52-97 mm/s after 40-60 steps). Relaxed (0.5) or projected (two-sided, k >= 0) Jacobi, full or
-compressed-only warm starts, a softened position correction and 200 iterations per solve were tried and did not stop
-the growth; the cause is not yet found.
+Solver: both solves are a projected, relaxed Jacobi iteration on the stiffness, k_i <- max(k_i + omega r_i alpha_i /
+dt^n, 0) with the two-sided residual r_i (the predicted compression or compression rate, negative where the fluid
+expands) and omega = ``RELAXATION``: a stiffness that overshoots comes back down within the step, and none is negative
+(no tension). Before this, increments came from max(r_i, 0) only, so no overshoot was ever taken back.
+
+Known problem (tests/test_dfsph.py, the column at rest, xfail): the column does not come to rest at water's
+viscosity. Measured with ``python tools/dfsph_column.py --no-eigenvalue --dt 1e-3 --fluid JSON`` (2,299 particles,
+0.001 Pa s):
+
+- (1) the Jacobi iteration matrix D^-1 A of the density solve has a largest eigenvalue of 2.69 on the rest lattice
+  (``tools/dfsph_column.py`` without ``--no-eigenvalue``), above 2: unrelaxed Jacobi diverges in its stiffest modes.
+- (2) increments from max(r, 0) only (before the projection), tolerance 0.1 %, dt 2 ms: the mean speed grew from 24
+  mm/s after 10 steps to 120 mm/s after 60, with the whole column bouncing (mean v_z +19 to -20 mm/s).
+- (3) projected Jacobi, tolerance 0.01 % (``{"max_density_error": 1e-4}``): mean speed 15 mm/s after 10 steps,
+  about 70 mm/s after 100, the fastest particles at the free surface's corners against the walls and, later, in the
+  bottom layer (up to 0.38 m/s).
+- (4) as (3) with XSPH 0.05 (``"xsph": 0.05``): bounded, but not at rest: mean speed 40 mm/s at step 190, 23 mm/s at
+  step 300; the fastest (0.1-0.3 m/s) along the walls' bottom edges.
+- (5) the boundary's stiffness at k_i instead of 2 k_i (a symmetric operator, as a true projection would have) and no
+  hydrostatic term: the column sinks into the floor, the bottom layer from 1.0 to 0.64 spacings in 50 steps, with the
+  mean speed at 110-120 mm/s. A uniform pressure then pushes a particle at the wall into it (module
+  ``dfsph_kernels.BOUNDARY_PRESSURE``).
+- (6) an independent numpy DFSPH (explicit boundary particles on the lattice, brute-force neighbours; not in the
+  repository) shows (2), (3) and (5) as well, so the kernels here are not the cause: the formulation is.
+
+Open: the boundary (mirrored pressure makes the solve non-symmetric; the symmetric form lets the fluid sink), and the
+free surface's corners at the walls.
 
 Viscosity is the physical one (Müller's Laplacian with mu, the same loop as ``fluid.wcsph``) plus XSPH smoothing
 (Monaghan 1989) v_i += c sum_j (m / rho_j) (v_j - v_i) W_ij with c = ``xsph`` after each step; the divergence solve
@@ -73,6 +92,9 @@ DIVERGENCE, DENSITY = 0, 1
 MIN_DIVERGENCE_ITERATIONS = 1
 MIN_DENSITY_ITERATIONS = 2
 WARM_START = 0.5
+RELAXATION = 0.5
+"""omega of the projected Jacobi step k_i <- max(k_i + omega r_i alpha_i / dt^n, 0): the iteration matrix D^-1 A
+reaches 2.69 on the rest lattice, so omega = 1 diverges in its stiffest modes."""
 PENALTY_DISTANCE = 0.5
 """eq. 7's eps as a share of the spacing under DFSPH (``fluid.wcsph.wall_penalty``)."""
 
@@ -337,6 +359,8 @@ class DFSPHSolver:
                     m.wall_gradient_table,
                     m.wall_edge_gradient_table,
                     *self._corner(),
+                    stiffness,
+                    RELAXATION,
                 ],
                 outputs=[self.stiffness_increment, self.fluid_error],
             )

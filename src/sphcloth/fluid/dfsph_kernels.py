@@ -109,6 +109,8 @@ def eval_density_change(
     wall_edge_gradient_table: wp.array2d(dtype=float),
     corner_table: wp.array4d(dtype=float),
     corner_inv_step: float,
+    fluid_stiffness: wp.array(dtype=float),
+    relaxation: float,
     stiffness_increment: wp.array(dtype=float),
     fluid_error: wp.array(dtype=float),
 ):
@@ -144,16 +146,17 @@ def eval_density_change(
         cloth = -lookup_wall_table(wall_gradient_table, d_cloth, p.wall_table_inv_step) * fluid_cloth_normal[i]
         change += wp.dot(vi - fluid_cloth_velocity[i], cloth)
     rho = fluid_density[i]
+    k_i = fluid_stiffness[i]
     if mode == 0:
-        residual = wp.max(change, 0.0)
+        residual = change
         if rho < DIVERGENCE_MIN_DENSITY * p.rest_density:
             residual = 0.0
-        stiffness_increment[i] = residual * fluid_alpha[i] / dt
-        fluid_error[i] = residual * dt / p.rest_density
+        stiffness_increment[i] = wp.max(k_i + relaxation * residual * fluid_alpha[i] / dt, 0.0) - k_i
+        fluid_error[i] = wp.max(residual, 0.0) * dt / p.rest_density
     else:
-        residual = wp.max(rho + dt * change - p.rest_density, 0.0)
-        stiffness_increment[i] = residual * fluid_alpha[i] / (dt * dt)
-        fluid_error[i] = residual / p.rest_density
+        residual = rho + dt * change - p.rest_density
+        stiffness_increment[i] = wp.max(k_i + relaxation * residual * fluid_alpha[i] / (dt * dt), 0.0) - k_i
+        fluid_error[i] = wp.max(residual, 0.0) / p.rest_density
 
 
 @wp.kernel
