@@ -13,16 +13,24 @@ import math
 import numpy as np
 import warp as wp
 
-from .cloth.mesh import ClothMesh, build_mesh
+from .cloth.mesh import ClothMesh, build_mesh, max_stable_dt_mesh
 from .cloth.sheet import ClothSheet, build_sheet
 from .cloth.solver import ClothSolverModel, spec_of
 from .collision.cloth import default_thickness
 from .collision.shapes import Collider, build_collider
 from .coupling.wetting import build_wet_model
-from .sph_kernels import kernel_coefficients
-from .wall_tables import compute_wall_tables, lattice_kernel_sum
+from .sph_kernels import (
+    cubic_coefficients,
+    cubic_spline_gradient_np,
+    cubic_spline_np,
+    kernel_coefficients,
+    poly6_np,
+)
+from .wall_tables import compute_edge_tables, compute_wall_gradient_table, compute_wall_tables, lattice_kernel_sum
 
 COUPLING_NAMES = ("harada2007", "exact")
+PRESSURE_NAMES = ("wcsph", "dfsph")
+"""Pressure solvers (``fluid/<name>.py``): weakly compressible (Tait), or divergence-free (DFSPH)."""
 """Particle-cloth coupling methods (``coupling/<name>.py``): the paper's approximate distance, or the exact one."""
 
 
@@ -118,6 +126,10 @@ class Model:
     wet: the wet cloth's arrays (``coupling.wetting.WetModel``), None where every cloth is waterproof.
     coupling: the particle-cloth coupling method, one of COUPLING_NAMES.
     cloth_collision: whether cloth collides with itself and other cloth (``collision.cloth``).
+    fluid_pressure_solver: the pressure solver, one of PRESSURE_NAMES; for ``dfsph``: fluid_max_density_error and
+        fluid_max_divergence_error (mean relative errors), fluid_max_iterations, fluid_cfl (dt = cfl spacing / max
+        speed, capped by dt), fluid_xsph (XSPH coefficient), wall_gradient_table [kg/m^4] (``wall_tables``).
+    cloth_stable_dt [s]: the cloth springs' stable step (inf without cloth); a longer fluid step substeps the cloth.
     """
 
     def __init__(self):
@@ -174,6 +186,12 @@ class ModelBuilder:
         jitter: float = 0.0,
         coupling: str = "harada2007",
         cloth_collision: bool = False,
+        pressure: str = "wcsph",
+        max_density_error: float = 0.001,
+        max_divergence_error: float = 0.001,
+        max_iterations: int = 100,
+        cfl: float = 0.4,
+        xsph: float = 0.0,
     ):
         self.domain_lower = np.asarray(domain_lower, dtype=np.float64)
         self.domain_upper = np.asarray(domain_upper, dtype=np.float64)
@@ -190,6 +208,14 @@ class ModelBuilder:
             raise ModelError(f"coupling: '{coupling}' is not one of {', '.join(COUPLING_NAMES)}")
         self.coupling = coupling
         self.cloth_collision = bool(cloth_collision)
+        if pressure not in PRESSURE_NAMES:
+            raise ModelError(f"pressure: '{pressure}' is not one of {', '.join(PRESSURE_NAMES)}")
+        self.pressure = pressure
+        self.max_density_error = float(max_density_error)
+        self.max_divergence_error = float(max_divergence_error)
+        self.max_iterations = int(max_iterations)
+        self.cfl = float(cfl)
+        self.xsph = float(xsph)
         self.fluid_points: list[np.ndarray] = []
         self.fluid_velocities: list[np.ndarray] = []
         self.emitters: list[Emitter] = []
@@ -273,7 +299,10 @@ class ModelBuilder:
         m.fluid_smoothing_length = h
         m.fluid_rest_density = self.rest_density
         # mass such that a particle inside a rest lattice has exactly rho0 by summation
-        m.fluid_particle_mass = self.rest_density / lattice_kernel_sum(s, h)
+        # DFSPH sums density with the cubic spline, whose gradient it uses (sph_kernels)
+        dfsph = self.pressure == "dfsph"
+        density_kernel = cubic_spline_np if dfsph else poly6_np
+        m.fluid_particle_mass = self.rest_density / lattice_kernel_sum(s, h, density_kernel)
         m.fluid_speed_of_sound = self.speed_of_sound
         m.fluid_stiffness = self.rest_density * self.speed_of_sound**2 / 7.0
         m.fluid_viscosity = self.viscosity
@@ -281,14 +310,33 @@ class ModelBuilder:
         m.dt = self.dt
         m.coupling = self.coupling
         m.cloth_collision = self.cloth_collision
+        m.fluid_pressure_solver = self.pressure
+        m.fluid_max_density_error = self.max_density_error
+        m.fluid_max_divergence_error = self.max_divergence_error
+        m.fluid_max_iterations = self.max_iterations
+        m.fluid_cfl = self.cfl
+        m.fluid_xsph = self.xsph
         m.domain_lower = self.domain_lower.copy()
         m.domain_upper = self.domain_upper.copy()
         m.kernel_coefficients = kernel_coefficients(h)
-        _, rho_wall, visc_wall, press_wall = compute_wall_tables(s, h, m.fluid_particle_mass, self.rest_density)
+        _, rho_wall, visc_wall, press_wall = compute_wall_tables(
+            s, h, m.fluid_particle_mass, self.rest_density, density_kernel
+        )
         m.wall_table_inv_step = (len(rho_wall) - 1) / h
         m.wall_density_table = wp.array(rho_wall, dtype=float, device=device)
         m.wall_viscosity_table = wp.array(visc_wall, dtype=float, device=device)
         m.wall_pressure_table = wp.array(press_wall, dtype=float, device=device)
+        m.cubic_coefficients = cubic_coefficients(h)
+        if dfsph:
+            grad_wall = compute_wall_gradient_table(s, h, m.fluid_particle_mass, cubic_spline_gradient_np)
+            rho_edge, grad_edge = compute_edge_tables(
+                s, h, m.fluid_particle_mass, cubic_spline_np, cubic_spline_gradient_np
+            )
+        else:
+            grad_wall, rho_edge, grad_edge = np.zeros(2), np.zeros((2, 2)), np.zeros((2, 2))
+        m.wall_gradient_table = wp.array(grad_wall, dtype=float, device=device)
+        m.wall_edge_density_table = wp.array(rho_edge, dtype=float, device=device)
+        m.wall_edge_gradient_table = wp.array(grad_edge, dtype=float, device=device)
 
         rng = np.random.default_rng(self.seed)
         initial = np.concatenate(self.fluid_points) if self.fluid_points else np.zeros((0, 3))
@@ -341,6 +389,7 @@ class ModelBuilder:
 
     def _finalize_cloth(self, m: Model, device):
         built = [build_mesh(s) if isinstance(s, ClothMesh) else build_sheet(s) for s in self.sheets]
+        m.cloth_stable_dt = min((max_stable_dt_mesh(b) for b in built), default=math.inf)
         vertex_offset = 0
         x, mass, pinned, tri, tri_sheet, tri_boundary, damping = [], [], [], [], [], [], []
         springs, offsets = [], []

@@ -46,9 +46,17 @@ from .coupling.wetting import (
     compute_wet_inverse_mass,
     compute_wicking_limit,
 )
-from .fluid.emitter import apply_emitter, apply_emitter_count, apply_step_count
+from .fluid.dfsph import DFSPHSolver
+from .fluid.emitter import (
+    apply_emitter,
+    apply_emitter_count,
+    apply_emitter_count_timed,
+    apply_emitter_timed,
+    apply_step_count,
+)
 from .fluid.wcsph import (
     FluidParams,
+    WCSPHSolver,
     apply_cell_order,
     compute_fluid_density,
     eval_fluid_forces,
@@ -97,6 +105,9 @@ KERNEL_MODULES = tuple(
     for name in (
         "sphcloth.grid",
         "sphcloth.fluid.wcsph",
+        "sphcloth.fluid.dfsph_boundary",
+        "sphcloth.fluid.dfsph_kernels",
+        "sphcloth.coupling.boundary",
         "sphcloth.fluid.emitter",
         "sphcloth.coupling.harada2007",
         "sphcloth.coupling.exact",
@@ -114,6 +125,7 @@ PHASES = (
     "cloth_grid",
     "distance",
     "density",
+    "divergence",
     "coupling",
     "forces",
     "cloth",
@@ -129,6 +141,8 @@ ROW_QUANTUM = 4096
 sizes, so few recorded launches."""
 COUPLINGS = {"harada2007": Harada2007Coupling, "exact": ExactCoupling}
 """Particle-cloth coupling methods by the name a scene gives (``simulation.coupling``), a file each in ``coupling``."""
+FLUID_SOLVERS = {"wcsph": WCSPHSolver, "dfsph": DFSPHSolver}
+"""Pressure solvers by the name a scene gives (``fluid.pressure``), a file each in ``fluid``."""
 
 
 class Simulator:
@@ -190,6 +204,12 @@ class Simulator:
         """Each cloth vertex's inverse mass [1/kg] in the step's phases: the model's, or with the water held."""
         self._no_masses = wp.zeros(1, dtype=float, device=d)
         self._active_host = None if wp.get_device(d).is_cuda else active.numpy()  # a view of the count on CPU
+        self.dt = model.dt
+        """The time step [s] the next step takes: model.dt, or for an adaptive solver what ``set_dt`` gave."""
+        self._time = 0.0
+        self._previous_time = -1.0
+        self.fluid_solver = FLUID_SOLVERS[getattr(model, "fluid_pressure_solver", "wcsph")](self)
+        """The pressure solver (``fluid.wcsph`` or ``fluid.dfsph``): the fluid's phases of the step."""
 
     # -- construction -------------------------------------------------------------------------------------------
     def _fluid_params(self) -> FluidParams:
@@ -209,6 +229,7 @@ class Simulator:
         p.poly6_coefficient, p.spiky_coefficient, p.viscosity_coefficient = m.kernel_coefficients
         p.wall_table_inv_step = m.wall_table_inv_step
         p.variable_mass = int(m.wet is not None)
+        p.cubic_coefficient, p.cubic_gradient_coefficient = m.cubic_coefficients
         return p
 
     def fluid_rows(self) -> int:
@@ -247,6 +268,22 @@ class Simulator:
         return s
 
     @property
+    def time(self) -> float:
+        """Simulated time [s] of the current state."""
+        if self.fluid_solver.adaptive:
+            return self._time
+        return self.step_count * self.model.dt
+
+    @time.setter
+    def time(self, value: float):
+        self._time = float(value)
+
+    def set_dt(self, dt: float):
+        """The next steps' time step [s] (adaptive solvers; ``run.Run`` picks it from ``fluid_solver.stable_dt``)."""
+        self.dt = float(dt)
+        self.params.dt = self.dt
+
+    @property
     def state(self) -> State:
         """The current state (after the last step)."""
         return self.state_0
@@ -260,13 +297,14 @@ class Simulator:
 
     # -- the step -----------------------------------------------------------------------------------------------
     def step(self):
-        """Advance one time step of ``model.dt`` seconds."""
+        """Advance one time step of ``self.dt`` seconds (``model.dt`` unless an adaptive solver's ``set_dt``)."""
         s, t = self.state_0, self.state_1
         self.emit_fluid(s)
         self.build_grids(s, t)
         self.compute_cloth_distance(t, s)
         self.compute_fluid_density(t)
         self.compute_collider_density(t)
+        self.solve_fluid_divergence(t)
         self.eval_coupling_forces(t, s)
         self.eval_fluid_forces(t)
         self.integrate_cloth(s, t)
@@ -278,6 +316,8 @@ class Simulator:
         self.solve_wetting(s, t)
         self.state_0, self.state_1 = t, s
         self.step_count += 1
+        self._previous_time = self._time
+        self._time += self.dt
 
     def _phase(self, name: str):
         if self.phase_hook is not None:
@@ -285,6 +325,9 @@ class Simulator:
 
     def emit_fluid(self, s: State):
         m = self.model
+        if self.fluid_solver.adaptive:
+            self._emit_fluid_timed(s)
+            return
         for e, offsets, emitted in zip(m.emitters, m.emitter_disc_offsets, self.emitter_emitted, strict=True):
             common = [s.step_index, m.dt]
             timing = [e.start, e.stop, e.layer_spacing / e.speed, e.capacity, m.fluid_particle_capacity]
@@ -307,6 +350,35 @@ class Simulator:
                 apply_emitter_count,
                 1,
                 inputs=[*common, *timing, len(e.disc_offsets)],
+                outputs=[emitted, s.fluid_active_count],
+            )
+        self.launcher.launch_whole(apply_step_count, 1, inputs=[], outputs=[s.step_index])
+
+    def _emit_fluid_timed(self, s: State):
+        """Emitters under a varying time step: discs due between the last step's time and this one's."""
+        m = self.model
+        for e, offsets, emitted in zip(m.emitters, m.emitter_disc_offsets, self.emitter_emitted, strict=True):
+            clock = [self._time, self._previous_time]
+            timing = [e.start, e.stop, e.layer_spacing / e.speed, e.capacity, m.fluid_particle_capacity]
+            self.launcher.launch_whole(
+                apply_emitter_timed,
+                len(e.disc_offsets),
+                inputs=[
+                    *clock,
+                    wp.vec3(*e.position),
+                    wp.vec3(*e.direction),
+                    e.speed,
+                    *timing,
+                    offsets,
+                    emitted,
+                    s.fluid_active_count,
+                ],
+                outputs=[s.fluid_x, s.fluid_v, s.fluid_cloth_side],
+            )
+            self.launcher.launch_whole(
+                apply_emitter_count_timed,
+                1,
+                inputs=[*clock, *timing, len(e.disc_offsets)],
                 outputs=[emitted, s.fluid_active_count],
             )
         self.launcher.launch_whole(apply_step_count, 1, inputs=[], outputs=[s.step_index])
@@ -350,23 +422,14 @@ class Simulator:
             self.coupling.compute_distance(t, s)
 
     def compute_fluid_density(self, t: State):
+        """Density with the walls' and the cloth's contributions (and the pressure solver's per-particle factors)."""
         self._phase("density")
-        self.launcher.launch_rows(
-            compute_fluid_density,
-            self.fluid_rows(),
-            inputs=[
-                self.params,
-                self.fluid_grid.params,
-                self.fluid_grid.row_start,
-                self.fluid_grid.cell_offset,
-                t.fluid_active_count,
-                t.fluid_x,
-                self.mass_shares(),
-                self.fluid_cloth_distance,
-                self.model.wall_density_table,
-            ],
-            outputs=[self.fluid_density, self.fluid_pressure],
-        )
+        self.fluid_solver.compute_density(t)
+
+    def solve_fluid_divergence(self, t: State):
+        """The divergence-free solve on the last step's velocities (DFSPH); nothing for WCSPH."""
+        self._phase("divergence")
+        self.fluid_solver.solve_divergence(t)
 
     def compute_collider_density(self, t: State):
         """Eq. 9 of the colliders' walls added to the density (pressure recomputed), their eq. 7-8 kept for later."""
@@ -387,28 +450,10 @@ class Simulator:
         self.stat_force_on_cloth.zero_()
 
     def eval_fluid_forces(self, t: State):
-        """The SPH and box-wall forces (eq. 1-2, 7-9 at the walls), added to the coupling acceleration if any."""
+        """The SPH and box-wall forces (eq. 1-2, 7-9 at the walls), added to the coupling acceleration if any; for
+        DFSPH the non-pressure forces and the constant-density solve."""
         self._phase("forces")
-        self.launcher.launch_rows(
-            eval_fluid_forces,
-            self.fluid_rows(),
-            inputs=[
-                self.params,
-                self.fluid_grid.params,
-                self.fluid_grid.row_start,
-                self.fluid_grid.cell_offset,
-                t.fluid_active_count,
-                t.fluid_x,
-                t.fluid_v,
-                self.mass_shares(),
-                self.fluid_density,
-                self.fluid_pressure,
-                int(self.model.cloth_tri_count > 0),
-                self.model.wall_viscosity_table,
-                self.model.wall_pressure_table,
-            ],
-            outputs=[self.fluid_acceleration],
-        )
+        self.fluid_solver.eval_forces(t)
 
     def integrate_cloth(self, s: State, t: State):
         """Damped Verlet (eq. 3) of the cloth, ``s`` -> ``t``, with the springs (eq. 4), bending and the fluid's
@@ -434,7 +479,7 @@ class Simulator:
                 p.gravity,
                 p.domain_lower,
                 p.domain_upper,
-                m.dt,
+                self.dt,
             ],
             outputs=[t.cloth_x, t.cloth_v],
         )
@@ -443,7 +488,7 @@ class Simulator:
         """XPBD springs and bending, then strain limiting (``cloth.xpbd``), on the integrated cloth in ``t``."""
         self._phase("cloth_constraints")
         p = self.params
-        self.cloth_solver.solve_constraints(s, t, self.cloth_inv_mass, p.domain_lower, p.domain_upper, self.model.dt)
+        self.cloth_solver.solve_constraints(s, t, self.cloth_inv_mass, p.domain_lower, p.domain_upper, self.dt)
 
     def solve_cloth_collisions(self, s: State, t: State):
         """Cloth against itself and other cloth: the cloth moved from ``s`` to ``t`` keeps its thickness, uncrossed."""
@@ -454,12 +499,7 @@ class Simulator:
     def integrate_fluid(self, t: State):
         """Symplectic Euler for the fluid, in place in ``t``."""
         self._phase("integrate")
-        self.launcher.launch_rows(
-            integrate_fluid,
-            self.model.fluid_particle_capacity,
-            inputs=[t.fluid_active_count, self.fluid_acceleration, self.model.dt],
-            outputs=[t.fluid_x, t.fluid_v],
-        )
+        self.fluid_solver.integrate(t)
 
     def solve_colliders(self, t: State):
         """Cloth vertices kept their thickness from the colliders (with friction); the colliders' forces on the fluid

@@ -397,6 +397,7 @@ class ClothCollision:
             self._build_x_host = self.build_x.numpy()
             self._moved_host = [bounds.numpy() for bounds in self.moved_bounds]
         self._sweeps = {}
+        self._sweeps_dt = None
         """Per start state, on CPU: one sweep's launches recorded (found again with the lists); 5 us a replay where a
         launch through the launcher costs some 20 us of argument keys, 20 a step."""
         self.rows = [wp.array(np.arange(n, dtype=np.int32), dtype=int, device=d) for n in (nv, self.edge_count)]
@@ -425,6 +426,8 @@ class ClothCollision:
             self._find_candidates(s)
         if self.row_count[0] == 0 and self.row_count[1] == 0:
             return
+        if self._sweeps_dt != self.sim.dt:  # recorded at another step (an adaptive solver's dt changed)
+            self._sweeps = {}
         sweep = self._sweeps.get(id(s)) if self.on_host else None
         if sweep is None:
             for _ in range(ITERATIONS):
@@ -463,6 +466,7 @@ class ClothCollision:
             self._sweeps = {}
             if any(self.row_count) and m.cloth_vertex_count < 2 * LIGHT_SPLIT_ROWS:  # the correction: one launch
                 self._sweeps = {key: self._record_sweep(s, t) for key, (s, t) in self._state_pairs().items()}
+                self._sweeps_dt = self.sim.dt
 
     def _state_pairs(self):
         a, b = self.sim.state_0, self.sim.state_1
@@ -493,7 +497,7 @@ class ClothCollision:
 
     def _contact_launches(self, s, t, count_only: int) -> list:
         m = self.sim.model
-        head = [count_only, m.dt, SEPARATION_SPEED, s.cloth_x, t.cloth_x, self.sim.cloth_inv_mass]
+        head = [count_only, self.sim.dt, SEPARATION_SPEED, s.cloth_x, t.cloth_x, self.sim.cloth_inv_mass]
         tail = [m.cloth_thickness, m.cloth_friction]
         vt = [self.rows[0], *head, m.cloth_tri, *tail, self.vertex_candidate_count, self.vertex_candidate_tri]
         ee = [self.rows[1], *head, self.cloth_edge, *tail, self.edge_candidate_count, self.edge_candidate_edge]
@@ -510,7 +514,7 @@ class ClothCollision:
     def _apply_launch(self, s, t, half_skin: float):
         m, p = self.sim.model, self.sim.params
         inputs = [
-            m.dt,
+            self.sim.dt,
             p.domain_lower,
             p.domain_upper,
             half_skin,

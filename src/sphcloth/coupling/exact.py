@@ -515,7 +515,7 @@ class ExactCoupling:
             compute_fluid_cloth_crossing,
             m.fluid_particle_capacity,
             inputs=[
-                m.dt,
+                sim.dt,
                 CROSSING_GAP * m.fluid_spacing,
                 mesh.id,
                 t.fluid_active_count,

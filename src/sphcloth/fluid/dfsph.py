@@ -1,0 +1,390 @@
+"""Divergence-free SPH after Bender and Koschier, "Divergence-Free Smoothed Particle Hydrodynamics" (SCA 2015) and
+"Divergence-Free SPH for Incompressible and Viscous Fluids" (TVCG 2017): the fluid stays incompressible at any
+viscosity, water's included, with no speed of sound in the time step.
+
+Pressure acts through a stiffness per particle, k_i = p_i / rho_i^2 [m^5 / (kg s^2)], in the symmetric form
+
+    a_i = - sum_j m (k_i + k_j) grad W_ij - k_i sum_b Psi_b grad W_ib                        (fluid and boundary)
+
+so that a Jacobi step on particle i alone changes its density by -dt^2 k_i / alpha_i, with the DFSPH factor
+
+    alpha_i = 1 / (|G_i + B_i|^2 + sum_j |m grad W_ij|^2)
+
+with G_i = sum_j m grad W_ij and B_i = sum_b Psi_b grad W_ib
+
+(the boundary acts with the particle's stiffness once, ``dfsph_boundary.BOUNDARY_PRESSURE``).
+
+Two solvers iterate that update over the same neighbour loops (``eval_density_change``, ``apply_pressure_velocity``):
+
+- divergence (start of the step, on the velocities of the last one): k_i += max(D rho_i / Dt, 0) alpha_i / dt until
+  the mean of dt D rho / Dt / rho0 is below ``max_divergence_error``;
+- constant density (after the non-pressure forces): with rho*_i = rho_i + dt D rho_i / Dt, k_i += max(rho*_i - rho0,
+  0) alpha_i / dt^2 until the mean of max(rho* - rho0, 0) / rho0 is below ``max_density_error``.
+
+Both start from half their last step's stiffness (warm start; the stiffness arrays follow the particles through the
+cell sort). Density and gradient are the cubic spline's (``sph_kernels.cubic_spline``), so that the predicted density
+change is the derivative of the density summed. Boundaries (``fluid.dfsph_boundary``) are Akinci-style virtual
+particles on the rest lattice behind each surface, summed into tables by distance: density, gradient and moment for the
+box's planes, edges and corners and, through the coupling's closest distance, normal and velocity per particle
+(``coupling.boundary``), for the cloth. The cloth's boundary terms are pressure forces on the fluid;
+their reaction goes to the cloth's vertices (eq. 10-11) by the coupling's weights. Kernels: ``fluid.dfsph_kernels``.
+
+Solver: both solves are a projected, relaxed Jacobi iteration on the stiffness, k_i <- max(k_i + omega r_i alpha_i /
+dt^n, 0) with the two-sided residual r_i (the predicted compression or compression rate, negative where the fluid
+expands) and omega = ``RELAXATION``: a stiffness that overshoots comes back down within the step, and none is negative
+(no tension). Before this, increments came from max(r_i, 0) only, so no overshoot was ever taken back.
+
+Measured (tests/test_dfsph.py, the column at rest: 0.12 x 0.12 m, spacing 0.01 m, dt 2 ms, 0.001 Pa s):
+
+- the start on the lattice is not the rest state: the wall layer sinks from 1.0 to 0.6 spacings (SPlisHSPlasH's
+  Akinci boundary rests there too), and at XSPH 0 the energy released keeps a mean speed of 76 mm/s after 800 steps;
+  at XSPH 0.01 16 mm/s, at 0.05 10 mm/s after 800 and 400 steps.
+- settled under XSPH 0.1 for 1 s, then at XSPH 0.01: mean compression 0.100 %, dp/dz 1.02-1.07 rho0 g, but a mean
+  speed of 8-9 mm/s with single particles at 30-90 mm/s, above "every speed below 1 % of sqrt(2 g H)" (17.7 mm/s;
+  the strict xfail there).
+- tried and left: twice k_i at the boundary (a balance at 1.0 spacings) with and without ``HYDROSTATIC_BOUNDARY``
+  (the boundary's pressure extrapolated along gravity): the column moved faster, without it 0.2-0.34 m/s mean and
+  single particles up to 1.9 m/s; unrelaxed
+  Jacobi (the iteration matrix D^-1 A reaches 2.69 on the rest lattice, ``tools/dfsph_column.py``).
+- SPlisHSPlasH 2.19's DFSPH (Akinci 2012 and Bender 2019 boundaries), a column of the same spacing in a 0.14 m box:
+  75-170 mm/s mean at 1e-6 m^2/s, so a DFSPH fluid at water's viscosity is not at rest there either.
+
+Viscosity is the physical one (Müller's Laplacian with mu, the same loop as ``fluid.wcsph``) plus XSPH smoothing
+(Monaghan 1989) v_i += c sum_j (m / rho_j) (v_j - v_i) W_ij with c = ``xsph`` after each step; the divergence solve
+needs no artificial viscosity for stability, and at c = 0 the fluid runs at mu alone. XSPH acts as a kinematic
+viscosity nu = c m2 / (2 dt) with m2 = 0.075 h^2 the cubic spline's second moment: at the default c = 0.01, h = 2 cm
+and dt = 2 ms, 7.5e-5 m^2/s (0.075 Pa s for water, README).
+The step's size is set by the caller (``Simulator.set_dt``): dt = cfl spacing / max speed, capped.
+The error sums are read back on the host after each iteration, so a DFSPH step is not capturable as a CUDA graph.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import warp as wp
+
+from ..coupling.boundary import compute_fluid_cloth_boundary, eval_cloth_pressure_reaction
+from ..sph_kernels import cubic_spline_gradient_np, cubic_spline_np
+from .dfsph_boundary import BoundaryTables, apply_boundary_hydrostatic
+from .dfsph_kernels import (
+    apply_pressure_velocity,
+    apply_stiffness_order,
+    apply_warm_start,
+    compute_dfsph_density,
+    compute_dfsph_pressure,
+    compute_xsph_velocity,
+    eval_density_change,
+    integrate_fluid_position,
+    integrate_fluid_velocity,
+)
+from .wcsph import eval_fluid_forces
+
+DIVERGENCE, DENSITY = 0, 1
+MIN_DIVERGENCE_ITERATIONS = 1
+MIN_DENSITY_ITERATIONS = 2
+WARM_START = 0.5
+RELAXATION = 0.5
+"""omega of the projected Jacobi step k_i <- max(k_i + omega r_i alpha_i / dt^n, 0): the iteration matrix D^-1 A
+reaches 2.69 on the rest lattice, so omega = 1 diverges in its stiffest modes."""
+HYDROSTATIC_BOUNDARY = False
+"""Extrapolate the boundaries' pressure along gravity (``apply_boundary_hydrostatic``): off, see the module notes."""
+PENALTY_DISTANCE = 0.5
+"""eq. 7's eps as a share of the spacing under DFSPH (``fluid.wcsph.wall_penalty``)."""
+
+
+class DFSPHSolver:
+    """DFSPH for a ``Simulator`` (``sim``): the phases ``Simulator.step`` calls, the arrays they keep.
+
+    Per particle (capacity rows): alpha, the divergence and density solvers' stiffness and a spare of each for the
+    cell sort, the iteration's increment and error, |v|^2, and with cloth the boundary's normal and velocity: 44 B, 68
+    B with cloth.
+    """
+
+    name = "dfsph"
+    adaptive = True
+
+    def __init__(self, sim):
+        self.sim = sim
+        m, d = sim.model, sim.device
+        n = m.fluid_particle_capacity
+        self.fluid_alpha = wp.zeros(n, dtype=float, device=d)
+        self.divergence_stiffness = wp.zeros(n, dtype=float, device=d)
+        self.density_stiffness = wp.zeros(n, dtype=float, device=d)
+        self._spare = (wp.zeros(n, dtype=float, device=d), wp.zeros(n, dtype=float, device=d))
+        self.stiffness_increment = wp.zeros(n, dtype=float, device=d)
+        self.fluid_error = wp.zeros(n, dtype=float, device=d)
+        self.fluid_speed2 = wp.zeros(n, dtype=float, device=d)
+        self.fluid_v_smoothed = wp.zeros(n, dtype=wp.vec3, device=d) if m.fluid_xsph > 0.0 else None
+        self.boundary = BoundaryTables(
+            m.fluid_spacing,
+            m.fluid_smoothing_length,
+            m.fluid_particle_mass,
+            cubic_spline_np,
+            cubic_spline_gradient_np,
+            d,
+        )
+        cloth = m.cloth_tri_count > 0
+        self.fluid_cloth_normal = wp.zeros(n if cloth else 1, dtype=wp.vec3, device=d)
+        self.fluid_cloth_velocity = wp.zeros(n if cloth else 1, dtype=wp.vec3, device=d)
+        # the boundaries' pressure holds the fluid at its rest distance; eq. 7's penalty stays only as a guard much
+        # closer in (at eps = s it kicked the bottom layer, compressed under the column by the solver's tolerance)
+        sim.params.spacing = PENALTY_DISTANCE * m.fluid_spacing
+        self.iterations = [0, 0]
+        """Iterations of the last step: divergence, density."""
+        self.errors = [0.0, 0.0]
+        """Mean relative errors the last step's solvers ended at: divergence, density."""
+        self.max_speed = float(np.sqrt(np.max(np.sum(m.fluid_v0.astype(np.float64) ** 2, axis=1), initial=0.0)))
+        for e in m.emitters:
+            self.max_speed = max(self.max_speed, e.speed)
+
+    # -- time step ----------------------------------------------------------------------------------------------
+    def stable_dt(self) -> float:
+        """dt = cfl spacing / max speed [s], capped by the model's dt (``simulation.dt``)."""
+        m = self.sim.model
+        emitting = max((e.speed for e in m.emitters), default=0.0)
+        speed = max(self.max_speed, emitting)
+        if speed <= 0.0:
+            return m.dt
+        return min(m.dt, m.fluid_cfl * m.fluid_spacing / speed)
+
+    # -- phases -------------------------------------------------------------------------------------------------
+    def compute_density(self, t):
+        """Stiffness into cell order, the cloth's boundary per particle, density and alpha."""
+        sim, m = self.sim, self.sim.model
+        a, b = self._spare
+        sim.launcher.launch_rows(
+            apply_stiffness_order,
+            m.fluid_particle_capacity,
+            inputs=[sim.fluid_grid.sorted_index, self.divergence_stiffness, self.density_stiffness],
+            outputs=[a, b],
+        )
+        self._spare = (self.divergence_stiffness, self.density_stiffness)
+        self.divergence_stiffness, self.density_stiffness = a, b
+        if sim.coupling is not None:
+            s = sim.state_0
+            sim.launcher.launch_rows(
+                compute_fluid_cloth_boundary,
+                m.fluid_particle_capacity,
+                inputs=[
+                    int(m.coupling == "exact"),
+                    m.fluid_smoothing_length,
+                    t.fluid_active_count,
+                    t.fluid_x,
+                    sim.fluid_cloth_distance,
+                    t.fluid_cloth_side,
+                    s.cloth_x,
+                    s.cloth_v,
+                    m.cloth_tri,
+                ],
+                outputs=[self.fluid_cloth_normal, self.fluid_cloth_velocity],
+            )
+        sim.launcher.launch_rows(
+            compute_dfsph_density,
+            m.fluid_particle_capacity,
+            inputs=[
+                sim.params,
+                *self._grid(),
+                t.fluid_active_count,
+                t.fluid_x,
+                sim.fluid_cloth_distance,
+                self.fluid_cloth_normal,
+                m.wall_density_table,
+                m.wall_gradient_table,
+                m.wall_edge_density_table,
+                m.wall_edge_gradient_table,
+                *self._corner(),
+            ],
+            outputs=[sim.fluid_density, self.fluid_alpha, sim.fluid_pressure],
+        )
+
+    def solve_divergence(self, t):
+        """The divergence solver on the velocities the last step left (TVCG 2017, algorithm 2)."""
+        m = self.sim.model
+        self.iterations[0], self.errors[0] = self._solve(
+            t, DIVERGENCE, self.divergence_stiffness, m.fluid_max_divergence_error, MIN_DIVERGENCE_ITERATIONS
+        )
+
+    def eval_forces(self, t):
+        """Non-pressure forces (viscosity, gravity, the walls' and the coupling's penalty and viscosity), v*, the
+        constant-density solver, and the reaction of the cloth's pressure on the cloth."""
+        sim, m = self.sim, self.sim.model
+        sim.launcher.launch_rows(
+            eval_fluid_forces,
+            m.fluid_particle_capacity,
+            inputs=[
+                sim.params,
+                *self._grid(),
+                t.fluid_active_count,
+                t.fluid_x,
+                t.fluid_v,
+                sim.mass_shares(),
+                sim.fluid_density,
+                sim.fluid_pressure,
+                int(sim.coupling is not None),
+                0,
+                m.wall_viscosity_table,
+                m.wall_pressure_table,
+            ],
+            outputs=[sim.fluid_acceleration],
+        )
+        sim.launcher.launch_rows(
+            integrate_fluid_velocity,
+            m.fluid_particle_capacity,
+            inputs=[t.fluid_active_count, sim.fluid_acceleration, sim.dt],
+            outputs=[t.fluid_v],
+        )
+        b = self.boundary
+        if HYDROSTATIC_BOUNDARY:
+            sim.launcher.launch_rows(
+                apply_boundary_hydrostatic,
+                m.fluid_particle_capacity,
+                inputs=[
+                    sim.params,
+                    t.fluid_active_count,
+                    sim.dt,
+                    t.fluid_x,
+                    sim.fluid_cloth_distance,
+                    self.fluid_cloth_normal,
+                    b.moment,
+                    b.edge_moment,
+                    *self._corner(),
+                ],
+                outputs=[t.fluid_v],
+            )
+        self.iterations[1], self.errors[1] = self._solve(
+            t, DENSITY, self.density_stiffness, m.fluid_max_density_error, MIN_DENSITY_ITERATIONS
+        )
+        if sim.coupling is not None:
+            s = sim.state_0
+            sim.launcher.launch_whole(
+                eval_cloth_pressure_reaction,
+                m.fluid_particle_capacity,
+                inputs=[
+                    int(m.coupling == "exact"),
+                    m.fluid_particle_mass,
+                    m.wall_table_inv_step,
+                    t.fluid_active_count,
+                    t.fluid_x,
+                    sim.fluid_cloth_distance,
+                    t.fluid_cloth_side,
+                    self.fluid_cloth_normal,
+                    self.divergence_stiffness,
+                    self.density_stiffness,
+                    m.wall_gradient_table,
+                    int(HYDROSTATIC_BOUNDARY),
+                    sim.params.gravity,
+                    self.boundary.moment,
+                    s.cloth_x,
+                    m.cloth_tri,
+                ],
+                outputs=[sim.cloth_fluid_force, sim.stat_force_on_cloth],
+            )
+        sim.launcher.launch_rows(
+            compute_dfsph_pressure,
+            m.fluid_particle_capacity,
+            inputs=[t.fluid_active_count, sim.fluid_density, self.density_stiffness],
+            outputs=[sim.fluid_pressure],
+        )
+
+    def integrate(self, t):
+        """XSPH smoothing (if ``xsph`` > 0), then x += dt v; the largest speed for the next step's dt."""
+        sim, m = self.sim, self.sim.model
+        if self.fluid_v_smoothed is not None:
+            sim.launcher.launch_rows(
+                compute_xsph_velocity,
+                m.fluid_particle_capacity,
+                inputs=[
+                    sim.params,
+                    *self._grid(),
+                    t.fluid_active_count,
+                    m.fluid_xsph,
+                    t.fluid_x,
+                    t.fluid_v,
+                    sim.fluid_density,
+                ],
+                outputs=[self.fluid_v_smoothed],
+            )
+            wp.copy(t.fluid_v, self.fluid_v_smoothed)
+        sim.launcher.launch_rows(
+            integrate_fluid_position,
+            m.fluid_particle_capacity,
+            inputs=[t.fluid_active_count, t.fluid_v, sim.dt],
+            outputs=[t.fluid_x, self.fluid_speed2],
+        )
+        n = int(t.fluid_active_count.numpy()[0])
+        self.max_speed = math.sqrt(float(self.fluid_speed2.numpy()[:n].max(initial=0.0)))
+
+    # -- helpers ------------------------------------------------------------------------------------------------
+    def _corner(self):
+        return [self.boundary.corner, self.boundary.corner_inv_step]
+
+    def _grid(self):
+        g = self.sim.fluid_grid
+        return [g.params, g.row_start, g.cell_offset]
+
+    def _solve(self, t, mode: int, stiffness, tolerance: float, min_iterations: int):
+        """Warm start, then Jacobi iterations until the mean error is within ``tolerance`` (at least
+        ``min_iterations``, at most the model's ``max_iterations``); returns (iterations, mean error)."""
+        sim, m = self.sim, self.sim.model
+        cap = m.fluid_particle_capacity
+        sim.launcher.launch_rows(
+            apply_warm_start,
+            cap,
+            inputs=[t.fluid_active_count, WARM_START],
+            outputs=[stiffness, self.stiffness_increment],
+        )
+        self._apply(t, stiffness)
+        n = max(int(t.fluid_active_count.numpy()[0]), 1)
+        cloth = [sim.fluid_cloth_distance, self.fluid_cloth_normal, self.fluid_cloth_velocity]
+        iterations = 0
+        while True:
+            sim.launcher.launch_rows(
+                eval_density_change,
+                cap,
+                inputs=[
+                    sim.params,
+                    *self._grid(),
+                    t.fluid_active_count,
+                    mode,
+                    sim.dt,
+                    t.fluid_x,
+                    t.fluid_v,
+                    sim.fluid_density,
+                    self.fluid_alpha,
+                    *cloth,
+                    m.wall_gradient_table,
+                    m.wall_edge_gradient_table,
+                    *self._corner(),
+                    stiffness,
+                    RELAXATION,
+                ],
+                outputs=[self.stiffness_increment, self.fluid_error],
+            )
+            error = float(self.fluid_error.numpy()[:n].sum(dtype=np.float64)) / n
+            if (error <= tolerance and iterations >= min_iterations) or iterations >= m.fluid_max_iterations:
+                return iterations, error
+            self._apply(t, stiffness)
+            iterations += 1
+
+    def _apply(self, t, stiffness):
+        sim, m = self.sim, self.sim.model
+        sim.launcher.launch_rows(
+            apply_pressure_velocity,
+            m.fluid_particle_capacity,
+            inputs=[
+                sim.params,
+                *self._grid(),
+                t.fluid_active_count,
+                sim.dt,
+                t.fluid_x,
+                sim.fluid_cloth_distance,
+                self.fluid_cloth_normal,
+                m.wall_gradient_table,
+                m.wall_edge_gradient_table,
+                *self._corner(),
+                self.stiffness_increment,
+            ],
+            outputs=[t.fluid_v, stiffness],
+        )

@@ -1,0 +1,233 @@
+"""DFSPH (fluid/dfsph.py): schema, boundary tables, the adaptive step landing on frame times, incompressibility."""
+
+import math
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+import warp as wp
+from helpers import assert_refused_in_one_line, fluid_scene
+
+from sphcloth import Run, SceneError, parse_scene
+from sphcloth.coupling.harada2007 import FAR
+from sphcloth.fluid.dfsph_boundary import boundary_gradient, box_density, box_moment
+from sphcloth.fluid.wcsph import FluidParams
+from sphcloth.sph_kernels import cubic_spline_gradient_np, cubic_spline_np
+from sphcloth.wall_tables import (
+    compute_edge_tables,
+    compute_wall_gradient_table,
+    compute_wall_tables,
+    lattice_kernel_sum,
+)
+
+G = 9.81
+
+
+def dfsph_scene(**fluid):
+    return fluid_scene(simulation={"frames": 3, "frame_rate": 10.0, "dt": 2e-3}, fluid={"pressure": "dfsph", **fluid})
+
+
+def test_water_viscosity_is_valid_for_dfsph_only():
+    parse_scene(dfsph_scene(viscosity=0.001))
+    # WCSPH keeps its floor of 0.002 rho0 c h (0.6 Pa s here)
+    with pytest.raises(SceneError, match=r"fluid.viscosity: 0.001 Pa s is below"):
+        parse_scene(fluid_scene(fluid={"viscosity": 0.001}))
+    # DFSPH's parameters are refused, in one line naming the key, under WCSPH
+    with pytest.raises(SceneError, match=r"max_density_error applies to pressure = 'dfsph' only"):
+        parse_scene(fluid_scene(fluid={"max_density_error": 0.001}))
+    with pytest.raises(SceneError, match=r"fluid.cfl"):
+        parse_scene(dfsph_scene(cfl=2.0))
+
+
+SCENES = Path(__file__).resolve().parents[1] / "src" / "sphcloth" / "scenes"
+
+
+@pytest.mark.parametrize(("name", "field"), [("cup", "colliders"), ("wet", "cloth.0.absorbency")])
+def test_dfsph_refuses_what_it_does_not_take_yet_in_one_line(name, field, tmp_path):
+    # colliders and wet cloth run their phases at the fixed step: refused, not run wrong (README)
+    text = (SCENES / name).with_suffix(".toml").read_text()
+    data = tomllib.loads(text)
+    data["fluid"].update(pressure="dfsph", viscosity=0.001)
+    with pytest.raises(SceneError, match=rf"{field}: .*not yet supported with fluid.pressure = 'dfsph'"):
+        parse_scene(data, base_dir=SCENES)
+    # and from the command line, as users run it
+    path = tmp_path / f"{name}.toml"
+    path.write_text(text.replace("[fluid]\n", '[fluid]\npressure = "dfsph"\n', 1))
+    for mesh in (SCENES / "meshes").glob("*"):
+        (tmp_path / "meshes").mkdir(exist_ok=True)
+        (tmp_path / "meshes" / mesh.name).write_bytes(mesh.read_bytes())
+    assert_refused_in_one_line(path, field)
+
+
+def test_boundary_tables_are_the_gradients_of_the_density_tables():
+    # the solver's boundary gradient must be the derivative of the boundary density it sums (same kernel): a plane
+    # wall's grad_wall(d) = -d rho_wall / dd, and an edge overlap's grad_edge(da, db) = -d rho_edge / d da
+    s, h = 0.01, 0.02
+    m = 1000.0 / lattice_kernel_sum(s, h, cubic_spline_np)
+    d, rho, _, _ = compute_wall_tables(s, h, m, 1000.0, cubic_spline_np)
+    grad = compute_wall_gradient_table(s, h, m, cubic_spline_gradient_np)
+    numeric = -np.gradient(rho, d)
+    inner = slice(2, -3)  # central differences; the table's ends are one-sided
+    assert np.allclose(grad[inner], numeric[inner], rtol=0.02, atol=0.002 * grad.max())
+    rho_edge, grad_edge = compute_edge_tables(s, h, m, cubic_spline_np, cubic_spline_gradient_np)
+    numeric_edge = -np.gradient(rho_edge, d, axis=0)
+    assert np.allclose(grad_edge[inner, inner], numeric_edge[inner, inner], rtol=0.03, atol=0.003 * grad.max())
+    # beyond either wall's reach the overlap is empty
+    assert np.all(rho_edge[-1, :] == 0.0) and np.all(rho_edge[:, -1] == 0.0)
+
+
+def test_adaptive_step_lands_on_frame_times_and_keeps_the_fluid_incompressible():
+    scene = parse_scene(dfsph_scene(viscosity=0.001))
+    run = Run(scene, device="cpu")
+    h = run.model.fluid_spacing
+    times = []
+    for _ in range(3):
+        frame = run.advance_frame()
+        times.append(float(frame["time"]))
+    # frames on exact frame times (0.1 s apart) whatever the steps were
+    assert times == pytest.approx([0.1, 0.2, 0.3], abs=1e-12)
+    for f in run.stats["frames"]:
+        # every step within the cap (simulation.dt) and the CFL limit cfl spacing / max speed
+        assert f["dt"] <= 2e-3 * (1 + 1e-9)
+        assert f["dt_min"] <= 0.4 * h / max(f["max_speed"], 1e-9) * 1.5
+        assert f["steps"] * f["dt"] == pytest.approx(0.1, rel=1e-9)
+        assert f["solver_iterations"] >= 3  # at least one divergence and two density iterations
+        # the solver's tolerance, 0.1 % mean compression, against WCSPH's several per cent
+        assert f["compression_mean"] < 0.002
+        # single particles compress more (measured up to 6 %, in the bottom corners, whose octant the edge tables
+        # leave out)
+        assert f["compression_max"] < 0.1
+
+
+@wp.kernel
+def eval_box_boundary(
+    p: FluidParams,
+    x: wp.array(dtype=wp.vec3),
+    density_table: wp.array(dtype=float),
+    gradient_table: wp.array(dtype=float),
+    edge_density_table: wp.array2d(dtype=float),
+    edge_gradient_table: wp.array2d(dtype=float),
+    corner_table: wp.array4d(dtype=float),
+    corner_inv_step: float,
+    moment_table: wp.array2d(dtype=float),
+    edge_moment_table: wp.array3d(dtype=float),
+    rho: wp.array(dtype=float),
+    gradient: wp.array(dtype=wp.vec3),
+    moment_z: wp.array(dtype=wp.vec3),
+):
+    i = wp.tid()
+    rho[i] = box_density(p, x[i], density_table, edge_density_table, corner_table, corner_inv_step)
+    gradient[i] = boundary_gradient(
+        p, x[i], FAR, wp.vec3(0.0), gradient_table, edge_gradient_table, corner_table, corner_inv_step
+    )
+    moment_z[i] = box_moment(p, x[i], moment_table, edge_moment_table, corner_table, corner_inv_step) * wp.vec3(
+        0.0, 0.0, 1.0
+    )
+
+
+def test_box_boundary_sums_match_the_virtual_lattice():
+    # Reference: brute-force sums over the fluid's rest lattice continued three layers beyond every wall (Akinci-style
+    # virtual particles), at the column's particles, faces, edges and corners alike. The tables (plane + edge + corner
+    # inclusion-exclusion, fluid/dfsph_boundary.py) average each surface over lateral offsets to the lattice, so they
+    # differ from a particle sitting on it by the offset spread: measured 0.44 kg/m^3 in density (0.05 %), 2.3 % of
+    # the wall's gradient at contact, 2 % of M_bulk in the moment; the bounds leave a margin over those.
+    run = Run(parse_scene(dfsph_scene(viscosity=0.001)), device="cpu")
+    m, sim = run.model, run.sim
+    b = sim.fluid_solver.boundary
+    s, h, mass = m.fluid_spacing, m.fluid_smoothing_length, m.fluid_particle_mass
+    n = int(sim.state_0.fluid_active_count.numpy()[0])
+    x = sim.state_0.fluid_x.numpy()[:n].astype(np.float64)
+    x = x[x[:, 2] < 0.1][::3]
+    rho, grad, mz = (wp.zeros(len(x), dtype=t, device="cpu") for t in (float, wp.vec3, wp.vec3))
+    tables = [m.wall_density_table, m.wall_gradient_table, m.wall_edge_density_table, m.wall_edge_gradient_table]
+    wp.launch(
+        eval_box_boundary,
+        len(x),
+        inputs=[sim.params, wp.array(x, dtype=wp.vec3, device="cpu"), *tables, b.corner, b.corner_inv_step]
+        + [b.moment, b.edge_moment],
+        outputs=[rho, grad, mz],
+        device="cpu",
+    )
+    rho, grad, mz = rho.numpy(), grad.numpy(), mz.numpy() * b.bulk_moment
+    lo, hi = np.asarray(m.domain_lower), np.asarray(m.domain_upper)
+    side = np.arange(-3, round(hi[0] / s) + 4) * s
+    virtual = np.stack(np.meshgrid(side, side, np.arange(-3, 14) * s, indexing="ij"), -1).reshape(-1, 3)
+    virtual = virtual[np.any((virtual < lo + 1e-9) | (virtual > hi - 1e-9), axis=1)]
+    scale = float(np.max(np.abs(grad)))
+    for i, xi in enumerate(x):
+        r = xi - virtual
+        d = np.linalg.norm(r, axis=1)
+        near = d < h
+        g = cubic_spline_gradient_np(r[near], h)
+        assert rho[i] == pytest.approx(mass * cubic_spline_np(d[near], h).sum(), abs=1.0)
+        assert np.abs(grad[i] - mass * g.sum(0)).max() < 0.03 * scale
+        assert np.abs(mz[i] + mass * (g * r[near][:, 2:3]).sum(0)).max() < 0.03 * b.bulk_moment
+
+
+SETTLE_STEPS, REST_STEPS, SNAPSHOTS = 500, 250, 5
+"""The column's start on the lattice is not the solver's rest state (its wall layer sinks from 1.0 to 0.6 spacings,
+the fluid's Akinci boundary with the particle's own stiffness, as in SPlisHSPlasH): the potential energy it releases
+sloshes for seconds at water's viscosity. It settles first under XSPH 0.1 (1 s), then runs 0.5 s at the scene's
+settings (water, XSPH 0.01) and is measured there."""
+
+
+@pytest.fixture(scope="module")
+def column_at_rest():
+    scene = parse_scene(dfsph_scene(viscosity=0.001))
+    run = Run(scene, device="cpu")
+    sim, m = run.sim, run.model
+    xsph = m.fluid_xsph
+    m.fluid_xsph = 0.1
+    n = int(sim.state_0.fluid_active_count.numpy()[0])
+    snapshots = []
+    for k in range(SETTLE_STEPS + REST_STEPS):
+        if k == SETTLE_STEPS:
+            m.fluid_xsph = xsph
+        sim.set_dt(2e-3)
+        sim.step()
+        if k >= SETTLE_STEPS and (k - SETTLE_STEPS + 1) % (REST_STEPS // SNAPSHOTS) == 0:
+            fs = sim.fluid_solver
+            rho = sim.fluid_density.numpy()[:n].astype(np.float64)
+            k_total = fs.divergence_stiffness.numpy()[:n] + fs.density_stiffness.numpy()[:n]
+            snapshots.append(
+                {
+                    "x": sim.state_0.fluid_x.numpy()[:n].astype(np.float64),
+                    "v": sim.state_0.fluid_v.numpy()[:n].astype(np.float64),
+                    "rho": rho,
+                    "p": k_total * rho**2,  # p = k rho^2 (fluid.dfsph's notes)
+                }
+            )
+    height = n * m.fluid_particle_mass / 1000.0 / (0.12 * 0.12)
+    return snapshots, m, height
+
+
+def test_column_at_water_viscosity_is_incompressible_and_hydrostatic(column_at_rest):
+    # Reference: hydrostatics, dp/dz = -rho0 g, and the solver's tolerance, a mean compression max(rho - rho0, 0) /
+    # rho0 of max_density_error (0.1 %); measured 0.099-0.100 % and slopes of 1.02-1.07 rho0 g per snapshot
+    snapshots, m, _ = column_at_rest
+    h = m.fluid_smoothing_length
+    slopes = []
+    for snap in snapshots:
+        x, rho, p = snap["x"], snap["rho"], snap["p"]
+        compression = np.maximum(rho / 1000.0 - 1.0, 0.0)
+        assert compression.mean() <= 0.001 * 1.02  # the tolerance is on the predicted density; 2 % of it for the step
+        assert compression.max() < 0.01
+        top = np.percentile(x[:, 2], 99.5)
+        inner = np.all((x[:, :2] > h) & (x[:, :2] < 0.12 - h), axis=1) & (x[:, 2] > h) & (x[:, 2] < top - h)
+        slopes.append(np.polyfit(x[inner, 2], p[inner], 1)[0])
+    # the mean over the snapshots: the flow left (the test below) moves each one's slope by a few per cent
+    assert np.mean(slopes) == pytest.approx(-1000.0 * G, rel=0.05)
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="known: after settling, the column at water viscosity keeps a flow of 8-9 mm/s mean with single particles "
+    "at 30-90 mm/s, above the 17.7 mm/s of 1 % of sqrt(2 g H) (SPlisHSPlasH 2.19's DFSPH, in a column of the same "
+    "spacing in a 0.14 m box, kept 75-100 mm/s mean over the second after its viscosity was set to 1e-6 m^2/s)",
+)
+def test_column_at_water_viscosity_is_at_rest(column_at_rest):
+    snapshots, _, height = column_at_rest
+    # "no boiling": every particle slower than 1 % of the speed of a fall from the column's height
+    for snap in snapshots:
+        assert np.linalg.norm(snap["v"], axis=1).max() < 0.01 * math.sqrt(2 * G * height)
