@@ -231,3 +231,24 @@ def test_column_at_water_viscosity_is_at_rest(column_at_rest):
     # "no boiling": every particle slower than 1 % of the speed of a fall from the column's height
     for snap in snapshots:
         assert np.linalg.norm(snap["v"], axis=1).max() < 0.01 * math.sqrt(2 * G * height)
+
+
+def test_an_emitter_releases_its_discs_on_time_under_either_solver():
+    # Reference: a disc leaves every spacing / speed seconds from ``start``, so by time t the emitter has released
+    # floor((t - start) speed / spacing) + 1 discs, whatever the step (fixed under WCSPH, adaptive under DFSPH)
+    emitter = {"position": [0.06, 0.06, 0.25], "direction": [0.0, 0.0, -1.0], "radius": 0.02, "speed": 0.5}
+    emitter["start"] = 0.012  # no release falls on a frame time (a disc leaves at the first step starting after it)
+    counts = {}
+    for pressure in ("wcsph", "dfsph"):
+        fluid = {"pressure": pressure, "particle_count": 600, "blocks": [], "emitters": [emitter]}
+        scene = parse_scene(fluid_scene(simulation={"frames": 3, "frame_rate": 20.0, "dt": 5e-4}, fluid=fluid))
+        run = Run(scene, device="cpu")
+        disc = len(run.model.emitters[0].disc_offsets)
+        interval = run.model.emitters[0].layer_spacing / 0.5
+        for k in range(3):
+            frame = run.advance_frame()
+            t = float(frame["time"])
+            due = math.floor((t - 0.012) / interval) + 1
+            counts.setdefault(pressure, []).append(len(frame["fluid_x"]))
+            assert len(frame["fluid_x"]) == min(due * disc, run.model.fluid_particle_capacity), (pressure, k)
+    assert counts["wcsph"] == counts["dfsph"]

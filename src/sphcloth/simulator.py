@@ -47,13 +47,7 @@ from .coupling.wetting import (
     compute_wicking_limit,
 )
 from .fluid.dfsph import DFSPHSolver
-from .fluid.emitter import (
-    apply_emitter,
-    apply_emitter_count,
-    apply_emitter_count_timed,
-    apply_emitter_timed,
-    apply_step_count,
-)
+from .fluid.emitter import apply_emitter, apply_emitter_count, apply_step_count
 from .fluid.wcsph import (
     FluidParams,
     WCSPHSolver,
@@ -324,12 +318,12 @@ class Simulator:
             self.phase_hook(name)
 
     def emit_fluid(self, s: State):
+        """Emitters' discs due this step: decided on the device from the step counter at a fixed step, or from the
+        host's times where an adaptive solver varies it."""
         m = self.model
-        if self.fluid_solver.adaptive:
-            self._emit_fluid_timed(s)
-            return
+        clock = [self._time, self._previous_time] if self.fluid_solver.adaptive else [-1.0, -1.0]
         for e, offsets, emitted in zip(m.emitters, m.emitter_disc_offsets, self.emitter_emitted, strict=True):
-            common = [s.step_index, m.dt]
+            common = [s.step_index, m.dt, *clock]
             timing = [e.start, e.stop, e.layer_spacing / e.speed, e.capacity, m.fluid_particle_capacity]
             self.launcher.launch_whole(
                 apply_emitter,
@@ -350,35 +344,6 @@ class Simulator:
                 apply_emitter_count,
                 1,
                 inputs=[*common, *timing, len(e.disc_offsets)],
-                outputs=[emitted, s.fluid_active_count],
-            )
-        self.launcher.launch_whole(apply_step_count, 1, inputs=[], outputs=[s.step_index])
-
-    def _emit_fluid_timed(self, s: State):
-        """Emitters under a varying time step: discs due between the last step's time and this one's."""
-        m = self.model
-        for e, offsets, emitted in zip(m.emitters, m.emitter_disc_offsets, self.emitter_emitted, strict=True):
-            clock = [self._time, self._previous_time]
-            timing = [e.start, e.stop, e.layer_spacing / e.speed, e.capacity, m.fluid_particle_capacity]
-            self.launcher.launch_whole(
-                apply_emitter_timed,
-                len(e.disc_offsets),
-                inputs=[
-                    *clock,
-                    wp.vec3(*e.position),
-                    wp.vec3(*e.direction),
-                    e.speed,
-                    *timing,
-                    offsets,
-                    emitted,
-                    s.fluid_active_count,
-                ],
-                outputs=[s.fluid_x, s.fluid_v, s.fluid_cloth_side],
-            )
-            self.launcher.launch_whole(
-                apply_emitter_count_timed,
-                1,
-                inputs=[*clock, *timing, len(e.disc_offsets)],
                 outputs=[emitted, s.fluid_active_count],
             )
         self.launcher.launch_whole(apply_step_count, 1, inputs=[], outputs=[s.step_index])
