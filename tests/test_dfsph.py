@@ -252,3 +252,23 @@ def test_an_emitter_releases_its_discs_on_time_under_either_solver():
             counts.setdefault(pressure, []).append(len(frame["fluid_x"]))
             assert len(frame["fluid_x"]) == min(due * disc, run.model.fluid_particle_capacity), (pressure, k)
     assert counts["wcsph"] == counts["dfsph"]
+
+
+def test_a_resumed_dfsph_run_is_bit_identical(tmp_path):
+    # Reference: the straight run. A checkpoint keeps the clock, the warm starts and the speed that sizes the next
+    # step, so the resumed run takes the same steps and lands on the same frames, bit for bit (CPU)
+    from sphcloth.checkpoint import read_checkpoint, restore_checkpoint, save_checkpoint
+
+    scene = parse_scene(dfsph_scene(viscosity=0.001))
+    straight = Run(scene, device="cpu")
+    straight.advance_frame()
+    path = save_checkpoint(straight, tmp_path)
+    expected = [straight.advance_frame() for _ in range(2)]
+    resumed = Run(scene, device="cpu")
+    restore_checkpoint(resumed, read_checkpoint(path))
+    for want in expected:
+        got = resumed.advance_frame()
+        assert float(got["time"]) == float(want["time"])
+        for key in ("fluid_x", "fluid_v", "fluid_rho"):
+            np.testing.assert_array_equal(got[key], want[key])
+    assert resumed.stats["frames"][-1]["steps"] == straight.stats["frames"][-1]["steps"]

@@ -45,7 +45,9 @@ __all__ = [
 ]
 
 CHECKPOINT_FOLDER = "checkpoints"
-FORMAT_VERSION = 4  # 4: cloth_v for cloth_x_prev; 3: fluid_cloth_side = 4 t + 2 c + side (2: 2 t + side)
+# 5: the clock and an adaptive solver's warm starts; 4: cloth_v for cloth_x_prev; 3: fluid_cloth_side = 4 t + 2 c +
+# side (2: 2 t + side)
+FORMAT_VERSION = 5
 STATE_ARRAYS = ("fluid_x", "fluid_v", "fluid_id", "fluid_cloth_side", "cloth_x", "cloth_v")
 SHARED_ARRAYS = ("fluid_active_count", "step_index")
 WET_ARRAYS = ("fluid_mass", "cloth_water")
@@ -107,6 +109,8 @@ def _state_arrays(run) -> dict:
     if sim.wetting is not None:
         arrays["wetting_absorbed"] = sim.wetting.absorbed_count.numpy().copy()
         arrays["wetting_dripped"] = sim.wetting.drip_count.numpy().copy()
+    for name in getattr(sim.fluid_solver, "checkpoint_arrays", ()):  # DFSPH's warm starts
+        arrays[f"solver_{name}"] = getattr(sim.fluid_solver, name).numpy().copy()
     return arrays
 
 
@@ -124,6 +128,10 @@ def save_checkpoint(run, out_dir, *, options: dict | None = None, recorders=(), 
         "fingerprint": fingerprint(run),
         "frames_done": int(run.frames_done),
         "step_count": int(sim.step_count),
+        # an adaptive solver's clock and the speed its next step is sized by (fluid.dfsph)
+        "time": float(sim.time),
+        "previous_time": float(sim._previous_time),
+        "max_speed": float(getattr(sim.fluid_solver, "max_speed", 0.0)),
         "viscosity": float(sim.params.viscosity),
         "gravity": [float(g) for g in sim.params.gravity],
         "stats": run.stats,
@@ -248,6 +256,11 @@ def restore_checkpoint(run, checkpoint: Checkpoint):
     for k, emitted in enumerate(sim.emitter_emitted):
         emitted.assign(a[f"emitter{k}_emitted"])
     sim.step_count = int(meta["step_count"])
+    sim.time, sim._previous_time = meta["time"], meta["previous_time"]
+    for name in getattr(sim.fluid_solver, "checkpoint_arrays", ()):
+        getattr(sim.fluid_solver, name).assign(a[f"solver_{name}"])
+    if hasattr(sim.fluid_solver, "max_speed"):
+        sim.fluid_solver.max_speed = meta["max_speed"]
     sim.set_fluid_parameters(viscosity=meta["viscosity"], gravity=meta["gravity"])
     run.frames_done = int(meta["frames_done"])
     run.stats = meta["stats"]

@@ -109,6 +109,8 @@ class DFSPHSolver:
 
     name = "dfsph"
     adaptive = True
+    checkpoint_arrays = ("divergence_stiffness", "density_stiffness")
+    """What a checkpoint keeps beyond the states (``checkpoint``): the warm starts, in the last step's cell order."""
 
     def __init__(self, sim):
         self.sim = sim
