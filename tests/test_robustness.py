@@ -256,6 +256,15 @@ def test_killed_at_random_moments_then_resumed_matches_an_uninterrupted_run(tmp_
             stderr=subprocess.PIPE,
             text=True,
         )
+        if not has_checkpoint:
+            # a loaded machine can take longer than the kill's delay to start (import, kernels, scene): kill only
+            # after the first checkpoint, else every run dies before one and the resume has nothing (seen under CI
+            # with four other runs on two cores)
+            deadline = time.monotonic() + RUN_TIMEOUT_S
+            while process.poll() is None and time.monotonic() < deadline:
+                if (out / "checkpoints").is_dir() and any((out / "checkpoints").glob("checkpoint_*.npz")):
+                    break
+                time.sleep(0.05)
         time.sleep(rng.uniform(1.0, 4.0))
         if process.poll() is None:
             process.send_signal(signal.SIGKILL)

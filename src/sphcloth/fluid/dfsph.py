@@ -43,9 +43,10 @@ Measured (tests/test_dfsph.py, the column at rest: 0.12 x 0.12 m, spacing 0.01 m
   speed of 8-9 mm/s with single particles at 30-90 mm/s, above "every speed below 1 % of sqrt(2 g H)" (17.7 mm/s;
   the strict xfail there).
 - the flow left is everywhere (mean 8.9 mm/s in the bulk, 9 along the walls, 12 at the free surface; the fastest
-  particles 1.6-3 spacings from a wall at any height) and is no smaller with a tolerance of 0.01 % (100 iterations),
-  a divergence tolerance of 1e-5 (still one iteration: the mean positive rate is below it), dt 1 ms, no warm start
-  or eq. 7's guard at 0.25 spacings: it is not the solves' residual; XSPH 0.1 (0.75 Pa s by the formula below) holds
+  particles 1.6-3 spacings from a wall at any height) and is no smaller with the density solve converged to 0.002 %
+  (274 iterations), a divergence tolerance of 1e-5 (still one iteration: the mean positive rate is below it) or no
+  divergence solve at all, dt 1 ms, no warm start, eq. 7's guard at 0.25 spacings, viscosity 0 or a quarter of g: it
+  is not the solves' residual, and does not scale with the pressure; XSPH 0.1 (0.75 Pa s by the formula below) holds
   it at 3.6 mm/s mean, singles at 26-50 mm/s. Its source is open.
 - tried and left: twice k_i at the boundary (a balance at 1.0 spacings) with and without ``HYDROSTATIC_BOUNDARY``
   (the boundary's pressure extrapolated along gravity): the column moved faster, without it 0.2-0.34 m/s mean and
