@@ -166,10 +166,10 @@ def test_box_boundary_sums_match_the_virtual_lattice():
 
 
 SETTLE_STEPS, REST_STEPS, SNAPSHOTS = 500, 250, 5
-"""The column's start on the lattice is not the solver's rest state (its wall layer sinks from 1.0 to 0.6 spacings,
-the fluid's Akinci boundary with the particle's own stiffness, as in SPlisHSPlasH): the potential energy it releases
-sloshes for seconds at water's viscosity. It settles first under XSPH 0.1 (1 s), then runs 0.5 s at the scene's
-settings (water, XSPH 0.01) and is measured there."""
+"""The column's start on the lattice is not the solver's rest state (its wall layer sinks from 1.0 to 0.6 spacings under
+the Akinci boundary with the particle's own stiffness; SPlisHSPlasH's rests at 0.8): the potential energy it releases
+sloshes for seconds at water's viscosity. It settles first under XSPH 0.1 (1 s), then runs 0.5 s at the scene's settings
+(water, XSPH 0.01) and is measured there."""
 
 
 @pytest.fixture(scope="module")

@@ -36,9 +36,9 @@ expands) and omega = ``RELAXATION``: a stiffness that overshoots comes back down
 
 Measured (tests/test_dfsph.py, the column at rest: 0.12 x 0.12 m, spacing 0.01 m, dt 2 ms, 0.001 Pa s):
 
-- the start on the lattice is not the rest state: the wall layer sinks from 1.0 to 0.6 spacings (SPlisHSPlasH's
-  Akinci boundary rests there too), and at XSPH 0 the energy released keeps a mean speed of 76 mm/s after 800 steps;
-  at XSPH 0.01 16 mm/s, at 0.05 10 mm/s after 800 and 400 steps.
+- the start on the lattice is not the rest state: the wall layer sinks from 1.0 to 0.6 spacings (SPlisHSPlasH's Akinci
+  boundary rests it at 0.8, its volume maps at 1.05), and at XSPH 0 the energy released keeps a mean speed of 76 mm/s
+  after 800 steps; at XSPH 0.01 16 mm/s, at 0.05 10 mm/s after 800 and 400 steps.
 - settled under XSPH 0.1 for 1 s, then at XSPH 0.01: mean compression 0.100 %, dp/dz 1.02-1.07 rho0 g, but a mean
   speed of 8-9 mm/s with single particles at 30-90 mm/s, above "every speed below 1 % of sqrt(2 g H)" (17.7 mm/s;
   the strict xfail there).

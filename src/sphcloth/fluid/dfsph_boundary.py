@@ -37,10 +37,10 @@ its nearest), so a coarse table is enough."""
 
 BOUNDARY_PRESSURE = wp.constant(1.0)
 """The boundary's virtual particles act with the particle's own stiffness once: a_i gets -k_i sum_b Psi_b grad W_ib
-(Akinci et al. 2012's pressure mirroring in DFSPH's symmetric form, as SPlisHSPlasH applies it), so the Jacobi
-operator stays symmetric. The fluid then rests with its wall layer at 0.6 spacings from a wall instead of 1.0, as
-SPlisHSPlasH's does; twice k_i (a pressure that balances at 1.0) with a hydrostatic extrapolation was tried and left
-the column moving faster (the notes of ``fluid.dfsph``)."""
+(Akinci et al. 2012's pressure mirroring in DFSPH's symmetric form, as SPlisHSPlasH applies it), so the Jacobi operator
+stays symmetric. The fluid then rests with its wall layer at 0.6 spacings from a wall instead of 1.0 (SPlisHSPlasH
+2.19's Akinci boundary at 0.8, ``benchmarks/splishsplash_column.py``); twice k_i (a pressure that balances at 1.0) with
+a hydrostatic extrapolation was tried and left the column moving faster (the notes of ``fluid.dfsph``)."""
 
 
 # -- tables (numpy, built once) ---------------------------------------------------------------------------------------
