@@ -45,9 +45,9 @@ def test_water_viscosity_is_valid_for_dfsph_only():
 SCENES = Path(__file__).resolve().parents[1] / "src" / "sphcloth" / "scenes"
 
 
-@pytest.mark.parametrize(("name", "field"), [("cup", "colliders"), ("wet", "cloth.0.absorbency")])
+@pytest.mark.parametrize(("name", "field"), [("wet", "cloth.0.absorbency")])
 def test_dfsph_refuses_what_it_does_not_take_yet_in_one_line(name, field, tmp_path):
-    # colliders and wet cloth run their phases at the fixed step: refused, not run wrong (README)
+    # wet cloth runs its phase at the fixed step with per-particle masses: refused, not run wrong (README)
     text = (SCENES / name).with_suffix(".toml").read_text()
     data = tomllib.loads(text)
     data["fluid"].update(pressure="dfsph", viscosity=0.001)

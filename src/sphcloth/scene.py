@@ -219,9 +219,7 @@ def check_scene(scene: Scene, source: str = "scene", particles: int | None = Non
     lo, hi = scene.domain.lower, scene.domain.upper
     f = scene.fluid
     if f.pressure == "dfsph":
-        # their phases take the fixed step; DFSPH's adapts (fluid.dfsph)
-        if scene.colliders:
-            raise SceneError(f"{source}: colliders: not yet supported with fluid.pressure = 'dfsph' (use 'wcsph')")
+        # wetting's phase takes the fixed step and the particles' mass shares, which the DFSPH kernels do not
         for k, c in enumerate(scene.cloth):
             if c.absorbency > 0:
                 raise SceneError(

@@ -15,7 +15,9 @@ velocity, so they are summed in the same pass, kept per particle (``fluid_collid
 the fluid's symplectic Euler step (``solve_fluid_colliders``): v += a dt, x += a dt^2 is exactly the part of
 v' = v + a dt, x' = x + v' dt that a brings. Then any particle closer than ``FLUID_GAP`` of the spacing to a collider
 (or inside it) is put back at that distance along n and its velocity into the surface, relative to it, removed: no
-particle ends a step inside a collider.
+particle ends a step inside a collider. Under DFSPH the colliders are the pressure solve's boundary instead
+(``fluid.dfsph_boundary.compute_fluid_collider_boundary``) and only this projection stays; the poses then come from the
+host's clock (``host_time``), since the step varies.
 
 Cloth (``solve_cloth_colliders``, after the cloth's integration): a vertex closer than its thickness to a collider is
 put back at the thickness along n; if it was moving into the surface, that normal velocity (relative to the surface)
@@ -145,6 +147,15 @@ def collider_distance(c: ColliderParams, center: wp.vec3, rotation: wp.quat, x: 
     return d, wp.quat_rotate(rotation, n)
 
 
+@wp.func
+def step_end_time(host_time: float, step_index: wp.array(dtype=int), dt: float):
+    """The step's end [s]: the host's where an adaptive solver varies the step (``host_time`` >= 0), else from the
+    step counter, which the emitter phase has advanced to this step's end already."""
+    if host_time >= 0.0:
+        return host_time
+    return float(step_index[0]) * dt
+
+
 @wp.kernel
 def compute_collider_density(
     index_offset: int,
@@ -201,6 +212,7 @@ def solve_fluid_colliders(
     index_offset: int,
     p: FluidParams,
     gap: float,
+    host_time: float,
     colliders: wp.array(dtype=ColliderParams),
     step_index: wp.array(dtype=int),
     active_count: wp.array(dtype=int),
@@ -209,11 +221,11 @@ def solve_fluid_colliders(
     fluid_v: wp.array(dtype=wp.vec3),
 ):
     """The colliders' share of the symplectic Euler step, then no particle closer than ``gap`` [m] to a collider
-    (poses at the step's end)."""
+    (poses at the step's end: ``host_time`` [s] where the step varies, else from the step counter)."""
     i = wp.tid() + index_offset
     if i >= active_count[0]:
         return
-    time = float(step_index[0]) * p.dt
+    time = step_end_time(host_time, step_index, p.dt)
     a = fluid_collider_acceleration[i]
     v = fluid_v[i] + a * p.dt
     x = fluid_x[i] + a * (p.dt * p.dt)
@@ -234,6 +246,7 @@ def solve_fluid_colliders(
 def solve_cloth_colliders(
     index_offset: int,
     dt: float,
+    host_time: float,
     colliders: wp.array(dtype=ColliderParams),
     step_index: wp.array(dtype=int),
     cloth_inv_mass: wp.array(dtype=float),
@@ -245,7 +258,7 @@ def solve_cloth_colliders(
     i = wp.tid() + index_offset
     if cloth_inv_mass[i] == 0.0:
         return
-    time = float(step_index[0]) * dt
+    time = step_end_time(host_time, step_index, dt)
     x = cloth_x[i]
     v = cloth_v[i]
     thickness = cloth_thickness[i]
@@ -359,6 +372,8 @@ class Colliders:
 
     def compute_density(self, t):
         sim, m = self.sim, self.sim.model
+        if sim.fluid_solver.colliders_in_solve:
+            return  # the solver's boundary (``fluid.dfsph_boundary.compute_fluid_collider_boundary``)
         sim.launcher.launch_rows(
             compute_collider_density,
             m.fluid_particle_capacity,
@@ -378,11 +393,13 @@ class Colliders:
 
     def solve(self, t):
         sim, m = self.sim, self.sim.model
+        # an adaptive step's end from the host's clock (advanced after the step), else from the step counter
+        end = sim.time + sim.dt if sim.fluid_solver.adaptive else -1.0
         if m.cloth_vertex_count > 0:
             sim.launcher.launch_rows(
                 solve_cloth_colliders,
                 m.cloth_vertex_count,
-                inputs=[m.dt, m.collider_params, t.step_index, sim.cloth_inv_mass, m.cloth_thickness],
+                inputs=[sim.dt, end, m.collider_params, t.step_index, sim.cloth_inv_mass, m.cloth_thickness],
                 outputs=[t.cloth_x, t.cloth_v],
             )
         sim.launcher.launch_rows(
@@ -391,6 +408,7 @@ class Colliders:
             inputs=[
                 sim.params,
                 FLUID_GAP * m.fluid_spacing,
+                end,
                 m.collider_params,
                 t.step_index,
                 t.fluid_active_count,

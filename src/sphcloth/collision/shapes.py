@@ -268,6 +268,12 @@ def collider_pose(c: BuiltCollider, time: float) -> tuple[np.ndarray, np.ndarray
     return center, rotation
 
 
+def collider_surface_speed(c: BuiltCollider, reach: float) -> float:
+    """The fastest the collider's surface moves [m/s] while it moves: |v| + |omega| r, r its bound, or ``reach`` [m]
+    (the domain's size) where that is smaller (a plane is unbounded)."""
+    return float(np.linalg.norm(c.velocity) + np.linalg.norm(c.angular_velocity) * min(c.bound, reach))
+
+
 def posed_vertices(c: BuiltCollider, time: float) -> np.ndarray:
     """The collider's display (or mesh) vertices in the world at ``time`` [s], float32 (V, 3)."""
     center, rotation = collider_pose(c, time)

@@ -25,14 +25,15 @@ Both start from half their last step's stiffness (warm start; the stiffness arra
 cell sort). Density and gradient are the cubic spline's (``sph_kernels.cubic_spline``), so that the predicted density
 change is the derivative of the density summed. Boundaries (``fluid.dfsph_boundary``) are Akinci-style virtual
 particles on the rest lattice behind each surface, summed into tables by distance: density and gradient for the
-box's planes, edges and corners and, through the coupling's closest distance, normal and velocity per particle
-(``coupling.boundary``), for the cloth. The cloth's boundary terms are pressure forces on the fluid;
-their reaction goes to the cloth's vertices (eq. 10-11) by the coupling's weights. The cloth yields to it within the
-solve: each iteration's reaction is given to the vertices as a velocity change (dt f w_c / m_c), which the next
-iteration's prediction sees in the cloth's velocity, and alpha counts the cloth's own motion (m |B_cloth|^2 sum_c
-w_c^2 / m_c). Taking the cloth for a wall at its start-of-step velocity instead, a vertex lighter than a particle
-got more than the particle's momentum and flung the fluid back (pour at 4,096 particles: 8-9 m/s from a 3.7 m/s
-stream; now 3.7-4.2 m/s over 1 s, tests/test_dfsph.py for a light free sheet). Kernels: ``fluid.dfsph_kernels``.
+box's planes, edges and corners, through the coupling's closest distance, normal and velocity per particle
+(``coupling.boundary``) for the cloth, and each collider as a plane at its signed distance, moving with its surface.
+The cloth's boundary terms are pressure forces on the fluid; their reaction goes to the cloth's vertices (eq. 10-11) by
+the coupling's weights. The cloth yields to it within the solve: each iteration's reaction is given to the vertices as a
+velocity change (dt f w_c / m_c), which the next iteration's prediction sees in the cloth's velocity, and alpha counts
+the cloth's own motion (m |B_cloth|^2 sum_c w_c^2 / m_c). Taking the cloth for a wall at its start-of-step velocity
+instead, a vertex lighter than a particle got more than the particle's momentum and flung the fluid back (pour at 4,096
+particles: 8-9 m/s from a 3.7 m/s stream; now 3.7-4.2 m/s over 1 s, tests/test_dfsph.py for a light free sheet).
+Kernels: ``fluid.dfsph_kernels``.
 
 Solver: both solves are a projected, relaxed Jacobi iteration on the stiffness, k_i <- max(k_i + omega r_i alpha_i /
 dt^n, 0) with the two-sided residual r_i (the predicted compression or compression rate, negative where the fluid
@@ -76,6 +77,7 @@ import math
 import numpy as np
 import warp as wp
 
+from ..collision.shapes import collider_surface_speed
 from ..coupling.boundary import (
     apply_cloth_pressure_impulse,
     compute_fluid_cloth_boundary,
@@ -83,7 +85,7 @@ from ..coupling.boundary import (
     eval_cloth_pressure_reaction,
 )
 from ..sph_kernels import cubic_spline_gradient_np, cubic_spline_np
-from .dfsph_boundary import BoundaryTables
+from .dfsph_boundary import BoundaryTables, compute_fluid_collider_boundary
 from .dfsph_kernels import (
     apply_pressure_velocity,
     apply_stiffness_order,
@@ -113,12 +115,16 @@ class DFSPHSolver:
 
     Per particle (capacity rows): alpha, the divergence and density solvers' stiffness and a spare of each for the
     cell sort, the iteration's increment and error, |v|^2, and with cloth the boundary's normal, velocity (at the step's
-    start and as solved so far), vertex weights and inverse mass: 44 B, 96 B with cloth; and per cloth vertex the
-    velocity the solvers' pressure has given it (12 B).
+    start and as solved so far), vertex weights and inverse mass: 44 B, 96 B with cloth, 32 B more with colliders
+    (their density, gradient, B . v_b and non-pressure acceleration); and per cloth vertex the velocity the solvers'
+    pressure has given it (12 B).
     """
 
     name = "dfsph"
     adaptive = True
+    colliders_in_solve = True
+    """The colliders are the pressure solvers' boundary here (``fluid.dfsph_boundary``), not ``collision.colliders``'s
+    eq. 7-9 pass."""
     checkpoint_arrays = ("divergence_stiffness", "density_stiffness")
     """What a checkpoint keeps beyond the states (``checkpoint``): the warm starts, in the last step's cell order."""
 
@@ -151,6 +157,13 @@ class DFSPHSolver:
         self.fluid_cloth_velocity_solved = wp.zeros(rows, dtype=wp.vec3, device=d)
         # what the solvers' pressure has given each cloth vertex this step [m/s] (the cloth yields as it is pushed)
         self.cloth_velocity_change = wp.zeros(max(m.cloth_vertex_count, 1), dtype=wp.vec3, device=d)
+        rows = n if m.collider_count > 0 else 1
+        self.fluid_collider_density = wp.zeros(rows, dtype=float, device=d)
+        self.fluid_collider_gradient = wp.zeros(rows, dtype=wp.vec3, device=d)
+        self.fluid_collider_flux = wp.zeros(rows, dtype=float, device=d)
+        self.fluid_collider_acceleration = wp.zeros(rows, dtype=wp.vec3, device=d)
+        reach = float(np.linalg.norm(m.domain_upper - m.domain_lower))
+        self.collider_speed = max((collider_surface_speed(c, reach) for c in m.colliders), default=0.0)
         # the boundaries' pressure holds the fluid at its rest distance; eq. 7's penalty stays only as a guard much
         # closer in (at eps = s it kicked the bottom layer, compressed under the column by the solver's tolerance)
         sim.params.spacing = PENALTY_DISTANCE * m.fluid_spacing
@@ -162,12 +175,16 @@ class DFSPHSolver:
         for e in m.emitters:
             self.max_speed = max(self.max_speed, e.speed)
 
+    def _colliders(self, *arrays):
+        return [int(self.sim.model.collider_count > 0), *arrays]
+
     # -- time step ----------------------------------------------------------------------------------------------
     def stable_dt(self) -> float:
-        """dt = cfl spacing / max speed [s], capped by the model's dt (``simulation.dt``)."""
+        """dt = cfl spacing / max speed [s], capped by the model's dt (``simulation.dt``). The speed is the fluid's, an
+        emitter's or a moving collider's surface (so that no surface passes more than cfl spacings in a step)."""
         m = self.sim.model
         emitting = max((e.speed for e in m.emitters), default=0.0)
-        speed = max(self.max_speed, emitting)
+        speed = max(self.max_speed, emitting, self.collider_speed)
         if speed <= 0.0:
             return m.dt
         return min(m.dt, m.fluid_cfl * m.fluid_spacing / speed)
@@ -211,6 +228,28 @@ class DFSPHSolver:
             )
             self.cloth_velocity_change.zero_()
             wp.copy(self.fluid_cloth_velocity_solved, self.fluid_cloth_velocity)
+        if m.collider_count > 0:
+            sim.launcher.launch_rows(
+                compute_fluid_collider_boundary,
+                m.fluid_particle_capacity,
+                inputs=[
+                    sim.params,
+                    sim.time,  # the step's start
+                    m.collider_params,
+                    t.fluid_active_count,
+                    t.fluid_x,
+                    t.fluid_v,
+                    m.wall_density_table,
+                    m.wall_gradient_table,
+                    m.wall_viscosity_table,
+                ],
+                outputs=[
+                    self.fluid_collider_density,
+                    self.fluid_collider_gradient,
+                    self.fluid_collider_flux,
+                    self.fluid_collider_acceleration,
+                ],
+            )
         sim.launcher.launch_rows(
             compute_dfsph_density,
             m.fluid_particle_capacity,
@@ -222,6 +261,7 @@ class DFSPHSolver:
                 sim.fluid_cloth_distance,
                 self.fluid_cloth_normal,
                 self.fluid_cloth_inv_mass,
+                *self._colliders(self.fluid_collider_density, self.fluid_collider_gradient),
                 m.wall_density_table,
                 m.wall_gradient_table,
                 m.wall_edge_density_table,
@@ -267,6 +307,13 @@ class DFSPHSolver:
             inputs=[t.fluid_active_count, sim.fluid_acceleration, sim.dt],
             outputs=[t.fluid_v],
         )
+        if m.collider_count > 0:
+            sim.launcher.launch_rows(
+                integrate_fluid_velocity,
+                m.fluid_particle_capacity,
+                inputs=[t.fluid_active_count, self.fluid_collider_acceleration, sim.dt],
+                outputs=[t.fluid_v],
+            )
         self.iterations[1], self.errors[1] = self._solve(
             t, DENSITY, self.density_stiffness, m.fluid_max_density_error, MIN_DENSITY_ITERATIONS
         )
@@ -346,6 +393,7 @@ class DFSPHSolver:
         self._apply(t, stiffness)
         n = max(int(t.fluid_active_count.numpy()[0]), 1)
         cloth = [sim.fluid_cloth_distance, self.fluid_cloth_normal, self.fluid_cloth_velocity_solved]
+        colliders = self._colliders(self.fluid_collider_gradient, self.fluid_collider_flux)
         iterations = 0
         while True:
             sim.launcher.launch_rows(
@@ -362,6 +410,7 @@ class DFSPHSolver:
                     sim.fluid_density,
                     self.fluid_alpha,
                     *cloth,
+                    *colliders,
                     m.wall_gradient_table,
                     m.wall_edge_gradient_table,
                     *self._corner(),
@@ -389,6 +438,7 @@ class DFSPHSolver:
                 t.fluid_x,
                 sim.fluid_cloth_distance,
                 self.fluid_cloth_normal,
+                *self._colliders(self.fluid_collider_gradient),
                 m.wall_gradient_table,
                 m.wall_edge_gradient_table,
                 *self._corner(),

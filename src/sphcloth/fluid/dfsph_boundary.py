@@ -1,5 +1,5 @@
-"""The boundaries of ``fluid.dfsph``: the box walls and the cloth as Akinci-style virtual particles (Akinci et al.
-2012) of the fluid's mass on the rest lattice behind each surface, summed once into tables by distance.
+"""The boundaries of ``fluid.dfsph``: the box walls, the cloth and the colliders as Akinci-style virtual particles
+(Akinci et al. 2012) of the fluid's mass on the rest lattice behind each surface, summed once into tables by distance.
 
 Per surface the tables give the density (eq. 9, ``wall_tables``) and the gradient sum_b m grad W_ib
 (``wall_tables.compute_wall_gradient_table``). The boundary's pressure mirrors the particle's own
@@ -11,6 +11,13 @@ left the column moving faster (the notes of ``fluid.dfsph``); it was removed wit
 The box sums the six planes, takes back each edge's quarter space (counted twice by its two planes) and adds each
 corner's octant back (counted three times by the planes, taken back three times by the edges): inclusion-exclusion
 over the nearer wall per axis.
+
+A collider is a plane at its signed distance d along its outward normal n, as the cloth is
+(``compute_fluid_collider_boundary``): density rho_wall(d), gradient -grad_wall(d) n, summed over the colliders within
+h, with the surface's velocity in the density change; it is kinematic, so nothing reacts on it. A curved or cornered
+collider is its tangent plane at the closest point: a convex one's virtual particles are over-counted there (more
+boundary density than the shape has), a concave corner's under-counted, by the share of the support the plane
+misplaces.
 """
 
 from __future__ import annotations
@@ -18,9 +25,16 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
+from ..collision.colliders import (
+    ColliderParams,
+    collider_distance,
+    collider_pose_center,
+    collider_pose_rotation,
+    collider_surface_velocity,
+)
 from ..coupling.harada2007 import FAR
 from ..wall_tables import lookup_edge_table, lookup_wall_table
-from .wcsph import FluidParams, box_wall_density
+from .wcsph import FluidParams, box_wall_density, wall_penalty
 
 CORNER_TABLE_SIZE = 24
 """Samples per axis of the corner tables over [0, h]: the octant's contribution is small (a few per cent of W(0) at
@@ -92,6 +106,14 @@ def cloth_normal_at(fluid_cloth_normal: wp.array(dtype=wp.vec3), i: int, cloth_d
 
 
 @wp.func
+def collider_gradient_at(has_colliders: int, fluid_collider_gradient: wp.array(dtype=wp.vec3), i: int):
+    """The colliders' boundary gradient at particle i [kg/m^4], zero without colliders (the array is then a stub)."""
+    if has_colliders != 0:
+        return fluid_collider_gradient[i]
+    return wp.vec3(0.0)
+
+
+@wp.func
 def nearer_wall(p: FluidParams, x: wp.vec3, k: int):
     """Distance [m] to the nearer box wall across axis k, and the sign of that wall's normal (towards the fluid)."""
     d_lo = x[k] - p.domain_lower[k]
@@ -158,6 +180,56 @@ def boundary_gradient(
     if cloth_distance < FAR:
         g -= lookup_wall_table(gradient_table, cloth_distance, p.wall_table_inv_step) * cloth_normal
     return g
+
+
+@wp.kernel
+def compute_fluid_collider_boundary(
+    index_offset: int,
+    p: FluidParams,
+    time: float,
+    colliders: wp.array(dtype=ColliderParams),
+    active_count: wp.array(dtype=int),
+    fluid_x: wp.array(dtype=wp.vec3),
+    fluid_v: wp.array(dtype=wp.vec3),
+    wall_density_table: wp.array(dtype=float),
+    wall_gradient_table: wp.array(dtype=float),
+    wall_viscosity_table: wp.array(dtype=float),
+    fluid_collider_density: wp.array(dtype=float),
+    fluid_collider_gradient: wp.array(dtype=wp.vec3),
+    fluid_collider_flux: wp.array(dtype=float),
+    fluid_collider_acceleration: wp.array(dtype=wp.vec3),
+):
+    """The colliders as the pressure solvers' boundary at ``time`` [s] (the step's start): per particle their density
+    [kg/m^3], gradient B = sum_b Psi_b grad W_ib [kg/m^4] and B . v_b [kg/(m^3 s)] with their surfaces' velocity v_b
+    (the density change is (v_i - v_b) . B), and the non-pressure acceleration [m/s^2] the fluid gets from them: eq.
+    7's penalty as the guard the box walls have (``fluid.dfsph.PENALTY_DISTANCE``) and eq. 8's wall viscosity, taken
+    at rho0 (a DFSPH fluid is within its density tolerance of it)."""
+    i = wp.tid() + index_offset
+    rho = float(0.0)
+    gradient = wp.vec3(0.0)
+    flux = float(0.0)
+    acceleration = wp.vec3(0.0)
+    if i < active_count[0]:
+        x = fluid_x[i]
+        v = fluid_v[i]
+        for k in range(colliders.shape[0]):
+            c = colliders[k]
+            center = collider_pose_center(c, time)
+            d, n = collider_distance(c, center, collider_pose_rotation(c, time), x, p.h)
+            if d < p.h:
+                surface_v = collider_surface_velocity(c, time, center, x)
+                g = -lookup_wall_table(wall_gradient_table, d, p.wall_table_inv_step) * n
+                rho += lookup_wall_table(wall_density_table, d, p.wall_table_inv_step)
+                gradient += g
+                flux += wp.dot(surface_v, g)
+                relative_v = surface_v - v
+                acceleration += wall_penalty(p, d, n, wp.dot(relative_v, n))
+                viscous = lookup_wall_table(wall_viscosity_table, d, p.wall_table_inv_step)
+                acceleration += (p.viscosity / p.rest_density * viscous) * relative_v
+    fluid_collider_density[i] = rho
+    fluid_collider_gradient[i] = gradient
+    fluid_collider_flux[i] = flux
+    fluid_collider_acceleration[i] = acceleration
 
 
 class BoundaryTables:

@@ -15,6 +15,8 @@ from .dfsph_boundary import (
     boundary_gradient,
     box_density,
     cloth_normal_at,
+    collider_gradient_at,
+    compute_fluid_collider_boundary,
 )
 from .wcsph import FluidParams
 
@@ -35,6 +37,9 @@ def compute_dfsph_density(
     fluid_cloth_distance: wp.array(dtype=float),
     fluid_cloth_normal: wp.array(dtype=wp.vec3),
     fluid_cloth_inv_mass: wp.array(dtype=float),
+    has_colliders: int,
+    fluid_collider_density: wp.array(dtype=float),
+    fluid_collider_gradient: wp.array(dtype=wp.vec3),
     wall_density_table: wp.array(dtype=float),
     wall_gradient_table: wp.array(dtype=float),
     wall_edge_density_table: wp.array2d(dtype=float),
@@ -45,9 +50,9 @@ def compute_dfsph_density(
     fluid_alpha: wp.array(dtype=float),
     fluid_pressure: wp.array(dtype=float),
 ):
-    """Density [kg/m^3] (poly6, walls, cloth) and the DFSPH factor alpha [m^8/kg^2]; the pressure the coupling
-    applies at the cloth is zero (the solvers apply it). The cloth yields to the pressure on it: the factor counts
-    the density change of the cloth's own motion, m |B_cloth|^2 / m_cloth (``fluid_cloth_inv_mass``)."""
+    """Density [kg/m^3] (cubic spline, walls, cloth, colliders) and the DFSPH factor alpha [m^8/kg^2]; the pressure
+    the coupling applies at the cloth is zero (the solvers apply it). The cloth yields to the pressure on it: the factor
+    counts the density change of the cloth's own motion, m |B_cloth|^2 / m_cloth (``fluid_cloth_inv_mass``)."""
     i = wp.tid() + index_offset
     fluid_pressure[i] = 0.0
     if i >= active_count[0]:
@@ -81,6 +86,9 @@ def compute_dfsph_density(
     boundary = boundary_gradient(
         p, xi, d_cloth, n_cloth, wall_gradient_table, wall_edge_gradient_table, corner_table, corner_inv_step
     )
+    if has_colliders != 0:
+        rho += fluid_collider_density[i]
+        boundary += fluid_collider_gradient[i]
     # the boundary's pressure is mirrored (2 k_i, see the module notes), so its share of the factor is too
     mirrored = wp.dot(gradient_sum + BOUNDARY_PRESSURE * boundary, gradient_sum + boundary)
     denominator = wp.max(mirrored, 0.0) + gradient_square_sum
@@ -111,6 +119,9 @@ def eval_density_change(
     fluid_cloth_distance: wp.array(dtype=float),
     fluid_cloth_normal: wp.array(dtype=wp.vec3),
     fluid_cloth_velocity: wp.array(dtype=wp.vec3),
+    has_colliders: int,
+    fluid_collider_gradient: wp.array(dtype=wp.vec3),
+    fluid_collider_flux: wp.array(dtype=float),
     wall_gradient_table: wp.array(dtype=float),
     wall_edge_gradient_table: wp.array2d(dtype=float),
     corner_table: wp.array4d(dtype=float),
@@ -152,6 +163,9 @@ def eval_density_change(
     if d_cloth < FAR:
         cloth = -lookup_wall_table(wall_gradient_table, d_cloth, p.wall_table_inv_step) * fluid_cloth_normal[i]
         change += wp.dot(vi - fluid_cloth_velocity[i], cloth)
+    if has_colliders != 0:
+        # (v_i - v_b) . B summed over the colliders: B . v_b was summed per collider with its own surface velocity
+        change += wp.dot(vi, fluid_collider_gradient[i]) - fluid_collider_flux[i]
     rho = fluid_density[i]
     k_i = fluid_stiffness[i]
     if mode == 0:
@@ -178,6 +192,8 @@ def apply_pressure_velocity(
     fluid_x: wp.array(dtype=wp.vec3),
     fluid_cloth_distance: wp.array(dtype=float),
     fluid_cloth_normal: wp.array(dtype=wp.vec3),
+    has_colliders: int,
+    fluid_collider_gradient: wp.array(dtype=wp.vec3),
     wall_gradient_table: wp.array(dtype=float),
     wall_edge_gradient_table: wp.array2d(dtype=float),
     corner_table: wp.array4d(dtype=float),
@@ -208,9 +224,10 @@ def apply_pressure_velocity(
     a *= p.particle_mass
     d_cloth = fluid_cloth_distance[i]
     n_cloth = cloth_normal_at(fluid_cloth_normal, i, d_cloth)
-    a -= (BOUNDARY_PRESSURE * ki) * boundary_gradient(
+    boundary = boundary_gradient(
         p, xi, d_cloth, n_cloth, wall_gradient_table, wall_edge_gradient_table, corner_table, corner_inv_step
     )
+    a -= (BOUNDARY_PRESSURE * ki) * (boundary + collider_gradient_at(has_colliders, fluid_collider_gradient, i))
     fluid_v[i] = fluid_v[i] + dt * a
     fluid_stiffness[i] = fluid_stiffness[i] + ki
 
@@ -342,6 +359,7 @@ for _kernel in (
 # the work is in the few layers near the cloth
 row_kernel(compute_fluid_cloth_boundary, chunks_per_thread=4)
 row_kernel(compute_fluid_cloth_velocity, chunks_per_thread=4)
+row_kernel(compute_fluid_collider_boundary)
 for _kernel in (
     apply_warm_start,
     apply_stiffness_order,

@@ -312,6 +312,8 @@ class WCSPHSolver:
 
     name = "wcsph"
     adaptive = False
+    colliders_in_solve = False
+    """The colliders enter through ``collision.colliders``'s eq. 7-9 pass (``Simulator.compute_collider_density``)."""
     iterations = (0, 0)
 
     def __init__(self, sim):
