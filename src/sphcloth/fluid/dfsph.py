@@ -87,6 +87,7 @@ from ..coupling.boundary import (
 from ..sph_kernels import cubic_spline_gradient_np, cubic_spline_np
 from .dfsph_boundary import BoundaryTables, compute_fluid_collider_boundary
 from .dfsph_kernels import (
+    NEIGHBOUR_CAPACITY,
     apply_pressure_velocity,
     apply_stiffness_order,
     apply_warm_start,
@@ -116,8 +117,11 @@ class DFSPHSolver:
     Per particle (capacity rows): alpha, the divergence and density solvers' stiffness and a spare of each for the
     cell sort, the iteration's increment and error, |v|^2, and with cloth the boundary's normal, velocity (at the step's
     start and as solved so far), vertex weights and inverse mass: 44 B, 96 B with cloth, 32 B more with colliders
-    (their density, gradient, B . v_b and non-pressure acceleration); and per cloth vertex the velocity the solvers'
-    pressure has given it (12 B).
+    (their density, gradient, B . v_b and non-pressure acceleration); the step's neighbour list, a count and
+    ``NEIGHBOUR_CAPACITY`` slots of index and m grad W_ij (772 B); and per cloth vertex the velocity the solvers'
+    pressure has given it (12 B). The list makes an iteration a loop over the particle's own neighbours with their
+    gradients instead of a search of 27 cells, 85 % of whose points lie outside the support: dam-break-water at 8,000
+    particles, 4 frames, 13.6 -> 4.1 s on the 2-core CPU, with the same iteration counts.
     """
 
     name = "dfsph"
@@ -139,6 +143,10 @@ class DFSPHSolver:
         self.stiffness_increment = wp.zeros(n, dtype=float, device=d)
         self.fluid_error = wp.zeros(n, dtype=float, device=d)
         self.fluid_speed2 = wp.zeros(n, dtype=float, device=d)
+        # the step's neighbour lists (``compute_dfsph_density``), read by every solver iteration
+        self.fluid_neighbour_count = wp.zeros(n, dtype=int, device=d)
+        self.fluid_neighbour_index = wp.zeros(n * NEIGHBOUR_CAPACITY, dtype=int, device=d)
+        self.fluid_neighbour_gradient = wp.zeros(n * NEIGHBOUR_CAPACITY, dtype=wp.vec3, device=d)
         self.fluid_v_smoothed = wp.zeros(n, dtype=wp.vec3, device=d) if m.fluid_xsph > 0.0 else None
         self.boundary = BoundaryTables(
             m.fluid_spacing,
@@ -267,8 +275,9 @@ class DFSPHSolver:
                 m.wall_edge_density_table,
                 m.wall_edge_gradient_table,
                 *self._corner(),
+                NEIGHBOUR_CAPACITY,
             ],
-            outputs=[sim.fluid_density, self.fluid_alpha, sim.fluid_pressure],
+            outputs=[sim.fluid_density, self.fluid_alpha, sim.fluid_pressure, *self._neighbours()[1:]],
         )
 
     def solve_divergence(self, t):
@@ -375,6 +384,14 @@ class DFSPHSolver:
     def _corner(self):
         return [self.boundary.corner, self.boundary.corner_inv_step]
 
+    def _neighbours(self):
+        return [
+            NEIGHBOUR_CAPACITY,
+            self.fluid_neighbour_count,
+            self.fluid_neighbour_index,
+            self.fluid_neighbour_gradient,
+        ]
+
     def _grid(self):
         g = self.sim.fluid_grid
         return [g.params, g.row_start, g.cell_offset]
@@ -416,6 +433,7 @@ class DFSPHSolver:
                     *self._corner(),
                     stiffness,
                     RELAXATION,
+                    *self._neighbours(),
                 ],
                 outputs=[self.stiffness_increment, self.fluid_error],
             )
@@ -443,6 +461,7 @@ class DFSPHSolver:
                 m.wall_edge_gradient_table,
                 *self._corner(),
                 self.stiffness_increment,
+                *self._neighbours(),
             ],
             outputs=[t.fluid_v, stiffness],
         )

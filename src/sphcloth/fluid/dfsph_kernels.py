@@ -20,6 +20,10 @@ from .dfsph_boundary import (
 )
 from .wcsph import FluidParams
 
+NEIGHBOUR_CAPACITY = 48
+"""Neighbours a particle's list keeps (``compute_dfsph_density``): at h = 2 spacings a particle at rest has 32 within
+its support; a particle with more (compressed, or in a cluster) iterates over the grid instead."""
+
 DIVERGENCE_MIN_DENSITY = wp.constant(0.95)
 """A particle less dense than this share of rho0 lacks neighbours (a free surface, a spray droplet): its divergence is
 not corrected, as SPlisHSPlasH skips particles with too few neighbours."""
@@ -46,15 +50,24 @@ def compute_dfsph_density(
     wall_edge_gradient_table: wp.array2d(dtype=float),
     corner_table: wp.array4d(dtype=float),
     corner_inv_step: float,
+    neighbour_capacity: int,
     fluid_density: wp.array(dtype=float),
     fluid_alpha: wp.array(dtype=float),
     fluid_pressure: wp.array(dtype=float),
+    fluid_neighbour_count: wp.array(dtype=int),
+    fluid_neighbour_index: wp.array(dtype=int),
+    fluid_neighbour_gradient: wp.array(dtype=wp.vec3),
 ):
     """Density [kg/m^3] (cubic spline, walls, cloth, colliders) and the DFSPH factor alpha [m^8/kg^2]; the pressure
     the coupling applies at the cloth is zero (the solvers apply it). The cloth yields to the pressure on it: the factor
-    counts the density change of the cloth's own motion, m |B_cloth|^2 / m_cloth (``fluid_cloth_inv_mass``)."""
+    counts the density change of the cloth's own motion, m |B_cloth|^2 / m_cloth (``fluid_cloth_inv_mass``).
+
+    With them, each particle's neighbours j != i and m grad W_ij [kg/m^4], up to ``neighbour_capacity`` in row i's
+    slots, and their count (beyond the capacity the solvers' kernels search the grid): the positions do not change
+    until the step's integration, so the solvers' iterations read the list instead of searching the grid again."""
     i = wp.tid() + index_offset
     fluid_pressure[i] = 0.0
+    fluid_neighbour_count[i] = 0
     if i >= active_count[0]:
         fluid_alpha[i] = 0.0
         return
@@ -64,6 +77,8 @@ def compute_dfsph_density(
     kernel_sum = float(0.0)
     gradient_sum = wp.vec3(0.0)
     gradient_square_sum = float(0.0)
+    count = int(0)
+    base = i * neighbour_capacity
     begin, end = grid_neighbor_spans(grid, row_start, cell_offset, c)
     for k in range(9):
         for j in range(begin[k], end[k]):
@@ -77,6 +92,11 @@ def compute_dfsph_density(
                 g = p.particle_mass * cubic_spline_gradient(r, d, p.h, p.cubic_gradient_coefficient)
                 gradient_sum += g
                 gradient_square_sum += wp.dot(g, g)
+                if count < neighbour_capacity:
+                    fluid_neighbour_index[base + count] = j
+                    fluid_neighbour_gradient[base + count] = g
+                count += 1
+    fluid_neighbour_count[i] = count
     d_cloth = fluid_cloth_distance[i]
     rho = p.particle_mass * kernel_sum + box_density(
         p, xi, wall_density_table, wall_edge_density_table, corner_table, corner_inv_step
@@ -128,6 +148,10 @@ def eval_density_change(
     corner_inv_step: float,
     fluid_stiffness: wp.array(dtype=float),
     relaxation: float,
+    neighbour_capacity: int,
+    fluid_neighbour_count: wp.array(dtype=int),
+    fluid_neighbour_index: wp.array(dtype=int),
+    fluid_neighbour_gradient: wp.array(dtype=wp.vec3),
     stiffness_increment: wp.array(dtype=float),
     fluid_error: wp.array(dtype=float),
 ):
@@ -141,18 +165,23 @@ def eval_density_change(
         return
     xi = fluid_x[i]
     vi = fluid_v[i]
-    h2 = p.h * p.h
-    c = grid_cell_coord(grid, xi)
     change = float(0.0)
-    begin, end = grid_neighbor_spans(grid, row_start, cell_offset, c)
-    for k in range(9):
-        for j in range(begin[k], end[k]):
-            r = xi - fluid_x[j]
-            r2 = wp.dot(r, r)
-            if r2 >= h2 or j == i:
-                continue
-            change += wp.dot(vi - fluid_v[j], cubic_spline_gradient(r, wp.sqrt(r2), p.h, p.cubic_gradient_coefficient))
-    change *= p.particle_mass
+    count = fluid_neighbour_count[i]
+    if count <= neighbour_capacity:
+        base = i * neighbour_capacity
+        for s in range(count):
+            change += wp.dot(vi - fluid_v[fluid_neighbour_index[base + s]], fluid_neighbour_gradient[base + s])
+    else:
+        h2 = p.h * p.h
+        begin, end = grid_neighbor_spans(grid, row_start, cell_offset, grid_cell_coord(grid, xi))
+        for k in range(9):
+            for j in range(begin[k], end[k]):
+                r = xi - fluid_x[j]
+                r2 = wp.dot(r, r)
+                if r2 >= h2 or j == i:
+                    continue
+                g = p.particle_mass * cubic_spline_gradient(r, wp.sqrt(r2), p.h, p.cubic_gradient_coefficient)
+                change += wp.dot(vi - fluid_v[j], g)
     d_cloth = fluid_cloth_distance[i]
     # the walls are at rest; the cloth moves at its velocity at the closest point, with what the solvers' pressure
     # has given it so far (``coupling.boundary.apply_cloth_pressure_impulse``)
@@ -199,6 +228,10 @@ def apply_pressure_velocity(
     corner_table: wp.array4d(dtype=float),
     corner_inv_step: float,
     stiffness_increment: wp.array(dtype=float),
+    neighbour_capacity: int,
+    fluid_neighbour_count: wp.array(dtype=int),
+    fluid_neighbour_index: wp.array(dtype=int),
+    fluid_neighbour_gradient: wp.array(dtype=wp.vec3),
     fluid_v: wp.array(dtype=wp.vec3),
     fluid_stiffness: wp.array(dtype=float),
 ):
@@ -208,20 +241,26 @@ def apply_pressure_velocity(
         return
     xi = fluid_x[i]
     ki = stiffness_increment[i]
-    h2 = p.h * p.h
-    c = grid_cell_coord(grid, xi)
     a = wp.vec3(0.0)
-    begin, end = grid_neighbor_spans(grid, row_start, cell_offset, c)
-    for k in range(9):
-        for j in range(begin[k], end[k]):
-            r = xi - fluid_x[j]
-            r2 = wp.dot(r, r)
-            if r2 >= h2 or j == i:
-                continue
-            kk = ki + stiffness_increment[j]
-            if kk != 0.0:
-                a -= kk * cubic_spline_gradient(r, wp.sqrt(r2), p.h, p.cubic_gradient_coefficient)
-    a *= p.particle_mass
+    count = fluid_neighbour_count[i]
+    if count <= neighbour_capacity:
+        base = i * neighbour_capacity
+        for s in range(count):
+            kk = ki + stiffness_increment[fluid_neighbour_index[base + s]]
+            a -= kk * fluid_neighbour_gradient[base + s]
+    else:
+        h2 = p.h * p.h
+        begin, end = grid_neighbor_spans(grid, row_start, cell_offset, grid_cell_coord(grid, xi))
+        for k in range(9):
+            for j in range(begin[k], end[k]):
+                r = xi - fluid_x[j]
+                r2 = wp.dot(r, r)
+                if r2 >= h2 or j == i:
+                    continue
+                kk = ki + stiffness_increment[j]
+                if kk != 0.0:
+                    g = p.particle_mass * cubic_spline_gradient(r, wp.sqrt(r2), p.h, p.cubic_gradient_coefficient)
+                    a -= kk * g
     d_cloth = fluid_cloth_distance[i]
     n_cloth = cloth_normal_at(fluid_cloth_normal, i, d_cloth)
     boundary = boundary_gradient(
