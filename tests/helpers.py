@@ -131,3 +131,27 @@ def below_sheet(x, cloth_x, nx, ny, size, margin):
                 hit = (wa >= 0) & (wb >= 0) & (wc >= 0) & np.isnan(surface)
                 surface[hit] = (wa * a[:, 2] + wb * b[:, 2] + wc * c[:, 2])[hit]
     return int(np.sum(~np.isnan(surface) & (x[:, 2] < surface - margin)))
+
+
+def paddle_tank(speed: float, **fluid):
+    """A ModelBuilder of a tank of fluid, 0.4 x 0.2 m, 0.1 m deep (spacing 1.25 cm), in which a vertical box paddle
+    moves along x at ``speed`` [m/s] from t = 0.02 to 0.2 s; ``fluid``: the builder's fluid keywords (dt included)."""
+    from sphcloth.collision.shapes import Collider
+    from sphcloth.model import ModelBuilder
+
+    b = ModelBuilder(domain_lower=(0.0, 0.0, 0.0), domain_upper=(0.4, 0.2, 0.3), spacing=0.0125, **fluid)
+    b.add_fluid_block((0.0, 0.0, 0.0), (0.4, 0.2, 0.1))
+    paddle = Collider(
+        "box", lower=(0.06, 0.02, 0.02), upper=(0.09, 0.18, 0.25), velocity=(speed, 0.0, 0.0), start=0.02, stop=0.2
+    )
+    b.add_collider(paddle)
+    return b
+
+
+def run_cli(argv: list[str], out, timeout: float = 600):
+    """``sphcloth ARGV --no-progress --out OUT`` in a subprocess, as users run it: the completed process."""
+    import subprocess
+    import sys
+
+    command = [sys.executable, "-m", "sphcloth.cli", *argv, "--no-progress", "--out", str(out)]
+    return subprocess.run(command, capture_output=True, text=True, timeout=timeout)

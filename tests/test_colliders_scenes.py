@@ -8,12 +8,10 @@ from unittest import mock
 
 import numpy as np
 import pytest
-from helpers import fluid_scene
+from helpers import fluid_scene, paddle_tank
 
 import sphcloth
 from sphcloth.collision.colliders import collider_distance_at
-from sphcloth.collision.shapes import Collider
-from sphcloth.model import ModelBuilder
 from sphcloth.run import Run, frame_snapshot, run_info
 from sphcloth.scene import parse_scene
 
@@ -56,19 +54,7 @@ def test_fluid_poured_into_the_cup_stays_in_it_and_the_cup_holds_all_of_it():
 def paddle_momentum(speed: float) -> list[float]:
     """x-momentum [kg m/s] of a tank of fluid, 0.4 x 0.2 m, 0.1 m deep, in which a vertical paddle moves along x at
     ``speed`` [m/s] from t = 0.02 to 0.2 s; sampled every 0.02 s from t = 0.02; and the fluid's mass [kg]."""
-    b = ModelBuilder(
-        domain_lower=(0.0, 0.0, 0.0),
-        domain_upper=(0.4, 0.2, 0.3),
-        spacing=0.0125,
-        dt=5e-4,
-        viscosity=2.0,
-        speed_of_sound=15.0,
-    )
-    b.add_fluid_block((0.0, 0.0, 0.0), (0.4, 0.2, 0.1))
-    paddle = Collider(
-        "box", lower=(0.06, 0.02, 0.02), upper=(0.09, 0.18, 0.25), velocity=(speed, 0.0, 0.0), start=0.02, stop=0.2
-    )
-    b.add_collider(paddle)
+    b = paddle_tank(speed, dt=5e-4, viscosity=2.0, speed_of_sound=15.0)
     m = b.finalize("cpu")
     # the fluid inside the paddle was dropped, the rest kept
     assert 0 < m.fluid_initial_count < len(b.fluid_points[0])

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import warp as wp
-from helpers import assert_refused_in_one_line, fluid_scene
+from helpers import assert_refused_in_one_line, fluid_scene, run_cli
 
 from sphcloth import ClothSheet, ModelBuilder, Run, SceneError, Simulator, parse_scene
 from sphcloth.coupling.harada2007 import FAR
@@ -365,17 +365,10 @@ def test_pour_water_from_the_command_line_leaks_nothing_and_does_not_splash(tmp_
     # sqrt(1.5^2 + 2 g 0.62) = 3.8 m/s. Measured: 3.78 m/s over these 12 frames (4.76 before the cloth yielded within
     # the solve, test above), 4.6 m/s at 16,384 particles over 1.5 s.
     import json
-    import subprocess
-    import sys
 
     out = tmp_path / "pour-water"
     argv = ["run", "pour-water", "--particles", "4096", "--frames", "12", "--device", "cpu", "--no-video"]
-    done = subprocess.run(
-        [sys.executable, "-m", "sphcloth.cli", *argv, "--no-progress", "--out", str(out)],
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
+    done = run_cli(argv, out)
     assert done.returncode == 0, done.stderr[-2000:]
     frames = json.loads((out / "stats.json").read_text())["frames"]
     assert len(frames) == 12
@@ -407,3 +400,40 @@ def test_a_fixed_step_releases_every_disc_once(dt, spacing, speed):
     layers = np.floor(t / np.float32(interval)).astype(int)
     assert r.sum() == layers[-1] + 1
     assert np.array_equal(np.flatnonzero(r), np.flatnonzero(np.diff(layers, prepend=-1)))
+
+
+def test_the_solvers_neighbour_lists_hold_every_neighbour_even_past_their_first_capacity():
+    # Reference: brute force over all pairs. The lists the solvers iterate on (fluid.dfsph_kernels) must hold every j
+    # within h of i with m grad W_ij, also where a particle has more neighbours than the lists' first capacity: two
+    # interleaved lattices (twice the rest density, about 65 neighbours a particle against 48 slots) make them grow
+    from sphcloth.fluid.dfsph_kernels import NEIGHBOUR_CAPACITY
+
+    b = ModelBuilder(
+        domain_lower=(0.0, 0.0, 0.0), domain_upper=(0.1, 0.1, 0.1), spacing=0.01, dt=1e-4, viscosity=0.001,
+        pressure="dfsph",
+    )  # fmt: skip
+    b.add_fluid_block((0.02, 0.02, 0.02), (0.07, 0.07, 0.07))
+    b.add_fluid_block((0.025, 0.025, 0.025), (0.075, 0.075, 0.075))
+    m = b.finalize("cpu")
+    sim = Simulator(m, threads=1)
+    sim.set_dt(1e-4)
+    sim.step()
+    fs = sim.fluid_solver
+    n = int(sim.state.fluid_active_count.numpy()[0])
+    x = sim.state.fluid_x.numpy()[:n].astype(np.float64) - 1e-4 * sim.state.fluid_v.numpy()[:n]  # the step's start
+    count = fs.fluid_neighbour_count.numpy()[:n]
+    cap = fs.neighbour_capacity
+    assert count.max() > NEIGHBOUR_CAPACITY and cap >= count.max()
+    index = fs.fluid_neighbour_index.numpy().reshape(-1, cap)[:n]
+    gradient = fs.fluid_neighbour_gradient.numpy().reshape(-1, cap, 3)[:n]
+    h = m.fluid_smoothing_length
+    r = x[:, None, :] - x[None, :, :]
+    d = np.linalg.norm(r, axis=-1)
+    for i in range(n):
+        listed = index[i, : count[i]]
+        expected = np.flatnonzero((d[i] < h) & (np.arange(n) != i))
+        near_edge = np.flatnonzero(np.abs(d[i] - h) < 1e-6)  # float32 against float64 at the support's edge
+        assert set(listed) ^ set(expected) <= set(near_edge), i
+        reference = m.fluid_particle_mass * cubic_spline_gradient_np(r[i, listed], h)
+        assert np.allclose(gradient[i, : count[i]], reference, rtol=1e-3, atol=1e-4 * np.abs(reference).max()), i
+    sim.close()

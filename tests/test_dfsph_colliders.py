@@ -4,18 +4,14 @@ its walls and comes to rest at the level its volume fills."""
 
 import json
 import math
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import fluid_scene
+from helpers import fluid_scene, paddle_tank, run_cli
 
 import sphcloth
 from sphcloth.collision.colliders import collider_distance_at
-from sphcloth.collision.shapes import Collider
-from sphcloth.model import ModelBuilder
 from sphcloth.run import Run
 from sphcloth.scene import build_model_builder, parse_scene
 
@@ -86,21 +82,7 @@ def test_a_plane_collider_holds_water_as_the_box_floor_does():
 def paddle_momentum(speed: float) -> tuple[list[float], float, list[float]]:
     """test_colliders_scenes' paddle tank in water under DFSPH: x-momentum [kg m/s] every 0.02 s from t = 0.02, the
     fluid's mass [kg], and the least distance [m] from a particle to the paddle at its pose at each sample time."""
-    b = ModelBuilder(
-        domain_lower=(0.0, 0.0, 0.0),
-        domain_upper=(0.4, 0.2, 0.3),
-        spacing=0.0125,
-        dt=2e-3,
-        viscosity=0.001,
-        pressure="dfsph",
-        xsph=0.01,
-    )
-    b.add_fluid_block((0.0, 0.0, 0.0), (0.4, 0.2, 0.1))
-    paddle = Collider(
-        "box", lower=(0.06, 0.02, 0.02), upper=(0.09, 0.18, 0.25), velocity=(speed, 0.0, 0.0), start=0.02, stop=0.2
-    )
-    b.add_collider(paddle)
-    m = b.finalize("cpu")
+    m = paddle_tank(speed, dt=2e-3, viscosity=0.001, pressure="dfsph", xsph=0.01).finalize("cpu")
     sim = sphcloth.Simulator(m, threads=1)
     momentum, clearance = [], []
     for k in range(10):
@@ -154,12 +136,7 @@ def test_water_poured_into_the_cup_from_the_command_line_rests_in_it(tmp_path):
     path.write_text(text)
     out = tmp_path / "out"
     argv = ["run", str(path), "--particles", "2048", "--frames", "60", "--device", "cpu", "--no-video"]
-    done = subprocess.run(
-        [sys.executable, "-m", "sphcloth.cli", *argv, "--no-progress", "--out", str(out)],
-        capture_output=True,
-        text=True,
-        timeout=900,
-    )
+    done = run_cli(argv, out, timeout=900)
     assert done.returncode == 0, done.stderr[-2000:]
     files = sorted((out / "frames").glob("frame_*.npz"))
     assert len(files) == 60

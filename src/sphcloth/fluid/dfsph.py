@@ -115,13 +115,14 @@ class DFSPHSolver:
     """DFSPH for a ``Simulator`` (``sim``): the phases ``Simulator.step`` calls, the arrays they keep.
 
     Per particle (capacity rows): alpha, the divergence and density solvers' stiffness and a spare of each for the
-    cell sort, the iteration's increment and error, |v|^2, and with cloth the boundary's normal, velocity (at the step's
-    start and as solved so far), vertex weights and inverse mass: 44 B, 96 B with cloth, 32 B more with colliders
-    (their density, gradient, B . v_b and non-pressure acceleration); the step's neighbour list, a count and
-    ``NEIGHBOUR_CAPACITY`` slots of index and m grad W_ij (772 B); and per cloth vertex the velocity the solvers'
-    pressure has given it (12 B). The list makes an iteration a loop over the particle's own neighbours with their
-    gradients instead of a search of 27 cells, 85 % of whose points lie outside the support: dam-break-water at 8,000
-    particles, 4 frames, 13.6 -> 4.1 s on the 2-core CPU, with the same iteration counts.
+    cell sort, the iteration's increment and error, |v|^2, and with cloth the boundary's normal, velocity (at the
+    step's start and as solved so far), vertex weights and inverse mass: 44 B, 96 B with cloth, 32 B more with
+    colliders (their density, gradient, B . v_b and non-pressure acceleration); the step's neighbour list, a count
+    and ``NEIGHBOUR_CAPACITY`` slots of index and m grad W_ij (772 B, more if a step needs more slots); and per
+    cloth vertex the velocity the solvers' pressure has given it (12 B). The list makes an iteration a loop over the
+    particle's own neighbours with their gradients instead of a search of 27 cells, 85 % of whose points lie outside
+    the support: dam-break-water at 8,000 particles, 4 frames, 13.6 -> 4.1 s on the 2-core CPU, with the same
+    iteration counts.
     """
 
     name = "dfsph"
@@ -145,8 +146,7 @@ class DFSPHSolver:
         self.fluid_speed2 = wp.zeros(n, dtype=float, device=d)
         # the step's neighbour lists (``compute_dfsph_density``), read by every solver iteration
         self.fluid_neighbour_count = wp.zeros(n, dtype=int, device=d)
-        self.fluid_neighbour_index = wp.zeros(n * NEIGHBOUR_CAPACITY, dtype=int, device=d)
-        self.fluid_neighbour_gradient = wp.zeros(n * NEIGHBOUR_CAPACITY, dtype=wp.vec3, device=d)
+        self._allocate_neighbours(NEIGHBOUR_CAPACITY)
         self.fluid_v_smoothed = wp.zeros(n, dtype=wp.vec3, device=d) if m.fluid_xsph > 0.0 else None
         self.boundary = BoundaryTables(
             m.fluid_spacing,
@@ -258,6 +258,22 @@ class DFSPHSolver:
                     self.fluid_collider_acceleration,
                 ],
             )
+        self._compute_density_alpha(t)
+        n = int(t.fluid_active_count.numpy()[0])
+        most = int(self.fluid_neighbour_count.numpy()[:n].max(initial=0))
+        if most > self.neighbour_capacity:
+            # a particle with more neighbours than its slots: room for all, and the lists again
+            self._allocate_neighbours(most + NEIGHBOUR_CAPACITY // 4)
+            self._compute_density_alpha(t)
+
+    def _allocate_neighbours(self, capacity: int):
+        n, d = self.sim.model.fluid_particle_capacity, self.sim.device
+        self.neighbour_capacity = capacity
+        self.fluid_neighbour_index = wp.zeros(n * capacity, dtype=int, device=d)
+        self.fluid_neighbour_gradient = wp.zeros(n * capacity, dtype=wp.vec3, device=d)
+
+    def _compute_density_alpha(self, t):
+        sim, m = self.sim, self.sim.model
         sim.launcher.launch_rows(
             compute_dfsph_density,
             m.fluid_particle_capacity,
@@ -275,7 +291,7 @@ class DFSPHSolver:
                 m.wall_edge_density_table,
                 m.wall_edge_gradient_table,
                 *self._corner(),
-                NEIGHBOUR_CAPACITY,
+                self.neighbour_capacity,
             ],
             outputs=[sim.fluid_density, self.fluid_alpha, sim.fluid_pressure, *self._neighbours()[1:]],
         )
@@ -386,7 +402,7 @@ class DFSPHSolver:
 
     def _neighbours(self):
         return [
-            NEIGHBOUR_CAPACITY,
+            self.neighbour_capacity,
             self.fluid_neighbour_count,
             self.fluid_neighbour_index,
             self.fluid_neighbour_gradient,
@@ -418,7 +434,6 @@ class DFSPHSolver:
                 cap,
                 inputs=[
                     sim.params,
-                    *self._grid(),
                     t.fluid_active_count,
                     mode,
                     sim.dt,
@@ -450,7 +465,6 @@ class DFSPHSolver:
             m.fluid_particle_capacity,
             inputs=[
                 sim.params,
-                *self._grid(),
                 t.fluid_active_count,
                 sim.dt,
                 t.fluid_x,

@@ -21,8 +21,8 @@ from .dfsph_boundary import (
 from .wcsph import FluidParams
 
 NEIGHBOUR_CAPACITY = 48
-"""Neighbours a particle's list keeps (``compute_dfsph_density``): at h = 2 spacings a particle at rest has 32 within
-its support; a particle with more (compressed, or in a cluster) iterates over the grid instead."""
+"""Neighbour slots a particle's list starts with (``compute_dfsph_density``): at h = 2 spacings a particle at rest has
+32 within its support. A step where one has more grows every list to fit (``DFSPHSolver.compute_density``)."""
 
 DIVERGENCE_MIN_DENSITY = wp.constant(0.95)
 """A particle less dense than this share of rho0 lacks neighbours (a free surface, a spray droplet): its divergence is
@@ -63,7 +63,7 @@ def compute_dfsph_density(
     counts the density change of the cloth's own motion, m |B_cloth|^2 / m_cloth (``fluid_cloth_inv_mass``).
 
     With them, each particle's neighbours j != i and m grad W_ij [kg/m^4], up to ``neighbour_capacity`` in row i's
-    slots, and their count (beyond the capacity the solvers' kernels search the grid): the positions do not change
+    slots, and their count (all of them, so the caller sees a list that overflowed): the positions do not change
     until the step's integration, so the solvers' iterations read the list instead of searching the grid again."""
     i = wp.tid() + index_offset
     fluid_pressure[i] = 0.0
@@ -126,9 +126,6 @@ def compute_dfsph_density(
 def eval_density_change(
     index_offset: int,
     p: FluidParams,
-    grid: GridParams,
-    row_start: wp.array(dtype=int),
-    cell_offset: wp.array(dtype=wp.uint16),
     active_count: wp.array(dtype=int),
     mode: int,
     dt: float,
@@ -166,22 +163,9 @@ def eval_density_change(
     xi = fluid_x[i]
     vi = fluid_v[i]
     change = float(0.0)
-    count = fluid_neighbour_count[i]
-    if count <= neighbour_capacity:
-        base = i * neighbour_capacity
-        for s in range(count):
-            change += wp.dot(vi - fluid_v[fluid_neighbour_index[base + s]], fluid_neighbour_gradient[base + s])
-    else:
-        h2 = p.h * p.h
-        begin, end = grid_neighbor_spans(grid, row_start, cell_offset, grid_cell_coord(grid, xi))
-        for k in range(9):
-            for j in range(begin[k], end[k]):
-                r = xi - fluid_x[j]
-                r2 = wp.dot(r, r)
-                if r2 >= h2 or j == i:
-                    continue
-                g = p.particle_mass * cubic_spline_gradient(r, wp.sqrt(r2), p.h, p.cubic_gradient_coefficient)
-                change += wp.dot(vi - fluid_v[j], g)
+    base = i * neighbour_capacity
+    for s in range(fluid_neighbour_count[i]):
+        change += wp.dot(vi - fluid_v[fluid_neighbour_index[base + s]], fluid_neighbour_gradient[base + s])
     d_cloth = fluid_cloth_distance[i]
     # the walls are at rest; the cloth moves at its velocity at the closest point, with what the solvers' pressure
     # has given it so far (``coupling.boundary.apply_cloth_pressure_impulse``)
@@ -213,9 +197,6 @@ def eval_density_change(
 def apply_pressure_velocity(
     index_offset: int,
     p: FluidParams,
-    grid: GridParams,
-    row_start: wp.array(dtype=int),
-    cell_offset: wp.array(dtype=wp.uint16),
     active_count: wp.array(dtype=int),
     dt: float,
     fluid_x: wp.array(dtype=wp.vec3),
@@ -242,25 +223,9 @@ def apply_pressure_velocity(
     xi = fluid_x[i]
     ki = stiffness_increment[i]
     a = wp.vec3(0.0)
-    count = fluid_neighbour_count[i]
-    if count <= neighbour_capacity:
-        base = i * neighbour_capacity
-        for s in range(count):
-            kk = ki + stiffness_increment[fluid_neighbour_index[base + s]]
-            a -= kk * fluid_neighbour_gradient[base + s]
-    else:
-        h2 = p.h * p.h
-        begin, end = grid_neighbor_spans(grid, row_start, cell_offset, grid_cell_coord(grid, xi))
-        for k in range(9):
-            for j in range(begin[k], end[k]):
-                r = xi - fluid_x[j]
-                r2 = wp.dot(r, r)
-                if r2 >= h2 or j == i:
-                    continue
-                kk = ki + stiffness_increment[j]
-                if kk != 0.0:
-                    g = p.particle_mass * cubic_spline_gradient(r, wp.sqrt(r2), p.h, p.cubic_gradient_coefficient)
-                    a -= kk * g
+    base = i * neighbour_capacity
+    for s in range(fluid_neighbour_count[i]):
+        a -= (ki + stiffness_increment[fluid_neighbour_index[base + s]]) * fluid_neighbour_gradient[base + s]
     d_cloth = fluid_cloth_distance[i]
     n_cloth = cloth_normal_at(fluid_cloth_normal, i, d_cloth)
     boundary = boundary_gradient(
