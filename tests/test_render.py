@@ -1,5 +1,6 @@
 """Rendered preview and fluid surface: a small run renders a decodable, non-blank video; the surface mesh is right."""
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -234,4 +235,38 @@ def test_cli_no_video_writes_no_preview(tmp_path):
     ]
     assert main(args) == 0
     assert (out / "frames" / "frame_00000.npz").exists()
+    assert not (out / "preview.mp4").exists() and not (out / "preview.png").exists()
+
+
+def test_offscreen_gl_is_found_here_and_a_machine_without_it_is_told_so(monkeypatch):
+    from sphcloth.render import video
+
+    # the machine the preview tests render on has it (.ci/run installs Mesa's EGL)
+    assert video.offscreen_gl_problem() is None
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.setattr(video, "GL_LIBRARIES", {k: ("libsphcloth-missing.so.0",) for k in video.GL_LIBRARIES})
+    problem = video.offscreen_gl_problem()
+    assert problem is not None and "libEGL" in problem and "\n" not in problem
+
+
+def test_a_run_on_a_machine_without_opengl_skips_the_preview_in_one_line(tmp_path):
+    # VTK with no OpenGL library crashed the process (a segmentation fault, measured with libEGL and libGL hidden):
+    # the run now asks first, says in one line why there is no preview, and writes its frames and stats (exit 0).
+    # The machine is simulated by library names that do not exist, in a subprocess as users run it.
+    out = tmp_path / "run"
+    argv = ["run", str(small_drops(tmp_path)), "--particles", "2048", "--frames", "1", "--no-progress"]
+    code = (
+        "import sys; import sphcloth.render.video as v; "
+        "v.GL_LIBRARIES = {k: ('libsphcloth-missing.so.0',) for k in v.GL_LIBRARIES}; "
+        "from sphcloth.cli import main; sys.exit(main(sys.argv[1:]))"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "DISPLAY"}
+    done = subprocess.run(
+        [sys.executable, "-c", code, *argv, "--out", str(out)], capture_output=True, text=True, timeout=600, env=env
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    lines = [line for line in done.stderr.splitlines() if line.startswith("preview:")]
+    assert len(lines) == 1 and "no OpenGL" in lines[0] and "--no-video" in lines[0], done.stderr[-2000:]
+    assert "Traceback" not in done.stderr
+    assert (out / "frames" / "frame_00000.npz").exists() and (out / "stats.json").exists()
     assert not (out / "preview.mp4").exists() and not (out / "preview.png").exists()

@@ -219,9 +219,13 @@ def cmd_validate(args) -> int:
 def preview_recorders(args) -> list:
     """The rendered preview (and fluid surface meshes) that ``run`` writes unless --no-video."""
     if not args.no_video:
-        from .render.video import VideoRecorder
+        from .render.video import VideoRecorder, offscreen_gl_problem
 
-        return [VideoRecorder(surface=args.surface, save_surface=args.surface, surface_method=args.surface_method)]
+        problem = offscreen_gl_problem()
+        if problem is None:
+            return [VideoRecorder(surface=args.surface, save_surface=args.surface, surface_method=args.surface_method)]
+        # the frames, stats and exports still come; the pictures are what this machine cannot make
+        print(f"preview: skipped: {problem}; or run with --no-video", file=sys.stderr)
     if args.surface:
         from .render.surface import SurfaceWriter
 

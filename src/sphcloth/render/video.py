@@ -13,9 +13,11 @@ so the simulation never waits for the renderer unless it is more than ``queue_si
 
 from __future__ import annotations
 
+import ctypes
 import math
 import os
 import queue
+import sys
 import threading
 import time
 from pathlib import Path
@@ -90,6 +92,45 @@ def vertex_normals(x: np.ndarray, tri: np.ndarray) -> np.ndarray:
             np.add.at(n, tri[:, c], face)
     length = np.linalg.norm(n, axis=1, keepdims=True)
     return (n / np.maximum(length, 1e-12)).astype(np.float32)
+
+
+GL_LIBRARIES = {"glx": ("libGL.so.1",), "egl": ("libEGL.so.1",), "osmesa": ("libOSMesa.so.8", "libOSMesa.so")}
+"""The OpenGL libraries VTK can render through on Linux: GLX on a display, else EGL (with a vendor, Mesa's
+libEGL_mesa.so.0 on a machine without a GPU), else OSMesa."""
+
+
+def _load(names) -> ctypes.CDLL | None:
+    for name in names:
+        try:
+            return ctypes.CDLL(name)
+        except OSError:
+            continue
+    return None
+
+
+def offscreen_gl_problem() -> str | None:
+    """None where VTK can open an OpenGL context here, else why not, in one line.
+
+    VTK does not report a machine with no OpenGL: its EGL and OSMesa windows fail with warnings and the first render
+    crashes the process (measured: ``sphcloth run`` died of a segmentation fault with libEGL and libGL hidden). So the
+    run asks first: a display's libGL, else libEGL with a display of its default vendor, else libOSMesa. Off Linux
+    VTK uses the system's own OpenGL."""
+    if not sys.platform.startswith("linux"):
+        return None
+    if os.environ.get("DISPLAY") and _load(GL_LIBRARIES["glx"]) is not None:
+        return None
+    egl = _load(GL_LIBRARIES["egl"])
+    if egl is not None:
+        egl.eglGetDisplay.restype = ctypes.c_void_p
+        egl.eglGetDisplay.argtypes = [ctypes.c_void_p]
+        if egl.eglGetDisplay(None):  # EGL_DEFAULT_DISPLAY: a vendor library answered
+            return None
+    if _load(GL_LIBRARIES["osmesa"]) is not None:
+        return None
+    return (
+        "no OpenGL to render with (libEGL.so.1 with Mesa's EGL vendor, libOSMesa, or a display's libGL): on "
+        "Debian or Ubuntu, apt-get install libegl1 libegl-mesa0 libgl1-mesa-dri"
+    )
 
 
 def use_headless_gl():

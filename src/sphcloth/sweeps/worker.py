@@ -97,7 +97,7 @@ def run_variant(spec: dict) -> dict:
     or fails is a row, not an exception: only a dead worker fails the task (and Ray retries it).
     """
     started = time.perf_counter()
-    from ..render.video import VideoRecorder
+    from ..render.video import VideoRecorder, offscreen_gl_problem
     from ..runtime import RUN_MODULES, init_warp, load_modules
 
     # a Ray task runs on its worker's main thread: load here whatever the run's threads will import
@@ -108,6 +108,8 @@ def run_variant(spec: dict) -> dict:
     from ..watchdog import Watchdog
 
     folder = Path(spec["folder"])
+    # a node without OpenGL runs the variant without its preview rather than crashing in VTK
+    previews = [VideoRecorder()] if offscreen_gl_problem() is None else []
     if folder.exists():
         shutil.rmtree(folder)  # what an earlier attempt left
     folder.mkdir(parents=True)
@@ -123,7 +125,7 @@ def run_variant(spec: dict) -> dict:
             device=spec["device"],
             particles=spec["particles"],
             threads=spec.get("threads"),
-            recorders=[VideoRecorder(), *_die_hook(spec)],
+            recorders=[*previews, *_die_hook(spec)],
             watchdog=Watchdog(floor_s=spec.get("stall_timeout", 60.0), what=f"sphcloth sweep variant {spec['id']}"),
         )
     except SimulationUnstable as e:
