@@ -13,12 +13,24 @@ def require_program(path: Path, install: str) -> Path:
     """``path`` if it exists; else skip the test with the reason, or fail it under CI (``CI=true``), where .ci/run
     installs every program the tests need and a missing one is a broken CI, not a reason to skip."""
     path = Path(path)
-    if not path.exists():
+    if not (path.is_file() and os.access(path, os.X_OK)):
         message = f"needs {path} ({install})"
         if os.environ.get("CI", "").lower() == "true":
             pytest.fail(f"{message}: missing under CI=true, where .ci/run installs it")
         pytest.skip(message)
     return path
+
+
+def require_offscreen_gl():
+    """Skip a test that renders where this machine has no OpenGL for VTK (``render.video.offscreen_gl_problem``), with
+    the reason; under CI (``CI=true``), where .ci/run installs Mesa's EGL, fail it instead."""
+    from sphcloth.render.video import offscreen_gl_problem
+
+    problem = offscreen_gl_problem()
+    if problem is not None:
+        if os.environ.get("CI", "").lower() == "true":
+            pytest.fail(f"needs OpenGL: {problem}: missing under CI=true, where .ci/run installs it")
+        pytest.skip(f"needs OpenGL: {problem}")
 
 
 SLOW = pytest.mark.skipif(not os.environ.get("SPHCLOTH_SLOW_TESTS"), reason="slow: set SPHCLOTH_SLOW_TESTS=1")

@@ -8,7 +8,7 @@ from unittest import mock
 
 import numpy as np
 import pytest
-from helpers import fluid_scene, paddle_tank
+from helpers import fluid_scene, paddle_tank, require_offscreen_gl
 
 import sphcloth
 from sphcloth.collision.colliders import collider_distance_at
@@ -160,6 +160,7 @@ def collider_scene():
 
 
 def test_colliders_reach_frames_preview_viewer_and_exports(tmp_path):
+    require_offscreen_gl()
     from pxr import Usd
 
     from sphcloth.export import make_exporters

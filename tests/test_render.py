@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import viscous_copy
+from helpers import require_offscreen_gl, viscous_copy
 
 from sphcloth.cli import main
 from sphcloth.recorder import Recorder
@@ -46,6 +46,7 @@ class LastFrame(Recorder):
 
 @pytest.fixture(scope="module")
 def rendered(tmp_path_factory):
+    require_offscreen_gl()
     out = tmp_path_factory.mktemp("render")
     video, last = VideoRecorder(), LastFrame()
     run_scene(load_scene(small_drops(out)), out, frames=FRAMES, particles=PARTICLES, recorders=[video, last])
@@ -191,6 +192,7 @@ def test_surface_methods_from_the_command_line(tmp_path):
 
 
 def test_cli_surface_writes_meshes_and_renders_them(tmp_path, capsys):
+    require_offscreen_gl()
     out = tmp_path / "run"
     code = main(
         [
@@ -242,7 +244,7 @@ def test_offscreen_gl_is_found_here_and_a_machine_without_it_is_told_so(monkeypa
     from sphcloth.render import video
 
     # the machine the preview tests render on has it (.ci/run installs Mesa's EGL)
-    assert video.offscreen_gl_problem() is None
+    require_offscreen_gl()
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.setattr(video, "GL_LIBRARIES", {k: ("libsphcloth-missing.so.0",) for k in video.GL_LIBRARIES})
     problem = video.offscreen_gl_problem()

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import fluid_scene, merge, viscous_copy
+from helpers import fluid_scene, merge, require_offscreen_gl, viscous_copy
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENES = ROOT / "src" / "sphcloth" / "scenes"
@@ -70,6 +70,7 @@ sys.exit(rc)
 
 
 def test_no_module_is_first_imported_off_the_main_thread(tmp_path):
+    require_offscreen_gl()
     # the deadlock needs two first imports at once on two threads; with every module loaded on the main thread
     # before any thread starts, the writer, renderer and launcher threads only find modules already loaded
     out = tmp_path / "run"
@@ -89,6 +90,7 @@ def test_no_module_is_first_imported_off_the_main_thread(tmp_path):
 
 @pytest.mark.parametrize("command", [EXPORT_COMMAND, SURFACE_COMMAND], ids=["export", "surface"])
 def test_video_export_and_surface_runs_never_hang(tmp_path, command):
+    require_offscreen_gl()
     # on d437340 the export command hung in 5 of 6 runs: ten in a row must all finish
     for k in range(10):
         out = tmp_path / f"run{k}"

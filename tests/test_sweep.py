@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import require_offscreen_gl
 
 pytest.importorskip("ray")
 import pandas as pd  # noqa: E402
@@ -172,6 +173,7 @@ def test_values_on_the_command_line_are_toml_values_or_bare_words():
 
 
 def test_a_four_variant_sweep_writes_four_run_folders_the_table_and_the_contact_sheet(tmp_path, local_ray):
+    require_offscreen_gl()
     import sphcloth
 
     out = tmp_path / "sweep"
