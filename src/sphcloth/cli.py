@@ -216,21 +216,22 @@ def cmd_validate(args) -> int:
 
 
 # -- preview and live viewer (sphcloth.render, sphcloth.viewer) --
-def preview_recorders(args) -> list:
-    """The rendered preview (and fluid surface meshes) that ``run`` writes unless --no-video."""
+def preview_recorders(args) -> tuple[list, str | None]:
+    """The rendered preview (and fluid surface meshes) that ``run`` writes unless --no-video, and why there is no
+    preview where this machine cannot render (None otherwise): the run still writes its frames, stats and exports."""
+    skipped = None
     if not args.no_video:
         from .render.video import VideoRecorder, offscreen_gl_problem
 
-        problem = offscreen_gl_problem()
-        if problem is None:
-            return [VideoRecorder(surface=args.surface, save_surface=args.surface, surface_method=args.surface_method)]
-        # the frames, stats and exports still come; the pictures are what this machine cannot make
-        print(f"preview: skipped: {problem}; or run with --no-video", file=sys.stderr)
+        skipped = offscreen_gl_problem()
+        if skipped is None:
+            surface = {"surface": args.surface, "save_surface": args.surface, "surface_method": args.surface_method}
+            return [VideoRecorder(**surface)], None
     if args.surface:
         from .render.surface import SurfaceWriter
 
-        return [SurfaceWriter(args.surface_method)]
-    return []
+        return [SurfaceWriter(args.surface_method)], skipped
+    return [], skipped
 
 
 def cmd_view(args) -> int:
@@ -287,7 +288,7 @@ def cmd_run(args) -> int:
     resolve_device(args.device)
     out = Path(args.resume or args.out or Path("runs") / scene.name)
     check_output_folder(out, "--resume" if args.resume else "--out")
-    previews = preview_recorders(args)
+    previews, preview_skipped = preview_recorders(args)
     from .watchdog import Watchdog
 
     watchdog = Watchdog(floor_s=args.stall_timeout, what=f"sphcloth run {scene.name}")
@@ -310,6 +311,9 @@ def cmd_run(args) -> int:
     print(summarize(stats))
     for r in previews:
         print(r.summary())
+    if preview_skipped is not None:
+        # said once the run is done, so that a refused run still answers in its one line
+        print(f"preview: skipped: {preview_skipped}; or run with --no-video", file=sys.stderr)
     print(f"wrote {stats['frames_written']} frames to {out / 'frames'} and {out / 'stats.json'}")
     return 0
 
