@@ -2,13 +2,11 @@
 weight of water on a sheet held flat."""
 
 import math
-import tomllib
-from pathlib import Path
 
 import numpy as np
 import pytest
 import warp as wp
-from helpers import assert_refused_in_one_line, fluid_scene, run_cli
+from helpers import fluid_scene, run_cli
 
 from sphcloth import ClothSheet, ModelBuilder, Run, SceneError, Simulator, parse_scene
 from sphcloth.coupling.harada2007 import FAR
@@ -40,26 +38,6 @@ def test_water_viscosity_is_valid_for_dfsph_only():
         parse_scene(fluid_scene(fluid={"max_density_error": 0.001}))
     with pytest.raises(SceneError, match=r"fluid.cfl"):
         parse_scene(dfsph_scene(cfl=2.0))
-
-
-SCENES = Path(__file__).resolve().parents[1] / "src" / "sphcloth" / "scenes"
-
-
-@pytest.mark.parametrize(("name", "field"), [("wet", "cloth.0.absorbency")])
-def test_dfsph_refuses_what_it_does_not_take_yet_in_one_line(name, field, tmp_path):
-    # wet cloth runs its phase at the fixed step with per-particle masses: refused, not run wrong (README)
-    text = (SCENES / name).with_suffix(".toml").read_text()
-    data = tomllib.loads(text)
-    data["fluid"].update(pressure="dfsph", viscosity=0.001)
-    with pytest.raises(SceneError, match=rf"{field}: .*not yet supported with fluid.pressure = 'dfsph'"):
-        parse_scene(data, base_dir=SCENES)
-    # and from the command line, as users run it
-    path = tmp_path / f"{name}.toml"
-    path.write_text(text.replace("[fluid]\n", '[fluid]\npressure = "dfsph"\n', 1))
-    for mesh in (SCENES / "meshes").glob("*"):
-        (tmp_path / "meshes").mkdir(exist_ok=True)
-        (tmp_path / "meshes" / mesh.name).write_bytes(mesh.read_bytes())
-    assert_refused_in_one_line(path, field)
 
 
 def test_boundary_tables_are_the_gradients_of_the_density_tables():

@@ -218,14 +218,6 @@ def check_scene(scene: Scene, source: str = "scene", particles: int | None = Non
         raise SceneError(f"particles: {particles} must be a positive count")
     lo, hi = scene.domain.lower, scene.domain.upper
     f = scene.fluid
-    if f.pressure == "dfsph":
-        # wetting's phase takes the fixed step and the particles' mass shares, which the DFSPH kernels do not
-        for k, c in enumerate(scene.cloth):
-            if c.absorbency > 0:
-                raise SceneError(
-                    f"{source}: cloth.{k}.absorbency: {c.absorbency:g}: wet cloth is not yet supported with "
-                    "fluid.pressure = 'dfsph' (use 'wcsph')"
-                )
     for k, c in enumerate(scene.cloth):
         nx, ny = c.resolution
         if c.mesh is None and nx * ny > MAX_SHEET_VERTICES:

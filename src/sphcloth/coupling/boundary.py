@@ -85,9 +85,19 @@ def cloth_pressure_force(
     return (-particle_mass * BOUNDARY_PRESSURE * k * lookup_wall_table(wall_gradient_table, d, inv_step)) * n
 
 
+@wp.func
+def particle_mass_of(particle_mass: float, variable_mass: int, fluid_mass_share: wp.array(dtype=float), i: int):
+    """m_i [kg]: the nominal mass, times the particle's share where particles have masses of their own."""
+    if variable_mass != 0:
+        return particle_mass * fluid_mass_share[i]
+    return particle_mass
+
+
 @wp.kernel
 def apply_cloth_pressure_impulse(
     particle_mass: float,
+    variable_mass: int,
+    fluid_mass_share: wp.array(dtype=float),
     table_inv_step: float,
     dt: float,
     active_count: wp.array(dtype=int),
@@ -110,7 +120,8 @@ def apply_cloth_pressure_impulse(
     dk = stiffness_increment[i]
     if d >= FAR or dk == 0.0:
         return
-    f = cloth_pressure_force(particle_mass, dk, d, fluid_cloth_normal[i], wall_gradient_table, table_inv_step)
+    m_i = particle_mass_of(particle_mass, variable_mass, fluid_mass_share, i)
+    f = cloth_pressure_force(m_i, dk, d, fluid_cloth_normal[i], wall_gradient_table, table_inv_step)
     v = cloth_tri[side_triangle(fluid_cloth_side[i])]
     w = fluid_cloth_weights[i]
     for c in range(3):
@@ -143,6 +154,8 @@ def compute_fluid_cloth_velocity(
 @wp.kernel
 def eval_cloth_pressure_reaction(
     particle_mass: float,
+    variable_mass: int,
+    fluid_mass_share: wp.array(dtype=float),
     table_inv_step: float,
     active_count: wp.array(dtype=int),
     fluid_cloth_distance: wp.array(dtype=float),
@@ -165,7 +178,8 @@ def eval_cloth_pressure_reaction(
     if d >= FAR:
         return
     k = divergence_stiffness[i] + density_stiffness[i]
-    f = cloth_pressure_force(particle_mass, k, d, fluid_cloth_normal[i], wall_gradient_table, table_inv_step)
+    m_i = particle_mass_of(particle_mass, variable_mass, fluid_mass_share, i)
+    f = cloth_pressure_force(m_i, k, d, fluid_cloth_normal[i], wall_gradient_table, table_inv_step)
     v = cloth_tri[side_triangle(fluid_cloth_side[i])]
     w = fluid_cloth_weights[i]
     for c in range(3):

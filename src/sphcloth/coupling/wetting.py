@@ -502,7 +502,7 @@ class Wetting:
         lw(
             compute_absorption_demand,
             n,
-            inputs=[m.dt, m.fluid_particle_mass, m.fluid_spacing, t.fluid_active_count, *contact, t.fluid_mass]
+            inputs=[sim.dt, m.fluid_particle_mass, m.fluid_spacing, t.fluid_active_count, *contact, t.fluid_mass]
             + [t.cloth_x, m.cloth_tri, t.cloth_water, wm.vertex_capacity, wm.vertex_rate],
             outputs=[self.fluid_absorb, self.vertex_demand],
         )
@@ -525,7 +525,7 @@ class Wetting:
             inputs=[m.cloth_vertex_mass, m.cloth_inv_mass, t.cloth_water, self.vertex_gain, self.vertex_momentum],
             outputs=[t.cloth_v],
         )
-        dt_sub = m.dt / wm.substeps
+        dt_sub = sim.dt / wm.substeps  # the step's: an adaptive solver's is at most the model's
         edges = [wm.vertex_capacity, wm.edge_start, wm.edge_neighbor, wm.edge_diffusion, wm.edge_drainage]
         water, other = t.cloth_water, self.water_scratch
         for _ in range(wm.substeps):

@@ -33,7 +33,8 @@ velocity change (dt f w_c / m_c), which the next iteration's prediction sees in 
 the cloth's own motion (m |B_cloth|^2 sum_c w_c^2 / m_c). Taking the cloth for a wall at its start-of-step velocity
 instead, a vertex lighter than a particle got more than the particle's momentum and flung the fluid back (pour at 4,096
 particles: 8-9 m/s from a 3.7 m/s stream; now 3.7-4.2 m/s over 1 s, tests/test_dfsph.py for a light free sheet).
-Kernels: ``fluid.dfsph_kernels``.
+Kernels: ``fluid.dfsph_kernels``. Wet cloth gives particles masses of their own (``coupling.wetting``): m_j enters each
+sum above, the factor's square term is m_i sum_j m_j |grad W_ij|^2, and the cloth's reaction is by the particle's mass.
 
 Solver: both solves are a projected, relaxed Jacobi iteration on the stiffness, k_i <- max(k_i + omega r_i alpha_i /
 dt^n, 0) with the two-sided residual r_i (the predicted compression or compression rate, negative where the fluid
@@ -282,6 +283,7 @@ class DFSPHSolver:
                 *self._grid(),
                 t.fluid_active_count,
                 t.fluid_x,
+                sim.mass_shares(),
                 sim.fluid_cloth_distance,
                 self.fluid_cloth_normal,
                 self.fluid_cloth_inv_mass,
@@ -348,6 +350,8 @@ class DFSPHSolver:
                 m.fluid_particle_capacity,
                 inputs=[
                     m.fluid_particle_mass,
+                    sim.params.variable_mass,
+                    sim.mass_shares(),
                     m.wall_table_inv_step,
                     t.fluid_active_count,
                     sim.fluid_cloth_distance,
@@ -382,6 +386,7 @@ class DFSPHSolver:
                     m.fluid_xsph,
                     t.fluid_x,
                     t.fluid_v,
+                    sim.mass_shares(),
                     sim.fluid_density,
                 ],
                 outputs=[self.fluid_v_smoothed],
@@ -486,6 +491,8 @@ class DFSPHSolver:
                 m.fluid_particle_capacity,
                 inputs=[
                     m.fluid_particle_mass,
+                    sim.params.variable_mass,
+                    sim.mass_shares(),
                     m.wall_table_inv_step,
                     sim.dt,
                     t.fluid_active_count,

@@ -18,7 +18,7 @@ from .dfsph_boundary import (
     collider_gradient_at,
     compute_fluid_collider_boundary,
 )
-from .wcsph import FluidParams
+from .wcsph import FluidParams, neighbor_mass_share
 
 NEIGHBOUR_CAPACITY = 48
 """Neighbour slots a particle's list starts with (``compute_dfsph_density``): at h = 2 spacings a particle at rest has
@@ -38,6 +38,7 @@ def compute_dfsph_density(
     cell_offset: wp.array(dtype=wp.uint16),
     active_count: wp.array(dtype=int),
     fluid_x: wp.array(dtype=wp.vec3),
+    fluid_mass_share: wp.array(dtype=float),
     fluid_cloth_distance: wp.array(dtype=float),
     fluid_cloth_normal: wp.array(dtype=wp.vec3),
     fluid_cloth_inv_mass: wp.array(dtype=float),
@@ -62,7 +63,11 @@ def compute_dfsph_density(
     the coupling applies at the cloth is zero (the solvers apply it). The cloth yields to the pressure on it: the factor
     counts the density change of the cloth's own motion, m |B_cloth|^2 / m_cloth (``fluid_cloth_inv_mass``).
 
-    With them, each particle's neighbours j != i and m grad W_ij [kg/m^4], up to ``neighbour_capacity`` in row i's
+    Particles of masses of their own (wet cloth, ``fluid_mass_share`` m_j / m0): rho_i = sum_j m_j W_ij, and the
+    factor's sum_j |m_j grad W_ij|^2 becomes m_i sum_j m_j |grad W_ij|^2 (the density change of i's own stiffness,
+    which moves each j by m_i / m_j of what it moves i).
+
+    With them, each particle's neighbours j != i and m_j grad W_ij [kg/m^4], up to ``neighbour_capacity`` in row i's
     slots, and their count (all of them, so the caller sees a list that overflowed): the positions do not change
     until the step's integration, so the solvers' iterations read the list instead of searching the grid again."""
     i = wp.tid() + index_offset
@@ -79,6 +84,7 @@ def compute_dfsph_density(
     gradient_square_sum = float(0.0)
     count = int(0)
     base = i * neighbour_capacity
+    share_i = neighbor_mass_share(p, fluid_mass_share, i)
     begin, end = grid_neighbor_spans(grid, row_start, cell_offset, c)
     for k in range(9):
         for j in range(begin[k], end[k]):
@@ -87,11 +93,12 @@ def compute_dfsph_density(
             if r2 >= h2:
                 continue
             d = wp.sqrt(r2)
-            kernel_sum += cubic_spline(d, p.h, p.cubic_coefficient)
+            share_j = neighbor_mass_share(p, fluid_mass_share, j)
+            kernel_sum += share_j * cubic_spline(d, p.h, p.cubic_coefficient)
             if j != i:
-                g = p.particle_mass * cubic_spline_gradient(r, d, p.h, p.cubic_gradient_coefficient)
+                g = (share_j * p.particle_mass) * cubic_spline_gradient(r, d, p.h, p.cubic_gradient_coefficient)
                 gradient_sum += g
-                gradient_square_sum += wp.dot(g, g)
+                gradient_square_sum += (share_i / share_j) * wp.dot(g, g)
                 if count < neighbour_capacity:
                     fluid_neighbour_index[base + count] = j
                     fluid_neighbour_gradient[base + count] = g
@@ -114,7 +121,7 @@ def compute_dfsph_density(
     denominator = wp.max(mirrored, 0.0) + gradient_square_sum
     if d_cloth < FAR:
         cloth = lookup_wall_table(wall_gradient_table, d_cloth, p.wall_table_inv_step)
-        denominator += p.particle_mass * BOUNDARY_PRESSURE * fluid_cloth_inv_mass[i] * cloth * cloth
+        denominator += share_i * p.particle_mass * BOUNDARY_PRESSURE * fluid_cloth_inv_mass[i] * cloth * cloth
     alpha = float(0.0)
     if denominator > 0.0:
         alpha = 1.0 / denominator
@@ -295,10 +302,11 @@ def compute_xsph_velocity(
     coefficient: float,
     fluid_x: wp.array(dtype=wp.vec3),
     fluid_v: wp.array(dtype=wp.vec3),
+    fluid_mass_share: wp.array(dtype=float),
     fluid_density: wp.array(dtype=float),
     fluid_v_out: wp.array(dtype=wp.vec3),
 ):
-    """XSPH (Monaghan 1989): v_i + c sum_j (m / rho_j) (v_j - v_i) W_ij into ``fluid_v_out``."""
+    """XSPH (Monaghan 1989): v_i + c sum_j (m_j / rho_j) (v_j - v_i) W_ij into ``fluid_v_out``."""
     i = wp.tid() + index_offset
     if i >= active_count[0]:
         return
@@ -314,7 +322,8 @@ def compute_xsph_velocity(
             r2 = wp.dot(r, r)
             if r2 >= h2 or j == i:
                 continue
-            dv += (cubic_spline(wp.sqrt(r2), p.h, p.cubic_coefficient) / fluid_density[j]) * (fluid_v[j] - vi)
+            w = neighbor_mass_share(p, fluid_mass_share, j) * cubic_spline(wp.sqrt(r2), p.h, p.cubic_coefficient)
+            dv += (w / fluid_density[j]) * (fluid_v[j] - vi)
     fluid_v_out[i] = vi + (coefficient * p.particle_mass) * dv
 
 
