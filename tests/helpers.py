@@ -145,6 +145,26 @@ def below_sheet(x, cloth_x, nx, ny, size, margin):
     return int(np.sum(~np.isnan(surface) & (x[:, 2] < surface - margin)))
 
 
+def water_on_held_sheet(coupling: str = "harada2007", **sheet):
+    """A 6 cm layer of water (DFSPH, 0.001 Pa s, dt 2 ms) on a 0.12 m sheet pinned everywhere, filling a 0.12 m box's
+    floor: a ``ModelBuilder`` to finalize; ``sheet`` updates the ``ClothSheet``."""
+    from sphcloth import ClothSheet, ModelBuilder
+
+    b = ModelBuilder(
+        domain_lower=(0, 0, 0),
+        domain_upper=(0.12, 0.12, 0.2),
+        spacing=0.01,
+        dt=2e-3,
+        viscosity=0.001,
+        speed_of_sound=15.0,
+        pressure="dfsph",
+        coupling=coupling,
+    )
+    b.add_fluid_block((0.0, 0.0, 0.06), (0.12, 0.12, 0.12))
+    b.add_cloth_sheet(ClothSheet(resolution=(13, 13), size=(0.12, 0.12), center=(0.06, 0.06, 0.05), pin="all", **sheet))
+    return b
+
+
 def paddle_tank(speed: float, **fluid):
     """A ModelBuilder of a tank of fluid, 0.4 x 0.2 m, 0.1 m deep (spacing 1.25 cm), in which a vertical box paddle
     moves along x at ``speed`` [m/s] from t = 0.02 to 0.2 s; ``fluid``: the builder's fluid keywords (dt included)."""

@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 import warp as wp
-from helpers import fluid_scene, run_cli
+from helpers import fluid_scene, run_cli, water_on_held_sheet
 
 from sphcloth import ClothSheet, ModelBuilder, Run, SceneError, Simulator, parse_scene
 from sphcloth.coupling.harada2007 import FAR
@@ -252,19 +252,7 @@ def test_a_sheet_held_flat_carries_the_weight_of_water_on_it(coupling):
     # push only sideways); the cloth's boundary terms are pressure forces whose reaction goes to the cloth, so the force
     # on the cloth is -M g. Measured: 0.99-1.01 M g per 0.1 s window from 0.1 s on, both couplings, while the layer
     # still moves at a mean 6 cm/s (the flow left from the lattice start, as in the column above).
-    b = ModelBuilder(
-        domain_lower=(0, 0, 0),
-        domain_upper=(0.12, 0.12, 0.2),
-        spacing=0.01,
-        dt=2e-3,
-        viscosity=0.001,
-        speed_of_sound=15.0,
-        pressure="dfsph",
-        coupling=coupling,
-    )
-    b.add_fluid_block((0.0, 0.0, 0.06), (0.12, 0.12, 0.12))
-    b.add_cloth_sheet(ClothSheet(resolution=(13, 13), size=(0.12, 0.12), center=(0.06, 0.06, 0.05), pin="all"))
-    sim = Simulator(b.finalize("cpu"), threads=2)
+    sim = Simulator(water_on_held_sheet(coupling).finalize("cpu"), threads=2)
     n = sim.model.fluid_initial_count
     weight = n * sim.model.fluid_particle_mass * G
     forces = []

@@ -6,7 +6,7 @@ import json
 
 import numpy as np
 import pytest
-from helpers import ball_scene, run_cli
+from helpers import ball_scene, run_cli, water_on_held_sheet
 from test_scene_validation import write_scene
 
 from sphcloth import ClothSheet, ModelBuilder, Simulator
@@ -95,19 +95,7 @@ def test_a_sheet_held_flat_carries_the_water_on_it_and_in_it_under_dfsph():
     # times its dry mass carries the fluid's force on it plus the weight of the water now in the cloth, M g within 5 %.
     # The particles it has partly soaked press on it with their own mass (coupling.boundary.particle_mass_of):
     # measured 1.000 M g, with 19 % of it held in the cloth; with the nominal mass in the reaction, 1.77 M g.
-    b = ModelBuilder(
-        domain_lower=(0, 0, 0),
-        domain_upper=(0.12, 0.12, 0.2),
-        spacing=0.01,
-        dt=2e-3,
-        viscosity=0.001,
-        speed_of_sound=15.0,
-        pressure="dfsph",
-    )
-    b.add_fluid_block((0.0, 0.0, 0.06), (0.12, 0.12, 0.12))
-    sheet = ClothSheet(resolution=(13, 13), size=(0.12, 0.12), center=(0.06, 0.06, 0.05), pin="all", absorbency=20.0)
-    b.add_cloth_sheet(sheet)
-    sim = Simulator(b.finalize("cpu"), threads=2)
+    sim = Simulator(water_on_held_sheet(absorbency=20.0).finalize("cpu"), threads=2)
     weight = sim.model.fluid_initial_count * sim.model.fluid_particle_mass * G
     loads, partial = [], 0
     for step in range(500):  # 1 s
