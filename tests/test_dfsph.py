@@ -137,11 +137,13 @@ def test_box_boundary_sums_match_the_virtual_lattice():
         assert np.abs(grad[i] - mass * g.sum(0)).max() < 0.03 * scale
 
 
-SETTLE_STEPS, REST_STEPS, SNAPSHOTS = 500, 250, 5
+SETTLE_STEPS, REST_STEPS, SNAPSHOTS = 2000, 500, 10
 """The column's start on the lattice is not the solver's rest state (its wall layer sinks from 1.0 to 0.6 spacings under
-the Akinci boundary with the particle's own stiffness; SPlisHSPlasH's rests at 0.8): the potential energy it releases
-sloshes for seconds at water's viscosity. It settles first under XSPH 0.1 (1 s), then runs 0.5 s at the scene's settings
-(water, XSPH 0.01) and is measured there."""
+the Akinci boundary with the particle's own stiffness; SPlisHSPlasH's rests at 0.8), and it goes on compacting for
+seconds: under XSPH 0.1 its centre of mass sinks from 97.389 mm at 0.2 s to 97.106 at 1 s and 97.082 at 1.8 s, and stays
+at 97.073 from 3.4 s on, where its largest speed is 3-4 mm/s (``tools/dfsph_rest.py``). Measured after 1 s, the energy
+still being released kept a mean 8-9 mm/s at water's viscosity. So it settles 4 s under XSPH 0.1, then runs 1 s at the
+scene's settings (water, XSPH 0.01) and is measured there."""
 
 
 @pytest.fixture(scope="module")
@@ -176,7 +178,8 @@ def column_at_rest():
 
 def test_column_at_water_viscosity_is_incompressible_and_hydrostatic(column_at_rest):
     # Reference: hydrostatics, dp/dz = -rho0 g, and the solver's tolerance, a mean compression max(rho - rho0, 0) /
-    # rho0 of max_density_error (0.1 %); measured 0.099-0.100 % and slopes of 1.02-1.07 rho0 g per snapshot
+    # rho0 of max_density_error (0.1 %); measured 0.0995-0.0999 % and slopes of 0.98-1.10 rho0 g per snapshot, 1.04 on
+    # the mean
     snapshots, m, _ = column_at_rest
     h = m.fluid_smoothing_length
     slopes = []
@@ -194,9 +197,10 @@ def test_column_at_water_viscosity_is_incompressible_and_hydrostatic(column_at_r
 
 @pytest.mark.xfail(
     strict=True,
-    reason="known: after settling, the column at water viscosity keeps a flow of 8-9 mm/s mean with single particles "
-    "at 30-90 mm/s, above the 17.7 mm/s of 1 % of sqrt(2 g H) (SPlisHSPlasH 2.19's DFSPH, in a column of the same "
-    "spacing in a 0.14 m box, kept 75-100 mm/s mean over the second after its viscosity was set to 1e-6 m^2/s)",
+    reason="known: settled for 4 s, the column at water viscosity moves at a mean 1.0-1.3 mm/s, but single particles "
+    "reach 17-32 mm/s within 1 s, at or near the free surface mostly, above the 17.7 mm/s of 1 % of sqrt(2 g H) "
+    "(SPlisHSPlasH 2.19's DFSPH, in a column of the same spacing in a 0.14 m box, kept 75-100 mm/s mean over the "
+    "second after its viscosity was set to 1e-6 m^2/s)",
 )
 def test_column_at_water_viscosity_is_at_rest(column_at_rest):
     snapshots, _, height = column_at_rest

@@ -1,12 +1,13 @@
 """The DFSPH column at rest of tests/test_dfsph.py, measured: speeds, compression and the pressure slope.
 
-    python tools/dfsph_rest.py [--steps 750] [--settle 500] [--dt 2e-3] [--fluid JSON]
+    python tools/dfsph_rest.py [--steps 2500] [--settle 2000] [--dt 2e-3] [--fluid JSON]
 
 The column (0.12 x 0.12 m, spacing 0.01 m, water's viscosity) runs ``--settle`` steps under XSPH 0.1, then the rest at
 the scene's settings with ``--fluid``'s keys (e.g. '{"max_density_error": 2e-5, "max_iterations": 1000}'). Every 50
 steps it prints the mean and largest speed against 1 % of sqrt(2 g H), the mean speed at the free surface, along the
-walls and in the bulk, the compression max(rho - rho0, 0) / rho0 and dp/dz in the interior against rho0 g (the notes
-of ``sphcloth.fluid.dfsph`` record what it measured).
+walls and in the bulk, the centre of mass's height (still sinking while the column compacts), the compression max(rho -
+rho0, 0) / rho0 and dp/dz in the interior against rho0 g (the notes of ``sphcloth.fluid.dfsph`` record what it
+measured).
 """
 
 import argparse
@@ -28,8 +29,8 @@ SIDE = 0.12  # the column's base [m] (tests/helpers.fluid_scene)
 
 def main():
     parser = argparse.ArgumentParser()
-    parser.add_argument("--steps", type=int, default=750)
-    parser.add_argument("--settle", type=int, default=500)
+    parser.add_argument("--steps", type=int, default=2500)
+    parser.add_argument("--settle", type=int, default=2000)
     parser.add_argument("--dt", type=float, default=2e-3)
     parser.add_argument("--fluid", default="{}", help="more [fluid] keys, as JSON")
     a = parser.parse_args()
@@ -64,7 +65,8 @@ def main():
         print(
             f"step {k + 1} (xsph {m.fluid_xsph:g}): speed mean {1e3 * speed.mean():.1f} max {1e3 * speed.max():.1f} "
             f"mm/s (1 % of sqrt(2 g H): {1e3 * criterion:.1f}); mean at the surface {1e3 * speed[surface].mean():.1f}, "
-            f"walls {1e3 * speed[walls].mean():.1f}, bulk {1e3 * speed[bulk].mean():.1f}; compression mean "
+            f"walls {1e3 * speed[walls].mean():.1f}, bulk {1e3 * speed[bulk].mean():.1f}; centre of mass "
+            f"{1e3 * x[:, 2].mean():.3f} mm; compression mean "
             f"{100 * compression.mean():.3f} % max {100 * compression.max():.2f} %; dp/dz {slope:.3f} rho0 g; "
             f"iterations {fs.iterations}",
             flush=True,

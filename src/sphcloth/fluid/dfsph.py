@@ -46,15 +46,19 @@ Measured (tests/test_dfsph.py, the column at rest: 0.12 x 0.12 m, spacing 0.01 m
 - the start on the lattice is not the rest state: the wall layer sinks from 1.0 to 0.6 spacings (SPlisHSPlasH's Akinci
   boundary rests it at 0.8, its volume maps at 1.05), and at XSPH 0 the energy released keeps a mean speed of 76 mm/s
   after 800 steps; at XSPH 0.01 16 mm/s, at 0.05 10 mm/s after 800 and 400 steps.
-- settled under XSPH 0.1 for 1 s, then at XSPH 0.01: mean compression 0.100 %, dp/dz 1.02-1.07 rho0 g, but a mean
-  speed of 8-9 mm/s with single particles at 30-90 mm/s, above "every speed below 1 % of sqrt(2 g H)" (17.7 mm/s;
-  the strict xfail there).
-- the flow left is everywhere (mean 8.9 mm/s in the bulk, 9 along the walls, 12 at the free surface; the fastest
-  particles 1.6-3 spacings from a wall at any height) and is no smaller with the density solve converged to 0.002 %
-  (274 iterations), a divergence tolerance of 1e-5 (still one iteration: the mean positive rate is below it) or no
-  divergence solve at all, dt 1 ms, no warm start, eq. 7's guard at 0.25 spacings, viscosity 0 or a quarter of g: it
-  is not the solves' residual, and does not scale with the pressure; XSPH 0.1 (0.75 Pa s by the formula below) holds
-  it at 3.6 mm/s mean, singles at 26-50 mm/s. Its source is open.
+- the column goes on compacting for seconds: under XSPH 0.1 its centre of mass sinks from 97.106 mm at 1 s to 97.073
+  from 3.4 s on. Measured after 1 s (as before), the potential energy still being released kept a mean speed of
+  8-9 mm/s at XSPH 0.01 with single particles at 30-90 mm/s; with XSPH 0 the total energy, kinetic plus potential,
+  stayed within its measuring noise while the kinetic grew tenfold, so that flow was released, not injected. It was
+  no smaller with the density solve converged to 0.002 %, no divergence solve, dt 1 ms, viscosity 0 or a quarter of g.
+- settled 4 s, then 1 s at XSPH 0.01: mean compression 0.0995-0.0999 %, dp/dz 0.98-1.10 rho0 g, a mean speed of 1.0-1.3
+  mm/s (0.35-0.8 more than 2 spacings below the surface), but single particles reach 17-32 mm/s, at or near the free
+  surface mostly, above "every speed below 1 % of sqrt(2 g H)" (17.7 mm/s; the strict xfail there). From the same rest,
+  0.5 s at XSPH 0.02 keeps every particle below 14.7 mm/s, at 0.05 below 7.7. The fluid near the walls stands in layers
+  one spacing apart (the first at 0.6-0.75 spacings); the few particles between layers are the fastest below the
+  surface. Tried on the column settled 1 s, and no better: the density solve two-sided where rho > 0.95 rho0 (a pull on
+  particles next to a vacancy), and a kernel gradient held at its largest value inside h / 3 (Thomas and Couchman 1992):
+  the closest pairs went from 0.13-0.31 to 0.43-0.49 spacings, the speeds stayed.
 - tried and left: twice k_i at the boundary (a balance at 1.0 spacings) with and without the boundary's pressure
   extrapolated along gravity (``fluid.dfsph_boundary``): the column moved faster, without it 0.2-0.34 m/s mean and
   single particles up to 1.9 m/s; unrelaxed
