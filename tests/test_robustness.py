@@ -225,7 +225,10 @@ def test_quiet_by_default_and_warp_lines_with_verbose(tmp_path):
     import tomli_w
 
     scene.write_text(tomli_w.dumps(merge(fluid_scene(), {"simulation": {"frames": 1}})))
-    quiet = sphcloth(["run", scene, "--no-video", "--out", tmp_path / "a", "--no-progress"], cwd=tmp_path, env=env)
+    # a cold cache compiles every module first: 110 s alone on the 2-core machine (RUN_TIMEOUT_S is 120)
+    quiet = sphcloth(
+        ["run", scene, "--no-video", "--out", tmp_path / "a", "--no-progress"], cwd=tmp_path, env=env, timeout=400
+    )
     assert quiet.returncode == 0, quiet.stderr
     assert "Warp" not in quiet.stdout + quiet.stderr and "Module" not in quiet.stdout + quiet.stderr
     assert "test-fluid on cpu: 1 frames" in quiet.stdout
