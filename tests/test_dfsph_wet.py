@@ -93,7 +93,7 @@ def test_pressure_between_particles_of_unequal_masses_conserves_momentum():
 def test_a_sheet_held_flat_carries_the_water_on_it_and_in_it_under_dfsph():
     # Reference: statics, as test_wetting's WCSPH test and test_dfsph's dry one: a sheet pinned everywhere that holds 20
     # times its dry mass carries the fluid's force on it plus the weight of the water now in the cloth, M g within 5 %.
-    # The particles it has partly soaked press on it with their own mass (coupling.boundary.particle_mass_of):
+    # The particles it has partly soaked press on it with their own mass (fluid.wcsph.fluid_particle_mass):
     # measured 1.000 M g, with 19 % of it held in the cloth; with the nominal mass in the reaction, 1.77 M g.
     sim = Simulator(water_on_held_sheet(absorbency=20.0).finalize("cpu"), threads=2)
     weight = sim.model.fluid_initial_count * sim.model.fluid_particle_mass * G

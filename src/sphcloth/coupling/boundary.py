@@ -18,6 +18,7 @@ velocity the next iteration's prediction uses (``fluid.dfsph``).
 import warp as wp
 
 from ..fluid.dfsph_boundary import BOUNDARY_PRESSURE
+from ..fluid.wcsph import FluidParams, fluid_particle_mass
 from ..wall_tables import lookup_wall_table
 from .exact import closest_point_weights, contact_normal, side_normal, weighted
 from .harada2007 import FAR, side_bit, side_triangle, triangle_normal
@@ -85,19 +86,10 @@ def cloth_pressure_force(
     return (-particle_mass * BOUNDARY_PRESSURE * k * lookup_wall_table(wall_gradient_table, d, inv_step)) * n
 
 
-@wp.func
-def particle_mass_of(particle_mass: float, variable_mass: int, fluid_mass_share: wp.array(dtype=float), i: int):
-    """m_i [kg]: the nominal mass, times the particle's share where particles have masses of their own."""
-    if variable_mass != 0:
-        return particle_mass * fluid_mass_share[i]
-    return particle_mass
-
-
 @wp.kernel
 def apply_cloth_pressure_impulse(
-    particle_mass: float,
-    variable_mass: int,
-    fluid_mass_share: wp.array(dtype=float),
+    p: FluidParams,
+    fluid_mass: wp.array(dtype=float),
     table_inv_step: float,
     dt: float,
     active_count: wp.array(dtype=int),
@@ -120,7 +112,7 @@ def apply_cloth_pressure_impulse(
     dk = stiffness_increment[i]
     if d >= FAR or dk == 0.0:
         return
-    m_i = particle_mass_of(particle_mass, variable_mass, fluid_mass_share, i)
+    m_i = fluid_particle_mass(p, fluid_mass, i)
     f = cloth_pressure_force(m_i, dk, d, fluid_cloth_normal[i], wall_gradient_table, table_inv_step)
     v = cloth_tri[side_triangle(fluid_cloth_side[i])]
     w = fluid_cloth_weights[i]
@@ -153,9 +145,8 @@ def compute_fluid_cloth_velocity(
 
 @wp.kernel
 def eval_cloth_pressure_reaction(
-    particle_mass: float,
-    variable_mass: int,
-    fluid_mass_share: wp.array(dtype=float),
+    p: FluidParams,
+    fluid_mass: wp.array(dtype=float),
     table_inv_step: float,
     active_count: wp.array(dtype=int),
     fluid_cloth_distance: wp.array(dtype=float),
@@ -178,7 +169,7 @@ def eval_cloth_pressure_reaction(
     if d >= FAR:
         return
     k = divergence_stiffness[i] + density_stiffness[i]
-    m_i = particle_mass_of(particle_mass, variable_mass, fluid_mass_share, i)
+    m_i = fluid_particle_mass(p, fluid_mass, i)
     f = cloth_pressure_force(m_i, k, d, fluid_cloth_normal[i], wall_gradient_table, table_inv_step)
     v = cloth_tri[side_triangle(fluid_cloth_side[i])]
     w = fluid_cloth_weights[i]

@@ -353,9 +353,8 @@ class DFSPHSolver:
                 eval_cloth_pressure_reaction,
                 m.fluid_particle_capacity,
                 inputs=[
-                    m.fluid_particle_mass,
-                    sim.params.variable_mass,
-                    sim.mass_shares(),
+                    sim.params,
+                    sim.masses(t),
                     m.wall_table_inv_step,
                     t.fluid_active_count,
                     sim.fluid_cloth_distance,
@@ -494,9 +493,8 @@ class DFSPHSolver:
                 apply_cloth_pressure_impulse,
                 m.fluid_particle_capacity,
                 inputs=[
-                    m.fluid_particle_mass,
-                    sim.params.variable_mass,
-                    sim.mass_shares(),
+                    sim.params,
+                    sim.masses(t),
                     m.wall_table_inv_step,
                     sim.dt,
                     t.fluid_active_count,
