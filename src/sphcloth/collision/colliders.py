@@ -4,7 +4,7 @@ Shapes, their signed distance d (> 0 outside) and their motion are described in 
 Warp functions: ``collider_pose`` (c(t), R(t) from the step counter), ``collider_distance`` (d and the outward unit
 normal n at a world point: analytic for sphere, box, capsule and plane, and for a mesh the closest point of a
 ``wp.Mesh`` in the body frame with the sign of ``wp.mesh_query_point_sign_normal``'s angle-weighted pseudo-normal)
-and ``collider_surface_velocity``.
+and ``collider_surface_velocity``; ``eval_collider_distance`` takes d and n from the pose at a time.
 
 The fluid sees a collider as it sees the box walls (Harada 2007, section 3.3, and ``fluid.wcsph``): a particle at
 distance d < h gets the wall density of eq. 9, rho_wall(d), added to its own before its pressure is computed
@@ -78,11 +78,11 @@ def collider_pose_rotation(c: ColliderParams, time: float):
 
 
 @wp.func
-def collider_surface_velocity(c: ColliderParams, time: float, center: wp.vec3, x: wp.vec3):
+def collider_surface_velocity(c: ColliderParams, time: float, x: wp.vec3):
     """Velocity [m/s] of the collider's material point at x: v + omega x (x - c(t)) while it moves, else zero."""
     if time < c.start or time >= c.stop:
         return wp.vec3(0.0)
-    return c.velocity + wp.cross(c.angular_velocity, x - center)
+    return c.velocity + wp.cross(c.angular_velocity, x - collider_pose_center(c, time))
 
 
 @wp.func
@@ -148,6 +148,13 @@ def collider_distance(c: ColliderParams, center: wp.vec3, rotation: wp.quat, x: 
 
 
 @wp.func
+def eval_collider_distance(c: ColliderParams, time: float, x: wp.vec3, reach: float):
+    """``collider_distance`` from the collider at its pose at ``time`` [s]: signed distance [m] and outward normal."""
+    d, n = collider_distance(c, collider_pose_center(c, time), collider_pose_rotation(c, time), x, reach)
+    return d, n
+
+
+@wp.func
 def step_end_time(host_time: float, step_index: wp.array(dtype=int), dt: float):
     """The step's end [s]: the host's where an adaptive solver varies the step (``host_time`` >= 0), else from the
     step counter, which the emitter phase has advanced to this step's end already."""
@@ -188,11 +195,10 @@ def compute_collider_density(
     near = int(0)
     for k in range(colliders.shape[0]):
         c = colliders[k]
-        center = collider_pose_center(c, time)
-        d, n = collider_distance(c, center, collider_pose_rotation(c, time), x, p.h)
+        d, n = eval_collider_distance(c, time, x, p.h)
         if d < p.h:
             near = 1
-            relative_v = collider_surface_velocity(c, time, center, x) - v
+            relative_v = collider_surface_velocity(c, time, x) - v
             rho += lookup_wall_table(wall_density_table, d, p.wall_table_inv_step)
             penalty += wall_penalty(p, d, n, wp.dot(relative_v, n))
             viscous += lookup_wall_table(wall_viscosity_table, d, p.wall_table_inv_step) * relative_v
@@ -231,11 +237,10 @@ def solve_fluid_colliders(
     x = fluid_x[i] + a * (p.dt * p.dt)
     for k in range(colliders.shape[0]):
         c = colliders[k]
-        center = collider_pose_center(c, time)
-        d, n = collider_distance(c, center, collider_pose_rotation(c, time), x, gap)
+        d, n = eval_collider_distance(c, time, x, gap)
         if d < gap:
             x = x + (gap - d) * n
-            approach = wp.dot(v - collider_surface_velocity(c, time, center, x), n)
+            approach = wp.dot(v - collider_surface_velocity(c, time, x), n)
             if approach < 0.0:
                 v = v - approach * n
     fluid_x[i] = x
@@ -266,11 +271,10 @@ def solve_cloth_colliders(
     reach = thickness + wp.length(v) * dt
     for k in range(colliders.shape[0]):
         c = colliders[k]
-        center = collider_pose_center(c, time)
-        d, n = collider_distance(c, center, collider_pose_rotation(c, time), x, reach)
+        d, n = eval_collider_distance(c, time, x, reach)
         if d < thickness:
             x = x + (thickness - d) * n
-            surface_v = collider_surface_velocity(c, time, center, x)
+            surface_v = collider_surface_velocity(c, time, x)
             relative_v = v - surface_v
             approach = wp.dot(relative_v, n)
             if approach < 0.0:
@@ -301,7 +305,7 @@ def compute_collider_distance_points(
     best_n = wp.vec3(0.0, 0.0, 1.0)
     for k in range(colliders.shape[0]):
         c = colliders[k]
-        d, n = collider_distance(c, collider_pose_center(c, time), collider_pose_rotation(c, time), points[i], reach)
+        d, n = eval_collider_distance(c, time, points[i], reach)
         if d < best:
             best = d
             best_n = n

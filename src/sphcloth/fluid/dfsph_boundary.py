@@ -27,10 +27,8 @@ import warp as wp
 
 from ..collision.colliders import (
     ColliderParams,
-    collider_distance,
-    collider_pose_center,
-    collider_pose_rotation,
     collider_surface_velocity,
+    eval_collider_distance,
 )
 from ..coupling.harada2007 import FAR
 from ..wall_tables import lookup_edge_table, lookup_wall_table
@@ -214,10 +212,9 @@ def compute_fluid_collider_boundary(
         v = fluid_v[i]
         for k in range(colliders.shape[0]):
             c = colliders[k]
-            center = collider_pose_center(c, time)
-            d, n = collider_distance(c, center, collider_pose_rotation(c, time), x, p.h)
+            d, n = eval_collider_distance(c, time, x, p.h)
             if d < p.h:
-                surface_v = collider_surface_velocity(c, time, center, x)
+                surface_v = collider_surface_velocity(c, time, x)
                 g = -lookup_wall_table(wall_gradient_table, d, p.wall_table_inv_step) * n
                 rho += lookup_wall_table(wall_density_table, d, p.wall_table_inv_step)
                 gradient += g
