@@ -54,11 +54,17 @@ Measured (tests/test_dfsph.py, the column at rest: 0.12 x 0.12 m, spacing 0.01 m
 - settled 4 s, then 1 s at XSPH 0.01: mean compression 0.0995-0.0999 %, dp/dz 0.98-1.10 rho0 g, a mean speed of 1.0-1.3
   mm/s (0.35-0.8 more than 2 spacings below the surface), but single particles reach 17-32 mm/s, at or near the free
   surface mostly, above "every speed below 1 % of sqrt(2 g H)" (17.7 mm/s; the strict xfail there). From the same rest,
-  0.5 s at XSPH 0.02 keeps every particle below 14.7 mm/s, at 0.05 below 7.7. The fluid near the walls stands in layers
-  one spacing apart (the first at 0.6-0.75 spacings); the few particles between layers are the fastest below the
-  surface. Tried on the column settled 1 s, and no better: the density solve two-sided where rho > 0.95 rho0 (a pull on
-  particles next to a vacancy), and a kernel gradient held at its largest value inside h / 3 (Thomas and Couchman 1992):
-  the closest pairs went from 0.13-0.31 to 0.43-0.49 spacings, the speeds stayed.
+  0.5 s at XSPH 0.02 keeps every particle below 14.7 mm/s, at 0.05 below 7.7; but over the whole second at 0.02 one
+  reached 32.7 mm/s (``tools/dfsph_rest.py --fluid '{"xsph": 0.02}'``). Not the solver's tolerance: settled and measured
+  at ``max_density_error`` 1e-4 (108 iterations a step), single particles reached 21.7 mm/s after 0.3 s and 31.3
+  after 0.4, the fastest in the wall layer rising along the wall near the surface; and not the step: at dt 1 ms (twice
+  the steps) the mean was 2.2-2.8 mm/s and single particles 18-42 mm/s. Nor wall friction: XSPH against the box walls
+  too (at rest, c (rho_wall / rho0) (0 - v_i), settled and measured with it) left 1.7-2.3 mm/s mean and single particles
+  at 17-48 mm/s. The fluid near the walls stands in layers one spacing apart (the first at 0.6-0.75 spacings); the few
+  particles between layers are the fastest below the surface. Tried on the column settled 1 s, and no better: the
+  density solve two-sided where rho > 0.95 rho0 (a pull on particles next to a vacancy), and a kernel gradient held at
+  its largest value inside h / 3 (Thomas and Couchman 1992): the closest pairs went from 0.13-0.31 to 0.43-0.49
+  spacings, the speeds stayed.
 - tried and left: twice k_i at the boundary (a balance at 1.0 spacings) with and without the boundary's pressure
   extrapolated along gravity (``fluid.dfsph_boundary``): the column moved faster, without it 0.2-0.34 m/s mean and
   single particles up to 1.9 m/s; unrelaxed
