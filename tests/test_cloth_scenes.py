@@ -51,7 +51,9 @@ def frame_strain(frame_file: Path, x0: np.ndarray, limit: np.ndarray) -> tuple[f
 def run_scene(name: str, particles: int, frames: int | None, out: Path) -> dict:
     args = ["run", name, "--particles", str(particles), "--out", str(out), "--device", "cpu"]
     args += ["--no-video", "--no-progress"] + (["--frames", str(frames)] if frames else [])
-    result = subprocess.run([sys.executable, "-m", "sphcloth.cli", *args], capture_output=True, text=True, timeout=7200)
+    # a run at 65,536 takes 1-1.5 h on a 2-core CPU (fold: 5,359 s for 90 frames, partly beside other runs)
+    command = [sys.executable, "-m", "sphcloth.cli", *args]
+    result = subprocess.run(command, capture_output=True, text=True, timeout=4 * 3600)
     assert result.returncode == 0, result.stderr[-3000:]
     return json.loads((out / "stats.json").read_text())
 
