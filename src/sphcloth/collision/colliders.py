@@ -1,10 +1,11 @@
 """Colliders on the device: signed distances, kinematic poses, the fluid's boundary and the cloth's contact.
 
 Shapes, their signed distance d (> 0 outside) and their motion are described in ``collision.shapes``; here they are
-Warp functions: ``collider_pose`` (c(t), R(t) from the step counter), ``collider_distance`` (d and the outward unit
-normal n at a world point: analytic for sphere, box, capsule and plane, and for a mesh the closest point of a
-``wp.Mesh`` in the body frame with the sign of ``wp.mesh_query_point_sign_normal``'s angle-weighted pseudo-normal)
-and ``collider_surface_velocity``; ``eval_collider_distance`` takes d and n from the pose at a time.
+Warp functions: ``collider_pose_center`` and ``collider_pose_rotation`` (c(t), R(t) at a time),
+``collider_distance`` (d and the outward unit normal n at a world point: analytic for sphere, box, capsule and plane,
+and for a mesh the closest point of a ``wp.Mesh`` in the body frame with the sign of
+``wp.mesh_query_point_sign_normal``'s angle-weighted pseudo-normal), ``eval_collider_distance`` (d and n from the pose
+at a time) and ``collider_surface_velocity``.
 
 The fluid sees a collider as it sees the box walls (Harada 2007, section 3.3, and ``fluid.wcsph``): a particle at
 distance d < h gets the wall density of eq. 9, rho_wall(d), added to its own before its pressure is computed
