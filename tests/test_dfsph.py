@@ -137,13 +137,16 @@ def test_box_boundary_sums_match_the_virtual_lattice():
         assert np.abs(grad[i] - mass * g.sum(0)).max() < 0.03 * scale
 
 
-SETTLE_STEPS, REST_STEPS, SNAPSHOTS = 2000, 500, 10
+SETTLE_STEPS, REST_STEPS, SNAPSHOTS = 6000, 500, 10
 """The column's start on the lattice is not the solver's rest state (its wall layer sinks from 1.0 to 0.6 spacings under
 the Akinci boundary with the particle's own stiffness; SPlisHSPlasH's rests at 0.8), and it goes on compacting for
 seconds: under XSPH 0.1 its centre of mass sinks from 97.389 mm at 0.2 s to 97.106 at 1 s and 97.082 at 1.8 s, and stays
 at 97.073 from 3.4 s on, where its largest speed is 3-4 mm/s (``tools/dfsph_rest.py``). Measured after 1 s, the energy
-still being released kept a mean 8-9 mm/s at water's viscosity. So it settles 4 s under XSPH 0.1, then runs 1 s at the
-scene's settings (water, XSPH 0.01) and is measured there."""
+still being released kept a mean 8-9 mm/s at water's viscosity. It goes on ordering, micrometres at a time, for longer
+still: settled 4 s, its potential energy fell by 11-43 uJ at the ten snapshots of the next second (36 at its end: its
+centre of mass 1.6 um lower; a particle at 30 mm/s has 0.5 uJ), and single particles reached 14-32 mm/s; settled 8 s,
+16.9 at most; settled 12 s, 8.4, the potential within -18 to +9 uJ of its start (the column's breathing). So it
+settles 12 s under XSPH 0.1, then runs 1 s at the scene's settings (water, XSPH 0.01) and is measured there."""
 
 
 @pytest.fixture(scope="module")
@@ -178,8 +181,8 @@ def column_at_rest():
 
 def test_column_at_water_viscosity_is_incompressible_and_hydrostatic(column_at_rest):
     # Reference: hydrostatics, dp/dz = -rho0 g, and the solver's tolerance, a mean compression max(rho - rho0, 0) /
-    # rho0 of max_density_error (0.1 %); measured 0.0995-0.0999 % and slopes of 0.98-1.10 rho0 g per snapshot, 1.04 on
-    # the mean
+    # rho0 of max_density_error (0.1 %); measured 0.100 % and slopes of 1.01-1.08 rho0 g per snapshot, 1.05 on the mean
+    # (``tools/dfsph_rest.py``)
     snapshots, m, _ = column_at_rest
     h = m.fluid_smoothing_length
     slopes = []
@@ -195,16 +198,11 @@ def test_column_at_water_viscosity_is_incompressible_and_hydrostatic(column_at_r
     assert np.mean(slopes) == pytest.approx(-1000.0 * G, rel=0.05)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="known: settled for 4 s, the column at water viscosity moves at a mean 1.0-1.3 mm/s, but single particles "
-    "reach 17-32 mm/s within 1 s, at or near the free surface mostly, above the 17.7 mm/s of 1 % of sqrt(2 g H) "
-    "(SPlisHSPlasH 2.19's DFSPH, in a column of the same spacing in a 0.14 m box, kept 75-100 mm/s mean over the "
-    "second after its viscosity was set to 1e-6 m^2/s)",
-)
 def test_column_at_water_viscosity_is_at_rest(column_at_rest):
     snapshots, _, height = column_at_rest
-    # "no boiling": every particle slower than 1 % of the speed of a fall from the column's height
+    # "no boiling": every particle slower than 1 % of the speed of a fall from the column's height (17.7 mm/s; measured
+    # 8.4 at most). Over that second the divergence solve and XSPH take kinetic energy out (-0.85 and -1.78 uJ), the
+    # non-pressure forces with the density solve put 3.22 uJ in (``tools/dfsph_rest.py --energy``)
     for snap in snapshots:
         assert np.linalg.norm(snap["v"], axis=1).max() < 0.01 * math.sqrt(2 * G * height)
 

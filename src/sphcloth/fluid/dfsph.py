@@ -53,10 +53,11 @@ Measured (tests/test_dfsph.py, the column at rest: 0.12 x 0.12 m, spacing 0.01 m
   no smaller with the density solve converged to 0.002 %, no divergence solve, dt 1 ms, viscosity 0 or a quarter of g.
 - settled 4 s, then 1 s at XSPH 0.01: mean compression 0.0995-0.0999 %, dp/dz 0.98-1.10 rho0 g, a mean speed of 1.0-1.3
   mm/s (0.35-0.8 more than 2 spacings below the surface), but single particles reach 17-32 mm/s, at or near the free
-  surface mostly, above "every speed below 1 % of sqrt(2 g H)" (17.7 mm/s; the strict xfail there). From the same rest,
-  0.5 s at XSPH 0.02 keeps every particle below 14.7 mm/s, at 0.05 below 7.7; but over the whole second at 0.02 one
-  reached 32.7 mm/s (``tools/dfsph_rest.py --fluid '{"xsph": 0.02}'``). Not the solver's tolerance: settled and measured
-  at ``max_density_error`` 1e-4 (108 iterations a step), single particles reached 21.7 mm/s after 0.3 s and 31.3
+  surface mostly, above "every speed below 1 % of sqrt(2 g H)" (17.7 mm/s; settled longer it holds, below). From the
+  same rest, 0.5 s at XSPH 0.02 keeps every particle below 14.7 mm/s, at 0.05 below 7.7; but over the whole second at
+  0.02 one reached 32.7 mm/s (``tools/dfsph_rest.py --settle 2000 --steps 2500 --fluid '{"xsph": 0.02}'``). Not the
+  solver's tolerance: settled and measured at ``max_density_error`` 1e-4 (108 iterations a step), single particles
+  reached 21.7 mm/s after 0.3 s and 31.3
   after 0.4, the fastest in the wall layer rising along the wall near the surface; and not the step: at dt 1 ms (twice
   the steps) the mean was 2.2-2.8 mm/s and single particles 18-42 mm/s. Nor wall friction: XSPH against the box walls
   too (at rest, c (rho_wall / rho0) (0 - v_i), settled and measured with it) left 1.7-2.3 mm/s mean and single particles
@@ -65,6 +66,15 @@ Measured (tests/test_dfsph.py, the column at rest: 0.12 x 0.12 m, spacing 0.01 m
   density solve two-sided where rho > 0.95 rho0 (a pull on particles next to a vacancy), and a kernel gradient held at
   its largest value inside h / 3 (Thomas and Couchman 1992): the closest pairs went from 0.13-0.31 to 0.43-0.49
   spacings, the speeds stayed.
+- what fed those speeds: the packing's potential energy, still released micrometres at a time after 4 s. The energy
+  budget over the second after a 4 s settle (``tools/dfsph_rest.py --settle 2000 --steps 2500 --energy``: each phase's
+  change of sum m v^2 / 2, summed over the steps): the potential m g z 11-43 uJ below its start at the ten snapshots (36
+  at the end, the centre of mass 1.6 um lower; a particle at 30 mm/s has 0.5 uJ), the divergence solve -1.1 uJ and XSPH
+  -22.4 uJ of work, the non-pressure forces with the density solve +30.5 (gravity's work on the sinking column). A
+  tighter divergence solve made it worse (``max_divergence_error`` 1e-6: up to 125 iterations, a mean of 1.6-3.5 mm/s
+  and single particles at 71.5). Settled longer under XSPH 0.1 the release dies out: over the second after 8 s the
+  largest speed was 16.9 mm/s, after 12 s 8.4 (mean 0.2-0.7 mm/s; the potential within -18 to +9 uJ of its start, the
+  column's breathing; divergence -0.85, XSPH -1.78, forces and density +3.22 uJ). tests/test_dfsph.py settles 12 s.
 - tried and left: twice k_i at the boundary (a balance at 1.0 spacings) with and without the boundary's pressure
   extrapolated along gravity (``fluid.dfsph_boundary``): the column moved faster, without it 0.2-0.34 m/s mean and
   single particles up to 1.9 m/s; unrelaxed
