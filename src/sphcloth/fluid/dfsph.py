@@ -73,8 +73,9 @@ Measured (tests/test_dfsph.py, the column at rest: 0.12 x 0.12 m, spacing 0.01 m
   -22.4 uJ of work, the non-pressure forces with the density solve +30.5 (gravity's work on the sinking column). A
   tighter divergence solve made it worse (``max_divergence_error`` 1e-6: up to 125 iterations, a mean of 1.6-3.5 mm/s
   and single particles at 71.5). Settled longer under XSPH 0.1 the release dies out: over the second after 8 s the
-  largest speed was 16.9 mm/s, after 12 s 8.4 (mean 0.2-0.7 mm/s; the potential within -18 to +9 uJ of its start, the
-  column's breathing; divergence -0.85, XSPH -1.78, forces and density +3.22 uJ). tests/test_dfsph.py settles 12 s.
+  largest speed was 16.9 mm/s, after 11, 12 and 13 s 9.6, 8.4 and 8.6 (after 12 s: mean 0.2-0.7 mm/s, the potential
+  within -18 to +9 uJ of its start, the column's breathing; divergence -0.85, XSPH -1.78, forces and density +3.22
+  uJ). tests/test_dfsph.py settles 12 s.
 - tried and left: twice k_i at the boundary (a balance at 1.0 spacings) with and without the boundary's pressure
   extrapolated along gravity (``fluid.dfsph_boundary``): the column moved faster, without it 0.2-0.34 m/s mean and
   single particles up to 1.9 m/s; unrelaxed
