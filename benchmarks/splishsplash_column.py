@@ -16,33 +16,20 @@ import pysplishsplash as sph  # noqa: I001 (before numpy: see above)
 
 import argparse
 import math
-import os
 import time
 
 import numpy as np
-from splishsplash_common import add_data_argument, configuration, start
+from splishsplash_common import add_data_argument, box_walls, configuration, start
 
 
 def scene(a) -> dict:
-    box = os.path.join(a.data, "models", "UnitBox.obj")
     viscosity = a.settle_viscosity if a.settle > 0 else a.viscosity
     return {
         "Configuration": configuration(0.005, a.boundary, a.time),
         "Materials": [
             {"id": "Fluid", "density0": 1000, "viscosityMethod": 1, "Standard viscosity": {"viscosity": viscosity}}
         ],
-        "RigidBodies": [
-            {
-                "geometryFile": box,
-                "translation": [0, 0.14, 0],
-                "scale": [0.14, 0.3, 0.14],
-                "isDynamic": False,
-                "isWall": True,
-                "mapInvert": True,
-                "mapThickness": 0.0,
-                "mapResolution": [24, 60, 24],
-            }
-        ],
+        "RigidBodies": [box_walls(a.data, [0, 0.14, 0], [0.14, 0.3, 0.14], [24, 60, 24])],
         "FluidBlocks": [{"denseMode": 0, "start": [-0.06, 0.0, -0.06], "end": [0.06, 0.16, 0.06]}],
     }
 

@@ -33,6 +33,21 @@ def configuration(radius: float, boundary: int, stop_at: float) -> dict:
     }
 
 
+def box_walls(data: str, translation: list, scale: list, resolution: list) -> dict:
+    """A static box of walls from SPlisHSPlasH's UnitBox (in ``data``/models), the fluid inside it (the map inverted),
+    centred at ``translation`` with sides ``scale`` [m] and a volume map of ``resolution`` cells."""
+    return {
+        "geometryFile": os.path.join(data, "models", "UnitBox.obj"),
+        "translation": translation,
+        "scale": scale,
+        "isDynamic": False,
+        "isWall": True,
+        "mapInvert": True,
+        "mapThickness": 0.0,
+        "mapResolution": resolution,
+    }
+
+
 def add_data_argument(parser):
     parser.add_argument(
         "--data",

@@ -17,11 +17,10 @@ import pysplishsplash  # noqa: F401, I001 (before numpy: see above)
 
 import argparse
 import math
-import os
 import time
 
 import numpy as np
-from splishsplash_common import add_data_argument, configuration, start
+from splishsplash_common import add_data_argument, box_walls, configuration, start
 
 # Martin and Moyce 1952, n^2 = 2, a = 2.25 in (tests/test_dam_break.py gives the provenance): T = t sqrt(2 g / a)
 MEASURED_T = [0.41, 0.84, 1.19, 1.43, 1.63, 1.83, 1.98, 2.20, 2.32, 2.51, 2.65, 2.83, 2.98, 3.11, 3.33]
@@ -30,25 +29,13 @@ A = 0.2
 
 
 def scene(a) -> dict:
-    box = os.path.join(a.data, "models", "UnitBox.obj")
     s = 2 * a.radius
     return {
         "Configuration": configuration(a.radius, a.boundary, 3.4 / math.sqrt(2 * 9.81 / A)),
         "Materials": [
             {"id": "Fluid", "density0": 1000, "viscosityMethod": 1, "Standard viscosity": {"viscosity": a.viscosity}}
         ],
-        "RigidBodies": [
-            {
-                "geometryFile": box,
-                "translation": [0.5, 0.3, 0.1],
-                "scale": [1.0, 0.6, 0.2],
-                "isDynamic": False,
-                "isWall": True,
-                "mapInvert": True,
-                "mapThickness": 0.0,
-                "mapResolution": [100, 60, 20],
-            }
-        ],
+        "RigidBodies": [box_walls(a.data, [0.5, 0.3, 0.1], [1.0, 0.6, 0.2], [100, 60, 20])],
         "FluidBlocks": [{"denseMode": 0, "start": [s, s, s], "end": [s + A, s + 2 * A, 0.2 - s]}],
     }
 

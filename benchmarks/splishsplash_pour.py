@@ -22,18 +22,16 @@ import pysplishsplash  # noqa: F401, I001 (before numpy: see above)
 import argparse
 import json
 import math
-import os
 import statistics
 import time
 
 import numpy as np
-from splishsplash_common import add_data_argument, configuration, start
+from splishsplash_common import add_data_argument, box_walls, configuration, start
 
 SPACING, NOZZLE_RADIUS, SPEED = 0.006, 0.05, 1.5
 
 
 def scene(a) -> dict:
-    box = os.path.join(a.data, "models", "UnitBox.obj")
     return {
         "Configuration": configuration(SPACING / 2, a.boundary, a.time),
         "Materials": [
@@ -45,18 +43,7 @@ def scene(a) -> dict:
                 "maxEmitterParticles": a.particles,
             }
         ],
-        "RigidBodies": [
-            {
-                "geometryFile": box,
-                "translation": [0.0, 0.5, 0.0],
-                "scale": [1.6, 1.0, 1.6],
-                "isDynamic": False,
-                "isWall": True,
-                "mapInvert": True,
-                "mapThickness": 0.0,
-                "mapResolution": [80, 50, 80],
-            }
-        ],
+        "RigidBodies": [box_walls(a.data, [0.0, 0.5, 0.0], [1.6, 1.0, 1.6], [80, 50, 80])],
         # the emitter pours along its own x axis: turned by -90 degrees about z, that is -y; a circle emitter's width
         # is the circle's diameter in particle diameters (SPlisHSPlasH's Emitter: radius = width x diameter / 2)
         "Emitters": [
