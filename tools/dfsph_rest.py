@@ -23,6 +23,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 from helpers import fluid_scene  # noqa: E402
+from test_dfsph import REST_STEPS, SETTLE_STEPS  # noqa: E402 (the test's column: the defaults measure it)
 
 from sphcloth import Run, parse_scene  # noqa: E402
 
@@ -31,8 +32,8 @@ SIDE = 0.12  # the column's base [m] (tests/helpers.fluid_scene)
 
 def main():
     parser = argparse.ArgumentParser()
-    parser.add_argument("--steps", type=int, default=6500)
-    parser.add_argument("--settle", type=int, default=6000)
+    parser.add_argument("--steps", type=int, default=SETTLE_STEPS + REST_STEPS)
+    parser.add_argument("--settle", type=int, default=SETTLE_STEPS)
     parser.add_argument("--dt", type=float, default=2e-3)
     parser.add_argument("--fluid", default="{}", help="more [fluid] keys, as JSON")
     parser.add_argument("--energy", action="store_true", help="print the energy budget since the settle")

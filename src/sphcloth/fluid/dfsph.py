@@ -57,9 +57,9 @@ Measured (tests/test_dfsph.py, the column at rest: 0.12 x 0.12 m, spacing 0.01 m
   same rest, 0.5 s at XSPH 0.02 keeps every particle below 14.7 mm/s, at 0.05 below 7.7; but over the whole second at
   0.02 one reached 32.7 mm/s (``tools/dfsph_rest.py --settle 2000 --steps 2500 --fluid '{"xsph": 0.02}'``). Not the
   solver's tolerance: settled and measured at ``max_density_error`` 1e-4 (108 iterations a step), single particles
-  reached 21.7 mm/s after 0.3 s and 31.3
-  after 0.4, the fastest in the wall layer rising along the wall near the surface; and not the step: at dt 1 ms (twice
-  the steps) the mean was 2.2-2.8 mm/s and single particles 18-42 mm/s. Nor wall friction: XSPH against the box walls
+  reached 21.7 mm/s after 0.3 s and 31.3 after 0.4, the fastest in the wall layer rising along the wall near the
+  surface; and not the step: at dt 1 ms (twice the steps) the mean was 2.2-2.8 mm/s and single particles 18-42 mm/s.
+  Nor wall friction: XSPH against the box walls
   too (at rest, c (rho_wall / rho0) (0 - v_i), settled and measured with it) left 1.7-2.3 mm/s mean and single particles
   at 17-48 mm/s. The fluid near the walls stands in layers one spacing apart (the first at 0.6-0.75 spacings); the few
   particles between layers are the fastest below the surface. Tried on the column settled 1 s, and no better: the
