@@ -117,10 +117,10 @@ from .dfsph_kernels import (
     compute_dfsph_pressure,
     compute_xsph_velocity,
     eval_density_change,
+    eval_dfsph_forces,
     integrate_fluid_position,
     integrate_fluid_velocity,
 )
-from .wcsph import eval_fluid_forces
 
 DIVERGENCE, DENSITY = 0, 1
 MIN_DIVERGENCE_ITERATIONS = 1
@@ -144,7 +144,9 @@ class DFSPHSolver:
     cloth vertex the velocity the solvers' pressure has given it (12 B). The list makes an iteration a loop over the
     particle's own neighbours with their gradients instead of a search of 27 cells, 85 % of whose points lie outside
     the support: dam-break-water at 8,000 particles, 4 frames, 13.6 -> 4.1 s on the 2-core CPU, with the same
-    iteration counts.
+    iteration counts. The non-pressure forces and XSPH read the list too (the positions do not move before the
+    integration), in the grid search's order, so their sums are the same to the bit. The neighbour passes launch over
+    the active rows (``Simulator.fluid_rows``), so that a filling pour's empty rows do not leave a thread idle.
     """
 
     name = "dfsph"
@@ -298,7 +300,7 @@ class DFSPHSolver:
         sim, m = self.sim, self.sim.model
         sim.launcher.launch_rows(
             compute_dfsph_density,
-            m.fluid_particle_capacity,
+            sim.fluid_rows(),
             inputs=[
                 sim.params,
                 *self._grid(),
@@ -331,21 +333,19 @@ class DFSPHSolver:
         constant-density solver, and the reaction of the cloth's pressure on the cloth."""
         sim, m = self.sim, self.sim.model
         sim.launcher.launch_rows(
-            eval_fluid_forces,
-            m.fluid_particle_capacity,
+            eval_dfsph_forces,
+            sim.fluid_rows(),
             inputs=[
                 sim.params,
-                *self._grid(),
                 t.fluid_active_count,
                 t.fluid_x,
                 t.fluid_v,
                 sim.mass_shares(),
                 sim.fluid_density,
-                sim.fluid_pressure,
                 int(sim.coupling is not None),
-                0,
                 m.wall_viscosity_table,
                 m.wall_pressure_table,
+                *self._neighbours()[:3],
             ],
             outputs=[sim.fluid_acceleration],
         )
@@ -398,16 +398,16 @@ class DFSPHSolver:
         if self.fluid_v_smoothed is not None:
             sim.launcher.launch_rows(
                 compute_xsph_velocity,
-                m.fluid_particle_capacity,
+                sim.fluid_rows(),
                 inputs=[
                     sim.params,
-                    *self._grid(),
                     t.fluid_active_count,
                     m.fluid_xsph,
                     t.fluid_x,
                     t.fluid_v,
                     sim.mass_shares(),
                     sim.fluid_density,
+                    *self._neighbours()[:3],
                 ],
                 outputs=[self.fluid_v_smoothed],
             )
@@ -456,7 +456,7 @@ class DFSPHSolver:
         while True:
             sim.launcher.launch_rows(
                 eval_density_change,
-                cap,
+                sim.fluid_rows(),
                 inputs=[
                     sim.params,
                     t.fluid_active_count,
@@ -487,7 +487,7 @@ class DFSPHSolver:
         sim, m = self.sim, self.sim.model
         sim.launcher.launch_rows(
             apply_pressure_velocity,
-            m.fluid_particle_capacity,
+            sim.fluid_rows(),
             inputs=[
                 sim.params,
                 t.fluid_active_count,

@@ -8,7 +8,7 @@ from ..coupling.boundary import compute_fluid_cloth_boundary, compute_fluid_clot
 from ..coupling.harada2007 import FAR
 from ..grid import GridParams, grid_cell_coord, grid_neighbor_spans
 from ..parallel import LIGHT_SPLIT_ROWS, row_kernel
-from ..sph_kernels import cubic_spline, cubic_spline_gradient
+from ..sph_kernels import cubic_spline, cubic_spline_gradient, viscosity_laplacian
 from ..wall_tables import lookup_wall_table
 from .dfsph_boundary import (
     BOUNDARY_PRESSURE,
@@ -18,7 +18,7 @@ from .dfsph_boundary import (
     collider_gradient_at,
     compute_fluid_collider_boundary,
 )
-from .wcsph import FluidParams, neighbor_mass_share
+from .wcsph import FluidParams, box_wall_acceleration, neighbor_mass_share
 
 NEIGHBOUR_CAPACITY = 48
 """Neighbour slots a particle's list starts with (``compute_dfsph_density``): at h = 2 spacings a particle at rest has
@@ -295,36 +295,75 @@ def integrate_fluid_velocity(
 def compute_xsph_velocity(
     index_offset: int,
     p: FluidParams,
-    grid: GridParams,
-    row_start: wp.array(dtype=int),
-    cell_offset: wp.array(dtype=wp.uint16),
     active_count: wp.array(dtype=int),
     coefficient: float,
     fluid_x: wp.array(dtype=wp.vec3),
     fluid_v: wp.array(dtype=wp.vec3),
     fluid_mass_share: wp.array(dtype=float),
     fluid_density: wp.array(dtype=float),
+    neighbour_capacity: int,
+    fluid_neighbour_count: wp.array(dtype=int),
+    fluid_neighbour_index: wp.array(dtype=int),
     fluid_v_out: wp.array(dtype=wp.vec3),
 ):
-    """XSPH (Monaghan 1989): v_i + c sum_j (m_j / rho_j) (v_j - v_i) W_ij into ``fluid_v_out``."""
+    """XSPH (Monaghan 1989): v_i + c sum_j (m_j / rho_j) (v_j - v_i) W_ij into ``fluid_v_out``, over the step's
+    neighbour lists (the positions have not moved since ``compute_dfsph_density``)."""
     i = wp.tid() + index_offset
     if i >= active_count[0]:
         return
     xi = fluid_x[i]
     vi = fluid_v[i]
-    h2 = p.h * p.h
-    c = grid_cell_coord(grid, xi)
     dv = wp.vec3(0.0)
-    begin, end = grid_neighbor_spans(grid, row_start, cell_offset, c)
-    for k in range(9):
-        for j in range(begin[k], end[k]):
-            r = xi - fluid_x[j]
-            r2 = wp.dot(r, r)
-            if r2 >= h2 or j == i:
-                continue
-            w = neighbor_mass_share(p, fluid_mass_share, j) * cubic_spline(wp.sqrt(r2), p.h, p.cubic_coefficient)
-            dv += (w / fluid_density[j]) * (fluid_v[j] - vi)
+    base = i * neighbour_capacity
+    for s in range(fluid_neighbour_count[i]):
+        j = fluid_neighbour_index[base + s]
+        r = xi - fluid_x[j]
+        w = neighbor_mass_share(p, fluid_mass_share, j) * cubic_spline(wp.sqrt(wp.dot(r, r)), p.h, p.cubic_coefficient)
+        dv += (w / fluid_density[j]) * (fluid_v[j] - vi)
     fluid_v_out[i] = vi + (coefficient * p.particle_mass) * dv
+
+
+@wp.kernel
+def eval_dfsph_forces(
+    index_offset: int,
+    p: FluidParams,
+    active_count: wp.array(dtype=int),
+    fluid_x: wp.array(dtype=wp.vec3),
+    fluid_v: wp.array(dtype=wp.vec3),
+    fluid_mass_share: wp.array(dtype=float),
+    fluid_density: wp.array(dtype=float),
+    add_coupling: int,
+    wall_viscosity_table: wp.array(dtype=float),
+    wall_pressure_table: wp.array(dtype=float),
+    neighbour_capacity: int,
+    fluid_neighbour_count: wp.array(dtype=int),
+    fluid_neighbour_index: wp.array(dtype=int),
+    fluid_acceleration: wp.array(dtype=wp.vec3),
+):
+    """The non-pressure acceleration [m/s^2]: viscosity (eq. 2, ``fluid.wcsph.eval_fluid_forces``'s term), gravity
+    and the box walls' penalty and viscosity, over the step's neighbour lists; with ``add_coupling`` added to the
+    coupling's acceleration, already there. The pressure is the solvers' (zero here)."""
+    i = wp.tid() + index_offset
+    if i >= active_count[0]:
+        return
+    xi = fluid_x[i]
+    vi = fluid_v[i]
+    rho_i = fluid_density[i]
+    a_viscous = wp.vec3(0.0)
+    base = i * neighbour_capacity
+    for s in range(fluid_neighbour_count[i]):
+        j = fluid_neighbour_index[base + s]
+        r = xi - fluid_x[j]
+        d = wp.sqrt(wp.dot(r, r))
+        share = neighbor_mass_share(p, fluid_mass_share, j)
+        a_viscous += (share * viscosity_laplacian(d, p.h, p.viscosity_coefficient) / fluid_density[j]) * (
+            fluid_v[j] - vi
+        )
+    a = p.particle_mass * ((p.viscosity / rho_i) * a_viscous) + p.gravity
+    a += box_wall_acceleration(p, xi, vi, rho_i, 0.0, wall_viscosity_table, wall_pressure_table)
+    if add_coupling != 0:
+        a += fluid_acceleration[i]
+    fluid_acceleration[i] = a
 
 
 @wp.kernel
@@ -367,6 +406,7 @@ for _kernel in (
     eval_density_change,
     apply_pressure_velocity,
     compute_xsph_velocity,
+    eval_dfsph_forces,
 ):
     row_kernel(_kernel)
 # the work is in the few layers near the cloth

@@ -226,15 +226,12 @@ def eval_fluid_forces(
     fluid_density: wp.array(dtype=float),
     fluid_pressure: wp.array(dtype=float),
     add_coupling: int,
-    pressure_terms: int,
     wall_viscosity_table: wp.array(dtype=float),
     wall_pressure_table: wp.array(dtype=float),
     fluid_acceleration: wp.array(dtype=wp.vec3),
 ):
     """Writes each particle's acceleration [m/s^2]; with ``add_coupling`` it adds to the coupling's, already there.
-
-    ``pressure_terms`` 0 leaves out the pressure gradient (a pressure solver such as ``fluid.dfsph`` applies it):
-    viscosity, gravity and the walls' penalty and viscosity only."""
+    (``fluid.dfsph`` has its own, over its neighbour lists and without the pressure: ``eval_dfsph_forces``.)"""
     i = wp.tid() + index_offset
     if i >= active_count[0]:
         return
@@ -256,10 +253,9 @@ def eval_fluid_forces(
             d = wp.sqrt(r2)
             rho_j = fluid_density[j]
             share = neighbor_mass_share(p, fluid_mass_share, j)
-            if pressure_terms != 0:
-                a_pressure -= (share * (p_i_over_rho2 + fluid_pressure[j] / (rho_j * rho_j))) * spiky_gradient(
-                    r, d, p.h, p.spiky_coefficient
-                )
+            a_pressure -= (share * (p_i_over_rho2 + fluid_pressure[j] / (rho_j * rho_j))) * spiky_gradient(
+                r, d, p.h, p.spiky_coefficient
+            )
             a_viscous += (share * viscosity_laplacian(d, p.h, p.viscosity_coefficient) / rho_j) * (fluid_v[j] - vi)
     a = p.particle_mass * (a_pressure + (p.viscosity / rho_i) * a_viscous) + p.gravity
     a += box_wall_acceleration(p, xi, vi, rho_i, fluid_pressure[i], wall_viscosity_table, wall_pressure_table)
@@ -361,7 +357,6 @@ class WCSPHSolver:
                 sim.fluid_density,
                 sim.fluid_pressure,
                 int(m.cloth_tri_count > 0),
-                1,
                 m.wall_viscosity_table,
                 m.wall_pressure_table,
             ],
