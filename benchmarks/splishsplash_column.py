@@ -6,11 +6,11 @@
 
 0.12 x 0.16 x 0.12 m of fluid at spacing 0.01 m (particle radius 5 mm), its first particles 2 cm from the walls and the
 floor of a 0.14 m box (y up; a block filling the box exactly left the box), DFSPH with SPlisHSPlasH's dam-break solver
-settings but max_error 0.1 %, cfl 0.4 up to 2 ms. Its "Standard" viscosity is ``--settle-viscosity`` until ``--settle``
-seconds, then ``--viscosity`` (``--settle 0``: ``--viscosity`` from the start). ``--boundary``: 0 Akinci 2012, 2 Bender
-2019 volume maps. Every 0.1 s it prints the speeds against 1 % of sqrt(2 g H), the mean compression and the lowest and
-highest particle. pysplishsplash segfaults when numpy is imported first, and without the LD_PRELOAD where the system's
-libGLX clashes with the wheel's."""
+settings but max_error 0.1 %, sphcloth's cfl 0.4 step up to 2 ms. Its "Standard" viscosity is ``--settle-viscosity``
+until ``--settle`` seconds, then ``--viscosity`` (``--settle 0``: ``--viscosity`` from the start). ``--boundary``: 0
+Akinci 2012, 2 Bender 2019 volume maps. Every 0.1 s it prints the speeds against 1 % of sqrt(2 g H), the mean
+compression and the lowest and highest particle. pysplishsplash segfaults when numpy is imported first, and without the
+LD_PRELOAD where the system's libGLX clashes with the wheel's."""
 
 import pysplishsplash as sph  # noqa: I001 (before numpy: see above)
 

@@ -5,13 +5,13 @@ surge front, beside ours, against the measurements (tests/test_dam_break.py).
     LD_PRELOAD=/usr/lib/x86_64-linux-gnu/libGLdispatch.so.0 python benchmarks/splishsplash_dam_break.py OUT \\
         [--boundary 2] [--viscosity 1e-6] [--radius 0.005]
 
-The column is a = 0.2 m wide (x), 0.4 m high (y, up in SPlisHSPlasH) and 0.18 m deep in a tank 1.0 x 0.6 x 0.2 m.
-As in SPlisHSPlasH's own DamBreakModel the fluid starts one spacing from the walls and the floor (a block touching a
-wall leaks through it), so the front is measured from that first spacing: Z = (max x + radius - spacing) / a, at
-T = t sqrt(2 g / a). DFSPH with its dam-break solver settings but max_error 0.1 %, cfl 0.4 up to 2 ms, its
-"Standard" viscosity at water's 1e-6 m^2/s. It prints Z(T) at the measured times, the ratio to the measurement,
-and wall seconds per simulated second. pysplishsplash segfaults when numpy is imported first, and without the
-LD_PRELOAD where the system's libGLX clashes with the wheel's."""
+The column is a = 0.2 m wide (x), 0.4 m high (y, up in SPlisHSPlasH) and 0.18 m deep in a tank 1.0 x 0.6 x 0.2 m. As in
+SPlisHSPlasH's own DamBreakModel the fluid starts one spacing from the walls and the floor (a block touching a wall
+leaks through it), so the front is measured from that first spacing: Z = (max x + radius - spacing) / a, at T = t sqrt(2
+g / a). DFSPH with its dam-break solver settings but max_error 0.1 %, sphcloth's cfl 0.4 step up to 2 ms, its "Standard"
+viscosity at water's 1e-6 m^2/s. It prints Z(T) at the measured times, the ratio to the measurement, and wall seconds
+per simulated second. pysplishsplash segfaults when numpy is imported first, and without the LD_PRELOAD where the
+system's libGLX clashes with the wheel's."""
 
 import pysplishsplash  # noqa: F401, I001 (before numpy: see above)
 
@@ -20,7 +20,7 @@ import math
 import time
 
 import numpy as np
-from splishsplash_common import add_data_argument, box_walls, configuration, start
+from splishsplash_common import StepCounter, add_data_argument, box_walls, configuration, start
 
 # Martin and Moyce 1952, n^2 = 2, a = 2.25 in (tests/test_dam_break.py gives the provenance): T = t sqrt(2 g / a)
 MEASURED_T = [0.41, 0.84, 1.19, 1.43, 1.63, 1.83, 1.98, 2.20, 2.32, 2.51, 2.65, 2.83, 2.98, 3.11, 3.33]
@@ -58,12 +58,17 @@ def main():
         x = max(np.array(fm.getPosition(i))[0] for i in range(n))
         track.append((clock.getTime() * scale, (x + a.radius - 2 * a.radius) / A))
 
-    base.setTimeStepCB(record)
+    counter = StepCounter(base, then=record)
     base.runSimulation()
     wall = time.time() - started
     base.cleanup()
     t, z = np.array(track).T
-    print(f"{n} particles, {wall:.1f} s wall for {t[-1] / scale:.3f} s simulated: {wall * scale / t[-1]:.0f} s per s")
+    s = counter.summary()
+    print(
+        f"{n} particles, {wall:.1f} s wall for {t[-1] / scale:.3f} s simulated: {wall * scale / t[-1]:.0f} s per s; "
+        f"{s['steps']} steps, iterations a step {s['divergence_iterations_per_step']:.2f} (divergence) and "
+        f"{s['density_iterations_per_step']:.2f} (density)"
+    )
     for tm, zm in zip(MEASURED_T, MEASURED_Z, strict=True):
         zs = float(np.interp(tm, t, z))
         print(f"T {tm:.2f}: Z measured {zm:.2f}, SPlisHSPlasH {zs:.2f} ({zs / zm:.3f})")

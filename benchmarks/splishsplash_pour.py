@@ -5,17 +5,17 @@ wall seconds per simulated second compare with ``python benchmarks/water_pour.py
     LD_PRELOAD=/usr/lib/x86_64-linux-gnu/libGLdispatch.so.0 python benchmarks/splishsplash_pour.py OUT \\
         [--particles 65536] [--time 1.0] [--boundary 2] [--viscosity 1e-6] [--repeats 1]
 
-pour-water's box is [-0.8, 0.8] x [-0.8, 0.8] x [0, 1] m (z up) with a nozzle of radius 5 cm at (0.05, 0, 0.9)
-pouring down at 1.5 m/s, particles at a spacing of 6 mm (radius 3 mm), water's viscosity, at most PARTICLES of them.
-Here y is up (SPlisHSPlasH's), so the box is [-0.8, 0.8] x [0, 1] x [-0.8, 0.8] and the nozzle at (0.05, 0.9, 0),
-its circle emitter turned to pour along -y. Compare at pour-water's own 65,536: at another count sphcloth's spacing
-changes to fit it (``--particles``), this one's does not. DFSPH with SPlisHSPlasH's dam-break solver settings but
-max_error 0.1 %, cfl 0.4 up to 2 ms (``splishsplash_common.configuration``), its "Standard" viscosity at water's
-1e-6 m^2/s. Each run prints its wall time, the particles emitted by the end, the fastest one, and seconds per
-simulated second; then the median over the runs and a JSON line. The emitter's geometry is read from ``resources/``
-beside the interpreter's real path, hence ``--copies``; the box's volume map is built once (minutes) and kept in
-OUT/Cache, outside the timed runs. pysplishsplash segfaults when numpy is imported first, and without the LD_PRELOAD
-where the system's libGLX clashes with the wheel's."""
+pour-water's box is [-0.8, 0.8] x [-0.8, 0.8] x [0, 1] m (z up) with a nozzle of radius 5 cm at (0.05, 0, 0.9) pouring
+down at 1.5 m/s, particles at a spacing of 6 mm (radius 3 mm), water's viscosity, at most PARTICLES of them. Here y is
+up (SPlisHSPlasH's), so the box is [-0.8, 0.8] x [0, 1] x [-0.8, 0.8] and the nozzle at (0.05, 0.9, 0), its circle
+emitter turned to pour along -y. Compare at pour-water's own 65,536: at another count sphcloth's spacing changes to fit
+it (``--particles``), this one's does not. DFSPH with SPlisHSPlasH's dam-break solver settings but max_error 0.1 %,
+sphcloth's cfl 0.4 step up to 2 ms (``splishsplash_common.configuration``), its "Standard" viscosity at water's 1e-6
+m^2/s. Each run prints its wall time, the particles emitted by the end, the fastest one, seconds per simulated second,
+its steps and iterations; then the median over the runs and a JSON line. The emitter's geometry is read from
+``resources/`` beside the interpreter's real path, hence ``--copies``; the box's volume map is built once (minutes) and
+kept in OUT/Cache, outside the timed runs. pysplishsplash segfaults when numpy is imported first, and without the
+LD_PRELOAD where the system's libGLX clashes with the wheel's."""
 
 import pysplishsplash  # noqa: F401, I001 (before numpy: see above)
 
@@ -26,7 +26,7 @@ import statistics
 import time
 
 import numpy as np
-from splishsplash_common import add_data_argument, box_walls, configuration, start
+from splishsplash_common import StepCounter, add_data_argument, box_walls, configuration, start
 
 SPACING, NOZZLE_RADIUS, SPEED = 0.006, 0.05, 1.5
 
@@ -61,6 +61,7 @@ def scene(a) -> dict:
 
 def run_once(a, out: str) -> dict:
     base, fm, clock = start(out, scene(a))
+    counter = StepCounter(base)
     started = time.time()
     base.runSimulation()
     wall = time.time() - started
@@ -73,6 +74,7 @@ def run_once(a, out: str) -> dict:
         "particles_end": n,
         "max_speed": float(np.linalg.norm(v, axis=1).max()),
         "mean_velocity_y": float(v[:, 1].mean()),
+        **counter.summary(),
     }
     base.cleanup()
     return result
@@ -95,7 +97,9 @@ def main():
         print(
             f"SPlisHSPlasH pour: {r['wall_s']:.1f} s wall for {r['simulated_s']:.3f} s simulated, "
             f"{r['per_simulated_s']:.1f} s per simulated s, {r['particles_end']} particles at the end, max speed "
-            f"{r['max_speed']:.2f} m/s (mean vertical velocity {r['mean_velocity_y']:.2f})",
+            f"{r['max_speed']:.2f} m/s (mean vertical velocity {r['mean_velocity_y']:.2f}), {r['steps']} steps, "
+            f"iterations a step {r['divergence_iterations_per_step']:.2f} (divergence) and "
+            f"{r['density_iterations_per_step']:.2f} (density)",
             flush=True,
         )
     median = statistics.median(r["per_simulated_s"] for r in runs)

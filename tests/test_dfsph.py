@@ -9,8 +9,7 @@ import warp as wp
 from helpers import fluid_scene, run_cli, water_on_held_sheet
 
 from sphcloth import ClothSheet, ModelBuilder, Run, SceneError, Simulator, parse_scene
-from sphcloth.coupling.harada2007 import FAR
-from sphcloth.fluid.dfsph_boundary import boundary_gradient, box_density
+from sphcloth.fluid.dfsph_boundary import box_density, box_gradient
 from sphcloth.fluid.emitter import emitter_previous_time, emitter_releases, emitter_time
 from sphcloth.fluid.wcsph import FluidParams
 from sphcloth.sph_kernels import cubic_spline_gradient_np, cubic_spline_np
@@ -95,9 +94,7 @@ def eval_box_boundary(
 ):
     i = wp.tid()
     rho[i] = box_density(p, x[i], density_table, edge_density_table, corner_table, corner_inv_step)
-    gradient[i] = boundary_gradient(
-        p, x[i], FAR, wp.vec3(0.0), gradient_table, edge_gradient_table, corner_table, corner_inv_step
-    )
+    gradient[i] = box_gradient(p, x[i], gradient_table, edge_gradient_table, corner_table, corner_inv_step)
 
 
 def test_box_boundary_sums_match_the_virtual_lattice():

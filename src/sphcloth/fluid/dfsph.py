@@ -136,17 +136,17 @@ PENALTY_DISTANCE = 0.5
 class DFSPHSolver:
     """DFSPH for a ``Simulator`` (``sim``): the phases ``Simulator.step`` calls, the arrays they keep.
 
-    Per particle (capacity rows): alpha, the divergence and density solvers' stiffness and a spare of each for the
-    cell sort, the iteration's increment and error, |v|^2, and with cloth the boundary's normal, velocity (at the
-    step's start and as solved so far), vertex weights and inverse mass: 44 B, 96 B with cloth, 32 B more with
-    colliders (their density, gradient, B . v_b and non-pressure acceleration); the step's neighbour list, a count
-    and ``NEIGHBOUR_CAPACITY`` slots of index and m grad W_ij (772 B, more if a step needs more slots); and per
+    Per particle (capacity rows): alpha, the divergence and density solvers' stiffness and a spare of each for the cell
+    sort, the iteration's increment and error, |v|^2, the box walls' gradient, and with cloth the boundary's normal,
+    velocity (at the step's start and as solved so far), vertex weights and inverse mass: 56 B, 108 B with cloth, 32 B
+    more with colliders (their density, gradient, B . v_b and non-pressure acceleration); the step's neighbour list, a
+    count and ``NEIGHBOUR_CAPACITY`` slots of index and m grad W_ij (772 B, more if a step needs more slots); and per
     cloth vertex the velocity the solvers' pressure has given it (12 B). The list makes an iteration a loop over the
-    particle's own neighbours with their gradients instead of a search of 27 cells, 85 % of whose points lie outside
-    the support: dam-break-water at 8,000 particles, 4 frames, 13.6 -> 4.1 s on the 2-core CPU, with the same
-    iteration counts. The non-pressure forces and XSPH read the list too (the positions do not move before the
-    integration), in the grid search's order, so their sums are the same to the bit. The neighbour passes launch over
-    the active rows (``Simulator.fluid_rows``), so that a filling pour's empty rows do not leave a thread idle.
+    particle's own neighbours with their gradients instead of a search of 27 cells, 85 % of whose points lie outside the
+    support: dam-break-water at 8,000 particles, 4 frames, 13.6 -> 4.1 s on the 2-core CPU, with the same iteration
+    counts. The non-pressure forces and XSPH read the list too (the positions do not move before the integration), in
+    the grid search's order, so their sums are the same to the bit. The neighbour passes launch over the active rows
+    (``Simulator.fluid_rows``), so that a filling pour's empty rows do not leave a thread idle.
     """
 
     name = "dfsph"
@@ -168,6 +168,7 @@ class DFSPHSolver:
         self.stiffness_increment = wp.zeros(n, dtype=float, device=d)
         self.fluid_error = wp.zeros(n, dtype=float, device=d)
         self.fluid_speed2 = wp.zeros(n, dtype=float, device=d)
+        self.fluid_wall_gradient = wp.zeros(n, dtype=wp.vec3, device=d)
         # the step's neighbour lists (``compute_dfsph_density``), read by every solver iteration
         self.fluid_neighbour_count = wp.zeros(n, dtype=int, device=d)
         self._allocate_neighbours(NEIGHBOUR_CAPACITY)
@@ -238,7 +239,7 @@ class DFSPHSolver:
             s = sim.state_0
             sim.launcher.launch_rows(
                 compute_fluid_cloth_boundary,
-                m.fluid_particle_capacity,
+                sim.fluid_rows(),
                 inputs=[
                     int(m.coupling == "exact"),
                     m.fluid_smoothing_length,
@@ -263,7 +264,7 @@ class DFSPHSolver:
         if m.collider_count > 0:
             sim.launcher.launch_rows(
                 compute_fluid_collider_boundary,
-                m.fluid_particle_capacity,
+                sim.fluid_rows(),
                 inputs=[
                     sim.params,
                     sim.time,  # the step's start
@@ -318,7 +319,13 @@ class DFSPHSolver:
                 *self._corner(),
                 self.neighbour_capacity,
             ],
-            outputs=[sim.fluid_density, self.fluid_alpha, sim.fluid_pressure, *self._neighbours()[1:]],
+            outputs=[
+                sim.fluid_density,
+                self.fluid_alpha,
+                sim.fluid_pressure,
+                self.fluid_wall_gradient,
+                *self._neighbours()[1:],
+            ],
         )
 
     def solve_divergence(self, t):
@@ -368,7 +375,7 @@ class DFSPHSolver:
         if sim.coupling is not None:
             sim.launcher.launch_whole(
                 eval_cloth_pressure_reaction,
-                m.fluid_particle_capacity,
+                sim.fluid_rows(),
                 inputs=[
                     sim.params,
                     sim.masses(t),
@@ -462,15 +469,13 @@ class DFSPHSolver:
                     t.fluid_active_count,
                     mode,
                     sim.dt,
-                    t.fluid_x,
                     t.fluid_v,
                     sim.fluid_density,
                     self.fluid_alpha,
+                    self.fluid_wall_gradient,
                     *cloth,
                     *colliders,
                     m.wall_gradient_table,
-                    m.wall_edge_gradient_table,
-                    *self._corner(),
                     stiffness,
                     RELAXATION,
                     *self._neighbours(),
@@ -492,13 +497,11 @@ class DFSPHSolver:
                 sim.params,
                 t.fluid_active_count,
                 sim.dt,
-                t.fluid_x,
+                self.fluid_wall_gradient,
                 sim.fluid_cloth_distance,
                 self.fluid_cloth_normal,
                 *self._colliders(self.fluid_collider_gradient),
                 m.wall_gradient_table,
-                m.wall_edge_gradient_table,
-                *self._corner(),
                 self.stiffness_increment,
                 *self._neighbours(),
             ],
@@ -508,7 +511,7 @@ class DFSPHSolver:
             # the reaction of this increment moves the cloth, which the next iteration's prediction sees
             sim.launcher.launch_whole(
                 apply_cloth_pressure_impulse,
-                m.fluid_particle_capacity,
+                sim.fluid_rows(),
                 inputs=[
                     sim.params,
                     sim.masses(t),
@@ -528,7 +531,7 @@ class DFSPHSolver:
             )
             sim.launcher.launch_rows(
                 compute_fluid_cloth_velocity,
-                m.fluid_particle_capacity,
+                sim.fluid_rows(),
                 inputs=[
                     t.fluid_active_count,
                     sim.fluid_cloth_distance,

@@ -150,18 +150,17 @@ def box_density(
 
 
 @wp.func
-def boundary_gradient(
+def box_gradient(
     p: FluidParams,
     x: wp.vec3,
-    cloth_distance: float,
-    cloth_normal: wp.vec3,
     gradient_table: wp.array(dtype=float),
     edge_gradient_table: wp.array2d(dtype=float),
     corner_table: wp.array4d(dtype=float),
     corner_inv_step: float,
 ):
-    """sum_b Psi_b grad W_ib over the box walls and the cloth [kg/m^4]: -grad_wall(d) n per surface, n towards x,
-    each edge's overlap taken back once (``wall_tables.compute_edge_tables``) and each corner's octant added."""
+    """sum_b Psi_b grad W_ib over the box walls [kg/m^4]: -grad_wall(d) n per wall, n towards x, each edge's overlap
+    taken back once (``wall_tables.compute_edge_tables``) and each corner's octant added. The positions do not move
+    within a step's solves, so ``fluid.dfsph`` sums it once a step (``compute_dfsph_density``)."""
     g = wp.vec3(0.0)
     for k in range(3):
         g[k] = lookup_wall_table(gradient_table, p.domain_upper[k] - x[k], p.wall_table_inv_step) - lookup_wall_table(
@@ -175,8 +174,17 @@ def boundary_gradient(
     g[0] = g[0] - s[0] * lookup_corner_table(corner_table, 1, d[0], d[1], d[2], corner_inv_step)
     g[1] = g[1] - s[1] * lookup_corner_table(corner_table, 1, d[1], d[0], d[2], corner_inv_step)
     g[2] = g[2] - s[2] * lookup_corner_table(corner_table, 1, d[2], d[0], d[1], corner_inv_step)
+    return g
+
+
+@wp.func
+def add_cloth_gradient(
+    p: FluidParams, g: wp.vec3, cloth_distance: float, cloth_normal: wp.vec3, gradient_table: wp.array(dtype=float)
+):
+    """``g`` with the cloth's sum_b Psi_b grad W_ib [kg/m^4] added, -grad_wall(d) n (n towards the particle), where
+    the cloth is within reach."""
     if cloth_distance < FAR:
-        g -= lookup_wall_table(gradient_table, cloth_distance, p.wall_table_inv_step) * cloth_normal
+        return g - lookup_wall_table(gradient_table, cloth_distance, p.wall_table_inv_step) * cloth_normal
     return g
 
 

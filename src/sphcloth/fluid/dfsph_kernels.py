@@ -12,8 +12,9 @@ from ..sph_kernels import cubic_spline, cubic_spline_gradient, viscosity_laplaci
 from ..wall_tables import lookup_wall_table
 from .dfsph_boundary import (
     BOUNDARY_PRESSURE,
-    boundary_gradient,
+    add_cloth_gradient,
     box_density,
+    box_gradient,
     cloth_normal_at,
     collider_gradient_at,
     compute_fluid_collider_boundary,
@@ -55,6 +56,7 @@ def compute_dfsph_density(
     fluid_density: wp.array(dtype=float),
     fluid_alpha: wp.array(dtype=float),
     fluid_pressure: wp.array(dtype=float),
+    fluid_wall_gradient: wp.array(dtype=wp.vec3),
     fluid_neighbour_count: wp.array(dtype=int),
     fluid_neighbour_index: wp.array(dtype=int),
     fluid_neighbour_gradient: wp.array(dtype=wp.vec3),
@@ -68,8 +70,9 @@ def compute_dfsph_density(
     which moves each j by m_i / m_j of what it moves i).
 
     With them, each particle's neighbours j != i and m_j grad W_ij [kg/m^4], up to ``neighbour_capacity`` in row i's
-    slots, and their count (all of them, so the caller sees a list that overflowed): the positions do not change
-    until the step's integration, so the solvers' iterations read the list instead of searching the grid again."""
+    slots, and their count (all of them, so the caller sees a list that overflowed), and the box walls' gradient
+    sum_b Psi_b grad W_ib [kg/m^4]: the positions do not change until the step's integration, so the solvers'
+    iterations read these instead of searching the grid and the wall tables again."""
     i = wp.tid() + index_offset
     fluid_pressure[i] = 0.0
     fluid_neighbour_count[i] = 0
@@ -110,9 +113,9 @@ def compute_dfsph_density(
     )
     rho += lookup_wall_table(wall_density_table, d_cloth, p.wall_table_inv_step)
     n_cloth = cloth_normal_at(fluid_cloth_normal, i, d_cloth)
-    boundary = boundary_gradient(
-        p, xi, d_cloth, n_cloth, wall_gradient_table, wall_edge_gradient_table, corner_table, corner_inv_step
-    )
+    walls = box_gradient(p, xi, wall_gradient_table, wall_edge_gradient_table, corner_table, corner_inv_step)
+    fluid_wall_gradient[i] = walls
+    boundary = add_cloth_gradient(p, walls, d_cloth, n_cloth, wall_gradient_table)
     if has_colliders != 0:
         rho += fluid_collider_density[i]
         boundary += fluid_collider_gradient[i]
@@ -136,10 +139,10 @@ def eval_density_change(
     active_count: wp.array(dtype=int),
     mode: int,
     dt: float,
-    fluid_x: wp.array(dtype=wp.vec3),
     fluid_v: wp.array(dtype=wp.vec3),
     fluid_density: wp.array(dtype=float),
     fluid_alpha: wp.array(dtype=float),
+    fluid_wall_gradient: wp.array(dtype=wp.vec3),
     fluid_cloth_distance: wp.array(dtype=float),
     fluid_cloth_normal: wp.array(dtype=wp.vec3),
     fluid_cloth_velocity: wp.array(dtype=wp.vec3),
@@ -147,9 +150,6 @@ def eval_density_change(
     fluid_collider_gradient: wp.array(dtype=wp.vec3),
     fluid_collider_flux: wp.array(dtype=float),
     wall_gradient_table: wp.array(dtype=float),
-    wall_edge_gradient_table: wp.array2d(dtype=float),
-    corner_table: wp.array4d(dtype=float),
-    corner_inv_step: float,
     fluid_stiffness: wp.array(dtype=float),
     relaxation: float,
     neighbour_capacity: int,
@@ -167,7 +167,6 @@ def eval_density_change(
     fluid_error[i] = 0.0
     if i >= active_count[0]:
         return
-    xi = fluid_x[i]
     vi = fluid_v[i]
     change = float(0.0)
     base = i * neighbour_capacity
@@ -176,10 +175,7 @@ def eval_density_change(
     d_cloth = fluid_cloth_distance[i]
     # the walls are at rest; the cloth moves at its velocity at the closest point, with what the solvers' pressure
     # has given it so far (``coupling.boundary.apply_cloth_pressure_impulse``)
-    walls = boundary_gradient(
-        p, xi, FAR, wp.vec3(0.0), wall_gradient_table, wall_edge_gradient_table, corner_table, corner_inv_step
-    )
-    change += wp.dot(vi, walls)
+    change += wp.dot(vi, fluid_wall_gradient[i])
     if d_cloth < FAR:
         cloth = -lookup_wall_table(wall_gradient_table, d_cloth, p.wall_table_inv_step) * fluid_cloth_normal[i]
         change += wp.dot(vi - fluid_cloth_velocity[i], cloth)
@@ -206,15 +202,12 @@ def apply_pressure_velocity(
     p: FluidParams,
     active_count: wp.array(dtype=int),
     dt: float,
-    fluid_x: wp.array(dtype=wp.vec3),
+    fluid_wall_gradient: wp.array(dtype=wp.vec3),
     fluid_cloth_distance: wp.array(dtype=float),
     fluid_cloth_normal: wp.array(dtype=wp.vec3),
     has_colliders: int,
     fluid_collider_gradient: wp.array(dtype=wp.vec3),
     wall_gradient_table: wp.array(dtype=float),
-    wall_edge_gradient_table: wp.array2d(dtype=float),
-    corner_table: wp.array4d(dtype=float),
-    corner_inv_step: float,
     stiffness_increment: wp.array(dtype=float),
     neighbour_capacity: int,
     fluid_neighbour_count: wp.array(dtype=int),
@@ -227,7 +220,6 @@ def apply_pressure_velocity(
     i = wp.tid() + index_offset
     if i >= active_count[0]:
         return
-    xi = fluid_x[i]
     ki = stiffness_increment[i]
     a = wp.vec3(0.0)
     base = i * neighbour_capacity
@@ -235,9 +227,7 @@ def apply_pressure_velocity(
         a -= (ki + stiffness_increment[fluid_neighbour_index[base + s]]) * fluid_neighbour_gradient[base + s]
     d_cloth = fluid_cloth_distance[i]
     n_cloth = cloth_normal_at(fluid_cloth_normal, i, d_cloth)
-    boundary = boundary_gradient(
-        p, xi, d_cloth, n_cloth, wall_gradient_table, wall_edge_gradient_table, corner_table, corner_inv_step
-    )
+    boundary = add_cloth_gradient(p, fluid_wall_gradient[i], d_cloth, n_cloth, wall_gradient_table)
     a -= (BOUNDARY_PRESSURE * ki) * (boundary + collider_gradient_at(has_colliders, fluid_collider_gradient, i))
     fluid_v[i] = fluid_v[i] + dt * a
     fluid_stiffness[i] = fluid_stiffness[i] + ki
