@@ -8,13 +8,19 @@ them. Kernels are compiled before the first timed run. ``--scenes`` picks the sc
 is that scene with its cloth taken out (``pour-water-no-sheet``: the fluid that ``benchmarks/splishsplash_pour.py``
 runs in SPlisHSPlasH).
 
+``--splishsplash PYTHON`` adds to each round one run of ``benchmarks/splishsplash_pour.py`` under that interpreter (an
+environment with pysplishsplash, ``--splishsplash-out`` its folder; ``LD_PRELOAD`` passes through), for the same
+simulated time, and prints the median of the rounds' ratios pour-water-no-sheet / SPlisHSPlasH.
+
 Usage: python benchmarks/water_pour.py [PARTICLES] [FRAMES] [REPEATS] [--scenes pour,pour-water]
-       (defaults: 65536 30 3)
+       [--splishsplash ENV/bin/python] [--splishsplash-out OUT]    (defaults: 65536 30 3)
 """
 
 import argparse
 import json
+import os
 import statistics
+import subprocess
 import time
 
 import warp as wp
@@ -52,12 +58,23 @@ def run_once(name: str, particles: int, frames: int) -> dict:
     }
 
 
-def main(particles: int, frames: int, repeats: int, names: list[str]) -> None:
+def run_splishsplash(python: str, out: str, particles: int, seconds: float) -> dict:
+    """One run of ``splishsplash_pour.py`` in its own environment; its JSON line's run."""
+    script = os.path.join(os.path.dirname(os.path.abspath(__file__)), "splishsplash_pour.py")
+    command = [python, script, out, "--particles", str(particles), "--time", str(seconds)]
+    done = subprocess.run(command, capture_output=True, text=True, check=True, cwd=os.path.dirname(script))
+    return json.loads(done.stdout.strip().splitlines()[-1])["runs"][0]
+
+
+def main(particles: int, frames: int, repeats: int, names: list[str], splishsplash=None, out=None) -> None:
     wp.init()
     result = {"particles": particles, "frames": frames, "repeats": repeats, "scenes": {}}
     for name in names:
         run_once(name, particles, 1)  # compile and load the kernels
     runs = {name: [] for name in names}
+    if splishsplash:
+        runs["splishsplash"] = []
+    seconds = frames / load_scene("pour-water").simulation.frame_rate
     # in rounds, one run of each scene a round, so a machine whose speed drifts slows them alike
     for _ in range(repeats):
         for name in names:
@@ -68,6 +85,15 @@ def main(particles: int, frames: int, repeats: int, names: list[str]) -> None:
                 f"{r['particles_end']} particles at the end, max speed {r['max_speed']:.2f} m/s, leaks {r['leaks']}",
                 flush=True,
             )
+        if splishsplash:
+            r = run_splishsplash(splishsplash, out, particles, seconds)
+            runs["splishsplash"].append(r)
+            print(
+                f"SPlisHSPlasH: {r['wall_s']:.1f} s wall, {r['steps']} steps, {r['per_simulated_s']:.1f} s per "
+                f"simulated s, {r['particles_end']} particles at the end, max speed {r['max_speed']:.2f} m/s",
+                flush=True,
+            )
+    names = list(runs)
     for name in names:
         median = statistics.median(r["per_simulated_s"] for r in runs[name])
         print(f"{name}: median {median:.1f} wall s per simulated s over {repeats} runs", flush=True)
@@ -77,6 +103,12 @@ def main(particles: int, frames: int, repeats: int, names: list[str]) -> None:
         ratios = [w["per_simulated_s"] / p["per_simulated_s"] for w, p in pairs]
         result["pour_water_over_pour"] = statistics.median(ratios)
         print(f"pour-water / pour, median of the rounds' ratios: {result['pour_water_over_pour']:.2f}")
+    if "splishsplash" in runs and "pour-water-no-sheet" in runs:
+        pairs = zip(runs["pour-water-no-sheet"], runs["splishsplash"], strict=True)
+        ratios = [w["per_simulated_s"] / s["per_simulated_s"] for w, s in pairs]
+        result["no_sheet_over_splishsplash"] = statistics.median(ratios)
+        result["no_sheet_over_splishsplash_rounds"] = ratios
+        print(f"pour-water-no-sheet / SPlisHSPlasH, median of the rounds' ratios: {statistics.median(ratios):.2f}")
     print(json.dumps(result))
 
 
@@ -86,5 +118,9 @@ if __name__ == "__main__":
     parser.add_argument("frames", type=int, nargs="?", default=30)
     parser.add_argument("repeats", type=int, nargs="?", default=3)
     parser.add_argument("--scenes", default="pour,pour-water", help="comma-separated; NAME-no-sheet drops the cloth")
+    parser.add_argument("--splishsplash", help="a Python with pysplishsplash: one SPlisHSPlasH pour a round")
+    parser.add_argument("--splishsplash-out", default=os.path.join("out", "splishsplash-pour"))
     a = parser.parse_args()
-    main(a.particles, a.frames, a.repeats, a.scenes.split(","))
+    if a.splishsplash and not os.path.exists(a.splishsplash):
+        parser.error(f"--splishsplash: no interpreter at {a.splishsplash!r}")
+    main(a.particles, a.frames, a.repeats, a.scenes.split(","), a.splishsplash, os.path.abspath(a.splishsplash_out))
