@@ -10,8 +10,10 @@ SPlisHSPlasH's own DamBreakModel the fluid starts one spacing from the walls and
 leaks through it), so the front is measured from that first spacing: Z = (max x + radius - spacing) / a, at T = t sqrt(2
 g / a). DFSPH with its dam-break solver settings but max_error 0.1 %, sphcloth's cfl 0.4 step up to 2 ms, its "Standard"
 viscosity at water's 1e-6 m^2/s. It prints Z(T) at the measured times, the ratio to the measurement, and wall seconds
-per simulated second. pysplishsplash segfaults when numpy is imported first, and without the LD_PRELOAD where the
-system's libGLX clashes with the wheel's."""
+per simulated second (less the front's tracking, a Python loop over the particles each step; a first run in OUT also
+builds the tank's volume map, about 45 s, within it, so time a second), its steps and iterations. pysplishsplash
+segfaults when numpy is imported first, and without the LD_PRELOAD where the system's libGLX clashes with the
+wheel's."""
 
 import pysplishsplash  # noqa: F401, I001 (before numpy: see above)
 
@@ -52,15 +54,18 @@ def main():
     n = fm.numActiveParticles()
     scale = math.sqrt(2 * 9.81 / A)
     track = []
+    tracking = [0.0]  # the front's Python loop over the particles each step, left out of the wall time
     started = time.time()
 
     def record(*_):
+        begun = time.time()
         x = max(np.array(fm.getPosition(i))[0] for i in range(n))
         track.append((clock.getTime() * scale, (x + a.radius - 2 * a.radius) / A))
+        tracking[0] += time.time() - begun
 
     counter = StepCounter(base, then=record)
     base.runSimulation()
-    wall = time.time() - started
+    wall = time.time() - started - tracking[0]
     base.cleanup()
     t, z = np.array(track).T
     s = counter.summary()
