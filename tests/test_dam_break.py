@@ -7,13 +7,13 @@ n^2 = 2, a = 2.25 in values as the open-source Ocellaris code tabulates them ("T
 digitisation of their Figure 3 (examples/db_exp_data.py, a = 1.125 and 2.25 in) agrees with them within 3 % at
 these times, and its two column sizes differ from each other by at most 4.2 % up to T = 3.33.
 
-Tolerance: SPH fronts run ahead of dam-break experiments (Jonsson et al., "Modelling dam break evolution over a wet
-bed with SPH: a parameter study", Engineering 7 (2015) no. 5, saw it throughout theirs). SPlisHSPlasH 2.19's DFSPH
-on this geometry at water's viscosity (benchmarks/splishsplash_dam_break.py, 12,597 particles) leads by 3-9 % for
-T >= 0.84, sphcloth by 9-13 % at 8,000 particles and 8-17 % at 16,400. Between T = 1.98 and 3.33 the front moves
-at dZ / dT = 1.45 in SPlisHSPlasH, 1.45 and 1.49 in sphcloth (16,400 and 8,000), against the measured 1.32. The
-bounds: 0.9-1.2 x the measured Z at every T from 0.84 (at T = 0.41 the front has barely moved and the sampling is
-half a spacing), and that speed within 15 % of the measured one.
+Tolerance: SPH fronts run ahead of dam-break experiments (Jonsson et al., "Modelling dam break evolution over a wet bed
+with SPH: a parameter study", Engineering 7 (2015) no. 5, saw it throughout theirs). SPlisHSPlasH 2.19's DFSPH on this
+geometry at water's viscosity (benchmarks/splishsplash_dam_break.py, 12,597 particles, at sphcloth's step) leads by 1-8
+% for T >= 0.84, sphcloth by 9-13 % at 8,000 particles and 8-17 % at 16,400. Between T = 1.98 and 3.33 the front moves
+at dZ / dT = 1.47 in SPlisHSPlasH, 1.45 and 1.49 in sphcloth (16,400 and 8,000), against the measured 1.32. The bounds:
+0.9-1.2 x the measured Z at every T from 0.84 (at T = 0.41 the front has barely moved and the sampling is half a
+spacing), and that speed within 15 % of the measured one.
 """
 
 import math
