@@ -369,7 +369,7 @@ def test_a_fixed_step_releases_every_disc_once(dt, spacing, speed):
 
 def test_the_solvers_neighbour_lists_hold_every_neighbour_even_past_their_first_capacity():
     # Reference: brute force over all pairs. The lists the solvers iterate on (fluid.dfsph_kernels) must hold every j
-    # within h of i with m grad W_ij, also where a particle has more neighbours than the lists' first capacity: two
+    # within h of i with its m grad W_ij, also where a particle has more neighbours than the lists' first capacity: two
     # interleaved lattices (twice the rest density, about 65 neighbours a particle against 48 slots) make them grow
     from sphcloth.fluid.dfsph_kernels import NEIGHBOUR_CAPACITY
 
@@ -390,7 +390,7 @@ def test_the_solvers_neighbour_lists_hold_every_neighbour_even_past_their_first_
     cap = fs.neighbour_capacity
     assert count.max() > NEIGHBOUR_CAPACITY and cap >= count.max()
     index = fs.fluid_neighbour_index.numpy().reshape(-1, cap)[:n]
-    gradient = fs.fluid_neighbour_gradient.numpy().reshape(-1, cap, 3)[:n]
+    scale = fs.fluid_neighbour_scale.numpy().reshape(-1, cap)[:n]
     h = m.fluid_smoothing_length
     r = x[:, None, :] - x[None, :, :]
     d = np.linalg.norm(r, axis=-1)
@@ -400,5 +400,7 @@ def test_the_solvers_neighbour_lists_hold_every_neighbour_even_past_their_first_
         near_edge = np.flatnonzero(np.abs(d[i] - h) < 1e-6)  # float32 against float64 at the support's edge
         assert set(listed) ^ set(expected) <= set(near_edge), i
         reference = m.fluid_particle_mass * cubic_spline_gradient_np(r[i, listed], h)
-        assert np.allclose(gradient[i, : count[i]], reference, rtol=1e-3, atol=1e-4 * np.abs(reference).max()), i
+        # the list holds s_ij of grad W_ij = s_ij (x_i - x_j); the passes form m grad W_ij from it and the positions
+        gradient = m.fluid_particle_mass * scale[i, : count[i], None] * r[i, listed]
+        assert np.allclose(gradient, reference, rtol=1e-3, atol=1e-4 * np.abs(reference).max()), i
     sim.close()

@@ -25,7 +25,7 @@ init_warp(verbose=False)
 import warp as wp  # noqa: E402
 
 from sphcloth import Run, parse_scene  # noqa: E402
-from sphcloth.fluid import dfsph_kernels as K  # noqa: E402
+from sphcloth.fluid.dfsph import DENSITY  # noqa: E402
 
 
 def jacobi_eigenvalue(run, iterations: int = 40) -> float:
@@ -46,15 +46,10 @@ def jacobi_eigenvalue(run, iterations: int = 40) -> float:
     wp.copy(sim.fluid_density, wp.array(density, dtype=float))
     v0 = wp.clone(t.fluid_v)
 
+    zero = wp.zeros(cap, dtype=float)
+
     def predicted():
-        sim.launcher.launch_rows(
-            K.eval_density_change,
-            cap,
-            inputs=[sim.params, *fs._grid(), t.fluid_active_count, 1, dt, t.fluid_x, t.fluid_v, sim.fluid_density]
-            + [fs.fluid_alpha, sim.fluid_cloth_distance, fs.fluid_cloth_normal, fs.fluid_cloth_velocity]
-            + [m.wall_gradient_table, m.wall_edge_gradient_table, *fs._corner()],
-            outputs=[fs.stiffness_increment, fs.fluid_error],
-        )
+        fs._eval(t, DENSITY, zero)  # the error, max(rho*, rho0) / rho0 - 1: every particle compressed, no clamp acts
         return fs.fluid_error.numpy()[:n].astype(np.float64) * m.fluid_rest_density
 
     base = predicted()

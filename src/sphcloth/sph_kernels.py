@@ -94,10 +94,11 @@ def cubic_spline(d: float, h: float, coefficient: float):
 
 
 @wp.func
-def cubic_spline_gradient(r: wp.vec3, d: float, h: float, coefficient: float):
-    """Gradient of the cubic spline at offset ``r = x_i - x_j`` [m] with ``d = |r|``; zero at r = 0 and outside."""
+def cubic_spline_gradient_scale(d: float, h: float, coefficient: float):
+    """The cubic spline's gradient over its offset, grad W = s r for r = x_i - x_j with ``d = |r|`` [m]: s [1/m^5],
+    zero at r = 0 and outside (a neighbour list stores s, and its passes form s r from the positions)."""
     if d >= h or d < 1.0e-9 * h:
-        return wp.vec3(0.0)
+        return 0.0
     q = d / h
     g = float(0.0)
     if q <= 0.5:
@@ -105,7 +106,7 @@ def cubic_spline_gradient(r: wp.vec3, d: float, h: float, coefficient: float):
     else:
         f = 1.0 - q
         g = -f * f
-    return (coefficient * g / d) * r
+    return coefficient * g / d
 
 
 def cubic_spline_np(r: np.ndarray, h: float) -> np.ndarray:

@@ -79,7 +79,7 @@ Measured (tests/test_dfsph.py, the column at rest: 0.12 x 0.12 m, spacing 0.01 m
 - tried and left: twice k_i at the boundary (a balance at 1.0 spacings) with and without the boundary's pressure
   extrapolated along gravity (``fluid.dfsph_boundary``): the column moved faster, without it 0.2-0.34 m/s mean and
   single particles up to 1.9 m/s; unrelaxed
-  Jacobi (the iteration matrix D^-1 A reaches 2.69 on the rest lattice, ``tools/dfsph_column.py``).
+  Jacobi (the iteration matrix D^-1 A reaches 2.69-2.75 on the rest lattice, ``tools/dfsph_column.py``).
 - SPlisHSPlasH 2.19's DFSPH (Akinci 2012 and Bender 2019 boundaries), a column of the same spacing in a 0.14 m box:
   75-170 mm/s mean at 1e-6 m^2/s, so a DFSPH fluid at water's viscosity is not at rest there either.
 
@@ -128,7 +128,7 @@ MIN_DENSITY_ITERATIONS = 2
 WARM_START = 0.5
 RELAXATION = 0.5
 """omega of the projected Jacobi step k_i <- max(k_i + omega r_i alpha_i / dt^n, 0): the iteration matrix D^-1 A
-reaches 2.69 on the rest lattice, so omega = 1 diverges in its stiffest modes."""
+reaches 2.69-2.75 on the rest lattice, so omega = 1 diverges in its stiffest modes."""
 PENALTY_DISTANCE = 0.5
 """eq. 7's eps as a share of the spacing under DFSPH (``fluid.wcsph.wall_penalty``)."""
 
@@ -140,13 +140,14 @@ class DFSPHSolver:
     sort, the iteration's increment and error, |v|^2, the box walls' gradient, and with cloth the boundary's normal,
     velocity (at the step's start and as solved so far), vertex weights and inverse mass: 56 B, 108 B with cloth, 32 B
     more with colliders (their density, gradient, B . v_b and non-pressure acceleration); the step's neighbour list, a
-    count and ``NEIGHBOUR_CAPACITY`` slots of index and m grad W_ij (772 B, more if a step needs more slots); and per
-    cloth vertex the velocity the solvers' pressure has given it (12 B). The list makes an iteration a loop over the
-    particle's own neighbours with their gradients instead of a search of 27 cells, 85 % of whose points lie outside the
-    support: dam-break-water at 8,000 particles, 4 frames, 13.6 -> 4.1 s on the 2-core CPU, with the same iteration
-    counts. The non-pressure forces and XSPH read the list too (the positions do not move before the integration), in
-    the grid search's order, so their sums are the same to the bit. The neighbour passes launch over the active rows
-    (``Simulator.fluid_rows``), so that a filling pour's empty rows do not leave a thread idle.
+    count and ``NEIGHBOUR_CAPACITY`` slots of index and the gradient's scale s_ij (grad W_ij = s_ij (x_i - x_j): 388 B,
+    more if a step needs more slots); and per cloth vertex the velocity the solvers' pressure has given it (12 B). The
+    list makes an iteration a loop over the particle's own neighbours with their gradients instead of a search of 27
+    cells, 85 % of whose points lie outside the support: dam-break-water at 8,000 particles, 4 frames, 13.6 -> 4.1 s on
+    the 2-core CPU, with the same iteration counts. The non-pressure forces and XSPH read the list too (the positions do
+    not move before the integration), in the grid search's order, so their sums are the same to the bit. The neighbour
+    passes launch over the active rows (``Simulator.fluid_rows``), so that a filling pour's empty rows do not leave a
+    thread idle.
     """
 
     name = "dfsph"
@@ -295,7 +296,7 @@ class DFSPHSolver:
         n, d = self.sim.model.fluid_particle_capacity, self.sim.device
         self.neighbour_capacity = capacity
         self.fluid_neighbour_index = wp.zeros(n * capacity, dtype=int, device=d)
-        self.fluid_neighbour_gradient = wp.zeros(n * capacity, dtype=wp.vec3, device=d)
+        self.fluid_neighbour_scale = wp.zeros(n * capacity, dtype=float, device=d)
 
     def _compute_density_alpha(self, t):
         sim, m = self.sim, self.sim.model
@@ -437,7 +438,7 @@ class DFSPHSolver:
             self.neighbour_capacity,
             self.fluid_neighbour_count,
             self.fluid_neighbour_index,
-            self.fluid_neighbour_gradient,
+            self.fluid_neighbour_scale,
         ]
 
     def _grid(self):
@@ -457,36 +458,43 @@ class DFSPHSolver:
         )
         self._apply(t, stiffness)
         n = max(int(t.fluid_active_count.numpy()[0]), 1)
-        cloth = [sim.fluid_cloth_distance, self.fluid_cloth_normal, self.fluid_cloth_velocity_solved]
-        colliders = self._colliders(self.fluid_collider_gradient, self.fluid_collider_flux)
         iterations = 0
         while True:
-            sim.launcher.launch_rows(
-                eval_density_change,
-                sim.fluid_rows(),
-                inputs=[
-                    sim.params,
-                    t.fluid_active_count,
-                    mode,
-                    sim.dt,
-                    t.fluid_v,
-                    sim.fluid_density,
-                    self.fluid_alpha,
-                    self.fluid_wall_gradient,
-                    *cloth,
-                    *colliders,
-                    m.wall_gradient_table,
-                    stiffness,
-                    RELAXATION,
-                    *self._neighbours(),
-                ],
-                outputs=[self.stiffness_increment, self.fluid_error],
-            )
+            self._eval(t, mode, stiffness)
             error = float(self.fluid_error.numpy()[:n].sum(dtype=np.float64)) / n
             if (error <= tolerance and iterations >= min_iterations) or iterations >= m.fluid_max_iterations:
                 return iterations, error
             self._apply(t, stiffness)
             iterations += 1
+
+    def _eval(self, t, mode: int, stiffness):
+        """The density change at the velocities so far: the increment of each stiffness and each particle's error."""
+        sim, m = self.sim, self.sim.model
+        sim.launcher.launch_rows(
+            eval_density_change,
+            sim.fluid_rows(),
+            inputs=[
+                sim.params,
+                t.fluid_active_count,
+                mode,
+                sim.dt,
+                t.fluid_x,
+                t.fluid_v,
+                sim.mass_shares(),
+                sim.fluid_density,
+                self.fluid_alpha,
+                self.fluid_wall_gradient,
+                sim.fluid_cloth_distance,
+                self.fluid_cloth_normal,
+                self.fluid_cloth_velocity_solved,
+                *self._colliders(self.fluid_collider_gradient, self.fluid_collider_flux),
+                m.wall_gradient_table,
+                stiffness,
+                RELAXATION,
+                *self._neighbours(),
+            ],
+            outputs=[self.stiffness_increment, self.fluid_error],
+        )
 
     def _apply(self, t, stiffness):
         sim, m = self.sim, self.sim.model
@@ -497,6 +505,8 @@ class DFSPHSolver:
                 sim.params,
                 t.fluid_active_count,
                 sim.dt,
+                t.fluid_x,
+                sim.mass_shares(),
                 self.fluid_wall_gradient,
                 sim.fluid_cloth_distance,
                 self.fluid_cloth_normal,

@@ -8,7 +8,7 @@ from ..coupling.boundary import compute_fluid_cloth_boundary, compute_fluid_clot
 from ..coupling.harada2007 import FAR
 from ..grid import GridParams, grid_cell_coord, grid_neighbor_spans
 from ..parallel import LIGHT_SPLIT_ROWS, row_kernel
-from ..sph_kernels import cubic_spline, cubic_spline_gradient, viscosity_laplacian
+from ..sph_kernels import cubic_spline, cubic_spline_gradient_scale, viscosity_laplacian
 from ..wall_tables import lookup_wall_table
 from .dfsph_boundary import (
     BOUNDARY_PRESSURE,
@@ -59,7 +59,7 @@ def compute_dfsph_density(
     fluid_wall_gradient: wp.array(dtype=wp.vec3),
     fluid_neighbour_count: wp.array(dtype=int),
     fluid_neighbour_index: wp.array(dtype=int),
-    fluid_neighbour_gradient: wp.array(dtype=wp.vec3),
+    fluid_neighbour_scale: wp.array(dtype=float),
 ):
     """Density [kg/m^3] (cubic spline, walls, cloth, colliders) and the DFSPH factor alpha [m^8/kg^2]; the pressure
     the coupling applies at the cloth is zero (the solvers apply it). The cloth yields to the pressure on it: the factor
@@ -69,10 +69,12 @@ def compute_dfsph_density(
     factor's sum_j |m_j grad W_ij|^2 becomes m_i sum_j m_j |grad W_ij|^2 (the density change of i's own stiffness,
     which moves each j by m_i / m_j of what it moves i).
 
-    With them, each particle's neighbours j != i and m_j grad W_ij [kg/m^4], up to ``neighbour_capacity`` in row i's
-    slots, and their count (all of them, so the caller sees a list that overflowed), and the box walls' gradient
-    sum_b Psi_b grad W_ib [kg/m^4]: the positions do not change until the step's integration, so the solvers'
-    iterations read these instead of searching the grid and the wall tables again."""
+    With them, each particle's neighbours j != i and the scale s_ij of grad W_ij = s_ij (x_i - x_j) [1/m^5], up to
+    ``neighbour_capacity`` in row i's slots, and their count (all of them, so the caller sees a list that
+    overflowed), and the box walls' gradient sum_b Psi_b grad W_ib [kg/m^4]: the positions do not change until the
+    step's integration, so the solvers' iterations read these instead of searching the grid and the wall tables
+    again. The passes form m_j grad W_ij from s_ij and the positions (``neighbour_gradient``) with the same
+    operations as here, so their sums are the same to the bit as with the vector stored, in half the list's bytes."""
     i = wp.tid() + index_offset
     fluid_pressure[i] = 0.0
     fluid_neighbour_count[i] = 0
@@ -99,12 +101,13 @@ def compute_dfsph_density(
             share_j = neighbor_mass_share(p, fluid_mass_share, j)
             kernel_sum += share_j * cubic_spline(d, p.h, p.cubic_coefficient)
             if j != i:
-                g = (share_j * p.particle_mass) * cubic_spline_gradient(r, d, p.h, p.cubic_gradient_coefficient)
+                scale = cubic_spline_gradient_scale(d, p.h, p.cubic_gradient_coefficient)
+                g = (share_j * p.particle_mass) * (scale * r)
                 gradient_sum += g
                 gradient_square_sum += (share_i / share_j) * wp.dot(g, g)
                 if count < neighbour_capacity:
                     fluid_neighbour_index[base + count] = j
-                    fluid_neighbour_gradient[base + count] = g
+                    fluid_neighbour_scale[base + count] = scale
                 count += 1
     fluid_neighbour_count[i] = count
     d_cloth = fluid_cloth_distance[i]
@@ -132,6 +135,19 @@ def compute_dfsph_density(
     fluid_alpha[i] = alpha
 
 
+@wp.func
+def neighbour_gradient(
+    p: FluidParams,
+    fluid_x: wp.array(dtype=wp.vec3),
+    fluid_mass_share: wp.array(dtype=float),
+    xi: wp.vec3,
+    j: int,
+    scale: float,
+):
+    """m_j grad W_ij [kg/m^4] of a listed neighbour j from its scale (``compute_dfsph_density``)."""
+    return (neighbor_mass_share(p, fluid_mass_share, j) * p.particle_mass) * (scale * (xi - fluid_x[j]))
+
+
 @wp.kernel
 def eval_density_change(
     index_offset: int,
@@ -139,7 +155,9 @@ def eval_density_change(
     active_count: wp.array(dtype=int),
     mode: int,
     dt: float,
+    fluid_x: wp.array(dtype=wp.vec3),
     fluid_v: wp.array(dtype=wp.vec3),
+    fluid_mass_share: wp.array(dtype=float),
     fluid_density: wp.array(dtype=float),
     fluid_alpha: wp.array(dtype=float),
     fluid_wall_gradient: wp.array(dtype=wp.vec3),
@@ -155,7 +173,7 @@ def eval_density_change(
     neighbour_capacity: int,
     fluid_neighbour_count: wp.array(dtype=int),
     fluid_neighbour_index: wp.array(dtype=int),
-    fluid_neighbour_gradient: wp.array(dtype=wp.vec3),
+    fluid_neighbour_scale: wp.array(dtype=float),
     stiffness_increment: wp.array(dtype=float),
     fluid_error: wp.array(dtype=float),
 ):
@@ -167,11 +185,14 @@ def eval_density_change(
     fluid_error[i] = 0.0
     if i >= active_count[0]:
         return
+    xi = fluid_x[i]
     vi = fluid_v[i]
     change = float(0.0)
     base = i * neighbour_capacity
     for s in range(fluid_neighbour_count[i]):
-        change += wp.dot(vi - fluid_v[fluid_neighbour_index[base + s]], fluid_neighbour_gradient[base + s])
+        j = fluid_neighbour_index[base + s]
+        g = neighbour_gradient(p, fluid_x, fluid_mass_share, xi, j, fluid_neighbour_scale[base + s])
+        change += wp.dot(vi - fluid_v[j], g)
     d_cloth = fluid_cloth_distance[i]
     # the walls are at rest; the cloth moves at its velocity at the closest point, with what the solvers' pressure
     # has given it so far (``coupling.boundary.apply_cloth_pressure_impulse``)
@@ -202,6 +223,8 @@ def apply_pressure_velocity(
     p: FluidParams,
     active_count: wp.array(dtype=int),
     dt: float,
+    fluid_x: wp.array(dtype=wp.vec3),
+    fluid_mass_share: wp.array(dtype=float),
     fluid_wall_gradient: wp.array(dtype=wp.vec3),
     fluid_cloth_distance: wp.array(dtype=float),
     fluid_cloth_normal: wp.array(dtype=wp.vec3),
@@ -212,7 +235,7 @@ def apply_pressure_velocity(
     neighbour_capacity: int,
     fluid_neighbour_count: wp.array(dtype=int),
     fluid_neighbour_index: wp.array(dtype=int),
-    fluid_neighbour_gradient: wp.array(dtype=wp.vec3),
+    fluid_neighbour_scale: wp.array(dtype=float),
     fluid_v: wp.array(dtype=wp.vec3),
     fluid_stiffness: wp.array(dtype=float),
 ):
@@ -220,11 +243,14 @@ def apply_pressure_velocity(
     i = wp.tid() + index_offset
     if i >= active_count[0]:
         return
+    xi = fluid_x[i]
     ki = stiffness_increment[i]
     a = wp.vec3(0.0)
     base = i * neighbour_capacity
     for s in range(fluid_neighbour_count[i]):
-        a -= (ki + stiffness_increment[fluid_neighbour_index[base + s]]) * fluid_neighbour_gradient[base + s]
+        j = fluid_neighbour_index[base + s]
+        g = neighbour_gradient(p, fluid_x, fluid_mass_share, xi, j, fluid_neighbour_scale[base + s])
+        a -= (ki + stiffness_increment[j]) * g
     d_cloth = fluid_cloth_distance[i]
     n_cloth = cloth_normal_at(fluid_cloth_normal, i, d_cloth)
     boundary = add_cloth_gradient(p, fluid_wall_gradient[i], d_cloth, n_cloth, wall_gradient_table)
