@@ -30,6 +30,13 @@ DIVERGENCE_MIN_DENSITY = wp.constant(0.95)
 not corrected, as SPlisHSPlasH skips particles with too few neighbours."""
 
 
+@wp.func
+def mass_gradient(p: FluidParams, share_j: float, scale: float, r: wp.vec3):
+    """m_j grad W_ij [kg/m^4] from the mass share m_j / m0, the gradient's scale and r = x_i - x_j [m]: the one
+    expression of the density pass and the solver passes, which must agree to the bit (``neighbour_gradient``)."""
+    return (share_j * p.particle_mass) * (scale * r)
+
+
 @wp.kernel
 def compute_dfsph_density(
     index_offset: int,
@@ -102,7 +109,7 @@ def compute_dfsph_density(
             kernel_sum += share_j * cubic_spline(d, p.h, p.cubic_coefficient)
             if j != i:
                 scale = cubic_spline_gradient_scale(d, p.h, p.cubic_gradient_coefficient)
-                g = (share_j * p.particle_mass) * (scale * r)
+                g = mass_gradient(p, share_j, scale, r)
                 gradient_sum += g
                 gradient_square_sum += (share_i / share_j) * wp.dot(g, g)
                 if count < neighbour_capacity:
@@ -145,7 +152,7 @@ def neighbour_gradient(
     scale: float,
 ):
     """m_j grad W_ij [kg/m^4] of a listed neighbour j from its scale (``compute_dfsph_density``)."""
-    return (neighbor_mass_share(p, fluid_mass_share, j) * p.particle_mass) * (scale * (xi - fluid_x[j]))
+    return mass_gradient(p, neighbor_mass_share(p, fluid_mass_share, j), scale, xi - fluid_x[j])
 
 
 @wp.kernel
