@@ -21,20 +21,24 @@ Two solvers iterate that update over the same neighbour loops (``eval_density_ch
 - constant density (after the non-pressure forces): with rho*_i = rho_i + dt D rho_i / Dt, k_i += max(rho*_i - rho0,
   0) alpha_i / dt^2 until the mean of max(rho* - rho0, 0) / rho0 is below ``max_density_error``.
 
-Both start from half their last step's stiffness (warm start; the stiffness arrays follow the particles through the
-cell sort). Density and gradient are the cubic spline's (``sph_kernels.cubic_spline``), so that the predicted density
-change is the derivative of the density summed. Boundaries (``fluid.dfsph_boundary``) are Akinci-style virtual
-particles on the rest lattice behind each surface, summed into tables by distance: density and gradient for the
-box's planes, edges and corners, through the coupling's closest distance, normal and velocity per particle
-(``coupling.boundary``) for the cloth, and each collider as a plane at its signed distance, moving with its surface.
-The cloth's boundary terms are pressure forces on the fluid; their reaction goes to the cloth's vertices (eq. 10-11) by
-the coupling's weights. The cloth yields to it within the solve: each iteration's reaction is given to the vertices as a
-velocity change (dt f w_c / m_c), which the next iteration's prediction sees in the cloth's velocity, and alpha counts
-the cloth's own motion (m |B_cloth|^2 sum_c w_c^2 / m_c). Taking the cloth for a wall at its start-of-step velocity
-instead, a vertex lighter than a particle got more than the particle's momentum and flung the fluid back (pour at 4,096
-particles: 8-9 m/s from a 3.7 m/s stream; now 3.7-4.2 m/s over 1 s, tests/test_dfsph.py for a light free sheet).
-Kernels: ``fluid.dfsph_kernels``. Wet cloth gives particles masses of their own (``coupling.wetting``): m_j enters each
-sum above, the factor's square term is m_i sum_j m_j |grad W_ij|^2, and the cloth's reaction is by the particle's mass.
+Both start from half their last step's stiffness (warm start; the stiffness arrays follow the particles through the cell
+sort). A warm start's pressure needs the gradients and the stiffness, not the velocities, so it is summed in a pass that
+reads the neighbours anyway: the divergence solver's in the density pass, the constant-density solver's in the
+non-pressure forces' (the same operations in the same order as a pass of its own, one pass fewer each: pour at 65,536
+particles, 20 frames in, 8 % less wall time a step in alternated blocks of steps, the states the same to the bit).
+Density and gradient are the cubic spline's (``sph_kernels.cubic_spline``), so that the predicted density change is the
+derivative of the density summed. Boundaries (``fluid.dfsph_boundary``) are Akinci-style virtual particles on the rest
+lattice behind each surface, summed into tables by distance: density and gradient for the box's planes, edges and
+corners, through the coupling's closest distance, normal and velocity per particle (``coupling.boundary``) for the
+cloth, and each collider as a plane at its signed distance, moving with its surface. The cloth's boundary terms are
+pressure forces on the fluid; their reaction goes to the cloth's vertices (eq. 10-11) by the coupling's weights. The
+cloth yields to it within the solve: each iteration's reaction is given to the vertices as a velocity change (dt f w_c /
+m_c), which the next iteration's prediction sees in the cloth's velocity, and alpha counts the cloth's own motion (m
+|B_cloth|^2 sum_c w_c^2 / m_c). Taking the cloth for a wall at its start-of-step velocity instead, a vertex lighter than
+a particle got more than the particle's momentum and flung the fluid back (pour at 4,096 particles: 8-9 m/s from a 3.7
+m/s stream; now 3.7-4.2 m/s over 1 s, tests/test_dfsph.py for a light free sheet). Kernels: ``fluid.dfsph_kernels``. Wet
+cloth gives particles masses of their own (``coupling.wetting``): m_j enters each sum above, the factor's square term is
+m_i sum_j m_j |grad W_ij|^2, and the cloth's reaction is by the particle's mass.
 
 Solver: both solves are a projected, relaxed Jacobi iteration on the stiffness, k_i <- max(k_i + omega r_i alpha_i /
 dt^n, 0) with the two-sided residual r_i (the predicted compression or compression rate, negative where the fluid
@@ -112,14 +116,13 @@ from .dfsph_kernels import (
     NEIGHBOUR_CAPACITY,
     apply_pressure_velocity,
     apply_stiffness_order,
-    apply_warm_start,
     compute_dfsph_density,
     compute_dfsph_pressure,
     compute_xsph_velocity,
     eval_density_change,
     eval_dfsph_forces,
+    integrate_dfsph_velocity,
     integrate_fluid_position,
-    integrate_fluid_velocity,
 )
 
 DIVERGENCE, DENSITY = 0, 1
@@ -138,16 +141,16 @@ class DFSPHSolver:
 
     Per particle (capacity rows): alpha, the divergence and density solvers' stiffness and a spare of each for the cell
     sort, the iteration's increment and error, |v|^2, the box walls' gradient, and with cloth the boundary's normal,
-    velocity (at the step's start and as solved so far), vertex weights and inverse mass: 56 B, 108 B with cloth, 32 B
-    more with colliders (their density, gradient, B . v_b and non-pressure acceleration); the step's neighbour list, a
-    count and ``NEIGHBOUR_CAPACITY`` slots of index and the gradient's scale s_ij (grad W_ij = s_ij (x_i - x_j): 388 B,
-    more if a step needs more slots); and per cloth vertex the velocity the solvers' pressure has given it (12 B). The
-    list makes an iteration a loop over the particle's own neighbours with their gradients instead of a search of 27
-    cells, 85 % of whose points lie outside the support: dam-break-water at 8,000 particles, 4 frames, 13.6 -> 4.1 s on
-    the 2-core CPU, with the same iteration counts. The non-pressure forces and XSPH read the list too (the positions do
-    not move before the integration), in the grid search's order, so their sums are the same to the bit. The neighbour
-    passes launch over the active rows (``Simulator.fluid_rows``), so that a filling pour's empty rows do not leave a
-    thread idle.
+    velocity (at the step's start and as solved so far), vertex weights and inverse mass, and the warm starts' velocity
+    and pressure acceleration: 80 B, 132 B with cloth, 32 B more with colliders (their density, gradient, B . v_b and
+    non-pressure acceleration); the step's neighbour list, a count and ``NEIGHBOUR_CAPACITY`` slots of index and the
+    gradient's scale s_ij (grad W_ij = s_ij (x_i - x_j): 388 B, more if a step needs more slots); and per cloth vertex
+    the velocity the solvers' pressure has given it (12 B). The list makes an iteration a loop over the particle's own
+    neighbours with their gradients instead of a search of 27 cells, 85 % of whose points lie outside the support:
+    dam-break-water at 8,000 particles, 4 frames, 13.6 -> 4.1 s on the 2-core CPU, with the same iteration counts. The
+    non-pressure forces and XSPH read the list too (the positions do not move before the integration), in the grid
+    search's order, so their sums are the same to the bit. The neighbour passes launch over the active rows
+    (``Simulator.fluid_rows``), so that a filling pour's empty rows do not leave a thread idle.
     """
 
     name = "dfsph"
@@ -170,6 +173,9 @@ class DFSPHSolver:
         self.fluid_error = wp.zeros(n, dtype=float, device=d)
         self.fluid_speed2 = wp.zeros(n, dtype=float, device=d)
         self.fluid_wall_gradient = wp.zeros(n, dtype=wp.vec3, device=d)
+        # the warm starts' results, from the density and the forces pass: velocity, pressure acceleration
+        self.fluid_warm_velocity = wp.zeros(n, dtype=wp.vec3, device=d)
+        self.fluid_pressure_acceleration = wp.zeros(n, dtype=wp.vec3, device=d)
         # the step's neighbour lists (``compute_dfsph_density``), read by every solver iteration
         self.fluid_neighbour_count = wp.zeros(n, dtype=int, device=d)
         self._allocate_neighbours(NEIGHBOUR_CAPACITY)
@@ -225,7 +231,8 @@ class DFSPHSolver:
 
     # -- phases -------------------------------------------------------------------------------------------------
     def compute_density(self, t):
-        """Stiffness into cell order, the cloth's boundary per particle, density and alpha."""
+        """Stiffness into cell order, the cloth's boundary per particle, density and alpha, and the divergence
+        solver's warm start."""
         sim, m = self.sim, self.sim.model
         a, b = self._spare
         sim.launcher.launch_rows(
@@ -234,8 +241,10 @@ class DFSPHSolver:
             inputs=[sim.fluid_grid.sorted_index, self.divergence_stiffness, self.density_stiffness],
             outputs=[a, b],
         )
-        self._spare = (self.divergence_stiffness, self.density_stiffness)
-        self.divergence_stiffness, self.density_stiffness = a, b
+        # the density pass reads the last divergence stiffness from a and writes the warm start's over the old array
+        self._last_divergence_stiffness = a
+        self._spare = (a, self.density_stiffness)
+        self.density_stiffness = b
         if sim.coupling is not None:
             s = sim.state_0
             sim.launcher.launch_rows(
@@ -291,6 +300,11 @@ class DFSPHSolver:
             # a particle with more neighbours than its slots: room for all, and the lists again
             self._allocate_neighbours(most + NEIGHBOUR_CAPACITY // 4)
             self._compute_density_alpha(t)
+        rows = sim.fluid_rows()
+        wp.copy(t.fluid_v, self.fluid_warm_velocity, count=rows)
+        if rows < m.fluid_particle_capacity:
+            self.divergence_stiffness[rows:].zero_()  # rows that were active before the fluid lost particles
+        self._apply_cloth(t)
 
     def _allocate_neighbours(self, capacity: int):
         n, d = self.sim.model.fluid_particle_capacity, self.sim.device
@@ -319,6 +333,10 @@ class DFSPHSolver:
                 m.wall_edge_gradient_table,
                 *self._corner(),
                 self.neighbour_capacity,
+                WARM_START,
+                sim.dt,
+                t.fluid_v,
+                self._last_divergence_stiffness,
             ],
             outputs=[
                 sim.fluid_density,
@@ -326,6 +344,9 @@ class DFSPHSolver:
                 sim.fluid_pressure,
                 self.fluid_wall_gradient,
                 *self._neighbours()[1:],
+                self.fluid_warm_velocity,
+                self.divergence_stiffness,
+                self.stiffness_increment,
             ],
         )
 
@@ -338,7 +359,8 @@ class DFSPHSolver:
 
     def eval_forces(self, t):
         """Non-pressure forces (viscosity, gravity, the walls' and the coupling's penalty and viscosity), v*, the
-        constant-density solver, and the reaction of the cloth's pressure on the cloth."""
+        constant-density solver (its warm start's pressure summed in the forces' pass), and the reaction of the
+        cloth's pressure on the cloth."""
         sim, m = self.sim, self.sim.model
         sim.launcher.launch_rows(
             eval_dfsph_forces,
@@ -353,23 +375,31 @@ class DFSPHSolver:
                 int(sim.coupling is not None),
                 m.wall_viscosity_table,
                 m.wall_pressure_table,
-                *self._neighbours()[:3],
+                WARM_START,
+                self.density_stiffness,
+                self.fluid_wall_gradient,
+                sim.fluid_cloth_distance,
+                self.fluid_cloth_normal,
+                *self._colliders(self.fluid_collider_gradient),
+                m.wall_gradient_table,
+                *self._neighbours(),
             ],
-            outputs=[sim.fluid_acceleration],
+            outputs=[sim.fluid_acceleration, self.fluid_pressure_acceleration],
         )
         sim.launcher.launch_rows(
-            integrate_fluid_velocity,
+            integrate_dfsph_velocity,
             m.fluid_particle_capacity,
-            inputs=[t.fluid_active_count, sim.fluid_acceleration, sim.dt],
-            outputs=[t.fluid_v],
+            inputs=[
+                t.fluid_active_count,
+                sim.dt,
+                WARM_START,
+                sim.fluid_acceleration,
+                *self._colliders(self.fluid_collider_acceleration),
+                self.fluid_pressure_acceleration,
+            ],
+            outputs=[t.fluid_v, self.density_stiffness, self.stiffness_increment],
         )
-        if m.collider_count > 0:
-            sim.launcher.launch_rows(
-                integrate_fluid_velocity,
-                m.fluid_particle_capacity,
-                inputs=[t.fluid_active_count, self.fluid_collider_acceleration, sim.dt],
-                outputs=[t.fluid_v],
-            )
+        self._apply_cloth(t)
         self.iterations[1], self.errors[1] = self._solve(
             t, DENSITY, self.density_stiffness, m.fluid_max_density_error, MIN_DENSITY_ITERATIONS
         )
@@ -446,17 +476,10 @@ class DFSPHSolver:
         return [g.params, g.row_start, g.cell_offset]
 
     def _solve(self, t, mode: int, stiffness, tolerance: float, min_iterations: int):
-        """Warm start, then Jacobi iterations until the mean error is within ``tolerance`` (at least
-        ``min_iterations``, at most the model's ``max_iterations``); returns (iterations, mean error)."""
-        sim, m = self.sim, self.sim.model
-        cap = m.fluid_particle_capacity
-        sim.launcher.launch_rows(
-            apply_warm_start,
-            cap,
-            inputs=[t.fluid_active_count, WARM_START],
-            outputs=[stiffness, self.stiffness_increment],
-        )
-        self._apply(t, stiffness)
+        """From the warm start (applied with the density or the forces pass), Jacobi iterations until the mean error
+        is within ``tolerance`` (at least ``min_iterations``, at most the model's ``max_iterations``); returns
+        (iterations, mean error)."""
+        m = self.sim.model
         n = max(int(t.fluid_active_count.numpy()[0]), 1)
         iterations = 0
         while True:
@@ -517,8 +540,13 @@ class DFSPHSolver:
             ],
             outputs=[t.fluid_v, stiffness],
         )
+        self._apply_cloth(t)
+
+    def _apply_cloth(self, t):
+        """The reaction of the fluid's pressure increment (``stiffness_increment``) moves the cloth, which the next
+        iteration's prediction sees."""
+        sim, m = self.sim, self.sim.model
         if sim.coupling is not None:
-            # the reaction of this increment moves the cloth, which the next iteration's prediction sees
             sim.launcher.launch_whole(
                 apply_cloth_pressure_impulse,
                 sim.fluid_rows(),

@@ -37,6 +37,26 @@ def mass_gradient(p: FluidParams, share_j: float, scale: float, r: wp.vec3):
     return (share_j * p.particle_mass) * (scale * r)
 
 
+@wp.func
+def boundary_pressure_acceleration(
+    p: FluidParams,
+    k_i: float,
+    walls: wp.vec3,
+    d_cloth: float,
+    n_cloth: wp.vec3,
+    has_colliders: int,
+    fluid_collider_gradient: wp.array(dtype=wp.vec3),
+    i: int,
+    wall_gradient_table: wp.array(dtype=float),
+):
+    """The boundaries' share of the module's a_i for stiffness k_i [m/s^2 is -this]: BOUNDARY_PRESSURE k_i (B_walls
+    + B_cloth + B_colliders), with the box walls' gradient ``walls``; one expression for every pass that applies a
+    stiffness (``apply_pressure_velocity``, and the warm starts in ``compute_dfsph_density`` and
+    ``eval_dfsph_forces``), so that they agree to the bit."""
+    boundary = add_cloth_gradient(p, walls, d_cloth, n_cloth, wall_gradient_table)
+    return (BOUNDARY_PRESSURE * k_i) * (boundary + collider_gradient_at(has_colliders, fluid_collider_gradient, i))
+
+
 @wp.kernel
 def compute_dfsph_density(
     index_offset: int,
@@ -60,6 +80,10 @@ def compute_dfsph_density(
     corner_table: wp.array4d(dtype=float),
     corner_inv_step: float,
     neighbour_capacity: int,
+    warm: float,
+    dt: float,
+    fluid_v: wp.array(dtype=wp.vec3),
+    fluid_stiffness: wp.array(dtype=float),
     fluid_density: wp.array(dtype=float),
     fluid_alpha: wp.array(dtype=float),
     fluid_pressure: wp.array(dtype=float),
@@ -67,6 +91,9 @@ def compute_dfsph_density(
     fluid_neighbour_count: wp.array(dtype=int),
     fluid_neighbour_index: wp.array(dtype=int),
     fluid_neighbour_scale: wp.array(dtype=float),
+    fluid_v_out: wp.array(dtype=wp.vec3),
+    fluid_stiffness_out: wp.array(dtype=float),
+    stiffness_increment: wp.array(dtype=float),
 ):
     """Density [kg/m^3] (cubic spline, walls, cloth, colliders) and the DFSPH factor alpha [m^8/kg^2]; the pressure
     the coupling applies at the cloth is zero (the solvers apply it). The cloth yields to the pressure on it: the factor
@@ -81,12 +108,21 @@ def compute_dfsph_density(
     overflowed), and the box walls' gradient sum_b Psi_b grad W_ib [kg/m^4]: the positions do not change until the
     step's integration, so the solvers' iterations read these instead of searching the grid and the wall tables
     again. The passes form m_j grad W_ij from s_ij and the positions (``neighbour_gradient``) with the same
-    operations as here, so their sums are the same to the bit as with the vector stored, in half the list's bytes."""
+    operations as here, so their sums are the same to the bit as with the vector stored, in half the list's bytes.
+
+    And the divergence solver's warm start, which needs these gradients and not the velocities: the increment k_i =
+    ``warm`` times the last step's stiffness (``fluid_stiffness``, in cell order), which becomes the stiffness
+    (``fluid_stiffness_out``, ``stiffness_increment``), and v_i + dt a_i of its pressure into ``fluid_v_out`` (the
+    caller copies it to v: a second pass after a grown list starts from the same v). The same operations, in the
+    same order, as ``apply_warm_start`` and ``apply_pressure_velocity`` would do, one neighbour pass fewer."""
     i = wp.tid() + index_offset
     fluid_pressure[i] = 0.0
     fluid_neighbour_count[i] = 0
     if i >= active_count[0]:
         fluid_alpha[i] = 0.0
+        fluid_v_out[i] = fluid_v[i]
+        fluid_stiffness_out[i] = 0.0
+        stiffness_increment[i] = 0.0
         return
     xi = fluid_x[i]
     h2 = p.h * p.h
@@ -97,6 +133,8 @@ def compute_dfsph_density(
     count = int(0)
     base = i * neighbour_capacity
     share_i = neighbor_mass_share(p, fluid_mass_share, i)
+    k_i = warm * fluid_stiffness[i]
+    a = wp.vec3(0.0)
     begin, end = grid_neighbor_spans(grid, row_start, cell_offset, c)
     for k in range(9):
         for j in range(begin[k], end[k]):
@@ -112,6 +150,7 @@ def compute_dfsph_density(
                 g = mass_gradient(p, share_j, scale, r)
                 gradient_sum += g
                 gradient_square_sum += (share_i / share_j) * wp.dot(g, g)
+                a -= (k_i + warm * fluid_stiffness[j]) * g
                 if count < neighbour_capacity:
                     fluid_neighbour_index[base + count] = j
                     fluid_neighbour_scale[base + count] = scale
@@ -125,6 +164,12 @@ def compute_dfsph_density(
     n_cloth = cloth_normal_at(fluid_cloth_normal, i, d_cloth)
     walls = box_gradient(p, xi, wall_gradient_table, wall_edge_gradient_table, corner_table, corner_inv_step)
     fluid_wall_gradient[i] = walls
+    a -= boundary_pressure_acceleration(
+        p, k_i, walls, d_cloth, n_cloth, has_colliders, fluid_collider_gradient, i, wall_gradient_table
+    )
+    fluid_v_out[i] = fluid_v[i] + dt * a
+    fluid_stiffness_out[i] = 0.0 + k_i
+    stiffness_increment[i] = k_i
     boundary = add_cloth_gradient(p, walls, d_cloth, n_cloth, wall_gradient_table)
     if has_colliders != 0:
         rho += fluid_collider_density[i]
@@ -260,27 +305,11 @@ def apply_pressure_velocity(
         a -= (ki + stiffness_increment[j]) * g
     d_cloth = fluid_cloth_distance[i]
     n_cloth = cloth_normal_at(fluid_cloth_normal, i, d_cloth)
-    boundary = add_cloth_gradient(p, fluid_wall_gradient[i], d_cloth, n_cloth, wall_gradient_table)
-    a -= (BOUNDARY_PRESSURE * ki) * (boundary + collider_gradient_at(has_colliders, fluid_collider_gradient, i))
+    a -= boundary_pressure_acceleration(
+        p, ki, fluid_wall_gradient[i], d_cloth, n_cloth, has_colliders, fluid_collider_gradient, i, wall_gradient_table
+    )
     fluid_v[i] = fluid_v[i] + dt * a
     fluid_stiffness[i] = fluid_stiffness[i] + ki
-
-
-@wp.kernel
-def apply_warm_start(
-    index_offset: int,
-    active_count: wp.array(dtype=int),
-    warm: float,
-    fluid_stiffness: wp.array(dtype=float),
-    stiffness_increment: wp.array(dtype=float),
-):
-    """The first increment is ``warm`` of the last step's stiffness; the stiffness restarts from zero."""
-    i = wp.tid() + index_offset
-    k = float(0.0)
-    if i < active_count[0]:
-        k = warm * fluid_stiffness[i]
-    stiffness_increment[i] = k
-    fluid_stiffness[i] = 0.0
 
 
 @wp.kernel
@@ -300,18 +329,34 @@ def apply_stiffness_order(
 
 
 @wp.kernel
-def integrate_fluid_velocity(
+def integrate_dfsph_velocity(
     index_offset: int,
     active_count: wp.array(dtype=int),
-    fluid_acceleration: wp.array(dtype=wp.vec3),
     dt: float,
+    warm: float,
+    fluid_acceleration: wp.array(dtype=wp.vec3),
+    has_colliders: int,
+    fluid_collider_acceleration: wp.array(dtype=wp.vec3),
+    fluid_pressure_acceleration: wp.array(dtype=wp.vec3),
     fluid_v: wp.array(dtype=wp.vec3),
+    fluid_stiffness: wp.array(dtype=float),
+    stiffness_increment: wp.array(dtype=float),
 ):
-    """v* = v + dt a for the non-pressure forces."""
+    """v* = v + dt a for the non-pressure forces (the fluid's and the colliders'), then the constant-density solver's
+    warm start: the increment ``warm`` k_i of the last step's stiffness, which becomes the stiffness, and v += dt a_p
+    of its pressure (``eval_dfsph_forces``)."""
     i = wp.tid() + index_offset
     if i >= active_count[0]:
+        stiffness_increment[i] = 0.0
+        fluid_stiffness[i] = 0.0
         return
-    fluid_v[i] = fluid_v[i] + fluid_acceleration[i] * dt
+    v = fluid_v[i] + fluid_acceleration[i] * dt
+    if has_colliders != 0:
+        v = v + fluid_collider_acceleration[i] * dt
+    fluid_v[i] = v + dt * fluid_pressure_acceleration[i]
+    k = warm * fluid_stiffness[i]
+    stiffness_increment[i] = k
+    fluid_stiffness[i] = 0.0 + k
 
 
 @wp.kernel
@@ -358,21 +403,38 @@ def eval_dfsph_forces(
     add_coupling: int,
     wall_viscosity_table: wp.array(dtype=float),
     wall_pressure_table: wp.array(dtype=float),
+    warm: float,
+    fluid_stiffness: wp.array(dtype=float),
+    fluid_wall_gradient: wp.array(dtype=wp.vec3),
+    fluid_cloth_distance: wp.array(dtype=float),
+    fluid_cloth_normal: wp.array(dtype=wp.vec3),
+    has_colliders: int,
+    fluid_collider_gradient: wp.array(dtype=wp.vec3),
+    wall_gradient_table: wp.array(dtype=float),
     neighbour_capacity: int,
     fluid_neighbour_count: wp.array(dtype=int),
     fluid_neighbour_index: wp.array(dtype=int),
+    fluid_neighbour_scale: wp.array(dtype=float),
     fluid_acceleration: wp.array(dtype=wp.vec3),
+    fluid_pressure_acceleration: wp.array(dtype=wp.vec3),
 ):
     """The non-pressure acceleration [m/s^2]: viscosity (eq. 2, ``fluid.wcsph.eval_fluid_forces``'s term), gravity
     and the box walls' penalty and viscosity, over the step's neighbour lists; with ``add_coupling`` added to the
-    coupling's acceleration, already there. The pressure is the solvers' (zero here)."""
+    coupling's acceleration, already there. The pressure is the solvers' (zero here).
+
+    And the pressure acceleration a_p [m/s^2] of the constant-density solver's warm start, ``warm`` times the last
+    step's stiffness (``fluid_stiffness``), which depends on the gradients and not on the velocities: the same
+    operations, in the same order, as ``apply_pressure_velocity`` would do on that increment, one neighbour pass
+    fewer (``integrate_dfsph_velocity`` applies it)."""
     i = wp.tid() + index_offset
     if i >= active_count[0]:
         return
     xi = fluid_x[i]
     vi = fluid_v[i]
     rho_i = fluid_density[i]
+    k_i = warm * fluid_stiffness[i]
     a_viscous = wp.vec3(0.0)
+    a_pressure = wp.vec3(0.0)
     base = i * neighbour_capacity
     for s in range(fluid_neighbour_count[i]):
         j = fluid_neighbour_index[base + s]
@@ -382,11 +444,18 @@ def eval_dfsph_forces(
         a_viscous += (share * viscosity_laplacian(d, p.h, p.viscosity_coefficient) / fluid_density[j]) * (
             fluid_v[j] - vi
         )
+        a_pressure -= (k_i + warm * fluid_stiffness[j]) * mass_gradient(p, share, fluid_neighbour_scale[base + s], r)
     a = p.particle_mass * ((p.viscosity / rho_i) * a_viscous) + p.gravity
     a += box_wall_acceleration(p, xi, vi, rho_i, 0.0, wall_viscosity_table, wall_pressure_table)
     if add_coupling != 0:
         a += fluid_acceleration[i]
     fluid_acceleration[i] = a
+    d_cloth = fluid_cloth_distance[i]
+    n_cloth = cloth_normal_at(fluid_cloth_normal, i, d_cloth)
+    a_pressure -= boundary_pressure_acceleration(
+        p, k_i, fluid_wall_gradient[i], d_cloth, n_cloth, has_colliders, fluid_collider_gradient, i, wall_gradient_table
+    )
+    fluid_pressure_acceleration[i] = a_pressure
 
 
 @wp.kernel
@@ -437,9 +506,8 @@ row_kernel(compute_fluid_cloth_boundary, chunks_per_thread=4)
 row_kernel(compute_fluid_cloth_velocity, chunks_per_thread=4)
 row_kernel(compute_fluid_collider_boundary)
 for _kernel in (
-    apply_warm_start,
     apply_stiffness_order,
-    integrate_fluid_velocity,
+    integrate_dfsph_velocity,
     integrate_fluid_position,
     compute_dfsph_pressure,
 ):
