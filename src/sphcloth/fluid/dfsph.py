@@ -25,10 +25,10 @@ Both start from half their last step's stiffness (warm start; the stiffness arra
 sort). A warm start's pressure needs the gradients and the stiffness, not the velocities, so it is summed in a pass that
 reads the neighbours anyway: the divergence solver's in the density pass, the constant-density solver's in the
 non-pressure forces' (the same operations in the same order as a pass of its own, one pass fewer each: pour at 65,536
-particles, 20 frames in, 8 % less wall time a step in alternated blocks of steps, the states the same to the bit).
-Density and gradient are the cubic spline's (``sph_kernels.cubic_spline``), so that the predicted density change is the
-derivative of the density summed. Boundaries (``fluid.dfsph_boundary``) are Akinci-style virtual particles on the rest
-lattice behind each surface, summed into tables by distance: density and gradient for the box's planes, edges and
+particles, 20 frames in, 4-8 % less wall time a step, ``benchmarks/compare_revisions.py``; the states the same to the
+bit). Density and gradient are the cubic spline's (``sph_kernels.cubic_spline``), so that the predicted density change
+is the derivative of the density summed. Boundaries (``fluid.dfsph_boundary``) are Akinci-style virtual particles on the
+rest lattice behind each surface, summed into tables by distance: density and gradient for the box's planes, edges and
 corners, through the coupling's closest distance, normal and velocity per particle (``coupling.boundary``) for the
 cloth, and each collider as a plane at its signed distance, moving with its surface. The cloth's boundary terms are
 pressure forces on the fluid; their reaction goes to the cloth's vertices (eq. 10-11) by the coupling's weights. The
