@@ -241,8 +241,8 @@ class DFSPHSolver:
             inputs=[sim.fluid_grid.sorted_index, self.divergence_stiffness, self.density_stiffness],
             outputs=[a, b],
         )
-        # the density pass reads the last divergence stiffness from a and writes the warm start's over the old array
-        self._last_divergence_stiffness = a
+        # the density pass reads the last divergence stiffness from a (the spare now) and writes the warm start's over
+        # the old array
         self._spare = (a, self.density_stiffness)
         self.density_stiffness = b
         if sim.coupling is not None:
@@ -336,7 +336,7 @@ class DFSPHSolver:
                 WARM_START,
                 sim.dt,
                 t.fluid_v,
-                self._last_divergence_stiffness,
+                self._spare[0],  # the last divergence stiffness, in cell order (``compute_density``)
             ],
             outputs=[
                 sim.fluid_density,

@@ -39,22 +39,13 @@ def mass_gradient(p: FluidParams, share_j: float, scale: float, r: wp.vec3):
 
 @wp.func
 def boundary_pressure_acceleration(
-    p: FluidParams,
-    k_i: float,
-    walls: wp.vec3,
-    d_cloth: float,
-    n_cloth: wp.vec3,
-    has_colliders: int,
-    fluid_collider_gradient: wp.array(dtype=wp.vec3),
-    i: int,
-    wall_gradient_table: wp.array(dtype=float),
+    k_i: float, walls_cloth: wp.vec3, has_colliders: int, fluid_collider_gradient: wp.array(dtype=wp.vec3), i: int
 ):
     """The boundaries' share of the module's a_i for stiffness k_i [m/s^2 is -this]: BOUNDARY_PRESSURE k_i (B_walls
-    + B_cloth + B_colliders), with the box walls' gradient ``walls``; one expression for every pass that applies a
-    stiffness (``apply_pressure_velocity``, and the warm starts in ``compute_dfsph_density`` and
-    ``eval_dfsph_forces``), so that they agree to the bit."""
-    boundary = add_cloth_gradient(p, walls, d_cloth, n_cloth, wall_gradient_table)
-    return (BOUNDARY_PRESSURE * k_i) * (boundary + collider_gradient_at(has_colliders, fluid_collider_gradient, i))
+    + B_cloth + B_colliders), with ``walls_cloth`` = B_walls + B_cloth (``add_cloth_gradient``); one expression for
+    every pass that applies a stiffness (``apply_pressure_velocity``, and the warm starts in ``compute_dfsph_density``
+    and ``eval_dfsph_forces``), so that they agree to the bit."""
+    return (BOUNDARY_PRESSURE * k_i) * (walls_cloth + collider_gradient_at(has_colliders, fluid_collider_gradient, i))
 
 
 @wp.kernel
@@ -114,7 +105,7 @@ def compute_dfsph_density(
     ``warm`` times the last step's stiffness (``fluid_stiffness``, in cell order), which becomes the stiffness
     (``fluid_stiffness_out``, ``stiffness_increment``), and v_i + dt a_i of its pressure into ``fluid_v_out`` (the
     caller copies it to v: a second pass after a grown list starts from the same v). The same operations, in the
-    same order, as ``apply_warm_start`` and ``apply_pressure_velocity`` would do, one neighbour pass fewer."""
+    same order, as a warm start of its own and ``apply_pressure_velocity`` would do, one neighbour pass fewer."""
     i = wp.tid() + index_offset
     fluid_pressure[i] = 0.0
     fluid_neighbour_count[i] = 0
@@ -164,13 +155,11 @@ def compute_dfsph_density(
     n_cloth = cloth_normal_at(fluid_cloth_normal, i, d_cloth)
     walls = box_gradient(p, xi, wall_gradient_table, wall_edge_gradient_table, corner_table, corner_inv_step)
     fluid_wall_gradient[i] = walls
-    a -= boundary_pressure_acceleration(
-        p, k_i, walls, d_cloth, n_cloth, has_colliders, fluid_collider_gradient, i, wall_gradient_table
-    )
+    boundary = add_cloth_gradient(p, walls, d_cloth, n_cloth, wall_gradient_table)
+    a -= boundary_pressure_acceleration(k_i, boundary, has_colliders, fluid_collider_gradient, i)
     fluid_v_out[i] = fluid_v[i] + dt * a
     fluid_stiffness_out[i] = 0.0 + k_i
     stiffness_increment[i] = k_i
-    boundary = add_cloth_gradient(p, walls, d_cloth, n_cloth, wall_gradient_table)
     if has_colliders != 0:
         rho += fluid_collider_density[i]
         boundary += fluid_collider_gradient[i]
@@ -305,9 +294,8 @@ def apply_pressure_velocity(
         a -= (ki + stiffness_increment[j]) * g
     d_cloth = fluid_cloth_distance[i]
     n_cloth = cloth_normal_at(fluid_cloth_normal, i, d_cloth)
-    a -= boundary_pressure_acceleration(
-        p, ki, fluid_wall_gradient[i], d_cloth, n_cloth, has_colliders, fluid_collider_gradient, i, wall_gradient_table
-    )
+    boundary = add_cloth_gradient(p, fluid_wall_gradient[i], d_cloth, n_cloth, wall_gradient_table)
+    a -= boundary_pressure_acceleration(ki, boundary, has_colliders, fluid_collider_gradient, i)
     fluid_v[i] = fluid_v[i] + dt * a
     fluid_stiffness[i] = fluid_stiffness[i] + ki
 
@@ -452,9 +440,8 @@ def eval_dfsph_forces(
     fluid_acceleration[i] = a
     d_cloth = fluid_cloth_distance[i]
     n_cloth = cloth_normal_at(fluid_cloth_normal, i, d_cloth)
-    a_pressure -= boundary_pressure_acceleration(
-        p, k_i, fluid_wall_gradient[i], d_cloth, n_cloth, has_colliders, fluid_collider_gradient, i, wall_gradient_table
-    )
+    boundary = add_cloth_gradient(p, fluid_wall_gradient[i], d_cloth, n_cloth, wall_gradient_table)
+    a_pressure -= boundary_pressure_acceleration(k_i, boundary, has_colliders, fluid_collider_gradient, i)
     fluid_pressure_acceleration[i] = a_pressure
 
 
