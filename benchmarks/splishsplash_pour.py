@@ -3,7 +3,7 @@ wall seconds per simulated second compare with ``python benchmarks/water_pour.py
 
     python3 -m venv --copies ENV && ENV/bin/pip install pysplishsplash==2.19.0   # not a dependency of sphcloth
     LD_PRELOAD=/usr/lib/x86_64-linux-gnu/libGLdispatch.so.0 python benchmarks/splishsplash_pour.py OUT \\
-        [--particles 65536] [--time 1.0] [--boundary 2] [--viscosity 1e-6] [--repeats 1]
+        [--particles 65536] [--time 1.0] [--boundary 2] [--viscosity 1e-6] [--repeats 1] [--paced FRAME_RATE]
 
 pour-water's box is [-0.8, 0.8] x [-0.8, 0.8] x [0, 1] m (z up) with a nozzle of radius 5 cm at (0.05, 0, 0.9) pouring
 down at 1.5 m/s, particles at a spacing of 6 mm (radius 3 mm), water's viscosity, at most PARTICLES of them. Here y is
@@ -15,7 +15,12 @@ m^2/s. Each run prints its wall time, the particles emitted by the end, the fast
 its steps and iterations; then the median over the runs and a JSON line. The emitter's geometry is read from
 ``resources/`` beside the interpreter's real path, hence ``--copies``; the box's volume map is built once (minutes) and
 kept in OUT/Cache, outside the timed runs. pysplishsplash segfaults when numpy is imported first, and without the
-LD_PRELOAD where the system's libGLX clashes with the wheel's."""
+LD_PRELOAD where the system's libGLX clashes with the wheel's.
+
+``--paced FRAME_RATE`` (``benchmarks/splishsplash_paired.py`` drives it): one run, frame by frame in turn with another
+process. It prints ``ready`` once initialised, then waits for a line on stdin before each frame of 1 / FRAME_RATE
+simulated seconds and prints that frame's wall seconds and particle count as a JSON line after it, so each process
+has the machine to itself while it steps and a drift of the machine's speed slows both alike."""
 
 import pysplishsplash  # noqa: F401, I001 (before numpy: see above)
 
@@ -23,6 +28,7 @@ import argparse
 import json
 import math
 import statistics
+import sys
 import time
 
 import numpy as np
@@ -59,9 +65,38 @@ def scene(a) -> dict:
     }
 
 
+class Pacer:
+    """Stops after each frame of ``frame_rate``: reports the frame's wall time on stdout, waits for a line on stdin
+    (``--paced``); called after every step (``StepCounter``'s ``then``)."""
+
+    def __init__(self, fm, clock, frame_rate: float):
+        self.fm, self.clock, self.frame_rate = fm, clock, frame_rate
+        self.frame = 0
+        self.resumed = 0.0
+
+    def wait(self):
+        if not sys.stdin.readline():
+            raise SystemExit(0)  # the driver is gone
+        self.resumed = time.perf_counter()
+
+    def __call__(self):
+        # SPlisHSPlasH's time is a float sum of steps: a frame ends at the step that reaches its end to a microsecond
+        if self.clock.getTime() < (self.frame + 1) / self.frame_rate - 1e-6:
+            return
+        wall = time.perf_counter() - self.resumed
+        self.frame += 1
+        report = {"frame": self.frame, "wall_s": wall, "time": self.clock.getTime()}
+        print(json.dumps({**report, "particles": self.fm.numActiveParticles()}), flush=True)
+        self.wait()
+
+
 def run_once(a, out: str) -> dict:
     base, fm, clock = start(out, scene(a))
-    counter = StepCounter(base)
+    pacer = Pacer(fm, clock, a.paced) if a.paced else None
+    counter = StepCounter(base, then=pacer)
+    if pacer:
+        print("ready", flush=True)
+        pacer.wait()
     started = time.time()
     base.runSimulation()
     wall = time.time() - started
@@ -88,6 +123,7 @@ def main():
     parser.add_argument("--boundary", type=int, default=2, help="0 Akinci 2012, 2 Bender 2019 volume maps")
     parser.add_argument("--viscosity", type=float, default=1e-6)
     parser.add_argument("--repeats", type=int, default=1)
+    parser.add_argument("--paced", type=float, help="frame rate: one run, a frame at a time on stdin's cue")
     add_data_argument(parser)
     a = parser.parse_args()
     runs = []

@@ -21,7 +21,38 @@ def count_all(visits: wp.array(dtype=int)):
     wp.atomic_add(visits, 0, 1)
 
 
+@wp.struct
+class Scale:
+    factor: float
+
+
+@wp.kernel
+def apply_scaled_add(index_offset: int, amount: float, scale: Scale, flag: int, values: wp.array(dtype=float)):
+    i = wp.tid() + index_offset
+    values[i] = values[i] + amount * scale.factor + float(flag)
+
+
 row_kernel(count_row_visits)
+row_kernel(apply_scaled_add)
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_replayed_launch_sees_new_floats_and_struct_fields(threads):
+    # a float that changes every launch (the CFL step's dt) is set into the recorded commands, and a struct's fields
+    # are read when the launch runs: each launch adds its own amount * factor (+ flag), with one recording per int
+    launcher = StepLauncher("cpu", threads, min_split_rows=64)
+    values = wp.zeros(1000, dtype=float, device="cpu")
+    scale = Scale()
+    expected = 0.0
+    for k in range(6):
+        scale.factor = float(k % 3 + 1)
+        amount, flag = 0.25 * (k + 1), k % 2
+        launcher.launch_rows(apply_scaled_add, 1000, inputs=[amount, scale, flag], outputs=[values])
+        expected += amount * scale.factor + flag
+        np.testing.assert_array_equal(values.numpy(), np.full(1000, expected, dtype=np.float32))
+    # one recording per flag value (ints select commands, floats and the struct's fields do not)
+    assert len(launcher._recorded) == 2
+    launcher.close()
 
 
 @pytest.mark.parametrize("threads", [1, 2, 3])

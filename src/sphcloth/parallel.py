@@ -19,9 +19,14 @@ eq. 5 search 3.64 ms in halves, 2.68 dealt in eighths; the density 27.0 -> 23.2 
 replayed launch, so kernels of evenly spread work take one chunk per thread and the neighbour passes two. ``run_beside``
 runs two independent stretches of the step side by side, each on one thread (the fluid's radix sort beside the cloth's
 grid; the fluid's and the cloth's integration side by side measured no gain).
-The key of a recorded command holds each array's data pointer and shape and each struct's bytes, so a changed
-parameter struct or a reallocated array records anew. On CUDA each launch is issued whole, as ``wp.launch`` (a frame
-of steps is captured as a CUDA graph there).
+The key of a recorded command holds each array's data pointer and shape, each int's value and each struct's ctypes
+object, so a reallocated array or another struct records anew. A float argument (the step's dt, which the CFL limit
+changes every step) is not in the key: a replay whose float differs from the recorded one sets it into the commands
+(``Launch.set_param_at_index``, a few microseconds), and a struct needs nothing, since a CPU launch passes its ctypes
+object by value when it runs and so sees its fields as they are then (``Simulator.set_dt`` writes dt into the
+parameter struct). Keyed by their values, both recorded the step's dt-dependent launches anew every step: 33 commands
+of 28 us or more each, and a full table cleared every few steps, at pour's 65,536 particles. On CUDA each launch is
+issued whole, as ``wp.launch`` (a frame of steps is captured as a CUDA graph there).
 """
 
 from __future__ import annotations
@@ -63,16 +68,40 @@ def default_thread_count() -> int:
 
 
 def _arg_key(value):
+    """What of a launch argument selects its recorded commands (see the module notes); ``float`` for a float."""
     if isinstance(value, wp.array):
         return (value.ptr, value.shape)
-    if isinstance(value, (int, float, bool)):
+    if isinstance(value, float):
+        return float
+    if isinstance(value, (int, bool)):
         return (type(value), value)
     if isinstance(value, ctypes.Array):  # Warp vectors and matrices: their bytes (iterating one costs ~10 us)
         return (type(value), bytes(value))
     ctype = getattr(value, "_ctype", None)
-    if ctype is not None:  # a wp.struct instance: its packed bytes
-        return bytes(ctype)
+    if ctype is not None:  # a wp.struct instance: its ctypes object, which the recorded commands hold (so its id
+        return ("struct", id(ctype))  # stays unique while they exist) and pass as it is at each launch
     return id(value)
+
+
+class _Recorded:
+    """A launch's recorded commands, one per chunk, and the float arguments they hold by position."""
+
+    __slots__ = ("commands", "floats")
+
+    def __init__(self, commands: list, args: list):
+        self.commands = commands
+        self.floats = {k: v for k, v in enumerate(args) if isinstance(v, float)}
+
+    def update(self, args: list, shift: int) -> list:
+        """The commands, with any float argument that differs from theirs set into them (``shift``: the kernel's
+        arguments before ``args``)."""
+        for k, old in self.floats.items():
+            value = args[k]
+            if value != old:
+                for command in self.commands:
+                    command.set_param_at_index(k + shift, value)
+                self.floats[k] = value
+        return self.commands
 
 
 class StepLauncher:
@@ -98,23 +127,25 @@ class StepLauncher:
         return [(start, min(size, dim - start)) for start in range(0, dim, size)]
 
     def _commands(self, kernel, chunks, inputs: list, outputs: list, offset: bool) -> list:
-        key = (id(kernel), tuple(chunks), *map(_arg_key, inputs), *map(_arg_key, outputs))
-        commands = self._recorded.get(key)
-        if commands is None:
-            if len(self._recorded) >= _MAX_RECORDED:
-                self._recorded.clear()
-            commands = [
-                wp.launch(
-                    kernel,
-                    dim=n,
-                    inputs=[start, *inputs] if offset else inputs,
-                    outputs=outputs,
-                    device=self.device,
-                    record_cmd=True,
-                )
-                for start, n in chunks
-            ]
-            self._recorded[key] = commands
+        args = [*inputs, *outputs]
+        key = (id(kernel), tuple(chunks), *map(_arg_key, args))
+        recorded = self._recorded.get(key)
+        if recorded is not None:
+            return recorded.update(args, int(offset))
+        if len(self._recorded) >= _MAX_RECORDED:
+            self._recorded.clear()
+        commands = [
+            wp.launch(
+                kernel,
+                dim=n,
+                inputs=[start, *inputs] if offset else inputs,
+                outputs=outputs,
+                device=self.device,
+                record_cmd=True,
+            )
+            for start, n in chunks
+        ]
+        self._recorded[key] = _Recorded(commands, args)
         return commands
 
     def launch_rows(self, kernel, dim: int, inputs: list, outputs: list):
