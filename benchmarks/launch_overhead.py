@@ -1,5 +1,7 @@
-"""Host-side cost of one CPU kernel launch: plain ``wp.launch``, a replayed recorded command, and a launch split into
-halves over two threads (the calling thread runs one half), for a kernel that does almost nothing.
+"""Host-side cost of one CPU kernel launch: plain ``wp.launch``, a replayed recorded command, a launch split into
+halves over two threads (the calling thread runs one half) through a ``ThreadPoolExecutor`` and through the
+launcher's two-lock worker (``parallel._Worker``), and ``StepLauncher.launch_rows``, for a kernel that does almost
+nothing; then the bare round trip of handing an empty task to the other thread and joining it, both ways.
 
 Usage: python benchmarks/launch_overhead.py [REPEATS]   (prints microseconds per launch, median of 5 batches)
 """
@@ -11,7 +13,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import warp as wp
 
-from sphcloth.parallel import StepLauncher, row_kernel
+from sphcloth.parallel import StepLauncher, _Worker, row_kernel
 
 
 @wp.kernel
@@ -46,21 +48,51 @@ def measure(n: int, repeats: int, pool: ThreadPoolExecutor) -> str:
         first.launch()
         f.result()
 
+    worker = _Worker()
+
+    def split_worker():
+        worker.submit(second.launch)
+        first.launch()
+        worker.wait()
+
     launcher = StepLauncher("cpu", 2, min_split_rows=1)
     plain = per_call_us(lambda: wp.launch(apply_increment, dim=n, inputs=[0], outputs=[a], device="cpu"), repeats)
     replay = per_call_us(whole.launch, repeats)
     halves = per_call_us(split, repeats) if n > 1 else float("nan")
+    halves_worker = per_call_us(split_worker, repeats) if n > 1 else float("nan")
+    worker.close()
     rows = per_call_us(lambda: launcher.launch_rows(apply_increment, n, [], [a]), repeats)
     launcher.close()
-    return f"{n:<9} {plain:15.1f}  {replay:8.1f}  {halves:20.1f}  {rows:20.1f}"
+    return f"{n:<9} {plain:15.1f}  {replay:8.1f}  {halves:13.1f}  {halves_worker:13.1f}  {rows:20.1f}"
+
+
+def round_trips(repeats: int, pool: ThreadPoolExecutor) -> str:
+    worker = _Worker()
+
+    def through_worker():
+        worker.submit(_nothing)
+        worker.wait()
+
+    locks = per_call_us(through_worker, repeats)
+    worker.close()
+    return (
+        f"an empty task handed over and joined: {per_call_us(lambda: pool.submit(_nothing).result(), repeats):.1f} us \
+through the pool, {locks:.1f} us through the two-lock worker"
+    )
+
+
+def _nothing():
+    return None
 
 
 def main(repeats: int) -> None:
     wp.init()
     pool = ThreadPoolExecutor(1)
-    print("rows      plain wp.launch  recorded  recorded, split in 2  StepLauncher.launch_rows (2 threads)")
+    print("                                   split in 2 through")
+    print("rows      plain wp.launch  recorded  the pool       the worker     StepLauncher.launch_rows (2 threads)")
     for n in (2, 4096, 16384, 65536):
         print(measure(n, repeats, pool))
+    print(round_trips(repeats, pool))
     pool.shutdown()
 
 

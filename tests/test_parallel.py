@@ -61,10 +61,45 @@ def test_every_row_launched_once(threads, dim):
     # chunks dealt round-robin over threads must tile [0, dim) with no gap and no overlap: each row counted once
     launcher = StepLauncher("cpu", threads, min_split_rows=64)
     visits = wp.zeros(dim, dtype=int, device="cpu")
-    for _ in range(3):  # the recorded commands are replayed from the second launch on
+    for _ in range(3):  # the recorded commands are replayed from the second launch on, at the balance's ranges
         launcher.launch_rows(count_row_visits, dim, inputs=[], outputs=[visits])
     launcher.close()
     np.testing.assert_array_equal(visits.numpy(), np.full(dim, 3))
+
+
+def test_balance_moves_the_cut_towards_equal_end_times():
+    # two threads on halves of 1,024 rows, the worker three times slower a row: the rows' cost is even within each
+    # half (1 ms over rows 0-511, 3 ms over 512-1023), so both end together with the cut where the cost reaches half of
+    # the 4 ms, at row 512 + 512 / 3; one launch moves the cut half way there
+    balance = parallel._Balance(2)
+    ranges = balance.ranges(1024)
+    assert ranges == [(0, 512), (512, 512)]
+    balance.update(1024, ranges, [(0.0, 1.0e-3), (0.0, 3.0e-3)])
+    target = (512 + 512 / 3) / 1024
+    assert balance.cuts[1] == pytest.approx(0.5 + parallel.BALANCE_DAMPING * (target - 0.5))
+
+
+def test_balance_gives_a_late_worker_fewer_rows():
+    # even work, 2 us a row, on a worker that starts 1 ms after the calling thread: both end together when the calling
+    # thread has 1 ms of rows more, 512 + 250 of 1,024 (the fixed point of the cuts)
+    balance = parallel._Balance(2)
+    for _ in range(40):
+        ranges = balance.ranges(1024)
+        (_, n0), (_, n1) = ranges
+        balance.update(1024, ranges, [(0.0, n0 * 2.0e-6), (1.0e-3, 1.0e-3 + n1 * 2.0e-6)])
+    start = balance.ranges(1024)[1][0]
+    assert abs(start - 762) <= 4  # within the cuts' quantum, 1,024 / 256 rows
+
+
+def test_balanced_ranges_tile_the_rows():
+    # whatever the cuts, the ranges cover [0, dim) in order, each at least a row
+    balance = parallel._Balance(3)
+    for cuts in ([0.0, 0.0, 0.0, 1.0], [0.0, 1.0, 1.0, 1.0], [0.0, 0.2, 0.9, 1.0], [0.0, 0.5, 0.4, 1.0]):
+        balance.cuts = cuts
+        for dim in (3, 4, 257, 65536):
+            ranges = balance.ranges(dim)
+            assert [start for start, _ in ranges] == [0] + [s + n for s, n in ranges[:-1]]
+            assert sum(n for _, n in ranges) == dim and min(n for _, n in ranges) >= 1
 
 
 def test_scatter_kernel_cannot_be_split():
@@ -78,10 +113,11 @@ def test_scatter_kernel_cannot_be_split():
 
 
 def test_split_coupled_steps_are_bit_identical(monkeypatch):
-    # every row kernel split into chunks of 64 rows over three threads, against one thread: a gather computes each row
-    # alone, so the frames must agree to the bit (a split scatter or a missed row would not)
+    # every row kernel split into ranges of at least 64 rows over three threads (cut where the balance moves them),
+    # against one thread: a gather computes each row alone, so the frames must agree to the bit (a split scatter or a
+    # missed row would not)
     for kernel_id in list(parallel._ROW_KERNELS):
-        monkeypatch.setitem(parallel._ROW_KERNELS, kernel_id, (64, None))
+        monkeypatch.setitem(parallel._ROW_KERNELS, kernel_id, 64)
     model = bench_builder(load_scene("two-sheets"), 4096).finalize("cpu")
     states = []
     for threads in (1, 3):

@@ -256,10 +256,10 @@ def apply_point_order(
     sorted_points[i] = points[sorted_index[i]]
 
 
-row_kernel(compute_cell_keys, min_split_rows=LIGHT_SPLIT_ROWS, chunks_per_thread=1)
-row_kernel(apply_removed_keys, min_split_rows=LIGHT_SPLIT_ROWS, chunks_per_thread=1)
-row_kernel(compute_cell_start, min_split_rows=1, chunks_per_thread=1)  # thread c writes the entries of chunk c only
-row_kernel(apply_point_order, min_split_rows=LIGHT_SPLIT_ROWS, chunks_per_thread=1)
+row_kernel(compute_cell_keys, min_split_rows=LIGHT_SPLIT_ROWS)
+row_kernel(apply_removed_keys, min_split_rows=LIGHT_SPLIT_ROWS)
+row_kernel(compute_cell_start, min_split_rows=1)  # thread c writes the entries of chunk c only
+row_kernel(apply_point_order, min_split_rows=LIGHT_SPLIT_ROWS)
 
 
 def _wrap_period(cells: int, most: int) -> int:

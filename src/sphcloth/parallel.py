@@ -7,26 +7,35 @@ issued from several Python threads runs in parallel. That is only correct for ke
 read-modify-writes are not atomic on CPU, cannot be split by mistake; scatters go through ``launch_whole``.
 
 Overheads, measured on this project's 2-core CPU machine (``benchmarks/launch_overhead.py``): a plain ``wp.launch``
-costs about 28 us of Python argument packing, a replayed ``wp.Launch`` command about 5 us, and handing one chunk to a
-worker thread (submit, wake, join) about 80-100 us. So on CPU every launch is recorded once per distinct argument list
-and replayed, the calling thread runs its share itself, and a launch is split only into chunks of at least
-``min_split_rows`` rows (a kernel of a few nanoseconds a row declares ``LIGHT_SPLIT_ROWS``: the fluid's symplectic
-Euler over 65,536 rows took 0.69 ms whole and 0.44 in two halves, over 16,384 rows 0.19 either way). A split launch
-is dealt round-robin in a few chunks per thread (``CHUNKS_PER_THREAD``, or the kernel's own): rows in order are cells
-in order, and the work of a row depends on where it lies (the fluid near the cloth searches for its triangle, the
-fluid in the bulk has more neighbours), so contiguous halves left one thread the heavy layers (pour at 65,536: the
-eq. 5 search 3.64 ms in halves, 2.68 dealt in eighths; the density 27.0 -> 23.2 in quarters). Each chunk costs a
-replayed launch, so kernels of evenly spread work take one chunk per thread and the neighbour passes two. ``run_beside``
-runs two independent stretches of the step side by side, each on one thread (the fluid's radix sort beside the cloth's
-grid; the fluid's and the cloth's integration side by side measured no gain).
-The key of a recorded command holds each array's data pointer and shape, each int's value and each struct's ctypes
-object, so a reallocated array or another struct records anew. A float argument (the step's dt, which the CFL limit
-changes every step) is not in the key: a replay whose float differs from the recorded one sets it into the commands
-(``Launch.set_param_at_index``, a few microseconds), and a struct needs nothing, since a CPU launch passes its ctypes
-object by value when it runs and so sees its fields as they are then (``Simulator.set_dt`` writes dt into the
-parameter struct). Keyed by their values, both recorded the step's dt-dependent launches anew every step: 33 commands
-of 28 us or more each, and a full table cleared every few steps, at pour's 65,536 particles. On CUDA each launch is
-issued whole, as ``wp.launch`` (a frame of steps is captured as a CUDA graph there).
+costs about 15-28 us of Python argument packing, a replayed ``wp.Launch`` command about 3-6 us, and a replayed launch
+split in halves over two threads 70-160 us (the hand-over to the worker thread, its wake-up and the join; through the
+two locks of ``_Worker`` 68-158 us against 86-176 through a ``ThreadPoolExecutor``'s submit and result, in two runs).
+So on CPU every launch is recorded once per distinct argument list and replayed, the calling thread runs its share
+itself, and a launch is split only into ranges of at least ``min_split_rows`` rows (a kernel of a few nanoseconds a
+row declares ``LIGHT_SPLIT_ROWS``: the fluid's symplectic Euler over 65,536 rows took 0.69 ms whole and 0.44 in two
+halves, over 16,384 rows 0.19 either way).
+
+Balance. A split launch gives each thread one contiguous range of rows, and where the ranges are cut follows the
+threads' times on the kernel's last launch (``_Balance``): the work of a row depends on where it lies (rows in order
+are cells in order; the fluid near the cloth searches for its triangle, a pool has more neighbours than a jet), a
+worker starts some 50-150 us after the calling thread, and on a shared host one core may lose time to the host
+(steal) for seconds. Each launch measures each thread's start and end, takes the cost of a thread's rows as even over
+them, and moves each cut half way to where all threads would have ended together. Until stop 31 a launch was dealt
+round-robin in two fixed chunks a thread (four for the cloth searches), which spread the layers of uneven work but
+not a late or slowed thread; pour at 65,536 particles, 20 frames in, blocks of steps alternating: 0.98 and 0.975 the
+time a step (the workers' locks instead of the pool, alone: 0.98). ``run_beside`` runs two independent stretches of
+the step side by side, each on one thread (the fluid's radix sort beside the cloth's grid).
+
+Recording. The key of a recorded command holds each array's data pointer and shape, each int's value and each
+struct's ctypes object, so a reallocated array or another struct records anew. A float argument (the step's dt, which
+the CFL limit changes every step) is not in the key: a replay whose float differs from the recorded one sets it into
+the commands (``Launch.set_param_at_index``, a few microseconds), and a struct needs nothing, since a CPU launch passes
+its ctypes object by value when it runs and so sees its fields as they are then (``Simulator.set_dt`` writes dt into
+the parameter struct). Keyed by their values, both recorded the step's dt-dependent launches anew every step: 33
+commands of 28 us or more each, and a full table cleared every few steps, at pour's 65,536 particles (0.958 the time a
+step without). The ranges are not in the key either: a command whose range moved gets its new start and size
+(``set_param_at_index``, ``set_dim``). On CUDA each launch is issued whole, as ``wp.launch`` (a frame of steps is
+captured as a CUDA graph there).
 """
 
 from __future__ import annotations
@@ -34,32 +43,28 @@ from __future__ import annotations
 import ctypes
 import os
 import threading
-from concurrent.futures import ThreadPoolExecutor
+import time
 
 import warp as wp
 
-_ROW_KERNELS: dict[int, tuple[int | None, int | None]] = {}
+_ROW_KERNELS: dict[int, int | None] = {}
 _MAX_RECORDED = 512
-CHUNKS_PER_THREAD = 2
 LIGHT_SPLIT_ROWS = 8192
+BALANCE_DAMPING = 0.5
+"""The share of the way to the balanced cuts that one launch moves them (``_Balance``): at 1 a single slowed launch
+would throw the next one's ranges as far off."""
 
 
-def _launch_all(commands: list):
-    for command in commands:
-        command.launch()
-
-
-def row_kernel(kernel, min_split_rows: int | None = None, chunks_per_thread: int | None = None):
+def row_kernel(kernel, min_split_rows: int | None = None):
     """Declare ``kernel`` safe to split by rows: its thread i writes only row i of its outputs (or rows of its own).
 
-    ``min_split_rows`` overrides the launcher's smallest chunk for a kernel whose rows are much more or less work than
-    usual; ``chunks_per_thread`` (default ``CHUNKS_PER_THREAD``) how many chunks each thread is dealt: 1 where every
-    row is the same work, more where the work gathers in a few layers of cells.
+    ``min_split_rows`` overrides the launcher's smallest range for a kernel whose rows are much more or less work
+    than usual.
     """
     args = list(kernel.adj.args)
     if not args or args[0].label != "index_offset":
         raise TypeError(f"row kernel {kernel.key} must take 'index_offset: int' as its first argument")
-    _ROW_KERNELS[id(kernel)] = (min_split_rows, chunks_per_thread)
+    _ROW_KERNELS[id(kernel)] = min_split_rows
     return kernel
 
 
@@ -84,17 +89,27 @@ def _arg_key(value):
 
 
 class _Recorded:
-    """A launch's recorded commands, one per chunk, and the float arguments they hold by position."""
+    """A launch's recorded commands, one per range, the ranges they are set to, and the float arguments they hold by
+    position."""
 
-    __slots__ = ("commands", "floats")
+    __slots__ = ("commands", "ranges", "floats")
 
-    def __init__(self, commands: list, args: list):
+    def __init__(self, commands: list, ranges: list[tuple[int, int]], args: list):
         self.commands = commands
+        self.ranges = list(ranges)
         self.floats = {k: v for k, v in enumerate(args) if isinstance(v, float)}
 
-    def update(self, args: list, shift: int) -> list:
-        """The commands, with any float argument that differs from theirs set into them (``shift``: the kernel's
-        arguments before ``args``)."""
+    def update(self, ranges: list[tuple[int, int]], args: list, offset: bool) -> list:
+        """The commands moved to ``ranges`` (a row kernel's ``index_offset`` and the launch's size) and with any float
+        argument that differs from theirs set into them."""
+        for k, (start, n) in enumerate(ranges):
+            old_start, old_n = self.ranges[k]
+            if old_start != start:
+                self.commands[k].set_param_at_index(0, start)
+            if old_n != n:
+                self.commands[k].set_dim(n)
+            self.ranges[k] = (start, n)
+        shift = int(offset)
         for k, old in self.floats.items():
             value = args[k]
             if value != old:
@@ -104,34 +119,127 @@ class _Recorded:
         return self.commands
 
 
+def _timed_launch(command, spans: list, k: int):
+    start = time.perf_counter()
+    command.launch()
+    spans[k] = (start, time.perf_counter())
+
+
+class _Balance:
+    """Where a kernel's rows are cut between the threads, as fractions of its rows (see the module notes)."""
+
+    __slots__ = ("cuts",)
+
+    def __init__(self, parts: int):
+        self.cuts = [k / parts for k in range(parts + 1)]
+
+    def ranges(self, dim: int) -> list[tuple[int, int]]:
+        """(start, rows) of each thread, the calling thread's first: the cuts at multiples of dim / 256, every range
+        at least a row."""
+        parts = len(self.cuts) - 1
+        quantum = max(1, dim >> 8)
+        bounds = [0]
+        for k in range(1, parts):
+            row = int(round(self.cuts[k] * dim / quantum)) * quantum
+            bounds.append(min(max(row, bounds[-1] + 1), dim - (parts - k)))
+        bounds.append(dim)
+        return [(bounds[k], bounds[k + 1] - bounds[k]) for k in range(parts)]
+
+    def update(self, dim: int, ranges: list[tuple[int, int]], spans: list[tuple[float, float]]):
+        """Move the cuts after a launch on ``ranges`` in which thread k ran from ``spans[k][0]`` to ``spans[k][1]``
+        [s]."""
+        parts = len(ranges)
+        busy = [end - start for start, end in spans]
+        total = sum(busy)
+        if total <= 0.0:
+            return
+        # each thread's share of the work such that all would end together, given when each started
+        lag = [start - spans[0][0] for start, _ in spans]
+        finish = (total + sum(lag)) / parts
+        budget = [max(finish - late, 0.0) for late in lag]
+        scale = total / max(sum(budget), 1e-12)
+        # cut where the cumulative cost, even over each thread's rows, reaches the budgets before the cut
+        k, before, reach = 0, 0.0, 0.0
+        for j in range(1, parts):
+            reach += budget[j - 1] * scale
+            while k < parts - 1 and before + busy[k] < reach:
+                before += busy[k]
+                k += 1
+            start, n = ranges[k]
+            inside = min(max((reach - before) / busy[k], 0.0), 1.0) if busy[k] > 0.0 else 0.5
+            self.cuts[j] += BALANCE_DAMPING * ((start + inside * n) / dim - self.cuts[j])
+
+
+class _Worker:
+    """A thread that runs one task at a time, handed over and joined through two locks (see the module notes)."""
+
+    def __init__(self):
+        self._go = threading.Lock()
+        self._go.acquire()
+        self._done = threading.Lock()
+        self._done.acquire()
+        self._task = None
+        self._error = None
+        self._thread = threading.Thread(target=self._loop, name="sphcloth-launch", daemon=True)
+        self._thread.start()
+
+    def _loop(self):
+        while True:
+            self._go.acquire()
+            task = self._task
+            if task is None:
+                return
+            try:
+                task()
+            except BaseException as e:  # raised again on the calling thread by wait()
+                self._error = e
+            self._done.release()
+
+    def submit(self, task):
+        """Run ``task()`` on this worker; the caller must ``wait()`` before the next submit."""
+        self._task = task
+        self._go.release()
+
+    def wait(self):
+        """Block until the task submitted last has returned; raise what it raised."""
+        self._done.acquire()
+        self._task = None
+        if self._error is not None:
+            error, self._error = self._error, None
+            raise error
+
+    def close(self):
+        self._task = None
+        self._go.release()
+        self._thread.join()
+
+
 class StepLauncher:
-    """Launches the step's kernels: row kernels split into up to ``threads`` contiguous ranges on CPU.
+    """Launches the step's kernels: row kernels split into up to ``threads`` contiguous, balanced ranges on CPU.
 
     Args:
         device: the Warp device.
-        threads: CPU worker threads (default: the cores available); 1 on CUDA.
-        min_split_rows: a row launch is split only into chunks of at least this many rows.
+        threads: CPU threads, the calling one included (default: the cores available); 1 on CUDA.
+        min_split_rows: a row launch is split only into ranges of at least this many rows.
     """
 
     def __init__(self, device, threads: int | None = None, min_split_rows: int = 2048):
         self.device = wp.get_device(device)
         self.threads = 1 if self.device.is_cuda else max(1, int(threads or default_thread_count()))
         self.min_split_rows = max(1, int(min_split_rows))
-        self._pool = ThreadPoolExecutor(self.threads - 1) if self.threads > 1 else None
-        self._recorded: dict[tuple, list] = {}
+        self._workers = [_Worker() for _ in range(self.threads - 1)]
+        self._recorded: dict[tuple, _Recorded] = {}
+        self._balance: dict[tuple, _Balance] = {}
         self._local = threading.local()  # .whole: this thread runs a side task, its row launches are not split
 
-    def _chunks(self, dim: int, min_rows: int, per_thread: int) -> list[tuple[int, int]]:
-        parts = max(1, min(self.threads * per_thread, dim // min_rows))
-        size = (dim + parts - 1) // parts
-        return [(start, min(size, dim - start)) for start in range(0, dim, size)]
-
-    def _commands(self, kernel, chunks, inputs: list, outputs: list, offset: bool) -> list:
+    def _commands(self, kernel, ranges: list[tuple[int, int]], inputs: list, outputs: list, offset: bool) -> list:
+        """Recorded commands of ``kernel``, one per range (with ``offset``, a row kernel's: each gets its start as
+        ``index_offset``)."""
         args = [*inputs, *outputs]
-        key = (id(kernel), tuple(chunks), *map(_arg_key, args))
+        key = (id(kernel), len(ranges), *map(_arg_key, args))
         recorded = self._recorded.get(key)
         if recorded is not None:
-            return recorded.update(args, int(offset))
+            return recorded.update(ranges, args, offset)
         if len(self._recorded) >= _MAX_RECORDED:
             self._recorded.clear()
         commands = [
@@ -143,9 +251,9 @@ class StepLauncher:
                 device=self.device,
                 record_cmd=True,
             )
-            for start, n in chunks
+            for start, n in ranges
         ]
-        self._recorded[key] = _Recorded(commands, args)
+        self._recorded[key] = _Recorded(commands, ranges, args)
         return commands
 
     def launch_rows(self, kernel, dim: int, inputs: list, outputs: list):
@@ -158,35 +266,45 @@ class StepLauncher:
         if self.device.is_cuda:
             wp.launch(kernel, dim=dim, inputs=[0, *inputs], outputs=outputs, device=self.device)
             return
-        min_rows, per_thread = _ROW_KERNELS[id(kernel)]
-        if getattr(self._local, "whole", False):
-            chunks = [(0, dim)]
-        else:
-            chunks = self._chunks(dim, min_rows or self.min_split_rows, per_thread or CHUNKS_PER_THREAD)
-        commands = self._commands(kernel, chunks, inputs, outputs, offset=True)
-        # chunk c to thread c mod threads (see the module notes)
-        groups = min(self.threads, len(commands))
-        futures = [self._pool.submit(_launch_all, commands[j::groups]) for j in range(1, groups)]
-        _launch_all(commands[::groups])
-        for f in futures:
-            f.result()
+        parts = 1
+        if not getattr(self._local, "whole", False):
+            parts = max(1, min(self.threads, dim // (_ROW_KERNELS[id(kernel)] or self.min_split_rows)))
+        if parts == 1:
+            self._commands(kernel, [(0, dim)], inputs, outputs, offset=True)[0].launch()
+            return
+        # a balance per kernel and size class: the fluid's rows and the cloth's, say, share no cuts
+        key = (id(kernel), parts, dim.bit_length())
+        balance = self._balance.get(key)
+        if balance is None:
+            balance = self._balance[key] = _Balance(parts)
+        ranges = balance.ranges(dim)
+        commands = self._commands(kernel, ranges, inputs, outputs, offset=True)
+        spans = [None] * parts
+        for k in range(1, parts):
+            self._workers[k - 1].submit(lambda k=k: _timed_launch(commands[k], spans, k))
+        try:
+            _timed_launch(commands[0], spans, 0)
+        finally:
+            for k in range(1, parts):
+                self._workers[k - 1].wait()
+        balance.update(dim, ranges, spans)
 
     def run_beside(self, main, side):
         """Call ``side()`` on a worker thread while ``main()`` runs on this one, and return when both are done.
 
         For two independent stretches of the step that are each little work or single-threaded (a radix sort): both
-        run their row launches whole (a side task's chunks would queue behind the task itself, main's would wait for
+        run their row launches whole (a side task's ranges would wait behind the task itself, main's would wait for
         it). Sequential on CUDA or with one thread.
         """
-        if self._pool is None:
+        if not self._workers:
             main()
             side()
             return
-        future = self._pool.submit(self._run_whole, side)
+        self._workers[0].submit(lambda: self._run_whole(side))
         try:
             self._run_whole(main)
         finally:
-            future.result()
+            self._workers[0].wait()
 
     def _run_whole(self, task):
         self._local.whole = True
@@ -206,7 +324,7 @@ class StepLauncher:
         self._commands(kernel, [(0, dim)], inputs, outputs, offset=False)[0].launch()
 
     def close(self):
-        if self._pool is not None:
-            self._pool.shutdown(wait=True)
-            self._pool = None
+        for worker in self._workers:
+            worker.close()
+        self._workers = []
         self._recorded.clear()

@@ -62,11 +62,11 @@ from .parallel import LIGHT_SPLIT_ROWS, StepLauncher, row_kernel
 
 for _kernel in (compute_fluid_density, eval_fluid_forces, compute_collider_density, solve_fluid_colliders):
     row_kernel(_kernel)
-# eq. 5's work is in the few layers of fluid within a voxel of the cloth: dealt finer
-row_kernel(compute_closest_triangle, chunks_per_thread=4)
-row_kernel(compute_closest_cloth_point, chunks_per_thread=4)
-row_kernel(compute_fluid_cloth_crossing, chunks_per_thread=4)
+# eq. 5's work is in the few layers of fluid within a voxel of the cloth: the launcher's balance cuts its rows there
 for _kernel in (
+    compute_closest_triangle,
+    compute_closest_cloth_point,
+    compute_fluid_cloth_crossing,
     eval_fluid_cloth_forces,
     eval_fluid_cloth_forces_exact,
     integrate_cloth,
@@ -74,11 +74,11 @@ for _kernel in (
     solve_cloth_tethers,
     solve_cloth_colliders,
 ):
-    row_kernel(_kernel, chunks_per_thread=1)
+    row_kernel(_kernel)
 # a cloth colour holds a few hundred to a few thousand constraints: split only when large
 for _kernel in (solve_cloth_distance, solve_cloth_bending, solve_cloth_strain_limit, compute_cloth_bending_vector):
-    row_kernel(_kernel, min_split_rows=LIGHT_SPLIT_ROWS, chunks_per_thread=1)
-# a few nanoseconds a row: below LIGHT_SPLIT_ROWS a chunk costs less than handing it to a thread (parallel notes)
+    row_kernel(_kernel, min_split_rows=LIGHT_SPLIT_ROWS)
+# a few nanoseconds a row: below LIGHT_SPLIT_ROWS a range costs less than handing it to a thread (parallel notes)
 for _kernel in (
     integrate_fluid,
     apply_cell_order,
@@ -90,9 +90,9 @@ for _kernel in (
     apply_absorbed_momentum,
     compute_wet_inverse_mass,
 ):
-    row_kernel(_kernel, min_split_rows=LIGHT_SPLIT_ROWS, chunks_per_thread=1)
+    row_kernel(_kernel, min_split_rows=LIGHT_SPLIT_ROWS)
 for _kernel in (compute_wicking_limit, apply_wicking):
-    row_kernel(_kernel, chunks_per_thread=1)
+    row_kernel(_kernel)
 
 KERNEL_MODULES = tuple(
     sys.modules[name]

@@ -338,7 +338,7 @@ def compute_moved_bounds(
 
 
 # a few nanoseconds a row: a thread hand-off costs more than it saves below LIGHT_SPLIT_ROWS
-row_kernel(apply_cloth_collision_correction, min_split_rows=LIGHT_SPLIT_ROWS, chunks_per_thread=1)
+row_kernel(apply_cloth_collision_correction, min_split_rows=LIGHT_SPLIT_ROWS)
 
 
 class ClothCollision:

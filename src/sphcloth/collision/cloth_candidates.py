@@ -221,4 +221,4 @@ def compute_cloth_candidates(
     vertex_candidate_count[i] = found
 
 
-row_kernel(compute_cloth_candidates, chunks_per_thread=4)
+row_kernel(compute_cloth_candidates)

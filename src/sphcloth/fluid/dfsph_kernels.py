@@ -488,14 +488,13 @@ for _kernel in (
     eval_dfsph_forces,
 ):
     row_kernel(_kernel)
-# the work is in the few layers near the cloth
-row_kernel(compute_fluid_cloth_boundary, chunks_per_thread=4)
-row_kernel(compute_fluid_cloth_velocity, chunks_per_thread=4)
-row_kernel(compute_fluid_collider_boundary)
+# the cloth's work is in the few layers near it: the launcher's balance cuts the rows there
+for _kernel in (compute_fluid_cloth_boundary, compute_fluid_cloth_velocity, compute_fluid_collider_boundary):
+    row_kernel(_kernel)
 for _kernel in (
     apply_stiffness_order,
     integrate_dfsph_velocity,
     integrate_fluid_position,
     compute_dfsph_pressure,
 ):
-    row_kernel(_kernel, min_split_rows=LIGHT_SPLIT_ROWS, chunks_per_thread=1)
+    row_kernel(_kernel, min_split_rows=LIGHT_SPLIT_ROWS)
