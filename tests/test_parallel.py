@@ -183,3 +183,15 @@ def test_radix_sorts_on_two_threads_at_once_are_both_right():
             order = np.argsort(keys, kind="stable")
             np.testing.assert_array_equal(v.numpy()[: len(keys)], order)
             np.testing.assert_array_equal(k.numpy()[: len(keys)], keys[order])
+
+
+def test_worker_raises_its_task_error_on_the_caller_and_runs_the_next_task():
+    worker = parallel._Worker()
+    worker.submit(lambda: 1 / 0)
+    with pytest.raises(ZeroDivisionError):
+        worker.wait()
+    done = []
+    worker.submit(lambda: done.append(1))
+    worker.wait()
+    worker.close()
+    assert done == [1]

@@ -202,7 +202,13 @@ class _Worker:
 
     def wait(self):
         """Block until the task submitted last has returned; raise what it raised."""
-        self._done.acquire()
+        try:
+            self._done.acquire()
+        except BaseException:
+            # interrupted (Ctrl-C) while the task runs: let it end first, so that the next wait waits for the next task
+            self._done.acquire()
+            self._task = None
+            raise
         self._task = None
         if self._error is not None:
             error, self._error = self._error, None
