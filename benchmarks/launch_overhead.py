@@ -75,10 +75,8 @@ def round_trips(repeats: int, pool: ThreadPoolExecutor) -> str:
 
     locks = per_call_us(through_worker, repeats)
     worker.close()
-    return (
-        f"an empty task handed over and joined: {per_call_us(lambda: pool.submit(_nothing).result(), repeats):.1f} us \
-through the pool, {locks:.1f} us through the two-lock worker"
-    )
+    pooled = per_call_us(lambda: pool.submit(_nothing).result(), repeats)
+    return f"an empty task handed over and joined: {pooled:.1f} us through the pool, {locks:.1f} us through the worker"
 
 
 def _nothing():

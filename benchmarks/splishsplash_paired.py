@@ -57,15 +57,17 @@ class SPlisHSPlasH:
         tail = "\n".join(self.lines[-20:])
         raise RuntimeError(f"SPlisHSPlasH exited with status {code} before its frame:\n{tail}")
 
-    def frame(self) -> dict:
+    def _cue(self):
         self.process.stdin.write("\n")
         self.process.stdin.flush()
+
+    def frame(self) -> dict:
+        self._cue()
         return json.loads(self._read_until(lambda line: line.startswith('{"frame"')))
 
     def finish(self) -> dict:
         """Let it end the run; its summary (steps, iterations a step, max speed)."""
-        self.process.stdin.write("\n")
-        self.process.stdin.flush()
+        self._cue()
         summary = json.loads(self._read_until(lambda line: line.startswith('{"particles"')))
         self.process.stdin.close()
         self.process.wait()

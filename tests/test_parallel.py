@@ -58,7 +58,7 @@ def test_replayed_launch_sees_new_floats_and_struct_fields(threads):
 @pytest.mark.parametrize("threads", [1, 2, 3])
 @pytest.mark.parametrize("dim", [1, 63, 64, 65, 1000, 4097])
 def test_every_row_launched_once(threads, dim):
-    # chunks dealt round-robin over threads must tile [0, dim) with no gap and no overlap: each row counted once
+    # the threads' ranges must tile [0, dim) with no gap and no overlap wherever the balance cuts: each row once
     launcher = StepLauncher("cpu", threads, min_split_rows=64)
     visits = wp.zeros(dim, dtype=int, device="cpu")
     for _ in range(3):  # the recorded commands are replayed from the second launch on, at the balance's ranges

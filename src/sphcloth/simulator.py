@@ -60,10 +60,12 @@ from .grid import UniformGrid
 from .model import Model, State
 from .parallel import LIGHT_SPLIT_ROWS, StepLauncher, row_kernel
 
-for _kernel in (compute_fluid_density, eval_fluid_forces, compute_collider_density, solve_fluid_colliders):
-    row_kernel(_kernel)
-# eq. 5's work is in the few layers of fluid within a voxel of the cloth: the launcher's balance cuts its rows there
 for _kernel in (
+    compute_fluid_density,
+    eval_fluid_forces,
+    compute_collider_density,
+    solve_fluid_colliders,
+    # eq. 5's work is in the few layers of fluid within a voxel of the cloth: the launcher's balance cuts its rows there
     compute_closest_triangle,
     compute_closest_cloth_point,
     compute_fluid_cloth_crossing,
@@ -73,6 +75,8 @@ for _kernel in (
     eval_cloth_bending_force,
     solve_cloth_tethers,
     solve_cloth_colliders,
+    compute_wicking_limit,
+    apply_wicking,
 ):
     row_kernel(_kernel)
 # a cloth colour holds a few hundred to a few thousand constraints: split only when large
@@ -91,8 +95,6 @@ for _kernel in (
     compute_wet_inverse_mass,
 ):
     row_kernel(_kernel, min_split_rows=LIGHT_SPLIT_ROWS)
-for _kernel in (compute_wicking_limit, apply_wicking):
-    row_kernel(_kernel)
 
 KERNEL_MODULES = tuple(
     sys.modules[name]

@@ -486,10 +486,11 @@ for _kernel in (
     apply_pressure_velocity,
     compute_xsph_velocity,
     eval_dfsph_forces,
+    # the cloth's work is in the few layers near it: the launcher's balance cuts the rows there
+    compute_fluid_cloth_boundary,
+    compute_fluid_cloth_velocity,
+    compute_fluid_collider_boundary,
 ):
-    row_kernel(_kernel)
-# the cloth's work is in the few layers near it: the launcher's balance cuts the rows there
-for _kernel in (compute_fluid_cloth_boundary, compute_fluid_cloth_velocity, compute_fluid_collider_boundary):
     row_kernel(_kernel)
 for _kernel in (
     apply_stiffness_order,
