@@ -20,7 +20,7 @@ from helpers import SLOW
 
 from sphcloth import load_scene
 from sphcloth.cloth.solver import triangle_edges
-from sphcloth.model import ModelBuilder
+from sphcloth.builder import ModelBuilder
 from sphcloth.scene import build_model_builder, shipped_scenes
 
 TOLERANCE = 0.02

@@ -13,7 +13,7 @@ from sphcloth.cloth.mesh import ClothMesh
 from sphcloth.cloth.sheet import ClothSheet
 from sphcloth.coupling.exact import closest_point_weights
 from sphcloth.coupling.harada2007 import FAR
-from sphcloth.model import ModelBuilder
+from sphcloth.builder import ModelBuilder
 from sphcloth.scene import shipped_scenes
 
 TABLECLOTH = str(shipped_scenes()["drape"].parent / "meshes" / "tablecloth.obj")

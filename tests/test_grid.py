@@ -5,7 +5,7 @@ import pytest
 import warp as wp
 
 from sphcloth.grid import GridParams, UniformGrid, grid_cell_coord, grid_neighbor_spans
-from sphcloth.model import ModelBuilder
+from sphcloth.builder import ModelBuilder
 from sphcloth.parallel import StepLauncher
 from sphcloth.simulator import Simulator
 

@@ -9,8 +9,11 @@ for _ in range(100):
 frame = sphcloth.frame_snapshot(sim, 0)                  # numpy arrays: fluid_x, fluid_v, cloth_x, ...
 """
 
+from . import registry
+from .builder import ModelBuilder
+from .cloth.mesh import ClothMesh
 from .cloth.sheet import ClothSheet
-from .model import Model, ModelBuilder, ModelError, State
+from .model import Model, ModelError, State
 from .run import Run, SimulationUnstable, frame_snapshot, run_scene
 from .scene import Scene, SceneError, build_model_builder, load_scene, parse_scene, shipped_scenes
 from .simulator import Simulator
@@ -19,6 +22,7 @@ from .sweeps import sweep
 __version__ = "0.1.0"
 
 __all__ = [
+    "ClothMesh",
     "ClothSheet",
     "Model",
     "ModelBuilder",
@@ -33,6 +37,7 @@ __all__ = [
     "frame_snapshot",
     "load_scene",
     "parse_scene",
+    "registry",
     "run_scene",
     "shipped_scenes",
     "sweep",

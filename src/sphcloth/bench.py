@@ -22,10 +22,10 @@ from pathlib import Path
 import numpy as np
 import warp as wp
 
+from .builder import ModelBuilder
 from .cloth.sheet import rotation_matrix
 from .cloth.spec import ClothModelSpec
 from .coupling.harada2007 import FAR
-from .model import ModelBuilder
 from .parallel import default_thread_count
 from .scene import build_model_builder, load_scene
 from .simulator import PHASES, Simulator
@@ -313,7 +313,8 @@ def format_table(results: list[dict], counts: list[int]) -> str:
 
 
 def main(args) -> int:
-    from .model import COUPLING_NAMES, ModelError, resolve_device
+    from . import registry
+    from .model import ModelError, resolve_device
 
     device = resolve_device(args.device)
     try:
@@ -327,8 +328,10 @@ def main(args) -> int:
         load_scene(s)  # validates names before any timing
     couplings = [c.strip() for c in str(args.coupling).split(",") if c.strip()]
     for c in couplings:
-        if c not in COUPLING_NAMES:
-            raise ModelError(f"--coupling: '{c}' is not one of {', '.join(COUPLING_NAMES)}")
+        try:
+            registry.check("coupling", c, "--coupling")
+        except ValueError as e:
+            raise ModelError(str(e)) from None
     results = []
     for n in counts:
         cases = [

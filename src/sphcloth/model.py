@@ -1,8 +1,8 @@
-"""Model (static parameters and topology), State (what changes each step) and the ModelBuilder that makes them.
+"""Model (static parameters and topology) and State (what changes each step) of a coupled scene.
 
-The builder collects fluid blocks, spheres, emitters and cloth sheets on the host, validates them once, and
-``finalize(device)`` copies everything onto a Warp device. Nothing is allocated while stepping: emitters get their
-inactive particle slots here.
+A Model is made by ``builder.ModelBuilder.finalize(device)`` and never changes while stepping; every attribute is
+declared in ``Model.__init__`` with its unit, shape and dtype, and set once by the builder. A State holds what a step
+reads and writes; a ``Simulator`` keeps two and swaps them.
 """
 
 from __future__ import annotations
@@ -12,26 +12,6 @@ import math
 
 import numpy as np
 import warp as wp
-
-from .cloth.mesh import ClothMesh, build_mesh, max_stable_dt_mesh
-from .cloth.sheet import ClothSheet, build_sheet
-from .cloth.solver import ClothSolverModel, spec_of
-from .collision.cloth import default_thickness
-from .collision.shapes import Collider, build_collider
-from .coupling.wetting import build_wet_model
-from .sph_kernels import (
-    cubic_coefficients,
-    cubic_spline_gradient_np,
-    cubic_spline_np,
-    kernel_coefficients,
-    poly6_np,
-)
-from .wall_tables import compute_edge_tables, compute_wall_gradient_table, compute_wall_tables, lattice_kernel_sum
-
-COUPLING_NAMES = ("harada2007", "exact")
-PRESSURE_NAMES = ("wcsph", "dfsph")
-"""Pressure solvers (``fluid/<name>.py``): weakly compressible (Tait), or divergence-free (DFSPH)."""
-"""Particle-cloth coupling methods (``coupling/<name>.py``): the paper's approximate distance, or the exact one."""
 
 
 class ModelError(ValueError):
@@ -72,425 +52,199 @@ class Emitter:
         return len(self.disc_offsets) * self.speed / self.layer_spacing
 
 
-def disc_lattice(radius: float, spacing: float, direction: np.ndarray) -> np.ndarray:
-    """Points of a square lattice of ``spacing`` inside a disc of ``radius`` normal to ``direction``."""
-    n = direction / np.linalg.norm(direction)
-    helper = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    u = np.cross(n, helper)
-    u /= np.linalg.norm(u)
-    w = np.cross(n, u)
-    k = int(math.floor(radius / spacing))
-    pts = []
-    for a in range(-k, k + 1):
-        for b in range(-k, k + 1):
-            if (a * a + b * b) * spacing * spacing <= radius * radius:
-                pts.append(a * spacing * u + b * spacing * w)
-    return np.array(pts, dtype=np.float64).reshape(-1, 3)
-
-
-def lattice_in_box(lower, upper, spacing: float) -> np.ndarray:
-    lower = np.asarray(lower, float)
-    upper = np.asarray(upper, float)
-    counts = np.maximum(np.floor((upper - lower) / spacing + 1e-6).astype(int), 0)
-    axes = [lower[k] + (np.arange(counts[k]) + 0.5) * spacing for k in range(3)]
-    g = np.meshgrid(*axes, indexing="ij")
-    return np.stack([a.ravel() for a in g], axis=1)
-
-
-def lattice_in_sphere(center, radius: float, spacing: float) -> np.ndarray:
-    center = np.asarray(center, float)
-    box = lattice_in_box(center - radius, center + radius, spacing)
-    return box[np.linalg.norm(box - center, axis=1) <= radius]
-
-
 class Model:
-    """Static description of a coupled scene on one device.
+    """Static description of a coupled scene on one device: fluid, cloth, colliders, the methods that step them.
 
-    Fluid (WCSPH, Müller 2003):
-        fluid_particle_capacity: particle slots, active and inactive.
-        fluid_particle_mass [kg], fluid_spacing (rest spacing s = eps of eq. 7) [m],
-        fluid_smoothing_length (support h) [m], fluid_rest_density [kg/m^3],
-        fluid_speed_of_sound [m/s], fluid_stiffness (Tait B = rho0 c^2 / 7) [Pa], fluid_viscosity (mu) [Pa s],
-        gravity [m/s^2].
-        wall_density_table [kg/m^3], wall_viscosity_table [1/m^2]: eq. 9 and eq. 8, shape (TABLE_SIZE,), see
-            ``wall_tables``.
-        domain_lower, domain_upper [m]: the box walls.
-    Cloth (mass-spring, section 4): see ``cloth_*`` attributes, all empty when the scene has no cloth; the springs
-        of mass-spring cloths only. cloth_solver: the XPBD, bending and strain-limit lists (``cloth.solver``).
-    Cloth collision (``collision.cloth``): cloth_thickness [m] and cloth_friction (Coulomb) per vertex, shape
-        (vertex_count,), float32; cloth_vertex_sheet, the cloth each vertex belongs to, int32;
-        cloth_sheet_self_collision, 1 where a cloth collides with itself, shape (sheet_count,), int32.
-    Colliders (``collision``): collider_count; colliders (host ``shapes.BuiltCollider`` list); collider_params (device
-        array of ``colliders.ColliderParams``, None without colliders); collider_meshes (the ``wp.Mesh`` of each mesh
-        collider, kept alive here).
-    wet: the wet cloth's arrays (``coupling.wetting.WetModel``), None where every cloth is waterproof.
-    coupling: the particle-cloth coupling method, one of COUPLING_NAMES.
-    cloth_collision: whether cloth collides with itself and other cloth (``collision.cloth``).
-    fluid_pressure_solver: the pressure solver, one of PRESSURE_NAMES; for ``dfsph``: fluid_max_density_error and
-        fluid_max_divergence_error (mean relative errors), fluid_max_iterations, fluid_cfl (dt = cfl spacing / max
-        speed, capped by dt), fluid_xsph (XSPH coefficient), wall_gradient_table [kg/m^4] (``wall_tables``).
-    cloth_stable_dt [s]: the cloth springs' stable step (inf without cloth); a longer fluid step substeps the cloth.
+    Arrays named ``*_np`` are host (numpy) copies kept for statistics and exports; the others are Warp arrays on
+    ``device``. Cloth arrays are empty (shape (0, ...)) when the scene has no cloth.
     """
 
     def __init__(self):
-        self.device = "cpu"
+        # -- the device and the methods (names in ``sphcloth.registry``) --
+        self.device: str = "cpu"
+        """Warp device the arrays live on: ``cpu`` or ``cuda:N``."""
+        self.fluid_pressure_solver: str = "wcsph"
+        """Pressure solver, a registered ``fluid_solver`` name (``fluid/<name>.py``)."""
+        self.coupling: str = "exact"
+        """Particle-cloth coupling, a registered ``coupling`` name (``coupling/<name>.py``)."""
+        self.cloth_collision: bool = True
+        """Whether cloth collides with itself and with other cloth (``collision.cloth``)."""
+        self.dt: float = 0.0
+        """Time step [s]; an adaptive pressure solver's cap."""
+        self.gravity: np.ndarray = np.zeros(3)
+        """Gravity [m/s^2], shape (3,), float64."""
+        self.domain_lower: np.ndarray = np.zeros(3)
+        """Lower corner of the box walls [m], shape (3,), float64."""
+        self.domain_upper: np.ndarray = np.zeros(3)
+        """Upper corner of the box walls [m], shape (3,), float64."""
+
+        # -- fluid (Müller et al. 2003; DFSPH after Bender and Koschier 2015) --
+        self.fluid_particle_capacity: int = 0
+        """Particle rows, active and inactive (emitter and drip slots)."""
+        self.fluid_initial_count: int = 0
+        """Particles active at the start."""
+        self.fluid_x0: np.ndarray = np.zeros((0, 3), np.float32)
+        """Initial positions [m], shape (capacity, 3), float32; inactive rows parked inside the domain."""
+        self.fluid_v0: np.ndarray = np.zeros((0, 3), np.float32)
+        """Initial velocities [m/s], shape (capacity, 3), float32."""
+        self.fluid_particle_mass: float = 0.0
+        """Mass of a particle [kg]: rho0 over the kernel sum of a rest lattice (the density kernel's)."""
+        self.fluid_spacing: float = 0.0
+        """Rest spacing s [m], eq. 7's rest distance eps."""
+        self.fluid_smoothing_length: float = 0.0
+        """Kernel support h [m]."""
+        self.fluid_rest_density: float = 0.0
+        """Rest density rho0 [kg/m^3]."""
+        self.fluid_speed_of_sound: float = 0.0
+        """Speed of sound c [m/s] of the Tait equation."""
+        self.fluid_stiffness: float = 0.0
+        """Tait stiffness B = rho0 c^2 / 7 [Pa]."""
+        self.fluid_viscosity: float = 0.0
+        """Dynamic viscosity mu [Pa s]."""
+        self.fluid_max_density_error: float = 0.001
+        """DFSPH: mean relative compression the constant-density solver stops at."""
+        self.fluid_max_divergence_error: float = 0.001
+        """DFSPH: mean dt |D rho / Dt| / rho0 the divergence solver stops at."""
+        self.fluid_max_iterations: int = 100
+        """DFSPH: iterations per solve at most."""
+        self.fluid_cfl: float = 0.4
+        """DFSPH: the step is cfl spacing / max speed, capped by ``dt``."""
+        self.fluid_xsph: float = 0.0
+        """DFSPH: XSPH velocity smoothing coefficient."""
+        self.kernel_coefficients: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        """Poly6, spiky-gradient and viscosity-Laplacian normalisations at h (``sph_kernels``)."""
+        self.cubic_coefficients: tuple[float, float] = (0.0, 0.0)
+        """Cubic spline and its gradient's normalisations at h (``sph_kernels``)."""
+        self.emitters: list[Emitter] = []
+        """Nozzles (host), in the order their slots follow the initial particles."""
+        self.emitter_disc_offsets: list[wp.array] = []
+        """Each emitter's disc of offsets [m], shape (disc_count,), vec3."""
+
+        # -- box walls: precomputed tables of eq. 7-9 against distance (``wall_tables``) --
+        self.wall_table_inv_step: float = 0.0
+        """Table entries per metre of wall distance [1/m]."""
+        self.wall_density_table: wp.array | None = None
+        """Eq. 9: the wall's density contribution [kg/m^3] by distance, shape (TABLE_SIZE,), float32."""
+        self.wall_viscosity_table: wp.array | None = None
+        """Eq. 8: the wall's viscosity weight [1/m^2] by distance, shape (TABLE_SIZE,), float32."""
+        self.wall_pressure_table: wp.array | None = None
+        """The wall's pressure-gradient weight [1/m] by distance, shape (TABLE_SIZE,), float32."""
+        self.wall_gradient_table: wp.array | None = None
+        """DFSPH: the wall's density gradient [kg/m^4] by distance, shape (TABLE_SIZE,), float32 (placeholder else)."""
+        self.wall_edge_density_table: wp.array | None = None
+        """DFSPH: density near an edge of two walls [kg/m^3], shape (TABLE_SIZE, TABLE_SIZE), float32."""
+        self.wall_edge_gradient_table: wp.array | None = None
+        """DFSPH: density gradient near an edge of two walls [kg/m^4], shape (TABLE_SIZE, TABLE_SIZE), float32."""
+
+        # -- colliders (``collision``) --
+        self.collider_count: int = 0
+        """Solid obstacles."""
+        self.colliders: list = []
+        """Each obstacle's host description (``collision.shapes.BuiltCollider``)."""
+        self.collider_params: wp.array | None = None
+        """Each obstacle's shape and motion (``collision.colliders.ColliderParams``), None without colliders."""
+        self.collider_meshes: list[wp.Mesh] = []
+        """The ``wp.Mesh`` of each mesh obstacle, kept alive here."""
+
+        # -- cloth (section 4; ``cloth``) --
+        self.cloth_sheet_count: int = 0
+        """Cloths (sheets and meshes)."""
+        self.cloth_sheets: list = []
+        """Each cloth as built (``cloth.sheet.BuiltSheet``), in model order."""
+        self.cloth_vertex_count: int = 0
+        """Cloth vertices of all cloths."""
+        self.cloth_tri_count: int = 0
+        """Cloth triangles of all cloths."""
+        self.cloth_x0: np.ndarray = np.zeros((0, 3), np.float32)
+        """Initial vertex positions [m], shape (vertex_count, 3), float32."""
+        self.cloth_vertex_mass_np: np.ndarray = np.zeros(0)
+        """Lumped vertex masses [kg], shape (vertex_count,), float64 (host)."""
+        self.cloth_vertex_mass: wp.array | None = None
+        """Lumped vertex masses [kg], shape (vertex_count,), float32."""
+        self.cloth_inv_mass: wp.array | None = None
+        """Inverse vertex masses [1/kg], 0 where pinned, shape (vertex_count,), float32."""
+        self.cloth_pinned_np: np.ndarray = np.zeros(0, bool)
+        """Pinned vertices, shape (vertex_count,), bool (host)."""
+        self.cloth_damping_np: np.ndarray = np.zeros(0, np.float32)
+        """Velocity damping of eq. 3 [1/s] per vertex, shape (vertex_count,), float32 (host)."""
+        self.cloth_damping: wp.array | None = None
+        """Velocity damping of eq. 3 [1/s] per vertex, shape (vertex_count,), float32."""
+        self.cloth_tri_np: np.ndarray = np.zeros((0, 3), np.int32)
+        """Triangles' vertex indices, shape (tri_count, 3), int32 (host)."""
+        self.cloth_tri: wp.array | None = None
+        """Triangles' vertex indices, shape (tri_count,), vec3i."""
+        self.cloth_tri_sheet: wp.array | None = None
+        """The cloth each triangle belongs to, shape (tri_count,), int32."""
+        self.cloth_tri_boundary: wp.array | None = None
+        """Bit k set where triangle edge k lies on the cloth's border, shape (tri_count,), int32."""
+        self.cloth_sheet_axes: wp.array | None = None
+        """Each cloth's local axes as rows, its rest normal last, shape (sheet_count,), mat33."""
+        self.cloth_sheet_boxes: int = 0
+        """1 where the cloths' bounds are taken along their own axes, 0 where the world box is the same."""
+        self.cloth_grid_cell_size: float = 0.0
+        """Harada 2007's centroid grid: cell size [m] such that the 27 cells hold a particle's closest centroid."""
+        self.cloth_stable_dt: float = math.inf
+        """The explicit springs' and bending's stable step [s] (inf without explicit cloth)."""
+
+        # -- springs (eq. 4) of explicit cloths, as a per-vertex gather list (CSR, both directions) --
+        self.cloth_spring_count: int = 0
+        """Springs (each once)."""
+        self.cloth_spring_pairs_np: np.ndarray = np.zeros((0, 2), np.int32)
+        """Each spring's two vertices, shape (spring_count, 2), int32 (host)."""
+        self.cloth_spring_rest_length_np: np.ndarray = np.zeros(0)
+        """Each spring's rest length [m], shape (spring_count,), float64 (host)."""
+        self.cloth_vertex_spring_start: wp.array | None = None
+        """First gather entry of each vertex, shape (vertex_count + 1,), int32."""
+        self.cloth_spring_neighbor: wp.array | None = None
+        """The other vertex of each gather entry, shape (2 spring_count,), int32."""
+        self.cloth_spring_rest_length: wp.array | None = None
+        """Rest length [m] of each gather entry, shape (2 spring_count,), float32."""
+        self.cloth_spring_stiffness: wp.array | None = None
+        """Stiffness k [N/m] of each gather entry, shape (2 spring_count,), float32."""
+        self.cloth_solver = None
+        """The constraint, bending and strain-limit lists of all cloths (``cloth.solver.ClothSolverModel``)."""
+
+        # -- cloth collision (``collision.cloth``) --
+        self.cloth_thickness_np: np.ndarray = np.zeros(0, np.float32)
+        """Collision thickness [m] per vertex, shape (vertex_count,), float32 (host)."""
+        self.cloth_thickness: wp.array | None = None
+        """Collision thickness [m] per vertex, shape (vertex_count,), float32."""
+        self.cloth_friction: wp.array | None = None
+        """Coulomb friction coefficient per vertex, shape (vertex_count,), float32."""
+        self.cloth_vertex_sheet: wp.array | None = None
+        """The cloth each vertex belongs to, shape (vertex_count,), int32."""
+        self.cloth_sheet_self_collision_np: np.ndarray = np.zeros(0, np.int32)
+        """1 where a cloth collides with itself, shape (sheet_count,), int32 (host)."""
+        self.cloth_sheet_self_collision: wp.array | None = None
+        """1 where a cloth collides with itself, shape (max(sheet_count, 1),), int32."""
+
+        # -- wet cloth (``coupling.wetting``) --
+        self.wet = None
+        """The absorbent cloth's arrays (``coupling.wetting.WetModel``), None where every cloth is waterproof."""
 
 
 class State:
-    """What changes each step.
+    """What changes each step; a Simulator keeps two and swaps them after each step."""
 
-    fluid_x: positions [m], shape (capacity,), vec3; rows in cell order, see fluid_id.
-    fluid_v: velocities [m/s], shape (capacity,), vec3.
-    fluid_id: creation index of the particle held in each row, shape (capacity,), int32.
-    fluid_cloth_side: side of the nearest sheet each particle is kept on, 4 * t + 2 * (1 if it was in contact) + (1 if
-        on the side the normal of its last nearest triangle t points to else 0), -1 when no sheet is near, shape
-        (capacity,), int32 (``coupling.harada2007``).
-    cloth_x, cloth_v: cloth vertex positions [m] and velocities [m/s] (eq. 3 in velocity form), shape (vertex_count,),
-        vec3.
-    fluid_mass: each particle's mass [kg], shape (capacity,), float32, with wet cloth (``coupling.wetting``), else
-        None (every particle has the model's fluid_particle_mass).
-    cloth_water: water held by each cloth vertex [kg], shape (vertex_count,), float32, with wet cloth, else None.
-    fluid_active_count: active particles (rows 0..n-1 of every fluid array), shape (1,), int32; shared by the two
-        states of a simulator.
-    step_index: steps taken, shape (1,), int32; shared like fluid_active_count.
-    """
-
-    fluid_x: wp.array
-    fluid_v: wp.array
-    fluid_id: wp.array
-    fluid_cloth_side: wp.array
-    fluid_mass: wp.array | None = None
-    cloth_water: wp.array | None = None
-    cloth_x: wp.array
-    cloth_v: wp.array
-    fluid_active_count: wp.array
-    step_index: wp.array
-
-
-class ModelBuilder:
-    """Collects the scene on the host; ``finalize(device)`` validates it and returns a Model."""
-
-    def __init__(
-        self,
-        *,
-        domain_lower,
-        domain_upper,
-        spacing: float,
-        smoothing_ratio: float = 2.0,
-        rest_density: float = 1000.0,
-        speed_of_sound: float = 20.0,
-        viscosity: float = 0.5,
-        gravity=(0.0, 0.0, -9.81),
-        dt: float,
-        seed: int = 0,
-        jitter: float = 0.0,
-        coupling: str = "harada2007",
-        cloth_collision: bool = False,
-        pressure: str = "wcsph",
-        max_density_error: float = 0.001,
-        max_divergence_error: float = 0.001,
-        max_iterations: int = 100,
-        cfl: float = 0.4,
-        xsph: float = 0.0,
-    ):
-        self.domain_lower = np.asarray(domain_lower, dtype=np.float64)
-        self.domain_upper = np.asarray(domain_upper, dtype=np.float64)
-        self.spacing = float(spacing)
-        self.smoothing_ratio = float(smoothing_ratio)
-        self.rest_density = float(rest_density)
-        self.speed_of_sound = float(speed_of_sound)
-        self.viscosity = float(viscosity)
-        self.gravity = np.asarray(gravity, dtype=np.float64)
-        self.dt = float(dt)
-        self.seed = int(seed)
-        self.jitter = float(jitter)
-        if coupling not in COUPLING_NAMES:
-            raise ModelError(f"coupling: '{coupling}' is not one of {', '.join(COUPLING_NAMES)}")
-        self.coupling = coupling
-        self.cloth_collision = bool(cloth_collision)
-        if pressure not in PRESSURE_NAMES:
-            raise ModelError(f"pressure: '{pressure}' is not one of {', '.join(PRESSURE_NAMES)}")
-        self.pressure = pressure
-        self.max_density_error = float(max_density_error)
-        self.max_divergence_error = float(max_divergence_error)
-        self.max_iterations = int(max_iterations)
-        self.cfl = float(cfl)
-        self.xsph = float(xsph)
-        self.fluid_points: list[np.ndarray] = []
-        self.fluid_velocities: list[np.ndarray] = []
-        self.emitters: list[Emitter] = []
-        self.sheets: list[ClothSheet] = []
-        self.colliders: list[Collider] = []
-
-    @property
-    def smoothing_length(self) -> float:
-        return self.spacing * self.smoothing_ratio
-
-    def add_fluid_block(self, lower, upper, velocity=(0.0, 0.0, 0.0)) -> int:
-        """Fill the box [lower, upper] [m] with particles at the rest spacing; returns the particle count.
-
-        Faces of the block that lie on a domain wall are moved in by half a spacing, so the outer particles sit at
-        the wall's rest distance eps = s (eq. 7) rather than inside the penalty zone.
-        """
-        lower = np.maximum(np.asarray(lower, float), self.domain_lower)
-        upper = np.minimum(np.asarray(upper, float), self.domain_upper)
-        half = 0.5 * self.spacing
-        lower = np.where(lower <= self.domain_lower + 1e-12, lower + half, lower)
-        upper = np.where(upper >= self.domain_upper - 1e-12, upper - half, upper)
-        pts = lattice_in_box(lower, upper, self.spacing)
-        return self._add_points(pts, velocity)
-
-    def add_fluid_sphere(self, center, radius: float, velocity=(0.0, 0.0, 0.0)) -> int:
-        """Fill a ball [m] with particles at the rest spacing; returns the particle count."""
-        pts = lattice_in_sphere(center, radius, self.spacing)
-        return self._add_points(pts, velocity)
-
-    def _add_points(self, pts, velocity) -> int:
-        self.fluid_points.append(pts)
-        self.fluid_velocities.append(np.broadcast_to(np.asarray(velocity, float), pts.shape).copy())
-        return len(pts)
-
-    def add_emitter(self, position, direction, radius: float, speed: float, capacity: int, start=0.0, stop=math.inf):
-        """A nozzle at ``position`` [m] shooting along ``direction`` at ``speed`` [m/s] up to ``capacity`` particles."""
-        direction = np.asarray(direction, float)
-        norm = np.linalg.norm(direction)
-        if norm == 0.0:
-            raise ModelError("emitter.direction: [0, 0, 0] has no direction")
-        direction = direction / norm
-        emitter = Emitter(
-            position=np.asarray(position, float),
-            direction=direction,
-            radius=float(radius),
-            speed=float(speed),
-            start=float(start),
-            stop=float(stop),
-            capacity=int(capacity),
-            disc_offsets=disc_lattice(radius, self.spacing, direction),
-            layer_spacing=self.spacing,
-        )
-        if len(emitter.disc_offsets) == 0:
-            raise ModelError(f"emitter.radius: {radius} holds no particle at spacing {self.spacing}")
-        self.emitters.append(emitter)
-        return emitter
-
-    def add_cloth_sheet(self, sheet: ClothSheet | ClothMesh):
-        """Add a rectangular mass-spring sheet (``cloth.sheet.ClothSheet``) or a cloth from a triangle mesh file
-        (``cloth.mesh.ClothMesh``); both become the same springs, masses and triangles."""
-        self.sheets.append(sheet)
-
-    def add_collider(self, collider: Collider):
-        """Add a solid obstacle (``collision.shapes.Collider``); fluid placed inside it is dropped by ``finalize``."""
-        self.colliders.append(collider)
-
-    @property
-    def fluid_initial_count(self) -> int:
-        return int(sum(len(p) for p in self.fluid_points))
-
-    @property
-    def fluid_capacity(self) -> int:
-        return self.fluid_initial_count + sum(e.capacity for e in self.emitters)
-
-    def finalize(self, device: str = "auto") -> Model:
-        device = resolve_device(device)
-        m = Model()
-        m.device = device
-        s, h = self.spacing, self.smoothing_length
-        m.fluid_spacing = s
-        m.fluid_smoothing_length = h
-        m.fluid_rest_density = self.rest_density
-        # mass such that a particle inside a rest lattice has exactly rho0 by summation
-        # DFSPH sums density with the cubic spline, whose gradient it uses (sph_kernels)
-        dfsph = self.pressure == "dfsph"
-        density_kernel = cubic_spline_np if dfsph else poly6_np
-        m.fluid_particle_mass = self.rest_density / lattice_kernel_sum(s, h, density_kernel)
-        m.fluid_speed_of_sound = self.speed_of_sound
-        m.fluid_stiffness = self.rest_density * self.speed_of_sound**2 / 7.0
-        m.fluid_viscosity = self.viscosity
-        m.gravity = self.gravity.copy()
-        m.dt = self.dt
-        m.coupling = self.coupling
-        m.cloth_collision = self.cloth_collision
-        m.fluid_pressure_solver = self.pressure
-        m.fluid_max_density_error = self.max_density_error
-        m.fluid_max_divergence_error = self.max_divergence_error
-        m.fluid_max_iterations = self.max_iterations
-        m.fluid_cfl = self.cfl
-        m.fluid_xsph = self.xsph
-        m.domain_lower = self.domain_lower.copy()
-        m.domain_upper = self.domain_upper.copy()
-        m.kernel_coefficients = kernel_coefficients(h)
-        _, rho_wall, visc_wall, press_wall = compute_wall_tables(
-            s, h, m.fluid_particle_mass, self.rest_density, density_kernel
-        )
-        m.wall_table_inv_step = (len(rho_wall) - 1) / h
-        m.wall_density_table = wp.array(rho_wall, dtype=float, device=device)
-        m.wall_viscosity_table = wp.array(visc_wall, dtype=float, device=device)
-        m.wall_pressure_table = wp.array(press_wall, dtype=float, device=device)
-        m.cubic_coefficients = cubic_coefficients(h)
-        if dfsph:
-            grad_wall = compute_wall_gradient_table(s, h, m.fluid_particle_mass, cubic_spline_gradient_np)
-            rho_edge, grad_edge = compute_edge_tables(
-                s, h, m.fluid_particle_mass, cubic_spline_np, cubic_spline_gradient_np
-            )
-        else:
-            grad_wall, rho_edge, grad_edge = np.zeros(2), np.zeros((2, 2)), np.zeros((2, 2))
-        m.wall_gradient_table = wp.array(grad_wall, dtype=float, device=device)
-        m.wall_edge_density_table = wp.array(rho_edge, dtype=float, device=device)
-        m.wall_edge_gradient_table = wp.array(grad_edge, dtype=float, device=device)
-
-        rng = np.random.default_rng(self.seed)
-        initial = np.concatenate(self.fluid_points) if self.fluid_points else np.zeros((0, 3))
-        initial_v = np.concatenate(self.fluid_velocities) if self.fluid_velocities else np.zeros((0, 3))
-        if self.jitter > 0.0 and len(initial):
-            initial = initial + rng.uniform(-self.jitter, self.jitter, initial.shape) * s
-        if self.colliders:
-            initial, initial_v = self._finalize_colliders(m, device, initial, initial_v)
-        else:
-            m.collider_count, m.colliders, m.collider_params, m.collider_meshes = 0, [], None, []
-        capacity = len(initial) + sum(e.capacity for e in self.emitters)
-        m.fluid_particle_capacity = capacity
-        m.fluid_initial_count = len(initial)
-        x0 = np.zeros((capacity, 3))
-        v0 = np.zeros((capacity, 3))
-        x0[: len(initial)] = initial
-        v0[: len(initial)] = initial_v
-        # inactive rows are never read until an emitter fills them (any emitter takes the front of the inactive
-        # tail); they are parked at the emitters' nozzles only so that no row holds a point outside the domain
-        slot = len(initial)
-        for e in self.emitters:
-            x0[slot : slot + e.capacity] = e.position
-            slot += e.capacity
-        m.fluid_x0 = x0.astype(np.float32)
-        m.fluid_v0 = v0.astype(np.float32)
-        m.emitters = self.emitters
-        m.emitter_disc_offsets = [wp.array(e.disc_offsets, dtype=wp.vec3, device=device) for e in self.emitters]
-        self._finalize_cloth(m, device)
-        if m.wet is not None:
-            # slots for the drips of the water the cloth may hold (``coupling.wetting``), parked mid-domain
-            extra = m.wet.drip_slots
-            centre = 0.5 * (self.domain_lower + self.domain_upper)
-            m.fluid_x0 = np.concatenate([m.fluid_x0, np.tile(centre, (extra, 1)).astype(np.float32)])
-            m.fluid_v0 = np.concatenate([m.fluid_v0, np.zeros((extra, 3), np.float32)])
-            m.fluid_particle_capacity += extra
-        return m
-
-    def _finalize_colliders(self, m: Model, device, initial: np.ndarray, initial_v: np.ndarray):
-        """Colliders onto the device; the fluid's initial particles closer to one than eq. 7's rest distance (one
-        spacing, where the penalty would push them) are dropped, so fluid placed around a collider starts at rest."""
-        from .collision.colliders import collider_distance_at, upload_colliders
-
-        diagonal = float(np.linalg.norm(self.domain_upper - self.domain_lower))
-        m.colliders = [build_collider(c, display_size=diagonal) for c in self.colliders]
-        m.collider_count = len(m.colliders)
-        m.collider_params, m.collider_meshes = upload_colliders(m.colliders, device)
-        distance, _ = collider_distance_at(m.collider_params, initial, 0.0, self.spacing, device)
-        keep = distance >= self.spacing
-        return initial[keep], initial_v[keep]
-
-    def _finalize_cloth(self, m: Model, device):
-        built = [build_mesh(s) if isinstance(s, ClothMesh) else build_sheet(s) for s in self.sheets]
-        m.cloth_stable_dt = min((max_stable_dt_mesh(b) for b in built), default=math.inf)
-        vertex_offset = 0
-        x, mass, pinned, tri, tri_sheet, tri_boundary, damping = [], [], [], [], [], [], []
-        springs, offsets = [], []
-        specs = [spec_of(s) for s in self.sheets]
-        for k, b in enumerate(built):
-            offsets.append(vertex_offset)
-            x.append(b.x)
-            mass.append(b.mass)
-            pinned.append(b.pinned)
-            tri.append(b.tri + vertex_offset)
-            tri_sheet.append(np.full(len(b.tri), k))
-            tri_boundary.append(b.tri_boundary)
-            damping.append(np.full(len(b.x), b.damping))
-            if specs[k].solver == "mass-spring":  # an XPBD cloth's springs are constraints (cloth.solver)
-                springs.append((b.spring_i + vertex_offset, b.spring_j + vertex_offset, b.spring_rest, b.spring_k))
-            vertex_offset += len(b.x)
-        m.cloth_sheet_count = len(built)
-        m.cloth_sheets = built
-        m.cloth_vertex_count = vertex_offset
-        m.cloth_tri_count = int(sum(len(t) for t in tri))
-        cat = lambda a, shape, dt: np.concatenate(a).astype(dt) if a else np.zeros(shape, dt)  # noqa: E731
-        m.cloth_x0 = cat(x, (0, 3), np.float32)
-        m.cloth_vertex_mass_np = cat(mass, (0,), np.float64)
-        m.cloth_pinned_np = cat(pinned, (0,), bool)
-        m.cloth_tri_np = cat(tri, (0, 3), np.int32)
-        m.cloth_damping_np = cat(damping, (0,), np.float32)
-        inv_mass = np.where(m.cloth_pinned_np, 0.0, 1.0 / np.maximum(m.cloth_vertex_mass_np, 1e-30))
-        m.cloth_inv_mass = wp.array(inv_mass.astype(np.float32), dtype=float, device=device)
-        m.cloth_vertex_mass = wp.array(m.cloth_vertex_mass_np.astype(np.float32), dtype=float, device=device)
-        m.cloth_damping = wp.array(m.cloth_damping_np, dtype=float, device=device)
-        m.cloth_tri = wp.array(m.cloth_tri_np, dtype=wp.vec3i, device=device)
-        m.cloth_tri_sheet = wp.array(cat(tri_sheet, (0,), np.int32), dtype=int, device=device)
-        m.cloth_tri_boundary = wp.array(cat(tri_boundary, (0,), np.int32), dtype=int, device=device)
-        self._finalize_cloth_collision(m, built, device)
-        # rows: each sheet's local axes (its rest normal last), for bounds along them (coupling.compute_cloth_bounds)
-        axes = [b.axes.T for b in built] or [np.eye(3)]
-        m.cloth_sheet_axes = wp.array(np.array(axes, np.float32), dtype=wp.mat33, device=device)
-        # one sheet along the world axes has the axis-aligned box for its own: its test would only cost time
-        aligned = len(built) == 1 and np.allclose(np.abs(built[0].axes), np.eye(3))
-        m.cloth_sheet_boxes = 0 if aligned else 1
-        # springs as a per-vertex gather list (CSR), both directions, so spring forces need no atomics
-        if springs:
-            si = np.concatenate([s[0] for s in springs])
-            sj = np.concatenate([s[1] for s in springs])
-            rest = np.concatenate([s[2] for s in springs])
-            stiff = np.concatenate([s[3] for s in springs])
-        else:
-            si = sj = np.zeros(0, np.int64)
-            rest = stiff = np.zeros(0)
-        src = np.concatenate([si, sj])
-        dst = np.concatenate([sj, si])
-        order = np.argsort(src, kind="stable")
-        counts = np.bincount(src, minlength=m.cloth_vertex_count)
-        start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
-        m.cloth_spring_count = len(si)
-        m.cloth_spring_pairs_np = np.stack([si, sj], axis=1).astype(np.int32)
-        m.cloth_spring_rest_length_np = rest
-        m.cloth_vertex_spring_start = wp.array(start, dtype=int, device=device)
-        m.cloth_spring_neighbor = wp.array(dst[order].astype(np.int32), dtype=int, device=device)
-        m.cloth_spring_rest_length = wp.array(
-            np.concatenate([rest, rest])[order].astype(np.float32), dtype=float, device=device
-        )
-        m.cloth_spring_stiffness = wp.array(
-            np.concatenate([stiff, stiff])[order].astype(np.float32), dtype=float, device=device
-        )
-        m.cloth_solver = ClothSolverModel(built, specs, offsets, m.cloth_vertex_count, device)
-        m.wet = build_wet_model(
-            built,
-            self.sheets,
-            offsets,
-            m.cloth_vertex_mass_np,
-            m.fluid_particle_mass,
-            m.dt,
-            m.fluid_particle_capacity,
-            device,
-        )
-        centroid_spacing = max((b.centroid_spacing for b in built), default=m.fluid_smoothing_length)
-        # a particle within h of a flat sheet has its closest centroid within sqrt(h^2 + r^2), r the farthest a point
-        # of the sheet lies from every centroid: 0.527 of a square quad's side for two triangles per quad (sampled);
-        # 0.75 leaves 40 % for stretch and shear. That distance is one voxel, so the 27 voxels hold the centroid.
-        m.cloth_grid_cell_size = math.sqrt(m.fluid_smoothing_length**2 + (0.75 * centroid_spacing) ** 2)
-
-    def _finalize_cloth_collision(self, m: Model, built, device):
-        """Per-vertex thickness [m], friction and cloth index, per-cloth self-collision (``collision.cloth``)."""
-        thickness, friction, flags = [], [], []
-        for k, (sheet, b) in enumerate(zip(self.sheets, built, strict=True)):
-            h = sheet.thickness if sheet.thickness is not None else default_thickness(b.x, b.tri)
-            if not (math.isfinite(h) and h > 0.0):
-                raise ModelError(f"cloth.{k}.thickness: {h} must be a positive length [m]")
-            if not (math.isfinite(sheet.friction) and sheet.friction >= 0.0):
-                raise ModelError(f"cloth.{k}.friction: {sheet.friction} must be a non-negative coefficient")
-            thickness.append(np.full(len(b.x), h))
-            friction.append(np.full(len(b.x), sheet.friction))
-            flags.append(int(bool(sheet.self_collision)))
-        cat = lambda a, dt: np.concatenate(a).astype(dt) if a else np.zeros(0, dt)  # noqa: E731
-        sheet_of_vertex = [np.full(len(b.x), k) for k, b in enumerate(built)]
-        m.cloth_thickness_np = cat(thickness, np.float32)
-        m.cloth_sheet_self_collision_np = np.array(flags, np.int32)
-        m.cloth_vertex_sheet = wp.array(cat(sheet_of_vertex, np.int32), dtype=int, device=device)
-        m.cloth_thickness = wp.array(m.cloth_thickness_np, dtype=float, device=device)
-        m.cloth_friction = wp.array(cat(friction, np.float32), dtype=float, device=device)
-        m.cloth_sheet_self_collision = wp.array(
-            m.cloth_sheet_self_collision_np if flags else np.zeros(1, np.int32), dtype=int, device=device
-        )
+    def __init__(self):
+        self.fluid_x: wp.array | None = None
+        """Positions [m], shape (capacity,), vec3; rows in cell order (``fluid_id`` gives each row's particle)."""
+        self.fluid_v: wp.array | None = None
+        """Velocities [m/s], shape (capacity,), vec3."""
+        self.fluid_id: wp.array | None = None
+        """Creation index of the particle held in each row, shape (capacity,), int32."""
+        self.fluid_cloth_side: wp.array | None = None
+        """Side of the nearest cloth each particle is kept on: 4 t + 2 (1 if it was in contact) + (1 if on the side
+        the normal of its last nearest triangle t points to), -1 when no cloth is near; shape (capacity,), int32."""
+        self.fluid_mass: wp.array | None = None
+        """Each particle's mass [kg], shape (capacity,), float32, with wet cloth; else None (the model's mass)."""
+        self.cloth_x: wp.array | None = None
+        """Cloth vertex positions [m], shape (vertex_count,), vec3."""
+        self.cloth_v: wp.array | None = None
+        """Cloth vertex velocities [m/s] (eq. 3 in velocity form), shape (vertex_count,), vec3."""
+        self.cloth_water: wp.array | None = None
+        """Water held by each cloth vertex [kg], shape (vertex_count,), float32, with wet cloth; else None."""
+        self.fluid_active_count: wp.array | None = None
+        """Active particles (rows 0..n-1 of every fluid array), shape (1,), int32; shared by a simulator's states."""
+        self.step_index: wp.array | None = None
+        """Steps taken, shape (1,), int32; shared like ``fluid_active_count``."""

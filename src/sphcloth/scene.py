@@ -18,18 +18,18 @@ from pathlib import Path
 import numpy as np
 from pydantic import ValidationError
 
+from . import registry
+from .builder import ModelBuilder
 from .cloth.bending import explicit_bending_stable_dt
 from .cloth.mesh import ClothMesh, build_mesh, max_stable_dt_mesh
 from .cloth.sheet import ClothSheet, build_sheet, max_stable_dt, pinned_mask, sheet_corners
 from .cloth.spec import spec_keys
 from .collision.config import check_colliders, resolve_paths, to_collider
-from .model import ModelBuilder
 from .scene_schema import (  # noqa: F401 (the schema is part of this module's interface)
     BASE_BYTES,
     BYTES_PER_CLOTH_VERTEX,
     BYTES_PER_PARTICLE,
     CFL_NUMBER,
-    DEFAULT_CLOTH_SOLVER,
     DEFAULT_MAX_STRAIN,
     DFSPH_ONLY,
     MAX_SCENE_FILE_BYTES,
@@ -383,7 +383,7 @@ def check_memory(scene: Scene, source: str, particles: int | None = None):
 def cloth_stable_dt(c: ClothConfig) -> float:
     """The largest stable time step [s] of one cloth's explicit forces: springs (``cloth.sheet.max_stable_dt`` or
     its mesh form) and bending, which add in quadrature. An XPBD cloth has no such limit (inf)."""
-    if c.solver == "xpbd":
+    if not registry.get("cloth_solver", c.solver).explicit_forces:
         return math.inf
     if c.mesh is None:
         springs, built = max_stable_dt(_sheet(c)), None

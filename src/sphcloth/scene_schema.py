@@ -10,8 +10,8 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 
 from .cloth.materials import MATERIAL_NAMES, MATERIALS
 from .cloth.sheet import PIN_NAMES
-from .cloth.solver import CLOTH_SOLVERS
 from .collision.config import ColliderConfig
+from .registry import DEFAULTS, names
 
 PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 NonNegativeFloat = Annotated[float, Field(ge=0, allow_inf_nan=False)]
@@ -20,7 +20,6 @@ Vec3 = Annotated[list[FiniteFloat], Field(min_length=3, max_length=3)]
 Vec2 = Annotated[list[PositiveFloat], Field(min_length=2, max_length=2)]
 CFL_NUMBER = 0.4
 MAX_SCENE_FILE_BYTES = 1 << 20
-DEFAULT_CLOTH_SOLVER = "mass-spring"
 DEFAULT_MAX_STRAIN = math.inf
 MAX_SHEET_VERTICES = 1 << 20
 """A sheet's vertex limit: 1024 x 1024 builds in about 7 s on one core, 2048 x 2048 in 36 s (measured)."""
@@ -44,18 +43,32 @@ class Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True)
 
 
+def registered(kind: str, value: str) -> str:
+    """``value`` if ``sphcloth.registry`` knows it as a ``kind``, else the error a scene reports."""
+    if value not in names(kind):
+        raise ValueError(f"not one of {', '.join(repr(n) for n in names(kind))}")
+    return value
+
+
 class SimulationConfig(Strict):
     dt: PositiveFloat = Field(description="time step [s] at fluid.particle_count particles")
     frame_rate: PositiveFloat = Field(30.0, description="output frames per second of simulated time [1/s]")
     frames: Annotated[int, Field(gt=0)] = Field(150, description="output frames of a run")
     seed: Annotated[int, Field(ge=0, lt=2**63)] = Field(0, description="seed of the initial position jitter")
     jitter: Annotated[float, Field(ge=0, le=0.5)] = Field(0.0, description="initial jitter, fraction of the spacing")
-    coupling: Literal["exact", "harada2007"] = Field(
-        "exact", description="particle-cloth coupling: the exact closest point (default) or the paper's approximation"
+    coupling: str = Field(
+        DEFAULTS["coupling"],
+        description="particle-cloth coupling, a name in sphcloth.registry: the exact closest point (default) or the "
+        "paper's approximation (harada2007)",
     )
     cloth_collision: bool = Field(
         True, description="cloth against itself (per cloth: self_collision) and other cloth; off: no such phase"
     )
+
+    @field_validator("coupling")
+    @classmethod
+    def _coupling(cls, v):
+        return registered("coupling", v)
 
 
 class Box(Strict):
@@ -114,8 +127,10 @@ class FluidConfig(Strict):
     blocks: list[FluidBlock] = []
     spheres: list[FluidSphere] = []
     emitters: list[EmitterConfig] = []
-    pressure: Literal["wcsph", "dfsph"] = Field(
-        "wcsph", description="pressure solver: weakly compressible (Tait, the paper's) or divergence-free (DFSPH)"
+    pressure: str = Field(
+        DEFAULTS["fluid_solver"],
+        description="pressure solver, a name in sphcloth.registry: weakly compressible (wcsph: Tait, the paper's) or "
+        "divergence-free (dfsph)",
     )
     max_density_error: Annotated[float, Field(gt=0, le=0.1)] = Field(
         0.001, description="dfsph: mean compression the constant-density solver stops at (0.001 = 0.1 %)"
@@ -132,6 +147,11 @@ class FluidConfig(Strict):
         description="dfsph: XSPH velocity smoothing coefficient (0: the physical viscosity alone; README: its "
         "effective viscosity)",
     )
+
+    @field_validator("pressure")
+    @classmethod
+    def _pressure(cls, v):
+        return registered("fluid_solver", v)
 
     @model_validator(mode="after")
     def _dfsph_only(self):
@@ -167,7 +187,9 @@ class ClothConfig(Strict):
     damping: NonNegativeFloat = 1.0
     pin: str | list[Annotated[list[int], Field(min_length=2, max_length=2)]] = "corners"
     material: Literal[MATERIAL_NAMES] | None = None
-    solver: Literal[CLOTH_SOLVERS] = DEFAULT_CLOTH_SOLVER
+    solver: str = Field(
+        DEFAULTS["cloth_solver"], description="cloth model, a name in sphcloth.registry: mass-spring or xpbd"
+    )
     bend_stiffness: NonNegativeFloat = 0.0
     max_strain: Annotated[float, Field(gt=0.0)] = DEFAULT_MAX_STRAIN
     max_compression: Annotated[float, Field(gt=0.0)] = math.inf
@@ -196,6 +218,11 @@ class ClothConfig(Strict):
     drip_threshold: Annotated[float, Field(gt=0.0, le=1.0)] = Field(
         0.9, description="saturation above which water drips out of the cloth"
     )
+
+    @field_validator("solver")
+    @classmethod
+    def _solver(cls, v):
+        return registered("cloth_solver", v)
 
     @field_validator("pin")
     @classmethod

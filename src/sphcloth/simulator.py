@@ -8,11 +8,12 @@ is preallocated here; a step allocates nothing, copies nothing to the host and i
 
 from __future__ import annotations
 
-import sys
+import importlib
 
 import numpy as np
 import warp as wp
 
+from . import registry
 from .cloth.bending import compute_cloth_bending_vector, eval_cloth_bending_force, solve_cloth_bending
 from .cloth.mass_spring import integrate_cloth
 from .cloth.solver import ClothSolver
@@ -26,13 +27,11 @@ from .cloth.xpbd import (
 from .collision.cloth import ClothCollision, needs_cloth_collision
 from .collision.colliders import Colliders, compute_collider_density, solve_cloth_colliders, solve_fluid_colliders
 from .coupling.exact import (
-    ExactCoupling,
     compute_closest_cloth_point,
     compute_fluid_cloth_crossing,
     eval_fluid_cloth_forces_exact,
 )
 from .coupling.harada2007 import (
-    Harada2007Coupling,
     compute_closest_triangle,
     compute_cloth_centroids,
     eval_fluid_cloth_forces,
@@ -46,11 +45,9 @@ from .coupling.wetting import (
     compute_wet_inverse_mass,
     compute_wicking_limit,
 )
-from .fluid.dfsph import DFSPHSolver
 from .fluid.emitter import apply_emitter, apply_emitter_count, apply_step_count
 from .fluid.wcsph import (
     FluidParams,
-    WCSPHSolver,
     apply_cell_order,
     compute_fluid_density,
     eval_fluid_forces,
@@ -96,25 +93,23 @@ for _kernel in (
 ):
     row_kernel(_kernel, min_split_rows=LIGHT_SPLIT_ROWS)
 
-KERNEL_MODULES = tuple(
-    sys.modules[name]
-    for name in (
-        "sphcloth.grid",
-        "sphcloth.fluid.wcsph",
-        "sphcloth.fluid.dfsph_boundary",
-        "sphcloth.fluid.dfsph_kernels",
-        "sphcloth.coupling.boundary",
-        "sphcloth.fluid.emitter",
-        "sphcloth.coupling.harada2007",
-        "sphcloth.coupling.exact",
-        "sphcloth.cloth.mass_spring",
-        "sphcloth.cloth.bending",
-        "sphcloth.cloth.xpbd",
-        "sphcloth.collision.cloth",
-        "sphcloth.collision.colliders",
-        "sphcloth.coupling.wetting",
-    )
+KERNEL_MODULES = (
+    "sphcloth.grid",
+    "sphcloth.fluid.wcsph",
+    "sphcloth.fluid.dfsph_boundary",
+    "sphcloth.fluid.dfsph_kernels",
+    "sphcloth.coupling.boundary",
+    "sphcloth.fluid.emitter",
+    "sphcloth.coupling.harada2007",
+    "sphcloth.coupling.exact",
+    "sphcloth.cloth.mass_spring",
+    "sphcloth.cloth.bending",
+    "sphcloth.cloth.xpbd",
+    "sphcloth.collision.cloth",
+    "sphcloth.collision.colliders",
+    "sphcloth.coupling.wetting",
 )
+"""The modules whose kernels a step may launch; a registered method's own module is loaded beside them."""
 
 PHASES = (
     "fluid_grid",
@@ -135,10 +130,6 @@ PHASES = (
 ROW_QUANTUM = 4096
 """On CPU the neighbour passes launch over the active rows rounded up to this (``Simulator.fluid_rows``): few distinct
 sizes, so few recorded launches."""
-COUPLINGS = {"harada2007": Harada2007Coupling, "exact": ExactCoupling}
-"""Particle-cloth coupling methods by the name a scene gives (``simulation.coupling``), a file each in ``coupling``."""
-FLUID_SOLVERS = {"wcsph": WCSPHSolver, "dfsph": DFSPHSolver}
-"""Pressure solvers by the name a scene gives (``fluid.pressure``), a file each in ``fluid``."""
 
 
 class Simulator:
@@ -160,8 +151,10 @@ class Simulator:
         # load (compile if needed) every kernel module here, on this thread: a first launch inside the launcher's
         # worker threads would load modules there, twice at once, and deadlock against imports (dlopen) running in
         # recorder threads (seen: a resumed run hung with a worker in Module.load while USD and VTK imported)
-        for module in KERNEL_MODULES:
-            wp.load_module(module, device=d)
+        coupling_class = registry.get("coupling", model.coupling)
+        fluid_solver_class = registry.get("fluid_solver", model.fluid_pressure_solver)
+        for name in (*KERNEL_MODULES, coupling_class.__module__, fluid_solver_class.__module__):
+            wp.load_module(importlib.import_module(name), device=d)
         self.launcher = StepLauncher(d, threads)
         self.params = self._fluid_params()
         active = wp.array([model.fluid_initial_count], dtype=int, device=d)
@@ -188,7 +181,7 @@ class Simulator:
         self.stat_force_on_cloth = wp.zeros(1, dtype=wp.vec3, device=d)
         self.step_count = 0
         self.phase_hook = None
-        self.coupling = COUPLINGS[model.coupling](self) if nt > 0 else None
+        self.coupling = coupling_class(self) if nt > 0 else None
         """The particle-cloth coupling method (``coupling.harada2007`` or ``coupling.exact``), None without cloth."""
         self.cloth_collision = ClothCollision(self) if nt > 0 and needs_cloth_collision(model) else None
         """Cloth self- and cloth-cloth collision (``collision.cloth``), None where no cloth pair can meet."""
@@ -204,7 +197,7 @@ class Simulator:
         """The time step [s] the next step takes: model.dt, or for an adaptive solver what ``set_dt`` gave."""
         self._time = 0.0
         self._previous_time = -1.0
-        self.fluid_solver = FLUID_SOLVERS[getattr(model, "fluid_pressure_solver", "wcsph")](self)
+        self.fluid_solver = fluid_solver_class(self)
         """The pressure solver (``fluid.wcsph`` or ``fluid.dfsph``): the fluid's phases of the step."""
 
     # -- construction -------------------------------------------------------------------------------------------
