@@ -168,8 +168,8 @@ def water_on_held_sheet(coupling: str = "harada2007", **sheet):
 def paddle_tank(speed: float, **fluid):
     """A ModelBuilder of a tank of fluid, 0.4 x 0.2 m, 0.1 m deep (spacing 1.25 cm), in which a vertical box paddle
     moves along x at ``speed`` [m/s] from t = 0.02 to 0.2 s; ``fluid``: the builder's fluid keywords (dt included)."""
-    from sphcloth.collision.shapes import Collider
     from sphcloth.builder import ModelBuilder
+    from sphcloth.collision.shapes import Collider
 
     b = ModelBuilder(domain_lower=(0.0, 0.0, 0.0), domain_upper=(0.4, 0.2, 0.3), spacing=0.0125, **fluid)
     b.add_fluid_block((0.0, 0.0, 0.0), (0.4, 0.2, 0.1))

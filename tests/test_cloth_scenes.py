@@ -19,8 +19,8 @@ import pytest
 from helpers import SLOW
 
 from sphcloth import load_scene
-from sphcloth.cloth.solver import triangle_edges
 from sphcloth.builder import ModelBuilder
+from sphcloth.cloth.solver import triangle_edges
 from sphcloth.scene import build_model_builder, shipped_scenes
 
 TOLERANCE = 0.02

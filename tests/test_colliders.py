@@ -10,10 +10,10 @@ import warp as wp
 
 import sphcloth
 from sphcloth.bench import paper_cloth
+from sphcloth.builder import ModelBuilder
 from sphcloth.cloth.sheet import ClothSheet
 from sphcloth.collision.colliders import collider_distance_at, upload_colliders
 from sphcloth.collision.shapes import Collider, axis_angle_matrix, build_collider, posed_vertices
-from sphcloth.builder import ModelBuilder
 
 CUP = Path(sphcloth.__file__).parent / "scenes" / "meshes" / "cup.obj"
 # float32 positions of order 1 m carry ~6e-8 m; a projection and a distance evaluation are a few roundings each

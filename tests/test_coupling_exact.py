@@ -9,11 +9,11 @@ from helpers import ball_scene, below_sheet
 from test_coupling import closest_triangles, point_triangle_distance
 
 from sphcloth import Run, Simulator, parse_scene
+from sphcloth.builder import ModelBuilder
 from sphcloth.cloth.mesh import ClothMesh
 from sphcloth.cloth.sheet import ClothSheet
 from sphcloth.coupling.exact import closest_point_weights
 from sphcloth.coupling.harada2007 import FAR
-from sphcloth.builder import ModelBuilder
 from sphcloth.scene import shipped_scenes
 
 TABLECLOTH = str(shipped_scenes()["drape"].parent / "meshes" / "tablecloth.obj")

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 import warp as wp
 
-from sphcloth.grid import GridParams, UniformGrid, grid_cell_coord, grid_neighbor_spans
 from sphcloth.builder import ModelBuilder
+from sphcloth.grid import GridParams, UniformGrid, grid_cell_coord, grid_neighbor_spans
 from sphcloth.parallel import StepLauncher
 from sphcloth.simulator import Simulator
 

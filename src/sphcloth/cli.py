@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from .recorder import UsageError, check_output_folder
 from .render import SURFACE_METHODS
 
 EXIT_BAD_INPUT = 2
@@ -316,24 +317,6 @@ def cmd_run(args) -> int:
         print(f"preview: skipped: {preview_skipped}; or run with --no-video", file=sys.stderr)
     print(f"wrote {stats['frames_written']} frames to {out / 'frames'} and {out / 'stats.json'}")
     return 0
-
-
-class UsageError(ValueError):
-    """A flag whose value cannot be used; one line naming the flag and the value."""
-
-
-def check_output_folder(out, flag: str):
-    """The output folder exists or can be made, and is writable: else one line, before anything is built."""
-    import os
-    from pathlib import Path
-
-    out = Path(out)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise UsageError(f"{flag}: '{out}' cannot be made: {e.strerror or e}") from None
-    if not out.is_dir() or not os.access(out, os.W_OK | os.X_OK):
-        raise UsageError(f"{flag}: '{out}' is not a writable folder")
 
 
 def cmd_sweep(args) -> int:

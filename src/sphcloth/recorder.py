@@ -104,3 +104,18 @@ class NpzFrameWriter(Recorder):
         buffer = io.BytesIO()
         np.savez_compressed(buffer, **{k: v for k, v in frame.items() if k != "frame_index"})
         atomic_write_bytes(self.folder / f"frame_{frame['frame_index']:05d}.npz", buffer.getvalue())
+
+
+class UsageError(ValueError):
+    """A flag whose value cannot be used; one line naming the flag and the value."""
+
+
+def check_output_folder(out, flag: str):
+    """The output folder exists or can be made, and is writable: else one line, before anything is built."""
+    out = Path(out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise UsageError(f"{flag}: '{out}' cannot be made: {e.strerror or e}") from None
+    if not out.is_dir() or not os.access(out, os.W_OK | os.X_OK):
+        raise UsageError(f"{flag}: '{out}' is not a writable folder")

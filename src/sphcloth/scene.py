@@ -245,9 +245,9 @@ def check_scene(scene: Scene, source: str = "scene", particles: int | None = Non
         try:
             if c.mesh is None:
                 pinned_mask(c.pin, *c.resolution)
-                corners = sheet_corners(_sheet(c))
+                corners = sheet_corners(cloth_of(c))
             else:
-                x = build_mesh(_sheet(c)).x
+                x = build_mesh(cloth_of(c)).x
                 corners = np.array([x.min(0), x.max(0)])
         except ValueError as e:
             raise SceneError(f"{source}: cloth.{k}.{e}") from None
@@ -386,17 +386,18 @@ def cloth_stable_dt(c: ClothConfig) -> float:
     if not registry.get("cloth_solver", c.solver).explicit_forces:
         return math.inf
     if c.mesh is None:
-        springs, built = max_stable_dt(_sheet(c)), None
+        springs, built = max_stable_dt(cloth_of(c)), None
     else:
-        built = build_mesh(_sheet(c))
+        built = build_mesh(cloth_of(c))
         springs = max_stable_dt_mesh(built)
     if c.bend_stiffness == 0.0:
         return springs
-    bend = explicit_bending_stable_dt(built or build_sheet(_sheet(c)), c.bend_stiffness)
+    bend = explicit_bending_stable_dt(built or build_sheet(cloth_of(c)), c.bend_stiffness)
     return 1.0 / math.sqrt(1.0 / springs**2 + 1.0 / bend**2)
 
 
-def _sheet(c: ClothConfig) -> ClothSheet | ClothMesh:
+def cloth_of(c: ClothConfig) -> ClothSheet | ClothMesh:
+    """The ``[[cloth]]`` table as the builder's input: a ``ClothMesh`` (with ``mesh``) or a ``ClothSheet``."""
     if c.mesh is not None:
         box = None if c.pin_box is None else (list(c.pin_box.lower), list(c.pin_box.upper))
         return ClothMesh(
@@ -471,7 +472,7 @@ def build_model_builder(scene: Scene, *, particles: int | None = None, seed: int
                 e.position, e.direction, e.radius, e.speed, int(budget), e.start, math.inf if e.stop is None else e.stop
             )
     for c in scene.cloth:
-        builder.add_cloth_sheet(_sheet(c))
+        builder.add_cloth_sheet(cloth_of(c))
     for c in scene.colliders:
         builder.add_collider(to_collider(c))
     return builder

@@ -28,7 +28,7 @@ def vary_table(texts: list[str]) -> dict[str, list]:
 
 
 def cmd_sweep(args) -> int:
-    from ..cli import UsageError, check_output_folder
+    from ..recorder import UsageError, check_output_folder
     from ..scene import SceneError
     from . import plan, require_ray
     from .variants import SweepError

@@ -51,11 +51,11 @@ def initial_cloth_x(scene) -> np.ndarray:
     """Every cloth vertex's position before the first step [m], in the model's order (sheets one after another)."""
     from ..cloth.mesh import build_mesh
     from ..cloth.sheet import ClothSheet, build_sheet
-    from ..scene import _sheet
+    from ..scene import cloth_of
 
     xs = []
     for c in scene.cloth:
-        sheet = _sheet(c)
+        sheet = cloth_of(c)
         xs.append((build_sheet(sheet) if isinstance(sheet, ClothSheet) else build_mesh(sheet)).x)
     return np.concatenate(xs).astype(np.float64) if xs else np.zeros((0, 3))
 
