@@ -14,7 +14,7 @@ import warp as wp
 
 from . import registry
 from .cloth.mesh import ClothMesh, build_mesh, max_stable_dt_mesh
-from .cloth.sheet import ClothSheet, build_sheet
+from .cloth.sheet import BuiltSheet, ClothSheet, build_sheet
 from .cloth.solver import ClothSolverModel, spec_of
 from .collision.cloth import default_thickness
 from .collision.shapes import Collider, build_collider
@@ -119,7 +119,8 @@ class ModelBuilder:
         self.fluid_points: list[np.ndarray] = []
         self.fluid_velocities: list[np.ndarray] = []
         self.emitters: list[Emitter] = []
-        self.sheets: list[ClothSheet] = []
+        self.sheets: list[ClothSheet | ClothMesh] = []
+        self.built_sheets: list[BuiltSheet | None] = []
         self.colliders: list[Collider] = []
 
     @staticmethod
@@ -180,10 +181,12 @@ class ModelBuilder:
         self.emitters.append(emitter)
         return emitter
 
-    def add_cloth_sheet(self, sheet: ClothSheet | ClothMesh):
+    def add_cloth_sheet(self, sheet: ClothSheet | ClothMesh, *, built: BuiltSheet | None = None):
         """Add a rectangular mass-spring sheet (``cloth.sheet.ClothSheet``) or a cloth from a triangle mesh file
-        (``cloth.mesh.ClothMesh``); both become the same springs, masses and triangles."""
+        (``cloth.mesh.ClothMesh``); both become the same springs, masses and triangles. ``built``: the cloth as
+        ``build_sheet`` / ``build_mesh`` made it already (a scene's checks build it once), else built here."""
         self.sheets.append(sheet)
+        self.built_sheets.append(built)
 
     def add_collider(self, collider: Collider):
         """Add a solid obstacle (``collision.shapes.Collider``); fluid placed inside it is dropped by ``finalize``."""
@@ -295,7 +298,10 @@ class ModelBuilder:
         return initial[keep], initial_v[keep]
 
     def _finalize_cloth(self, m: Model, device):
-        built = [build_mesh(s) if isinstance(s, ClothMesh) else build_sheet(s) for s in self.sheets]
+        built = [
+            b if b is not None else build_mesh(s) if isinstance(s, ClothMesh) else build_sheet(s)
+            for s, b in zip(self.sheets, self.built_sheets, strict=True)
+        ]
         m.cloth_stable_dt = min((max_stable_dt_mesh(b) for b in built), default=math.inf)
         vertex_offset = 0
         x, mass, pinned, tri, tri_sheet, tri_boundary, damping = [], [], [], [], [], [], []

@@ -22,7 +22,7 @@ from . import registry
 from .builder import ModelBuilder
 from .cloth.bending import explicit_bending_stable_dt
 from .cloth.mesh import ClothMesh, build_mesh, max_stable_dt_mesh
-from .cloth.sheet import ClothSheet, build_sheet, max_stable_dt, pinned_mask, sheet_corners
+from .cloth.sheet import BuiltSheet, ClothSheet, build_sheet, max_stable_dt, pinned_mask, sheet_corners
 from .cloth.spec import spec_keys
 from .collision.config import check_colliders, resolve_paths, to_collider
 from .scene_schema import (  # noqa: F401 (the schema is part of this module's interface)
@@ -140,7 +140,7 @@ def resolution(scene: Scene, particles: int | None = None) -> tuple[int, float, 
     scale = spacing / scene.fluid.spacing
     dt = scene.simulation.dt * scale
     if scale > 1.0 and scene.cloth:
-        cloth_limit = 0.9 * min(cloth_stable_dt(c) for c in scene.cloth)
+        cloth_limit = 0.9 * min(cloth_stable_dt(scene, k) for k in range(len(scene.cloth)))
         dt = max(scene.simulation.dt, min(dt, cloth_limit))
     return n, spacing, dt
 
@@ -203,8 +203,8 @@ def stable_dt_limits(scene: Scene, spacing: float) -> dict[str, float]:
         limits["gravity"] = 0.25 * math.sqrt(h / g)
     if f.viscosity > 0:
         limits["viscosity"] = 0.125 * h * h * f.rest_density / f.viscosity
-    for k, c in enumerate(scene.cloth):
-        limits[f"cloth.{k}"] = cloth_stable_dt(c)
+    for k in range(len(scene.cloth)):
+        limits[f"cloth.{k}"] = cloth_stable_dt(scene, k)
     return limits
 
 
@@ -247,7 +247,7 @@ def check_scene(scene: Scene, source: str = "scene", particles: int | None = Non
                 pinned_mask(c.pin, *c.resolution)
                 corners = sheet_corners(cloth_of(c))
             else:
-                x = build_mesh(cloth_of(c)).x
+                x = built_cloth(scene, k).x
                 corners = np.array([x.min(0), x.max(0)])
         except ValueError as e:
             raise SceneError(f"{source}: cloth.{k}.{e}") from None
@@ -380,19 +380,27 @@ def check_memory(scene: Scene, source: str, particles: int | None = None):
         )
 
 
-def cloth_stable_dt(c: ClothConfig) -> float:
-    """The largest stable time step [s] of one cloth's explicit forces: springs (``cloth.sheet.max_stable_dt`` or
-    its mesh form) and bending, which add in quadrature. An XPBD cloth has no such limit (inf)."""
+def built_cloth(scene: Scene, k: int) -> BuiltSheet:
+    """Cloth ``k`` of ``scene`` as built (vertices, triangles, springs): read and built once, then kept on the scene
+    for every check and for the model (a table changed since is built anew)."""
+    c = scene.cloth[k]
+    key = c.model_dump_json()
+    if key not in scene._built_cloth:
+        sheet = cloth_of(c)
+        scene._built_cloth[key] = build_mesh(sheet) if isinstance(sheet, ClothMesh) else build_sheet(sheet)
+    return scene._built_cloth[key]
+
+
+def cloth_stable_dt(scene: Scene, k: int) -> float:
+    """The largest stable time step [s] of cloth ``k``'s explicit forces: springs (``cloth.sheet.max_stable_dt`` or
+    its mesh form) and bending, which add in quadrature. A cloth of constraints (XPBD) has no such limit (inf)."""
+    c = scene.cloth[k]
     if not registry.get("cloth_solver", c.solver).explicit_forces:
         return math.inf
-    if c.mesh is None:
-        springs, built = max_stable_dt(cloth_of(c)), None
-    else:
-        built = build_mesh(cloth_of(c))
-        springs = max_stable_dt_mesh(built)
+    springs = max_stable_dt(cloth_of(c)) if c.mesh is None else max_stable_dt_mesh(built_cloth(scene, k))
     if c.bend_stiffness == 0.0:
         return springs
-    bend = explicit_bending_stable_dt(built or build_sheet(cloth_of(c)), c.bend_stiffness)
+    bend = explicit_bending_stable_dt(built_cloth(scene, k), c.bend_stiffness)
     return 1.0 / math.sqrt(1.0 / springs**2 + 1.0 / bend**2)
 
 
@@ -471,8 +479,8 @@ def build_model_builder(scene: Scene, *, particles: int | None = None, seed: int
             builder.add_emitter(
                 e.position, e.direction, e.radius, e.speed, int(budget), e.start, math.inf if e.stop is None else e.stop
             )
-    for c in scene.cloth:
-        builder.add_cloth_sheet(cloth_of(c))
+    for k, c in enumerate(scene.cloth):
+        builder.add_cloth_sheet(cloth_of(c), built=built_cloth(scene, k))
     for c in scene.colliders:
         builder.add_collider(to_collider(c))
     return builder

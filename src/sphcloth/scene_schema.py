@@ -6,10 +6,10 @@ from __future__ import annotations
 import math
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, field_validator, model_validator
 
 from .cloth.materials import MATERIAL_NAMES, MATERIALS
-from .cloth.sheet import PIN_NAMES
+from .cloth.sheet import PIN_NAMES, ClothSheet
 from .collision.config import ColliderConfig
 from .registry import DEFAULTS, names
 
@@ -165,6 +165,9 @@ class FluidConfig(Strict):
 DFSPH_ONLY = ("max_density_error", "max_divergence_error", "max_iterations", "cfl", "xsph")
 
 
+_SHEET = ClothSheet()
+"""The cloth dataclasses' defaults, which a ``[[cloth]]`` table that leaves a key out takes too."""
+
 MESH_ONLY = ("mesh", "scale", "pin_vertices", "pin_box")
 SHEET_ONLY = ("resolution", "size", "pin")
 
@@ -181,10 +184,10 @@ class ClothConfig(Strict):
     size: Vec2 = [1.0, 1.0]
     center: Vec3
     rotation: Vec3 = [0.0, 0.0, 0.0]
-    areal_density: PositiveFloat = 2.0
-    stretch_stiffness: PositiveFloat = 2000.0
-    shear_stiffness: PositiveFloat = 1000.0
-    damping: NonNegativeFloat = 1.0
+    areal_density: PositiveFloat = _SHEET.areal_density
+    stretch_stiffness: PositiveFloat = _SHEET.stretch_stiffness
+    shear_stiffness: PositiveFloat = _SHEET.shear_stiffness
+    damping: NonNegativeFloat = _SHEET.damping
     pin: str | list[Annotated[list[int], Field(min_length=2, max_length=2)]] = "corners"
     material: Literal[MATERIAL_NAMES] | None = None
     solver: str = Field(
@@ -249,3 +252,5 @@ class Scene(Strict):
     fluid: FluidConfig
     cloth: list[ClothConfig] = []
     colliders: list[ColliderConfig] = []
+    _built_cloth: dict = PrivateAttr(default_factory=dict)
+    """Each cloth as built (``scene.built_cloth``), by its table's JSON: a cloth is read and built once per scene."""
