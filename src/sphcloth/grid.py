@@ -21,10 +21,7 @@ proportion. Cells Pz apart in z (or Py in y) then share keys, so a range may hol
 search rejects by distance: by a kernel's support, or (the nearest-centroid search) by ``unshared_distance2``, since
 such a cell is at least P - 2 cells away and the 27 cells reach at most 2 sqrt(3). The periods are at least 8, so the
 nine rows around a cell never share keys and no point is visited twice. Shared keys cost time where fluid lies Pz
-cells apart in z: after 20 frames of the pour scene (38,233 particles, a jet over a pool), a table of 8 keys per point
-(Pz = 16) took 78.9 ms a step against 60.3 ms dense (``benchmarks/cell_table.py``, int32 table), so the default keeps
-the shipped scenes dense. Hashing cells by 3 x 3 x 3 blocks instead (tried: no shared keys among the 27 cells, but a
-row split in up to two ranges) made the fluid-only step about 20 % slower.
+cells apart in z, so the default limit keeps the shipped scenes dense (``benchmarks/cell_table.py`` times both).
 """
 
 import math
@@ -117,7 +114,7 @@ def grid_neighbor_spans(
     - 1).
 
     Gathered before the points are visited, so the table's loads for all nine rows are in flight at once rather than
-    each waiting behind the last row's points (fluid-only at 65,536: forces 33.9 -> 32.7 ms a step).
+    each waiting behind the last row's points.
     """
     begin = vec9i()
     end = vec9i()

@@ -6,34 +6,27 @@ issued from several Python threads runs in parallel. That is only correct for ke
 ``row_kernel``; ``StepLauncher.launch_rows`` refuses any other kernel, so a scatter (atomics, shared counters), whose
 read-modify-writes are not atomic on CPU, cannot be split by mistake; scatters go through ``launch_whole``.
 
-Overheads, measured on this project's 2-core CPU machine (``benchmarks/launch_overhead.py``): a plain ``wp.launch``
-costs about 15-28 us of Python argument packing, a replayed ``wp.Launch`` command about 3-6 us, and a replayed launch
-split in halves over two threads 70-160 us (the hand-over to the worker thread, its wake-up and the join; through the
-two locks of ``_Worker`` 68-158 us against 86-176 through a ``ThreadPoolExecutor``'s submit and result, in two runs).
-So on CPU every launch is recorded once per distinct argument list and replayed, the calling thread runs its share
-itself, and a launch is split only into ranges of at least ``min_split_rows`` rows (a kernel of a few nanoseconds a
-row declares ``LIGHT_SPLIT_ROWS``: the fluid's symplectic Euler over 65,536 rows took 0.69 ms whole and 0.44 in two
-halves, over 16,384 rows 0.19 either way).
+Overheads (``benchmarks/launch_overhead.py`` measures them): a plain ``wp.launch`` costs tens of microseconds of
+Python argument packing, a replayed ``wp.Launch`` command a few, and handing half a launch to a worker thread and
+joining it about a hundred. So on CPU every launch is recorded once per distinct argument list and replayed, the
+calling thread runs its share itself, and a launch is split only into ranges of at least ``min_split_rows`` rows (a
+kernel of a few nanoseconds a row declares ``LIGHT_SPLIT_ROWS``).
 
 Balance. A split launch gives each thread one contiguous range of rows, and where the ranges are cut follows the
 threads' times on the kernel's last launch (``_Balance``): the work of a row depends on where it lies (rows in order
 are cells in order; the fluid near the cloth searches for its triangle, a pool has more neighbours than a jet), a
 worker starts some 50-150 us after the calling thread, and on a shared host one core may lose time to the host
 (steal) for seconds. Each launch measures each thread's start and end, takes the cost of a thread's rows as even over
-them, and moves each cut half way to where all threads would have ended together. Until stop 31 a launch was dealt
-round-robin in two fixed chunks a thread (four for the cloth searches), which spread the layers of uneven work but
-not a late or slowed thread; pour at 65,536 particles, 20 frames in, blocks of steps alternating: 0.98 and 0.975 the
-time a step (the workers' locks instead of the pool, alone: 0.98). ``run_beside`` runs two independent stretches of
-the step side by side, each on one thread (the fluid's radix sort beside the cloth's grid).
+them, and moves each cut half way to where all threads would have ended together. ``run_beside`` runs two
+independent stretches of the step side by side, each on one thread (the fluid's radix sort beside the cloth's grid).
 
 Recording. The key of a recorded command holds each array's data pointer and shape, each int's value and each
 struct's ctypes object, so a reallocated array or another struct records anew. A float argument (the step's dt, which
 the CFL limit changes every step) is not in the key: a replay whose float differs from the recorded one sets it into
 the commands (``Launch.set_param_at_index``, a few microseconds), and a struct needs nothing, since a CPU launch passes
 its ctypes object by value when it runs and so sees its fields as they are then (``Simulator.set_dt`` writes dt into
-the parameter struct). Keyed by their values, both recorded the step's dt-dependent launches anew every step: 33
-commands of 28 us or more each, and a full table cleared every few steps, at pour's 65,536 particles (0.958 the time a
-step without). The ranges are not in the key either: a command whose range moved gets its new start and size
+the parameter struct); keyed by their values, the step's dt-dependent launches would record anew every step. The
+ranges are not in the key either: a command whose range moved gets its new start and size
 (``set_param_at_index``, ``set_dim``). On CUDA each launch is issued whole, as ``wp.launch`` (a frame of steps is
 captured as a CUDA graph there).
 """

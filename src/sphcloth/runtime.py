@@ -3,7 +3,7 @@
 Why loading comes first. A C extension whose first import runs on a worker thread can deadlock against an import on
 the main thread: seen with ``--export usd``, where the USD writer thread was inside ``dlopen`` of ``pxr/Tf/_tf.so``,
 whose static initialisers wait for the GIL, while the main thread held the GIL and waited for the dynamic loader's lock
-to import ``unicodedata`` on the way to the progress bar (5 of 6 runs hung). So every module that any thread of a run
+to import ``unicodedata`` on the way to the progress bar. So every module that any thread of a run
 will use is imported here, on the main thread, before the run starts a thread: each ``Recorder`` names its own in
 ``Recorder.modules`` (and loads its Warp kernels in ``Recorder.prepare``), the run adds its own (``RUN_MODULES``).
 ``tests/test_robustness.py`` runs the command line under an import audit hook and fails if any module is first

@@ -22,16 +22,14 @@ CFL_NUMBER = 0.4
 MAX_SCENE_FILE_BYTES = 1 << 20
 DEFAULT_MAX_STRAIN = math.inf
 MAX_SHEET_VERTICES = 1 << 20
-"""A sheet's vertex limit: 1024 x 1024 builds in about 7 s on one core, 2048 x 2048 in 36 s (measured)."""
+"""A sheet's vertex limit: larger sheets take minutes to build on the host (``benchmarks/RESULTS.md``)."""
 BYTES_PER_PARTICLE = 4096
-"""Host memory a fluid particle costs a run at its peak [B]: measured 3.2 KB (peak RSS of ``sphcloth run drops
---frames 1 --export usd,ply,vtk`` 256 MB at 65,536 particles, 890 MB at 262,144), rounded up."""
+"""Host memory a fluid particle costs a run at its peak [B], rounded up from the peak RSS of an exporting run."""
 BYTES_PER_CLOTH_VERTEX = 2048
-"""Host memory per cloth vertex [B]: building a sheet peaks at 582 B per vertex (512 x 512, measured), the model's
-and the states' arrays come on top."""
+"""Host memory per cloth vertex [B]: building a sheet's peak, with the model's and the states' arrays on top."""
 BASE_BYTES = 256 << 20
 """What a run costs before its first particle [B]: Python, Warp, VTK."""
-# measured on a column at rest (h = 2 cm, c = 15 m/s): stable at mu = 1 Pa s (0.0033 rho0 c h), violent at 0.2
+# the viscosity number below which a WCSPH column at rest goes unstable (benchmarks/RESULTS.md)
 MIN_VISCOSITY_NUMBER = 0.002
 
 

@@ -346,8 +346,8 @@ class Simulator:
     def build_grids(self, s: State, t: State):
         """The fluid's grid (``build_fluid_grid``) and the cloth's (``build_cloth_grid``), which is independent of it.
 
-        On CPU the cloth's grid is built on a second thread while the fluid's keys sort, a single-threaded radix sort
-        (pour, 16,384 particles: 0.3 ms against 0.7 for the cloth grid), unless a phase hook is timing the phases.
+        On CPU the cloth's grid is built on a second thread while the fluid's keys sort (a single-threaded radix sort),
+        unless a phase hook is timing the phases.
         """
         if self.phase_hook is None and self.model.cloth_tri_count > 0:
             self.build_fluid_grid(s, t, beside=lambda: self.build_cloth_grid(s))

@@ -112,7 +112,7 @@ def offscreen_gl_problem() -> str | None:
     """None where VTK can open an OpenGL context here, else why not, in one line.
 
     VTK does not report a machine with no OpenGL: its EGL and OSMesa windows fail with warnings and the first render
-    crashes the process (measured: ``sphcloth run`` died of a segmentation fault with libEGL and libGL hidden). So the
+    crashes the process (``sphcloth run`` dies of a segmentation fault with libEGL and libGL hidden). So the
     run asks first: a display's libGL, else libEGL with a display of its default vendor, else libOSMesa. Off Linux
     VTK uses the system's own OpenGL."""
     if not sys.platform.startswith("linux"):
