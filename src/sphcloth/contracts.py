@@ -45,6 +45,8 @@ class FluidSolver(Checkpointed, Protocol):
     """
 
     name: str
+    kernel_modules: tuple[str, ...]
+    """The modules whose kernels it launches: the Simulator loads them on its own thread before any step."""
     adaptive: bool
     """True where the solver picks each step's dt (``stable_dt``); False for a fixed ``model.dt``."""
     colliders_in_solve: bool
@@ -84,6 +86,8 @@ class Coupling(Checkpointed, Protocol):
     """
 
     name: str
+    kernel_modules: tuple[str, ...]
+    """The modules whose kernels it launches: the Simulator loads them on its own thread before any step."""
     closest_point: bool
     """True where ``ctx.fluid_cloth_distance`` is the distance to the true closest point of the cloth surface and
     ``fluid_cloth_side`` its side (a boundary may then take the surface's normal there); False for an approximation

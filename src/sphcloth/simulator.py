@@ -96,12 +96,7 @@ for _kernel in (
 KERNEL_MODULES = (
     "sphcloth.grid",
     "sphcloth.fluid.wcsph",
-    "sphcloth.fluid.dfsph_boundary",
-    "sphcloth.fluid.dfsph_kernels",
-    "sphcloth.coupling.boundary",
     "sphcloth.fluid.emitter",
-    "sphcloth.coupling.harada2007",
-    "sphcloth.coupling.exact",
     "sphcloth.cloth.mass_spring",
     "sphcloth.cloth.bending",
     "sphcloth.cloth.xpbd",
@@ -109,7 +104,8 @@ KERNEL_MODULES = (
     "sphcloth.collision.colliders",
     "sphcloth.coupling.wetting",
 )
-"""The modules whose kernels a step may launch; a registered method's own module is loaded beside them."""
+"""The modules whose kernels every step may launch; the fluid solver and the coupling name their own
+(``kernel_modules`` of their contracts)."""
 
 PHASES = (
     "fluid_grid",
@@ -153,7 +149,8 @@ class Simulator:
         # recorder threads (seen: a resumed run hung with a worker in Module.load while USD and VTK imported)
         coupling_class = registry.get("coupling", model.coupling)
         fluid_solver_class = registry.get("fluid_solver", model.fluid_pressure_solver)
-        for name in (*KERNEL_MODULES, coupling_class.__module__, fluid_solver_class.__module__):
+        methods = (*coupling_class.kernel_modules, *fluid_solver_class.kernel_modules)
+        for name in dict.fromkeys((*KERNEL_MODULES, *methods)):
             wp.load_module(importlib.import_module(name), device=d)
         self.launcher = StepLauncher(d, threads)
         self.params = self._fluid_params()

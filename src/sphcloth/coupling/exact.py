@@ -419,6 +419,7 @@ class ExactCoupling:
     """
 
     name = "exact"
+    kernel_modules = ("sphcloth.coupling.exact",)
 
     def __init__(self, sim):
         self.sim = sim

@@ -448,6 +448,7 @@ class Harada2007Coupling:
     """The paper's coupling for a ``Simulator`` (``sim``): the centroid grid, eq. 5-11 launches, no crossing phase."""
 
     name = "harada2007"
+    kernel_modules = ("sphcloth.coupling.harada2007",)
 
     def __init__(self, sim):
         from ..grid import UniformGrid

@@ -154,6 +154,7 @@ class DFSPHSolver:
     """
 
     name = "dfsph"
+    kernel_modules = ("sphcloth.fluid.dfsph_kernels", "sphcloth.fluid.dfsph_boundary", "sphcloth.coupling.boundary")
     adaptive = True
     colliders_in_solve = True
     """The colliders are the pressure solvers' boundary here (``fluid.dfsph_boundary``), not ``collision.colliders``'s

@@ -307,6 +307,7 @@ class WCSPHSolver:
     forces, symplectic Euler) at the model's fixed time step. No divergence phase, no iterations."""
 
     name = "wcsph"
+    kernel_modules = ("sphcloth.fluid.wcsph",)
     adaptive = False
     colliders_in_solve = False
     """The colliders enter through ``collision.colliders``'s eq. 7-9 pass (``Simulator.compute_collider_density``)."""
