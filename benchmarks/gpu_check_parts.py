@@ -242,7 +242,10 @@ def part_bench_size(args, result):
     """(d) Every bench scene at one particle count (those of ``bench-targets`` not timed twice)."""
     n = int(args.part.split("-")[1])
     done = {(s, p) for s, p, _ in TARGETS}
-    run_bench(args, result, [(s, n, None) for s in BENCH_SCENES if (s, n) not in done])
+    cases = [(s, n, None) for s in BENCH_SCENES if (s, n) not in done]
+    if args.small and n != 65536:
+        cases = cases[:2]  # the dry run: every scene is timed once at 65,536, two do for the other sizes
+    run_bench(args, result, cases)
 
 
 def frame_summary(frame: dict, stats: dict, spacing: float) -> dict:
@@ -329,8 +332,10 @@ def part_compare(args, result):
     """(c) Each bench scene for a few frames at a small size on CPU and on ``--device``, compared frame by frame."""
     init_warp()
     particles, frames = (1024, 1) if args.small else (4096, 5)
+    # the dry run: the DFSPH solver and the wet cloth's water balance, the two paths of their own here
+    scenes = ("pour-water", "wet") if args.small else BENCH_SCENES
     result.update(particles=particles, frames=frames, tolerances=TOLERANCES, scenes={}, failures=[])
-    for scene in BENCH_SCENES:
+    for scene in scenes:
         try:
             cpu = scene_frames(scene, "cpu", particles, frames)
             gpu = scene_frames(scene, args.device, particles, frames)
