@@ -59,7 +59,7 @@ PARTS = {
     "compile": ("a", 150, 300),
     "bench-targets": ("d", 100, 90),
     "compare": ("c", 90, 120),
-    "tests": ("b", 100, 120),
+    "tests": ("b", 90, 120),
     "run": ("e", 80, 120),
     **{f"bench-{n}": ("d", cap, 90) for n, cap in zip(BENCH_SIZES, (45, 60, 35, 90), strict=True)},
 }

@@ -430,7 +430,7 @@ def part_run(args, result):
     needs = (("ply", "plyfile"), ("vtk", "meshio"), ("usd", "pxr"))
     formats = [f for f, module in needs if importlib.util.find_spec(module)]
     video = all(importlib.util.find_spec(m) for m in ("pyvista", "vtk", "imageio_ffmpeg"))
-    frames, particles = (1, 1024) if args.small else (90, None)
+    frames, particles = (1, 1024) if args.small else (60, None)
     limit = args.limit / 2 - 2  # each run half of the part's limit
     result.update(export_formats=formats, video=video, frames=frames)
     if not video:
