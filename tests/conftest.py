@@ -20,10 +20,15 @@ def pytest_configure(config):
     device = config.getoption("--device")
     if device == "cpu":
         return
+    import pytest
+
     import sphcloth.model
 
     resolve = sphcloth.model.resolve_device
-    wanted = resolve(device)  # an unknown or absent device fails here, in one line, before any test
+    try:
+        wanted = resolve(device)
+    except sphcloth.model.ModelError as e:  # an unknown or absent device: one line, before any test
+        raise pytest.UsageError(f"--device: {e}") from None
     wp.set_device(wanted)
     # every device request goes through model.resolve_device, looked up at call time
     sphcloth.model.resolve_device = lambda d: wanted if d in (None, "auto", "cpu") else resolve(d)
