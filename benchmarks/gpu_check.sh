@@ -11,7 +11,9 @@ cd "$root"
 py="${PYTHON:-python3}"
 site=/tmp/sphcloth-site
 wheels=/tmp/sphcloth-wheels
-if [ ! -f "$site/.installed" ] && { [ -e .gpu/w0/SHA256 ] || [ -e .gpu/w0/NAME ]; }; then
+if ! "$py" -c 'import sys; sys.exit(sys.version_info[:2] != (3, 12))'; then
+  echo "gpu_check.sh: $py is not Python 3.12, which the packed wheels are for: using its own packages" >&2
+elif [ ! -f "$site/.installed" ] && { [ -e .gpu/w0/SHA256 ] || [ -e .gpu/w0/NAME ]; }; then
   rm -rf "$wheels" && mkdir -p "$wheels"
   if [ -e .gpu/w0/SHA256 ]; then
     pieces=(.gpu/w0/bundle.tar.00 .gpu/w1/bundle.tar.01 .gpu/w2/bundle.tar.02)
@@ -26,7 +28,11 @@ if [ ! -f "$site/.installed" ] && { [ -e .gpu/w0/SHA256 ] || [ -e .gpu/w0/NAME ]
     || exit 3
   touch "$site/.installed"
 fi
-[ -d "$site" ] && export PYTHONPATH="$site:$root/src" || export PYTHONPATH="$root/src${PYTHONPATH:+:$PYTHONPATH}"
+if [ -f "$site/.installed" ]; then
+  export PYTHONPATH="$site:$root/src"
+else
+  export PYTHONPATH="$root/src${PYTHONPATH:+:$PYTHONPATH}"
+fi
 if [ -z "${SPHCLOTH_COMMIT:-}" ]; then
   SPHCLOTH_COMMIT="$(git rev-parse --short HEAD 2>/dev/null || cat .gpu/w0/COMMIT 2>/dev/null || echo unknown)"
 fi
