@@ -8,6 +8,7 @@ here). The CPU-against-CUDA tolerances are in ``TOLERANCES``; ``compare`` says w
 from __future__ import annotations
 
 import argparse
+import gc
 import importlib
 import importlib.metadata
 import importlib.util
@@ -169,6 +170,7 @@ def bench_case(scene: str, particles: int, device: str, steps: int, repeats: int
     from sphcloth.bench import BenchCase
 
     cuda = wp.get_device(device).is_cuda
+    gc.collect()  # the last case's arrays go back to the pool before this one is measured
     before = wp.get_mempool_used_mem_current(device) if cuda else None
     start = time.perf_counter()
     case = BenchCase(scene, particles, device=device, steps=steps, threads=None)
@@ -192,6 +194,7 @@ def bench_case(scene: str, particles: int, device: str, steps: int, repeats: int
         eager_steps_per_s=row["steps_per_s"],
         mempool_bytes=used,
         mempool_bytes_per_particle=None if used is None else used / max(row["particles"], 1),
+        # the process's high-water mark so far: the largest case of the part
         mempool_high_bytes=wp.get_mempool_used_mem_high(device) if cuda else None,
     )
     if graph_ms is not None:
