@@ -45,9 +45,9 @@ class ClothMesh(ClothSpec):
     scale: float | tuple[float, float, float] = 1.0
     center: tuple[float, float, float] = (0.0, 0.0, 0.0)
     rotation: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    areal_density: float = 0.5
-    stretch_stiffness: float = 1000.0
-    shear_stiffness: float = 500.0
+    areal_density: float = 2.0
+    stretch_stiffness: float = 2000.0
+    shear_stiffness: float = 1000.0
     damping: float = 1.0
     pin_vertices: list[int] = dataclasses.field(default_factory=list)
     pin_box: tuple | None = None

@@ -30,9 +30,9 @@ class ClothSheet(ClothSpec):
     size: tuple[float, float] = (1.0, 1.0)
     center: tuple[float, float, float] = (0.0, 0.0, 0.0)
     rotation: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    areal_density: float = 0.5
-    stretch_stiffness: float = 1000.0
-    shear_stiffness: float = 500.0
+    areal_density: float = 2.0
+    stretch_stiffness: float = 2000.0
+    shear_stiffness: float = 1000.0
     damping: float = 1.0
     pin: str | list = "corners"
 
