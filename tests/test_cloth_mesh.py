@@ -138,7 +138,16 @@ def test_rest_lengths_are_placed_edge_lengths():
     s, rot, c = np.array([1.5, 0.5, 1.0]), (30.0, -20.0, 75.0), np.array([0.1, -0.2, 0.7])
     q = (points * s) @ rotation_matrix(rot).T
     q += c - (q.min(0) + q.max(0)) / 2
-    b = build_mesh(ClothMesh(path=TABLECLOTH, scale=tuple(s), rotation=rot, center=tuple(c), stretch_stiffness=1000.0))
+    b = build_mesh(
+        ClothMesh(
+            path=TABLECLOTH,
+            scale=tuple(s),
+            rotation=rot,
+            center=tuple(c),
+            stretch_stiffness=1000.0,
+            shear_stiffness=500.0,
+        )
+    )
     np.testing.assert_allclose(b.x, q, rtol=0, atol=1e-12)
     np.testing.assert_allclose(b.spring_rest, np.linalg.norm(q[b.spring_j] - q[b.spring_i], axis=1), rtol=1e-12)
     # the longest stretch spring is the centroid spacing

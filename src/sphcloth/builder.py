@@ -12,6 +12,7 @@ import math
 import numpy as np
 import warp as wp
 
+from . import model as model_module
 from . import registry
 from .cloth.mesh import ClothMesh, build_mesh, max_stable_dt_mesh
 from .cloth.sheet import BuiltSheet, ClothSheet, build_sheet
@@ -19,7 +20,7 @@ from .cloth.solver import ClothSolverModel, spec_of
 from .collision.cloth import default_thickness
 from .collision.shapes import Collider, build_collider
 from .coupling.wetting import build_wet_model
-from .model import Emitter, Model, ModelError, resolve_device
+from .model import Emitter, Model, ModelError
 from .scene_schema import FluidConfig, SimulationConfig
 from .sph_kernels import (
     cubic_coefficients,
@@ -201,7 +202,7 @@ class ModelBuilder:
         return self.fluid_initial_count + sum(e.capacity for e in self.emitters)
 
     def finalize(self, device: str = "auto") -> Model:
-        device = resolve_device(device)
+        device = model_module.resolve_device(device)  # looked up when called: a test may redirect devices
         m = Model()
         m.device = device
         s, h = self.spacing, self.smoothing_length
