@@ -1,0 +1,26 @@
+"""MkDocs hook: adds the generated pages (``tools/docs_reference.py``) to the build, made from this tree's code."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+
+from mkdocs.structure.files import File
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _reference():
+    if str(ROOT / "src") not in sys.path:
+        sys.path.insert(0, str(ROOT / "src"))  # document this tree's sphcloth, not another installed one
+    spec = importlib.util.spec_from_file_location("docs_reference", ROOT / "tools" / "docs_reference.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def on_files(files, config):
+    for uri, make in _reference().PAGES.items():
+        files.append(File.generated(config, uri, content=make()))
+    return files
