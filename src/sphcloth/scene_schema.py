@@ -51,7 +51,7 @@ def registered(kind: str, value: str) -> str:
 class SimulationConfig(Strict):
     dt: PositiveFloat = Field(description="time step [s] at fluid.particle_count particles")
     frame_rate: PositiveFloat = Field(30.0, description="output frames per second of simulated time [1/s]")
-    frames: Annotated[int, Field(gt=0)] = Field(150, description="output frames of a run")
+    frames: Annotated[int, Field(gt=0)] = Field(150, description="output frames of a run (--frames overrides)")
     seed: Annotated[int, Field(ge=0, lt=2**63)] = Field(0, description="seed of the initial position jitter")
     jitter: Annotated[float, Field(ge=0, le=0.5)] = Field(0.0, description="initial jitter, fraction of the spacing")
     coupling: str = Field(
@@ -72,8 +72,8 @@ class SimulationConfig(Strict):
 class Box(Strict):
     """An axis-aligned box [m] whose upper corner must lie above its lower corner on every axis."""
 
-    lower: Vec3
-    upper: Vec3
+    lower: Vec3 = Field(description="lower corner (x, y, z) [m]")
+    upper: Vec3 = Field(description="upper corner (x, y, z) [m], above lower on every axis")
 
     @model_validator(mode="after")
     def _ordered(self):
@@ -88,22 +88,24 @@ class DomainConfig(Box):
 
 
 class FluidBlock(Box):
-    velocity: Vec3 = [0.0, 0.0, 0.0]
+    velocity: Vec3 = Field([0.0, 0.0, 0.0], description="initial velocity of the block's particles [m/s]")
 
 
 class FluidSphere(Strict):
-    center: Vec3
-    radius: PositiveFloat
-    velocity: Vec3 = [0.0, 0.0, 0.0]
+    center: Vec3 = Field(description="centre of the ball of fluid [m]")
+    radius: PositiveFloat = Field(description="radius of the ball [m]")
+    velocity: Vec3 = Field([0.0, 0.0, 0.0], description="initial velocity of the ball's particles [m/s]")
 
 
 class EmitterConfig(Strict):
-    position: Vec3
-    direction: Vec3
-    radius: PositiveFloat
-    speed: PositiveFloat
-    start: NonNegativeFloat = 0.0
-    stop: PositiveFloat | None = None
+    position: Vec3 = Field(description="centre of the nozzle's disc [m]")
+    direction: Vec3 = Field(description="direction the fluid leaves in (any length, not zero)")
+    radius: PositiveFloat = Field(description="radius of the nozzle's disc [m]")
+    speed: PositiveFloat = Field(description="speed of the emitted fluid [m/s]")
+    start: NonNegativeFloat = Field(0.0, description="time the emitter opens [s]")
+    stop: PositiveFloat | None = Field(
+        None, description="time the emitter closes [s]; unset: when its particles run out"
+    )
     share: PositiveFloat = Field(1.0, description="share of the particles left after blocks and spheres")
 
     @field_validator("direction")
@@ -115,16 +117,24 @@ class EmitterConfig(Strict):
 
 
 class FluidConfig(Strict):
-    particle_count: Annotated[int, Field(gt=0)]
-    spacing: PositiveFloat
-    smoothing_ratio: Annotated[float, Field(ge=1.5, le=4.0)] = 2.0
-    rest_density: PositiveFloat = 1000.0
-    speed_of_sound: PositiveFloat = 20.0
-    viscosity: NonNegativeFloat = 1.0
-    gravity: Vec3 = [0.0, 0.0, -9.81]
-    blocks: list[FluidBlock] = []
-    spheres: list[FluidSphere] = []
-    emitters: list[EmitterConfig] = []
+    particle_count: Annotated[int, Field(gt=0)] = Field(
+        description="fluid particles the scene is made for (--particles rescales spacing and dt)"
+    )
+    spacing: PositiveFloat = Field(description="rest spacing of the particle lattice [m] at particle_count")
+    smoothing_ratio: Annotated[float, Field(ge=1.5, le=4.0)] = Field(
+        2.0, description="smoothing length h over the spacing (h = smoothing_ratio x spacing)"
+    )
+    rest_density: PositiveFloat = Field(1000.0, description="rest density rho0 [kg/m^3]")
+    speed_of_sound: PositiveFloat = Field(
+        20.0, description="wcsph: speed of sound c of the Tait equation [m/s]; sets the stiffness and the stable dt"
+    )
+    viscosity: NonNegativeFloat = Field(
+        1.0, description="dynamic viscosity mu [Pa s]; wcsph needs at least 0.002 rho0 c h"
+    )
+    gravity: Vec3 = Field([0.0, 0.0, -9.81], description="gravitational acceleration [m/s^2]")
+    blocks: list[FluidBlock] = Field([], description="boxes filled with fluid at the start")
+    spheres: list[FluidSphere] = Field([], description="balls of fluid at the start")
+    emitters: list[EmitterConfig] = Field([], description="nozzles that emit fluid during the run")
     pressure: str = Field(
         DEFAULTS["fluid_solver"],
         description="pressure solver, a name in sphcloth.registry: weakly compressible (wcsph: Tait, the paper's) or "
@@ -142,7 +152,7 @@ class FluidConfig(Strict):
     )
     xsph: Annotated[float, Field(ge=0, le=0.5)] = Field(
         0.01,
-        description="dfsph: XSPH velocity smoothing coefficient (0: the physical viscosity alone; README: its "
+        description="dfsph: XSPH velocity smoothing coefficient (0: the physical viscosity alone; Models: its "
         "effective viscosity)",
     )
 
@@ -174,28 +184,53 @@ class ClothConfig(Strict):
     """A rectangular sheet (``resolution``, ``size``, ``pin``) or a triangle mesh from a file (``mesh``, ``scale``,
     ``pin_vertices``, ``pin_box``); the rest applies to both. ``mesh`` is relative to the scene file."""
 
-    mesh: str | None = None
-    scale: PositiveFloat | Annotated[list[PositiveFloat], Field(min_length=3, max_length=3)] = 1.0
-    pin_vertices: list[Annotated[int, Field(ge=0)]] = []
-    pin_box: Box | None = None
-    resolution: Annotated[list[Annotated[int, Field(ge=2, le=4096)]], Field(min_length=2, max_length=2)] = [65, 65]
-    size: Vec2 = [1.0, 1.0]
-    center: Vec3
-    rotation: Vec3 = [0.0, 0.0, 0.0]
-    areal_density: PositiveFloat = _SHEET.areal_density
-    stretch_stiffness: PositiveFloat = _SHEET.stretch_stiffness
-    shear_stiffness: PositiveFloat = _SHEET.shear_stiffness
-    damping: NonNegativeFloat = _SHEET.damping
-    pin: str | list[Annotated[list[int], Field(min_length=2, max_length=2)]] = "corners"
-    material: Literal[MATERIAL_NAMES] | None = None
+    mesh: str | None = Field(
+        None,
+        description="triangle mesh file (OBJ, PLY, STL, USD), relative to the scene file; unset: a rectangular sheet",
+    )
+    scale: PositiveFloat | Annotated[list[PositiveFloat], Field(min_length=3, max_length=3)] = Field(
+        1.0, description="mesh: scale factor, one or per axis [x, y, z]"
+    )
+    pin_vertices: list[Annotated[int, Field(ge=0)]] = Field(
+        [], description="mesh: indices of the file's vertices to pin"
+    )
+    pin_box: Box | None = Field(None, description="mesh: pin every vertex inside this box [m], after placement")
+    resolution: Annotated[list[Annotated[int, Field(ge=2, le=4096)]], Field(min_length=2, max_length=2)] = Field(
+        [65, 65], description="sheet: vertices along x and y"
+    )
+    size: Vec2 = Field([1.0, 1.0], description="sheet: side lengths along x and y [m]")
+    center: Vec3 = Field(description="where the sheet's centre (a mesh's bounding-box centre) goes [m]")
+    rotation: Vec3 = Field([0.0, 0.0, 0.0], description="Euler angles about x, then y, then z [deg]")
+    areal_density: PositiveFloat = Field(_SHEET.areal_density, description="mass per area [kg/m^2]")
+    stretch_stiffness: PositiveFloat = Field(
+        _SHEET.stretch_stiffness, description="spring constant of the edge (adjacent) springs [N/m]"
+    )
+    shear_stiffness: PositiveFloat = Field(
+        _SHEET.shear_stiffness, description="spring constant of the diagonal (shear) springs [N/m]"
+    )
+    damping: NonNegativeFloat = Field(
+        _SHEET.damping, description="velocity damping rate [1/s] (eq. 3's factor exp(-damping dt))"
+    )
+    pin: str | list[Annotated[list[int], Field(min_length=2, max_length=2)]] = Field(
+        "corners",
+        description="sheet: pinned vertices, one of none, corners, all, edge-x0, edge-x1, edge-y0, edge-y1, edges, "
+        "or a list of [i, j]",
+    )
+    material: Literal[MATERIAL_NAMES] | None = Field(
+        None, description="fabric preset that fills the cloth-model keys left out (cloth.materials); unset: none"
+    )
     solver: str = Field(
         DEFAULTS["cloth_solver"], description="cloth model, a name in sphcloth.registry: mass-spring or xpbd"
     )
-    bend_stiffness: NonNegativeFloat = 0.0
-    max_strain: Annotated[float, Field(gt=0.0)] = DEFAULT_MAX_STRAIN
-    max_compression: Annotated[float, Field(gt=0.0)] = math.inf
-    iterations: Annotated[int, Field(ge=1, le=200)] = 10
-    strain_iterations: Annotated[int, Field(ge=0, le=200)] = 4
+    bend_stiffness: NonNegativeFloat = Field(0.0, description="bending stiffness D [N m]; 0: no bending resistance")
+    max_strain: Annotated[float, Field(gt=0.0)] = Field(
+        DEFAULT_MAX_STRAIN, description="strain limit: no edge longer than (1 + max_strain) x rest; inf: no limit"
+    )
+    max_compression: Annotated[float, Field(gt=0.0)] = Field(
+        math.inf, description="compression limit: no edge shorter than (1 - max_compression) x rest; inf: no limit"
+    )
+    iterations: Annotated[int, Field(ge=1, le=200)] = Field(10, description="xpbd: constraint sweeps a step")
+    strain_iterations: Annotated[int, Field(ge=0, le=200)] = Field(4, description="strain-limiting sweeps a step")
 
     @model_validator(mode="before")
     @classmethod
@@ -243,12 +278,12 @@ class ClothConfig(Strict):
 
 
 class Scene(Strict):
-    name: str
-    description: str = ""
-    simulation: SimulationConfig
-    domain: DomainConfig
-    fluid: FluidConfig
-    cloth: list[ClothConfig] = []
-    colliders: list[ColliderConfig] = []
+    name: str = Field(description="the scene's name: runs go to runs/<name>")
+    description: str = Field("", description="one line that sphcloth scenes prints")
+    simulation: SimulationConfig = Field(description="time step, output frames and the coupling")
+    domain: DomainConfig = Field(description="the box the fluid is held in; its walls are the domain's faces")
+    fluid: FluidConfig = Field(description="the fluid: its particles, material, solver and where it starts")
+    cloth: list[ClothConfig] = Field([], description="cloth sheets or meshes, one table each")
+    colliders: list[ColliderConfig] = Field([], description="solid obstacles, one table each")
     _built_cloth: dict = PrivateAttr(default_factory=dict)
     """Each cloth as built (``scene.built_cloth``), by its table's JSON: a cloth is read and built once per scene."""

@@ -48,21 +48,32 @@ SHAPE_FIELDS = {"center", "radius", "lower", "upper", "half_height", "normal", "
 class ColliderConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True)
 
-    shape: Literal["sphere", "box", "capsule", "plane", "mesh"]
-    center: Vec3 = [0.0, 0.0, 0.0]
-    radius: PositiveFloat | None = None
-    lower: Vec3 | None = None
-    upper: Vec3 | None = None
-    half_height: PositiveFloat | None = None
-    normal: Vec3 | None = None
-    mesh: str | None = None
-    scale: PositiveFloat | Annotated[list[PositiveFloat], Field(min_length=3, max_length=3)] = 1.0
-    rotation: Vec3 = [0.0, 0.0, 0.0]
-    friction: NonNegativeFloat = 0.5
-    velocity: Vec3 = [0.0, 0.0, 0.0]
-    angular_velocity: Vec3 = [0.0, 0.0, 0.0]
-    start: NonNegativeFloat = 0.0
-    stop: PositiveFloat | None = None
+    shape: Literal["sphere", "box", "capsule", "plane", "mesh"] = Field(description="the solid's shape")
+    center: Vec3 = Field(
+        [0.0, 0.0, 0.0],
+        description="sphere, capsule: centre; mesh: where its bounding-box centre goes; plane: a point on it [m]",
+    )
+    radius: PositiveFloat | None = Field(None, description="sphere, capsule: radius [m]")
+    lower: Vec3 | None = Field(None, description="box: lower corner before rotation [m]")
+    upper: Vec3 | None = Field(None, description="box: upper corner before rotation [m]")
+    half_height: PositiveFloat | None = Field(
+        None, description="capsule: half the distance between its hemisphere centres, along its z [m]"
+    )
+    normal: Vec3 | None = Field(
+        None, description="plane: normal pointing out of the solid half-space (any length, not zero)"
+    )
+    mesh: str | None = Field(None, description="mesh: a closed triangle mesh file, relative to the scene file")
+    scale: PositiveFloat | Annotated[list[PositiveFloat], Field(min_length=3, max_length=3)] = Field(
+        1.0, description="mesh: scale factor, one or per axis [x, y, z]"
+    )
+    rotation: Vec3 = Field(
+        [0.0, 0.0, 0.0], description="box, capsule, mesh: Euler angles about x, then y, then z [deg]"
+    )
+    friction: NonNegativeFloat = Field(0.5, description="Coulomb friction coefficient against cloth")
+    velocity: Vec3 = Field([0.0, 0.0, 0.0], description="kinematic motion from start to stop [m/s]")
+    angular_velocity: Vec3 = Field([0.0, 0.0, 0.0], description="rotation about its centre from start to stop [rad/s]")
+    start: NonNegativeFloat = Field(0.0, description="time the motion starts [s]")
+    stop: PositiveFloat | None = Field(None, description="time the motion stops [s]; unset: never")
 
     @model_validator(mode="after")
     def _fields_of_shape(self):
