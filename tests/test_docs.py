@@ -138,7 +138,7 @@ def _check_site_links(site: Path):
         for target in re.findall(r'(?:href|src)="([^"#?]+)[^"]*"', page.read_text()):
             if re.match(r"[a-z]+:|//", target):
                 continue
-            resolved = (page.parent / target).resolve()
+            resolved = (site / target.lstrip("/") if target.startswith("/") else page.parent / target).resolve()
             if resolved.is_dir():
                 resolved = resolved / "index.html"
             if not resolved.exists():
