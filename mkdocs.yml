@@ -33,7 +33,7 @@ plugins:
             show_source: false
             show_root_heading: true
             members_order: source
-            docstring_style: sphinx
+            docstring_style: google
             merge_init_into_class: true
 exclude_docs: |
   hooks.py
