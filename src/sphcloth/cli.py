@@ -204,15 +204,22 @@ def cmd_scenes(args) -> int:
 
 
 def cmd_validate(args) -> int:
-    from .scene import build_model_builder, load_scene, resolution
+    from .scene import build_model_builder, built_cloth, load_scene, resolution
 
     scene = load_scene(args.scene)
     builder = build_model_builder(scene, particles=args.particles)
     n, spacing, dt = resolution(scene, args.particles)
-    print(
-        f"{args.scene}: ok: {builder.fluid_capacity} fluid particles (spacing {spacing:.4g} m, dt {dt:.3g} s), "
-        f"{len(builder.sheets)} cloth sheet(s)"
-    )
+    vertices = [len(built_cloth(scene, k).x) for k in range(len(scene.cloth))]
+    if not vertices:
+        cloth = "no cloth"
+    else:
+        sheets = "1 cloth sheet" if len(vertices) == 1 else f"{len(vertices)} cloth sheets"
+        cloth = f"{sheets} ({' + '.join(str(v) for v in vertices)} vertices)"
+    colliders = len(scene.colliders)
+    parts = [f"{builder.fluid_capacity} fluid particles (spacing {spacing:.4g} m, dt {dt:.3g} s)", cloth]
+    if colliders:
+        parts.append("1 collider" if colliders == 1 else f"{colliders} colliders")
+    print(f"{args.scene}: ok: {', '.join(parts)}")
     return 0
 
 

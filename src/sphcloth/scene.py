@@ -208,6 +208,12 @@ def stable_dt_limits(scene: Scene, spacing: float) -> dict[str, float]:
     return limits
 
 
+def _round_down(x: float, digits: int = 3) -> float:
+    """``x`` > 0 cut to ``digits`` significant digits, never above it: a step a message suggests must pass."""
+    scale = 10.0 ** (math.floor(math.log10(x)) - digits + 1)
+    return math.floor(x / scale * (1.0 + 1e-12)) * scale
+
+
 def _inside(point, lower, upper) -> bool:
     return all(lower[k] <= point[k] <= upper[k] for k in range(3))
 
@@ -275,9 +281,14 @@ def check_scene(scene: Scene, source: str = "scene", particles: int | None = Non
         if dt > limit * (1.0 + 1e-9):
             scaled = "" if dt == scene.simulation.dt else f" ({dt:.4g} s at {n} particles, spacing {spacing:.4g} m)"
             words = LIMIT_WORDS.get(name) or f"the springs of {name}"
+            # the step scales with simulation.dt, except where a finer fluid clamps it to the scene's (resolution)
+            largest = _round_down(limit if dt >= scene.simulation.dt else limit * scene.simulation.dt / dt)
+            fix = f"set simulation.dt <= {largest:.3g} s"
+            if name.startswith("cloth."):
+                fix += f', or solver = "xpbd" in {name} (its [[cloth]] table), which is stable at any step'
             raise SceneError(
                 f"{source}: simulation.dt: {scene.simulation.dt:.4g} s{scaled} exceeds {limit:.4g} s, the stable "
-                f"limit set by {words}"
+                f"limit set by {words}; {fix}"
             )
     if not f.blocks and not f.spheres and not f.emitters:
         raise SceneError(f"{source}: fluid: no blocks, spheres or emitters (got none)")
