@@ -295,12 +295,26 @@ def _help_of(parser: argparse.ArgumentParser) -> dict[str, str]:
     return {}
 
 
+ARGUMENT_TYPES = {
+    "positive_int": "integer > 0",
+    "positive_number": "number > 0",
+    "seed_value": "integer in 0..2^63-1",
+    "thread_count": "integer in 1..{MAX_THREADS}",
+    "port_number": "integer in 1..65535",
+    "seconds": "seconds > 0",
+}
+"""What each of ``sphcloth.cli``'s argument types accepts."""
+
+
 def _value(action: argparse.Action) -> str:
     if action.nargs == 0:
         return ""
     if action.choices is not None:
-        return "{" + ",".join(str(c) for c in action.choices) + "}"
-    return action.metavar or action.dest.upper()
+        return "`{" + ",".join(str(c) for c in action.choices) + "}`"
+    from sphcloth.cli import MAX_THREADS
+
+    accepts = ARGUMENT_TYPES.get(getattr(action.type, "__name__", ""), "").format(MAX_THREADS=MAX_THREADS)
+    return f"`{action.metavar or action.dest.upper()}`" + (f" ({accepts})" if accepts else "")
 
 
 def cli_reference() -> str:
@@ -322,7 +336,7 @@ def cli_reference() -> str:
     lines += [f"| [`{name}`](#sphcloth-{name}) | {_escape(helps.get(name, ''))} |" for name in subs]
     for name, sub in subs.items():
         sub.formatter_class = lambda prog: argparse.HelpFormatter(prog, width=100)
-        usage = sub.format_usage().removeprefix("usage: ").strip()
+        usage = sub.format_usage().removeprefix("usage: ").replace("\n" + " " * len("usage: "), "\n").strip()
         lines += ["", f"## sphcloth {name}", "", _escape(helps.get(name, "")).capitalize() + ".", ""]
         lines += ["```text", usage, "```", ""]
         lines += ["| argument | value | default | description |", "| --- | --- | --- | --- |"]
@@ -332,7 +346,7 @@ def cli_reference() -> str:
             flag = ", ".join(action.option_strings) or action.dest
             default = action.default
             shown = "" if default in (None, False, argparse.SUPPRESS) else f"`{default}`"
-            cells = [f"`{flag}`", f"`{_value(action)}`" if _value(action) else "", shown, action.help or ""]
+            cells = [f"`{flag}`", _value(action), shown, action.help or ""]
             lines.append("| " + " | ".join(_escape(c) for c in cells) + " |")
     lines += ["", "## Exit codes", "", "| code | meaning |", "| --- | --- |"]
     lines += [f"| {code} | {_escape(text)} |" for code, text in EXIT_CODES.items()]
