@@ -37,6 +37,7 @@ plugins:
             merge_init_into_class: true
 exclude_docs: |
   hooks.py
+  __pycache__/
 nav:
   - Getting started: index.md
   - Scene file reference: reference/scene.md

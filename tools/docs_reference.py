@@ -128,7 +128,7 @@ def _describe_type(annotation) -> tuple[str, list[str]]:
         return "table", []
     if origin is list:
         text, inner = _describe_type(typing.get_args(annotation)[0])
-        return f"list of {text}", [f"each {c}" for c in inner]
+        return f"list of {text}s" if text == "table" else f"list of {text}", [f"each {c}" for c in inner]
     if origin in (typing.Union, types.UnionType):
         parts = [_describe_type(a) for a in typing.get_args(annotation)]
         texts = [t for t, _ in parts if t]
@@ -233,7 +233,7 @@ def scene_reference() -> str:
                 extra += ["", f"Registered methods for `{dotted}`:", *_methods_table(kind)]
             sub, _ = _nested(model.model_fields[name].annotation)
             if sub is not None:
-                row["type"] = row["type"].replace("table", f"table ([{dotted}](#{anchor(dotted)}))")
+                row["type"] += f" ([{dotted}](#{anchor(dotted)}))"
             cells = [f"`{row['key']}`", row["type"], f"`{row['default']}`", row["unit"], row["range"]]
             lines.append("| " + " | ".join(_escape(c) for c in [*cells, row["description"]]) + " |")
         if path == "cloth":
