@@ -157,6 +157,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sweep.add_argument("--no-progress", action="store_true", help="no progress bar")
     sweep.add_argument("--stall-timeout", type=seconds, default=60.0, metavar="S", help="as for run (default: 60)")
+    sweep.add_argument(
+        "--dataset", default=None, metavar="FORMAT", help="also write training data: lagrangebench (.h5) or gns (.npz)"
+    )
+    sweep.add_argument(
+        "--split", default="0.8,0.1,0.1", metavar="T,V,T", help="dataset shares of train, valid, test (0.8,0.1,0.1)"
+    )
+    sweep.add_argument("--split-seed", type=int, default=0, help="seed of the draw of trajectories into splits (0)")
     # -- end parameter sweeps --
 
     add_parser("scenes", help="list the shipped scenes")

@@ -8,9 +8,10 @@
 - ``variants``: keys, values, the product, validation (one bad value refuses the whole sweep);
 - ``worker``: one variant as a Ray task runs it, its run folder and its row;
 - ``driver``: Ray (local or a cluster), retries, skipping what finished, Ctrl-C;
-- ``table``: ``sweep.parquet``, ``sweep.csv``, ``sweep.png``.
+- ``table``: ``sweep.parquet``, ``sweep.csv``, ``sweep.png``;
+- ``dataset``, ``dataset_files``: the runs as training data for learned simulators (``--dataset``).
 
-Ray, pandas and pyarrow come with the optional extra ``pip install 'sphcloth[sweep]'``; nothing here imports them
+Ray, pandas, pyarrow and h5py come with the optional extra ``pip install 'sphcloth[sweep]'``; nothing here imports them
 until a sweep runs.
 """
 
@@ -34,11 +35,22 @@ def plan(scene, vary=None, *, seeds=None, frames=None, particles=None) -> tuple[
     return variants, list(variants[0].params), frames
 
 
+def dataset_options(variants, frames: int, dataset: str, split, split_seed: int) -> dict:
+    """The driver's ``dataset`` argument, checked (``sweeps.dataset.check_dataset``): SweepError in one line."""
+    from .dataset import check_dataset, parse_split
+
+    shares = parse_split(split)
+    if isinstance(split_seed, bool) or not isinstance(split_seed, int) or split_seed < 0:
+        raise SweepError(f"--split-seed: {split_seed!r} is not a seed (an integer >= 0)")
+    check_dataset(variants, frames, dataset)
+    return {"format": dataset, "split": shares, "split_seed": split_seed}
+
+
 def require_ray():
     """Ray, pandas and pyarrow importable, else one line saying how to install them."""
     import importlib.util
 
-    missing = [m for m in ("ray", "pandas", "pyarrow", "tomli_w") if importlib.util.find_spec(m) is None]
+    missing = [m for m in ("ray", "pandas", "pyarrow", "tomli_w", "h5py") if importlib.util.find_spec(m) is None]
     if missing:
         raise SweepError(f"a sweep needs {', '.join(missing)}, not installed here: pip install 'sphcloth[sweep]'")
 
@@ -59,6 +71,9 @@ def sweep(
     retries: int = 2,
     stall_timeout: float = 60.0,
     progress: bool = False,
+    dataset: str | None = None,
+    split="0.8,0.1,0.1",
+    split_seed: int = 0,
 ):
     """Run ``scene`` (a shipped name, a scene or sweep file, a Scene or a scene table) for every combination of the
     ``vary`` values (dotted key -> list), times ``seeds`` seeds of ``simulation.seed``, on Ray, and return the table
@@ -72,10 +87,18 @@ def sweep(
     ``cpus_per_variant`` CPUs (and runs that many Warp threads), or one CPU and ``gpus_per_variant`` GPUs on CUDA.
     ``retries``: how often Ray reruns a variant whose worker died. Variants already finished under ``out`` are not run
     again.
+
+    ``dataset``: also write the runs as training data for learned simulators, ``lagrangebench`` (``train.h5``,
+    ``valid.h5``, ``test.h5``) or ``gns`` (``train.npz``, ...), with ``metadata.json``, next to the table; ``split``:
+    the shares of train, valid and test (``"0.8,0.1,0.1"`` or three numbers), whole trajectories drawn from
+    ``split_seed`` (``sweeps.dataset``; the paths written are in the table's ``attrs["dataset_files"]``).
     """
     from pathlib import Path
 
     variants, keys, frames = plan(scene, vary, seeds=seeds, frames=frames, particles=particles)
+    options = None
+    if dataset is not None:
+        options = dataset_options(variants, frames, dataset, split, split_seed)
     require_ray()
     from .driver import run_sweep
 
@@ -94,4 +117,5 @@ def sweep(
         retries=retries,
         stall_timeout=stall_timeout,
         progress=progress,
+        dataset=options,
     )

@@ -1,4 +1,5 @@
-"""``sphcloth sweep SCENE --vary KEY=V1,V2,... [--vary ...] [--seeds N] --frames F --out DIR [--address ADDR]``.
+"""``sphcloth sweep SCENE --vary KEY=V1,V2,... [--vary ...] [--seeds N] --frames F --out DIR [--address ADDR]
+[--dataset lagrangebench|gns --split 0.8,0.1,0.1 --split-seed S]``.
 
 Every variant is validated before Ray starts: a bad key, value or an empty product exits with code 2 and one line
 (``sphcloth sweep: variant 3 (fluid.viscosity=-1): fluid.viscosity: ...``). Exit 0 when every variant ran (ok or
@@ -30,7 +31,7 @@ def vary_table(texts: list[str]) -> dict[str, list]:
 def cmd_sweep(args) -> int:
     from ..recorder import UsageError, check_output_folder
     from ..scene import SceneError
-    from . import plan, require_ray
+    from . import dataset_options, plan, require_ray
     from .variants import SweepError
 
     started = time.perf_counter()
@@ -44,6 +45,9 @@ def cmd_sweep(args) -> int:
             args.scene, vary_table(args.vary or []), seeds=args.seeds, frames=args.frames, particles=args.particles
         )
         out = Path(args.out) if args.out else Path("sweeps") / variants[0].scene.name
+        dataset = None
+        if args.dataset is not None:
+            dataset = dataset_options(variants, frames, args.dataset, args.split, args.split_seed)
         require_ray()
         if args.address:
             from .driver import check_reachable
@@ -73,6 +77,7 @@ def cmd_sweep(args) -> int:
             progress=not args.no_progress,
             verbose=args.verbose,
             on_skip=skipped.append,
+            dataset=dataset,
         )
     except SweepError as e:  # what only the cluster can tell: no GPUs, too few CPUs for one task
         print(f"sphcloth sweep: {e}", file=sys.stderr)
@@ -84,6 +89,9 @@ def cmd_sweep(args) -> int:
         + f" in {time.perf_counter() - started:.1f} s; wrote {out / 'sweep.parquet'}, {out / 'sweep.csv'}, "
         f"{out / 'sweep.png'} and {len(df)} run folders under {out / 'runs'}"
     )
+    if dataset is not None:
+        files = df.attrs["dataset_files"]
+        print(f"dataset ({dataset['format']}): wrote " + ", ".join(p.name for p in files) + f" in {out}")
     for record in df[df["status"] == "failed"].to_dict("records"):
         print(f"sphcloth sweep: variant {record['variant']} failed: {record['message']}", file=sys.stderr)
     return EXIT_SOME_FAILED if counts.get("failed", 0) else 0

@@ -140,9 +140,15 @@ def run_sweep(
     progress: bool = False,
     verbose: bool = False,
     on_skip=None,
+    dataset: dict | None = None,
 ):
     """Run the variants not yet finished under ``out/runs/``, then write ``out/sweep.parquet``, ``sweep.csv`` and
-    ``sweep.png``; return the table (a pandas DataFrame). ``on_skip(count)`` is told how many were already done."""
+    ``sweep.png``; return the table (a pandas DataFrame). ``on_skip(count)`` is told how many were already done.
+
+    ``dataset``: ``{"format": "lagrangebench" | "gns", "split": (train, valid, test) shares, "split_seed": int}``: each
+    task also writes its trajectory file, and once every variant has run the split files and ``metadata.json`` are
+    assembled from them (``sweeps.dataset``); not after Ctrl-C, where the rerun that completes the sweep writes them.
+    A finished folder keeps its trajectory file, so a resumed sweep has every trajectory once."""
     out = Path(out).resolve()
     (out / "runs").mkdir(parents=True, exist_ok=True)
     rows: dict[int, dict] = {}
@@ -175,6 +181,7 @@ def run_sweep(
                 progress=progress,
                 done=len(variants) - len(todo),
                 total=len(variants),
+                dataset=dataset is not None,
             )
         except KeyboardInterrupt:
             # a task in flight may finish between the interrupt and the shutdown that ends it: the table is written
@@ -187,7 +194,14 @@ def run_sweep(
             raise
         finally:
             cluster.close()
-    return _write_outputs(variants, rows, keys, out, picked)
+    df = _write_outputs(variants, rows, keys, out, picked)
+    if dataset is not None:
+        from .dataset_files import write_dataset
+
+        df.attrs["dataset_files"] = write_dataset(
+            out, variants, rows, keys, fmt=dataset["format"], shares=dataset["split"], seed=dataset["split_seed"]
+        )
+    return df
 
 
 def _write_outputs(variants, rows, keys, out: Path, device: str):
@@ -198,7 +212,22 @@ def _write_outputs(variants, rows, keys, out: Path, device: str):
 
 
 def _run_on_ray(
-    cluster, todo, rows, *, out, frames, particles, device, cpus, gpus, retries, stall_timeout, progress, done, total
+    cluster,
+    todo,
+    rows,
+    *,
+    out,
+    frames,
+    particles,
+    device,
+    cpus,
+    gpus,
+    retries,
+    stall_timeout,
+    progress,
+    done,
+    total,
+    dataset=False,
 ):
     ray = cluster.ray
     resources = cluster.resources()
@@ -233,6 +262,7 @@ def _run_on_ray(
             "device": device,
             "threads": None if on_gpu else max(1, int(cpus)),
             "stall_timeout": stall_timeout,
+            "dataset": dataset,
         }
         if v.index in hooks:
             spec["test_die"] = hooks[v.index]

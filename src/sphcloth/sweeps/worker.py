@@ -1,7 +1,8 @@
 """One variant of a sweep, as a Ray task runs it: the run folder ``runs/<id>/`` and the variant's row of the table.
 
-The folder holds what ``sphcloth run`` writes (``frames/``, ``stats.json``, ``preview.mp4``, ``preview.png``), the
-variant's scene (``scene.toml``, runnable with ``sphcloth run``), ``variant.json`` (its index, id and values) and, last,
+The folder holds what ``sphcloth run`` writes (``frames/``, ``stats.json``, ``preview.mp4``, ``preview.png``), in a
+sweep that makes a dataset ``trajectory.h5`` (``sweeps.dataset``), the variant's scene (``scene.toml``, runnable with
+``sphcloth run``), ``variant.json`` (its index, id and values) and, last,
 ``result.json`` (its row). A folder with a ``result.json`` whose status is ``ok`` or ``unstable`` is complete: a rerun
 of the sweep skips it. A task that starts on a folder left by an attempt that died begins it anew.
 
@@ -93,8 +94,9 @@ def run_variant(spec: dict) -> dict:
     """Run one variant into ``spec["folder"]`` and return its row (also written to ``result.json``).
 
     ``spec``: ``id``, ``index``, ``params``, ``scene`` (the scene table), ``folder`` (absolute), ``frames``,
-    ``particles``, ``device``, ``threads``, ``stall_timeout`` [s], optionally ``test_die``. A run that goes unstable
-    or fails is a row, not an exception: only a dead worker fails the task (and Ray retries it).
+    ``particles``, ``device``, ``threads``, ``stall_timeout`` [s], ``dataset`` (write ``trajectory.h5``), optionally
+    ``test_die``. A run that goes unstable or fails is a row, not an exception: only a dead worker fails the task (and
+    Ray retries it).
     """
     started = time.perf_counter()
     from ..render.video import VideoRecorder, offscreen_gl_problem
@@ -110,6 +112,11 @@ def run_variant(spec: dict) -> dict:
     folder = Path(spec["folder"])
     # a node without OpenGL runs the variant without its preview rather than crashing in VTK
     previews = [VideoRecorder()] if offscreen_gl_problem() is None else []
+    trajectory = []
+    if spec.get("dataset"):
+        from .dataset import trajectory_recorder
+
+        trajectory = [trajectory_recorder(folder)]
     if folder.exists():
         shutil.rmtree(folder)  # what an earlier attempt left
     folder.mkdir(parents=True)
@@ -125,13 +132,17 @@ def run_variant(spec: dict) -> dict:
             device=spec["device"],
             particles=spec["particles"],
             threads=spec.get("threads"),
-            recorders=[*previews, *_die_hook(spec)],
+            recorders=[*previews, *trajectory, *_die_hook(spec)],
             watchdog=Watchdog(floor_s=spec.get("stall_timeout", 60.0), what=f"sphcloth sweep variant {spec['id']}"),
         )
     except SimulationUnstable as e:
         status, message, step = "unstable", one_line(e), unstable_step(str(e))
     except Exception as e:  # noqa: BLE001 - a failed variant is recorded and the sweep goes on
         status, message = "failed", f"{type(e).__name__}: {one_line(e)}"
+    if trajectory:
+        from .dataset import finish_trajectory
+
+        finish_trajectory(folder, keep=status == "ok")
     row = row_from_folder(folder, scene, status=status, message=message, step=step)
     row["wall_time_s"] = time.perf_counter() - started
     row["device"] = spec["device"]
