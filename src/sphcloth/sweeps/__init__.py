@@ -11,8 +11,8 @@
 - ``table``: ``sweep.parquet``, ``sweep.csv``, ``sweep.png``;
 - ``dataset``, ``dataset_files``: the runs as training data for learned simulators (``--dataset``).
 
-Ray, pandas, pyarrow and h5py come with the optional extra ``pip install 'sphcloth[sweep]'``; nothing here imports them
-until a sweep runs.
+Ray, pandas, pyarrow and h5py (for ``--dataset``) come with the optional extra ``pip install 'sphcloth[sweep]'``;
+nothing here imports them until a sweep runs.
 """
 
 from __future__ import annotations
@@ -37,8 +37,12 @@ def plan(scene, vary=None, *, seeds=None, frames=None, particles=None) -> tuple[
 
 def dataset_options(variants, frames: int, dataset: str, split, split_seed: int) -> dict:
     """The driver's ``dataset`` argument, checked (``sweeps.dataset.check_dataset``): SweepError in one line."""
+    import importlib.util
+
     from .dataset import check_dataset, parse_split
 
+    if importlib.util.find_spec("h5py") is None:
+        raise SweepError("--dataset needs h5py, not installed here: pip install 'sphcloth[sweep]'")
     shares = parse_split(split)
     if isinstance(split_seed, bool) or not isinstance(split_seed, int) or split_seed < 0:
         raise SweepError(f"--split-seed: {split_seed!r} is not a seed (an integer >= 0)")
@@ -50,7 +54,7 @@ def require_ray():
     """Ray, pandas and pyarrow importable, else one line saying how to install them."""
     import importlib.util
 
-    missing = [m for m in ("ray", "pandas", "pyarrow", "tomli_w", "h5py") if importlib.util.find_spec(m) is None]
+    missing = [m for m in ("ray", "pandas", "pyarrow", "tomli_w") if importlib.util.find_spec(m) is None]
     if missing:
         raise SweepError(f"a sweep needs {', '.join(missing)}, not installed here: pip install 'sphcloth[sweep]'")
 
