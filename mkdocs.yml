@@ -46,5 +46,7 @@ nav:
   - Scenes, command line and Python: usage.md
   - Methods: methods.md
   - Models: models.md
+  - Training datasets: datasets.md
   - Extending: extending.md
+  - GPU check: gpu-check.md
   - Limitations: limitations.md
