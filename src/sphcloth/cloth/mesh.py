@@ -196,7 +196,7 @@ def _unique_rows(rows: np.ndarray, **kwargs):
     return (unique, *out[1:]) if kwargs else unique
 
 
-def _edges(tri: np.ndarray):
+def mesh_edges(tri: np.ndarray):
     """Unique undirected edges, and for each of the 3T edge slots (slot k*T + t: the edge of triangle t opposite its
     vertex k, ordered as sheet.py orders them) its edge id; plus each edge's triangle count."""
     slots = np.concatenate([tri[:, [1, 2]], tri[:, [2, 0]], tri[:, [0, 1]]])
@@ -204,14 +204,14 @@ def _edges(tri: np.ndarray):
     return edges, inverse, counts, slots
 
 
-def _orient(tri: np.ndarray) -> np.ndarray:
+def orient_triangles(tri: np.ndarray) -> np.ndarray:
     """Triangles flipped so that every interior edge is traversed in opposite directions by its two triangles.
 
     Breadth-first over shared edges, starting each connected piece at its lowest-index triangle, which keeps the
     file's winding. A non-orientable surface (a Moebius strip) keeps the orientation of its spanning tree.
     """
     n = len(tri)
-    _, inverse, counts, slots = _edges(tri)
+    _, inverse, counts, slots = mesh_edges(tri)
     occurrence = np.argsort(inverse, kind="stable")
     first = np.cumsum(counts) - counts
     shared = first[counts == 2]
@@ -311,7 +311,7 @@ def build_mesh(mesh: ClothMesh, *, mesh_vertex_count_limit: int = MESH_VERTEX_CO
         t = int(np.argmax(dup))
         t0 = int(first[dup_inverse[t]])
         raise ValueError(f"mesh: '{path}' triangles {t0} and {t} are duplicates (vertices {file_ids(t)})")
-    edges, _, counts, _ = _edges(tri)
+    edges, _, counts, _ = mesh_edges(tri)
     if counts.max() > 2:
         e = int(np.argmax(counts > 2))
         a, b = (int(used[v]) for v in edges[e])
@@ -342,9 +342,9 @@ def build_mesh(mesh: ClothMesh, *, mesh_vertex_count_limit: int = MESH_VERTEX_CO
             )
         pinned |= inside
 
-    tri = _orient(tri)
+    tri = orient_triangles(tri)
     cross = np.cross(x[tri[:, 1]] - x[tri[:, 0]], x[tri[:, 2]] - x[tri[:, 0]])
-    edges, inverse, counts, _ = _edges(tri)
+    edges, inverse, counts, _ = mesh_edges(tri)
     # the edge opposite vertex k of a triangle is on the cloth's border when no other triangle shares it
     border = (counts[inverse] == 1).reshape(3, -1).T
     tri_boundary = (border * np.array([1, 2, 4])).sum(axis=1).astype(np.int32)

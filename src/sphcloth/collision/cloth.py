@@ -55,6 +55,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
+from ..cloth.solver import triangle_edges
 from ..parallel import LIGHT_SPLIT_ROWS, row_kernel
 from .cloth_candidates import (
     EDGE_SLOTS,
@@ -77,7 +78,7 @@ BARY_MARGIN = 0.01
 
 def default_thickness(x: np.ndarray, tri: np.ndarray) -> float:
     """Half the mean edge length [m] of the triangles ``tri`` over the points ``x``."""
-    edges = np.unique(np.sort(np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]]), axis=1), axis=0)
+    edges = triangle_edges(tri)
     return 0.5 * float(np.linalg.norm(x[edges[:, 0]] - x[edges[:, 1]], axis=1).mean())
 
 

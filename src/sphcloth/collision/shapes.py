@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..cloth.mesh import _edges, _orient, read_mesh
+from ..cloth.mesh import mesh_edges, orient_triangles, read_mesh
 from ..cloth.sheet import rotation_matrix
 
 SHAPE_NAMES = ("sphere", "box", "capsule", "plane", "mesh")
@@ -180,7 +180,7 @@ def _closed_mesh(path, scale, rotation: np.ndarray):
     diagonal = float(np.linalg.norm(x.max(axis=0) - x.min(axis=0)))
     if np.any(area <= 1e-12 * diagonal**2):
         raise ValueError(f"mesh: '{path}' triangle {int(np.argmax(area <= 1e-12 * diagonal**2))} is degenerate")
-    edges, _, counts, _ = _edges(tri)
+    edges, _, counts, _ = mesh_edges(tri)
     if np.any(counts != 2):
         e = int(np.argmax(counts != 2))
         a, b = (int(used[v]) for v in edges[e])
@@ -188,7 +188,7 @@ def _closed_mesh(path, scale, rotation: np.ndarray):
             f"mesh: '{path}' edge ({a}, {b}) belongs to {counts[e]} triangle(s), not 2: a collider must be a closed "
             "surface (its inside is what fluid and cloth are kept out of)"
         )
-    tri = _orient(tri)
+    tri = orient_triangles(tri)
     if signed_volume(x, tri) < 0.0:
         tri = tri[:, [0, 2, 1]]
     return x, tri.astype(np.int32)
