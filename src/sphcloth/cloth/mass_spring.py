@@ -33,6 +33,16 @@ def eval_cloth_spring_force(
     return f
 
 
+@wp.func
+def clamp_to_box(x: wp.vec3, lower: wp.vec3, upper: wp.vec3):
+    """x held in the box [lower, upper] [m], axis by axis."""
+    return wp.vec3(
+        wp.clamp(x[0], lower[0], upper[0]),
+        wp.clamp(x[1], lower[1], upper[1]),
+        wp.clamp(x[2], lower[2], upper[2]),
+    )
+
+
 @wp.kernel
 def integrate_cloth(
     index_offset: int,
@@ -72,10 +82,6 @@ def integrate_cloth(
     v_new = d * cloth_v[i] + a * dt
     x_new = x + v_new * dt
     # the box walls hold the cloth too; the paper has no cloth-wall contact, this only keeps it in the domain
-    x_box = wp.vec3(
-        wp.clamp(x_new[0], domain_lower[0], domain_upper[0]),
-        wp.clamp(x_new[1], domain_lower[1], domain_upper[1]),
-        wp.clamp(x_new[2], domain_lower[2], domain_upper[2]),
-    )
+    x_box = clamp_to_box(x_new, domain_lower, domain_upper)
     cloth_x_out[i] = x_box
     cloth_v_out[i] = v_new + (x_box - x_new) / dt  # a wall stops the motion into it

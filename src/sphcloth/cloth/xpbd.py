@@ -25,6 +25,8 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
+from .mass_spring import clamp_to_box
+
 
 def color_constraints(vertices: np.ndarray, vertex_count: int) -> np.ndarray:
     """A colour per constraint such that no two of one colour share a vertex (vertices (m, k), -1 for unused slots).
@@ -184,10 +186,6 @@ def apply_cloth_displacement(
     i = wp.tid() + index_offset
     dx = cloth_dx[i]
     x_new = cloth_x[i] + dx
-    x_box = wp.vec3(
-        wp.clamp(x_new[0], domain_lower[0], domain_upper[0]),
-        wp.clamp(x_new[1], domain_lower[1], domain_upper[1]),
-        wp.clamp(x_new[2], domain_lower[2], domain_upper[2]),
-    )
+    x_box = clamp_to_box(x_new, domain_lower, domain_upper)
     cloth_x_out[i] = x_box
     cloth_v_out[i] = (dx + (x_box - x_new)) / dt

@@ -55,6 +55,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
+from ..cloth.mass_spring import clamp_to_box
 from ..cloth.solver import triangle_edges
 from ..parallel import LIGHT_SPLIT_ROWS, row_kernel
 from .cloth_candidates import (
@@ -63,6 +64,9 @@ from .cloth_candidates import (
     SKIN,
     STEP_LIMIT,
     VERTEX_SLOTS,
+    ClothCandidates,
+    ClothFeatures,
+    ClothSheetBVH,
     compute_cloth_candidates,
     segment_closest_params,
 )
@@ -143,31 +147,67 @@ def shared_inv_mass(w: float, count: int):
     return w * float(wp.max(count, 1))
 
 
+@wp.struct
+class ClothContactSums:
+    """The sweep's sums: each vertex's contact count (``count``) and its summed correction [m] (``correction``)."""
+
+    count: wp.array(dtype=int)
+    correction: wp.array(dtype=wp.vec3)
+
+
+@wp.func
+def apply_pair_contact(
+    count_only: int,
+    idx: wp.vec4i,
+    w: wp.vec4,
+    depth: float,
+    n: wp.vec3,
+    mu: float,
+    cloth_x0: wp.array(dtype=wp.vec3),
+    cloth_x1: wp.array(dtype=wp.vec3),
+    cloth_inv_mass: wp.array(dtype=float),
+    sums: ClothContactSums,
+):
+    """One contact of the four vertices ``idx`` with signed weights ``w`` (the correction of vertex k is w_k w_k n
+    lambda, so sum_k m_k dx_k = 0), ``depth`` [m] short of its target along ``n``: counted on each free vertex
+    (``count_only``), or its normal and friction correction (module notes, steps 4-5) added to ``sums``."""
+    if count_only != 0:
+        for k in range(4):
+            if cloth_inv_mass[idx[k]] > 0.0:
+                wp.atomic_add(sums.count, idx[k], 1)
+        return
+    inv_sum = float(0.0)
+    move = wp.vec3(0.0)
+    for k in range(4):
+        inv_sum += w[k] * w[k] * shared_inv_mass(cloth_inv_mass[idx[k]], sums.count[idx[k]])
+        move += w[k] * (cloth_x1[idx[k]] - cloth_x0[idx[k]])
+    lam = pair_lambda(depth, inv_sum)
+    tangent, lam_t = friction_lambda(move, n, inv_sum, lam, mu)
+    dx = lam * n - lam_t * tangent
+    for k in range(4):
+        wp.atomic_add(sums.correction, idx[k], (w[k] * cloth_inv_mass[idx[k]]) * dx)
+
+
 @wp.kernel
 def solve_vertex_triangle_contacts(
     rows: wp.array(dtype=int),
     count_only: int,
     dt: float,
-    separation_speed: float,
     cloth_x0: wp.array(dtype=wp.vec3),
     cloth_x1: wp.array(dtype=wp.vec3),
     cloth_inv_mass: wp.array(dtype=float),
-    cloth_tri: wp.array(dtype=wp.vec3i),
-    cloth_thickness: wp.array(dtype=float),
-    cloth_friction: wp.array(dtype=float),
-    vertex_candidate_count: wp.array(dtype=int),
-    vertex_candidate_tri: wp.array(dtype=int),
-    contact_count: wp.array(dtype=int),
-    correction: wp.array(dtype=wp.vec3),
+    features: ClothFeatures,
+    lists: ClothCandidates,
+    sums: ClothContactSums,
 ):
     """Vertex-triangle contacts of the vertices ``rows`` at the end positions, on the start side: counted
     (``count_only``) or corrected. A scatter into shared vertices: never split."""
     i = rows[wp.tid()]
-    n_found = wp.min(vertex_candidate_count[i], VERTEX_SLOTS)
+    n_found = wp.min(lists.vertex_count[i], VERTEX_SLOTS)
     p0 = cloth_x0[i]
     p1 = cloth_x1[i]
     for slot in range(n_found):
-        v = cloth_tri[vertex_candidate_tri[i * VERTEX_SLOTS + slot]]
+        v = features.tri[lists.vertex_tri[i * VERTEX_SLOTS + slot]]
         a0 = cloth_x0[v[0]]
         a1 = cloth_x1[v[0]]
         b1 = cloth_x1[v[1]]
@@ -184,34 +224,18 @@ def solve_vertex_triangle_contacts(
         w = projection_weights(p1, a1, b1, c1)
         if wp.min(w[0], wp.min(w[1], w[2])) < -BARY_MARGIN:
             continue
-        h = 0.5 * (cloth_thickness[i] + cloth_thickness[v[0]])
-        target = wp.min(h, wp.abs(start) + separation_speed * dt)
+        h = 0.5 * (features.thickness[i] + features.thickness[v[0]])
+        target = wp.min(h, wp.abs(start) + SEPARATION_SPEED * dt)
         depth = target - wp.dot(p1 - a1, n)
         if depth <= 0.0:
             continue
-        if count_only != 0:
-            for k in range(3):
-                if cloth_inv_mass[v[k]] > 0.0:
-                    wp.atomic_add(contact_count, v[k], 1)
-            if cloth_inv_mass[i] > 0.0:
-                wp.atomic_add(contact_count, i, 1)
-            continue
         w = wp.vec3(wp.max(w[0], 0.0), wp.max(w[1], 0.0), wp.max(w[2], 0.0))
         w = w / (w[0] + w[1] + w[2])
-        wp_ = cloth_inv_mass[i]
-        inv_sum = shared_inv_mass(wp_, contact_count[i])
-        for k in range(3):
-            inv_sum += w[k] * w[k] * shared_inv_mass(cloth_inv_mass[v[k]], contact_count[v[k]])
-        lam = pair_lambda(depth, inv_sum)
-        move = p1 - p0
-        for k in range(3):
-            move -= w[k] * (cloth_x1[v[k]] - cloth_x0[v[k]])
-        mu = 0.5 * (cloth_friction[i] + cloth_friction[v[0]])
-        tangent, lam_t = friction_lambda(move, n, inv_sum, lam, mu)
-        dx = lam * n - lam_t * tangent
-        wp.atomic_add(correction, i, wp_ * dx)
-        for k in range(3):
-            wp.atomic_sub(correction, v[k], (w[k] * cloth_inv_mass[v[k]]) * dx)
+        # the vertex against its projection on the triangle: weight +1 on it, -b_k on the triangle's vertices
+        idx = wp.vec4i(i, v[0], v[1], v[2])
+        mu = 0.5 * (features.friction[i] + features.friction[v[0]])
+        signed = wp.vec4(1.0, -w[0], -w[1], -w[2])
+        apply_pair_contact(count_only, idx, signed, depth, n, mu, cloth_x0, cloth_x1, cloth_inv_mass, sums)
 
 
 @wp.kernel
@@ -219,25 +243,20 @@ def solve_edge_edge_contacts(
     rows: wp.array(dtype=int),
     count_only: int,
     dt: float,
-    separation_speed: float,
     cloth_x0: wp.array(dtype=wp.vec3),
     cloth_x1: wp.array(dtype=wp.vec3),
     cloth_inv_mass: wp.array(dtype=float),
-    cloth_edge: wp.array(dtype=wp.vec2i),
-    cloth_thickness: wp.array(dtype=float),
-    cloth_friction: wp.array(dtype=float),
-    edge_candidate_count: wp.array(dtype=int),
-    edge_candidate_edge: wp.array(dtype=int),
-    contact_count: wp.array(dtype=int),
-    correction: wp.array(dtype=wp.vec3),
+    features: ClothFeatures,
+    lists: ClothCandidates,
+    sums: ClothContactSums,
 ):
     """Edge-edge contacts of the edges ``rows`` at the end positions, on the start side: counted (``count_only``)
     or corrected. A scatter into shared vertices: never split."""
     e = rows[wp.tid()]
-    n_found = wp.min(edge_candidate_count[e], EDGE_SLOTS)
-    ev = cloth_edge[e]
+    n_found = wp.min(lists.edge_count[e], EDGE_SLOTS)
+    ev = features.edge[e]
     for slot in range(n_found):
-        fv = cloth_edge[edge_candidate_edge[e * EDGE_SLOTS + slot]]
+        fv = features.edge[lists.edge_edge[e * EDGE_SLOTS + slot]]
         idx = wp.vec4i(ev[0], ev[1], fv[0], fv[1])
         st0 = segment_closest_params(cloth_x0[idx[0]], cloth_x0[idx[1]], cloth_x0[idx[2]], cloth_x0[idx[3]])
         r0 = wp.lerp(cloth_x0[idx[0]], cloth_x0[idx[1]], st0[0]) - wp.lerp(cloth_x0[idx[2]], cloth_x0[idx[3]], st0[1])
@@ -251,28 +270,14 @@ def solve_edge_edge_contacts(
         if d1 > 0.0:
             n = wp.normalize(r1)
             d1 = wp.length(r1)
-        h = 0.5 * (cloth_thickness[idx[0]] + cloth_thickness[idx[2]])
-        depth = wp.min(h, d0 + separation_speed * dt) - d1
+        h = 0.5 * (features.thickness[idx[0]] + features.thickness[idx[2]])
+        depth = wp.min(h, d0 + SEPARATION_SPEED * dt) - d1
         if depth <= 0.0:
-            continue
-        if count_only != 0:
-            for k in range(4):
-                if cloth_inv_mass[idx[k]] > 0.0:
-                    wp.atomic_add(contact_count, idx[k], 1)
             continue
         # signed weights: +(1 - s), +s on the first edge, -(1 - t), -t on the second
         w = wp.vec4(1.0 - st[0], st[0], -(1.0 - st[1]), -st[1])
-        inv_sum = float(0.0)
-        move = wp.vec3(0.0)
-        for k in range(4):
-            inv_sum += w[k] * w[k] * shared_inv_mass(cloth_inv_mass[idx[k]], contact_count[idx[k]])
-            move += w[k] * (cloth_x1[idx[k]] - cloth_x0[idx[k]])
-        lam = pair_lambda(depth, inv_sum)
-        mu = 0.5 * (cloth_friction[idx[0]] + cloth_friction[idx[2]])
-        tangent, lam_t = friction_lambda(move, n, inv_sum, lam, mu)
-        dx = lam * n - lam_t * tangent
-        for k in range(4):
-            wp.atomic_add(correction, idx[k], (w[k] * cloth_inv_mass[idx[k]]) * dx)
+        mu = 0.5 * (features.friction[idx[0]] + features.friction[idx[2]])
+        apply_pair_contact(count_only, idx, w, depth, n, mu, cloth_x0, cloth_x1, cloth_inv_mass, sums)
 
 
 @wp.kernel
@@ -284,58 +289,46 @@ def apply_cloth_collision_correction(
     half_skin: float,
     cloth_x0: wp.array(dtype=wp.vec3),
     cloth_inv_mass: wp.array(dtype=float),
-    cloth_thickness: wp.array(dtype=float),
-    build_x: wp.array(dtype=wp.vec3),
-    moved_lower: wp.array(dtype=wp.vec3),
-    moved_upper: wp.array(dtype=wp.vec3),
-    correction: wp.array(dtype=wp.vec3),
-    contact_count: wp.array(dtype=int),
+    features: ClothFeatures,
+    lists: ClothCandidates,
+    sums: ClothContactSums,
     cloth_x1: wp.array(dtype=wp.vec3),
     cloth_v1: wp.array(dtype=wp.vec3),
-    rebuild: wp.array(dtype=int),
 ):
     """x1 += correction, the step's displacement kept within STEP_LIMIT h and the box; v1 changes by the move / dt.
-    With ``half_skin`` > 0, raise ``rebuild`` where x0 has moved farther than ``half_skin`` h since the candidates
-    were found, less the centre c of all vertices' moves (every thread writes the same 1, so the rows may be split)."""
+    With ``half_skin`` > 0, raise ``lists.rebuild`` where x0 has moved farther than ``half_skin`` h since the
+    candidates were found, less the centre c of all vertices' moves (every thread writes the same 1, so the rows may
+    be split)."""
     i = wp.tid() + index_offset
+    h = features.thickness[i]
     if half_skin > 0.0:
-        c = 0.5 * (moved_lower[0] + moved_upper[0])
-        if wp.length(cloth_x0[i] - build_x[i] - c) > half_skin * cloth_thickness[i]:
-            rebuild[0] = 1
-    dx = correction[i]
-    correction[i] = wp.vec3(0.0)
-    contact_count[i] = 0
+        c = 0.5 * (lists.moved_lower[0] + lists.moved_upper[0])
+        if wp.length(cloth_x0[i] - lists.build_x[i] - c) > half_skin * h:
+            lists.rebuild[0] = 1
+    dx = sums.correction[i]
+    sums.correction[i] = wp.vec3(0.0)
+    sums.count[i] = 0
     if cloth_inv_mass[i] == 0.0:
         return
     x = cloth_x1[i]
     x0 = cloth_x0[i]
     moved = x + dx - x0
-    limit = STEP_LIMIT * cloth_thickness[i]
+    limit = STEP_LIMIT * h
     length = wp.length(moved)
     if length > limit:
         moved = moved * (limit / length)
-    x_new = x0 + moved
-    x_new = wp.vec3(
-        wp.clamp(x_new[0], domain_lower[0], domain_upper[0]),
-        wp.clamp(x_new[1], domain_lower[1], domain_upper[1]),
-        wp.clamp(x_new[2], domain_lower[2], domain_upper[2]),
-    )
+    x_new = clamp_to_box(x0 + moved, domain_lower, domain_upper)
     cloth_x1[i] = x_new
     cloth_v1[i] = cloth_v1[i] + (x_new - x) / dt
 
 
 @wp.kernel
-def compute_moved_bounds(
-    cloth_x0: wp.array(dtype=wp.vec3),
-    build_x: wp.array(dtype=wp.vec3),
-    moved_lower: wp.array(dtype=wp.vec3),
-    moved_upper: wp.array(dtype=wp.vec3),
-):
+def compute_moved_bounds(cloth_x0: wp.array(dtype=wp.vec3), lists: ClothCandidates):
     """The box of every vertex's move since the candidates were found. A scatter into one value: never split."""
     i = wp.tid()
-    d = cloth_x0[i] - build_x[i]
-    wp.atomic_min(moved_lower, 0, d)
-    wp.atomic_max(moved_upper, 0, d)
+    d = cloth_x0[i] - lists.build_x[i]
+    wp.atomic_min(lists.moved_lower, 0, d)
+    wp.atomic_max(lists.moved_upper, 0, d)
 
 
 # a few nanoseconds a row: a thread hand-off costs more than it saves below LIGHT_SPLIT_ROWS
@@ -360,6 +353,16 @@ class ClothCollision:
         start = np.searchsorted(edges[:, 0], np.arange(m.cloth_vertex_count + 1)).astype(np.int32)
         self.vertex_edge_start = wp.array(start, dtype=int, device=d)
         self.cloth_rest_x = wp.array(m.cloth_x0, dtype=wp.vec3, device=d)
+        self.features = ClothFeatures()
+        self.features.tri = m.cloth_tri
+        self.features.tri_edge = self.cloth_tri_edge
+        self.features.edge = self.cloth_edge
+        self.features.vertex_edge_start = self.vertex_edge_start
+        self.features.vertex_sheet = m.cloth_vertex_sheet
+        self.features.thickness = m.cloth_thickness
+        self.features.friction = m.cloth_friction
+        self.features.rest_x = self.cloth_rest_x
+        self.features.sheet_self_collision = m.cloth_sheet_self_collision
         # one BVH per cloth and state over that state's positions (no copy), each queried with its pair's reach
         tri_sheet = m.cloth_tri_sheet.numpy()
         starts = np.searchsorted(tri_sheet, np.arange(m.cloth_sheet_count + 1))
@@ -378,6 +381,7 @@ class ClothCollision:
             key: wp.array(np.array([mesh.id for mesh in meshes], np.uint64), dtype=wp.uint64, device=d)
             for key, meshes in self.meshes.items()
         }
+        self.sheets = {key: self._sheet_bvh(ids) for key, ids in self.mesh_ids.items()}
         nv = m.cloth_vertex_count
         self.vertex_candidate_count = wp.zeros(nv, dtype=int, device=d)
         self.vertex_candidate_tri = wp.zeros(nv * VERTEX_SLOTS, dtype=int, device=d)
@@ -385,6 +389,9 @@ class ClothCollision:
         self.edge_candidate_edge = wp.zeros(self.edge_count * EDGE_SLOTS, dtype=int, device=d)
         self.contact_count = wp.zeros(nv, dtype=int, device=d)
         self.correction = wp.zeros(nv, dtype=wp.vec3, device=d)
+        self.sums = ClothContactSums()
+        self.sums.count = self.contact_count
+        self.sums.correction = self.correction
         self.skin = SKIN
         self.half_skin = 0.5 * SKIN
         # two vertices far apart in different directions: the lists are found at the first step
@@ -392,6 +399,14 @@ class ClothCollision:
         self.build_x = wp.array((m.cloth_x0 + far).astype(np.float32), dtype=wp.vec3, device=d)
         self.moved_bounds = [wp.zeros(1, dtype=wp.vec3, device=d) for _ in range(2)]
         self.rebuild = wp.zeros(1, dtype=int, device=d)
+        self.lists = ClothCandidates()
+        self.lists.vertex_count = self.vertex_candidate_count
+        self.lists.vertex_tri = self.vertex_candidate_tri
+        self.lists.edge_count = self.edge_candidate_count
+        self.lists.edge_edge = self.edge_candidate_edge
+        self.lists.build_x = self.build_x
+        self.lists.moved_lower, self.lists.moved_upper = self.moved_bounds
+        self.lists.rebuild = self.rebuild
         self.on_host = not wp.get_device(d).is_cuda
         if self.on_host:  # views of the arrays on CPU
             self._rebuild_host = self.rebuild.numpy()
@@ -399,12 +414,19 @@ class ClothCollision:
             self._moved_host = [bounds.numpy() for bounds in self.moved_bounds]
         self._sweeps = {}
         self._sweeps_dt = None
-        """Per start state, on CPU: one sweep's launches recorded (found again with the lists); 5 us a replay where a
-        launch through the launcher costs some 20 us of argument keys, 20 a step."""
+        """Per start state, on CPU: one sweep's launches recorded (found again with the lists), replayed without the
+        launcher's argument keys."""
         self.rows = [wp.array(np.arange(n, dtype=np.int32), dtype=int, device=d) for n in (nv, self.edge_count)]
         self.row_count = [nv, self.edge_count]
         """The vertices and edges the sweeps visit: on CPU those with candidates (set when the lists are found), on
         CUDA all of them (fixed work)."""
+
+    def _sheet_bvh(self, mesh_ids) -> ClothSheetBVH:
+        sheets = ClothSheetBVH()
+        sheets.mesh = mesh_ids
+        sheets.tri_start = self.sheet_tri_start
+        sheets.thickness = self.sheet_thickness
+        return sheets
 
     def solve(self, s, t):
         """Move the cloth of ``t`` (predicted from ``s``) so that no pair ends within its thickness or crossed."""
@@ -420,7 +442,7 @@ class ClothCollision:
             self.moved_bounds[0].fill_(wp.vec3(1.0e30))
             self.moved_bounds[1].fill_(wp.vec3(-1.0e30))
             self.sim.launcher.launch_whole(
-                compute_moved_bounds, self.sim.model.cloth_vertex_count, [s.cloth_x, self.build_x], self.moved_bounds
+                compute_moved_bounds, self.sim.model.cloth_vertex_count, [s.cloth_x, self.lists], []
             )
         self._apply(s, t, self.half_skin)  # the step limit on the prediction itself; is a vertex past the skin?
         if not self.on_host or self._rebuild_host[0] != 0:
@@ -433,7 +455,8 @@ class ClothCollision:
         if sweep is None:
             for _ in range(ITERATIONS):
                 for count_only in (1, 0):
-                    self._contacts(s, t, count_only)
+                    for kernel, dim, inputs in self._contact_launches(s, t, count_only):
+                        self.sim.launcher.launch_whole(kernel, dim, inputs=inputs, outputs=[])
                 self._apply(s, t, 0.0)
             return
         for _ in range(ITERATIONS):
@@ -441,23 +464,14 @@ class ClothCollision:
                 command.launch()
 
     def _find_candidates(self, s):
-        m, launcher = self.sim.model, self.sim.launcher
+        m = self.sim.model
         for mesh in self.meshes[id(s)]:
             mesh.refit()
-        head = [self.mesh_ids[id(s)], self.sheet_tri_start, self.sheet_thickness, self.skin, self.rebuild]
-        head += [s.cloth_x, self.cloth_rest_x]
-        common = [m.cloth_vertex_sheet, m.cloth_thickness, m.cloth_sheet_self_collision]
-        launcher.launch_rows(
+        self.sim.launcher.launch_rows(
             compute_cloth_candidates,
             m.cloth_vertex_count,
-            inputs=[*head, m.cloth_tri, self.cloth_tri_edge, self.cloth_edge, self.vertex_edge_start] + common,
-            outputs=[
-                self.vertex_candidate_count,
-                self.vertex_candidate_tri,
-                self.edge_candidate_count,
-                self.edge_candidate_edge,
-                self.build_x,
-            ],
+            inputs=[self.sheets[id(s)], self.skin, s.cloth_x, self.features],
+            outputs=[self.lists],
         )
         if self.on_host:
             for k, count in enumerate((self.vertex_candidate_count, self.edge_candidate_count)):
@@ -474,62 +488,31 @@ class ClothCollision:
         return {id(a): (a, b), id(b): (b, a)}
 
     def _record_sweep(self, s, t) -> list:
-        recorded = []
-        for count_only in (1, 0):
-            for kernel, dim, inputs, outputs in self._contact_launches(s, t, count_only):
-                if dim > 0:
-                    recorded.append(
-                        wp.launch(
-                            kernel, dim=dim, inputs=inputs, outputs=outputs, record_cmd=True, device=self.sim.device
-                        )
-                    )
-        kernel, inputs, outputs = self._apply_launch(s, t, 0.0)
-        recorded.append(
-            wp.launch(
-                kernel,
-                dim=self.sim.model.cloth_vertex_count,
-                inputs=[0, *inputs],
-                outputs=outputs,
-                record_cmd=True,
-                device=self.sim.device,
-            )
-        )
-        return recorded
+        launches = [*self._contact_launches(s, t, 1), *self._contact_launches(s, t, 0)]
+        apply = [0, *self._apply_inputs(s, t, 0.0)]  # a row kernel's index_offset first
+        launches.append((apply_cloth_collision_correction, self.sim.model.cloth_vertex_count, apply))
+        return [
+            wp.launch(kernel, dim=dim, inputs=inputs, record_cmd=True, device=self.sim.device)
+            for kernel, dim, inputs in launches
+            if dim > 0
+        ]
 
     def _contact_launches(self, s, t, count_only: int) -> list:
-        m = self.sim.model
-        head = [count_only, self.sim.dt, SEPARATION_SPEED, s.cloth_x, t.cloth_x, self.sim.cloth_inv_mass]
-        tail = [m.cloth_thickness, m.cloth_friction]
-        vt = [self.rows[0], *head, m.cloth_tri, *tail, self.vertex_candidate_count, self.vertex_candidate_tri]
-        ee = [self.rows[1], *head, self.cloth_edge, *tail, self.edge_candidate_count, self.edge_candidate_edge]
-        out = [self.contact_count, self.correction]
+        """(kernel, rows, inputs) of one count or correction pass over the vertices' and edges' candidates."""
+        pair = [count_only, self.sim.dt, s.cloth_x, t.cloth_x, self.sim.cloth_inv_mass, self.features, self.lists]
         return [
-            (solve_vertex_triangle_contacts, self.row_count[0], vt, out),
-            (solve_edge_edge_contacts, self.row_count[1], ee, out),
+            (solve_vertex_triangle_contacts, self.row_count[0], [self.rows[0], *pair, self.sums]),
+            (solve_edge_edge_contacts, self.row_count[1], [self.rows[1], *pair, self.sums]),
         ]
 
-    def _contacts(self, s, t, count_only: int):
-        for kernel, dim, inputs, outputs in self._contact_launches(s, t, count_only):
-            self.sim.launcher.launch_whole(kernel, dim, inputs=inputs, outputs=outputs)
-
-    def _apply_launch(self, s, t, half_skin: float):
-        m, p = self.sim.model, self.sim.params
-        inputs = [
-            self.sim.dt,
-            p.domain_lower,
-            p.domain_upper,
-            half_skin,
-            s.cloth_x,
-            self.sim.cloth_inv_mass,
-            m.cloth_thickness,
-        ]
-        inputs += [self.build_x, *self.moved_bounds]
-        return (
-            apply_cloth_collision_correction,
-            inputs,
-            [self.correction, self.contact_count, t.cloth_x, t.cloth_v, self.rebuild],
-        )
+    def _apply_inputs(self, s, t, half_skin: float) -> list:
+        """The inputs of ``apply_cloth_collision_correction`` after its ``index_offset``, outputs included."""
+        p = self.sim.params
+        head = [self.sim.dt, p.domain_lower, p.domain_upper, half_skin, s.cloth_x, self.sim.cloth_inv_mass]
+        return [*head, self.features, self.lists, self.sums, t.cloth_x, t.cloth_v]
 
     def _apply(self, s, t, half_skin: float):
-        kernel, inputs, outputs = self._apply_launch(s, t, half_skin)
-        self.sim.launcher.launch_rows(kernel, self.sim.model.cloth_vertex_count, inputs=inputs, outputs=outputs)
+        inputs = self._apply_inputs(s, t, half_skin)
+        self.sim.launcher.launch_rows(
+            apply_cloth_collision_correction, self.sim.model.cloth_vertex_count, inputs=inputs, outputs=[]
+        )

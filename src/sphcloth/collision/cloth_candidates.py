@@ -123,64 +123,94 @@ def boxes_apart(lower_a: wp.vec3, upper_a: wp.vec3, lower_b: wp.vec3, upper_b: w
     )
 
 
+@wp.struct
+class ClothFeatures:
+    """The cloths' features as collision sees them (static): triangles (``tri``), the edges each triangle owns
+    (``tri_edge``, -1 where another owns it), the unique edges (``edge``, from their lower vertex), each vertex's rows
+    of those (``vertex_edge_start``), each vertex's cloth (``vertex_sheet``), thickness h [m], friction and rest
+    position [m], and each cloth's self-collision flag (``sheet_self_collision``)."""
+
+    tri: wp.array(dtype=wp.vec3i)
+    tri_edge: wp.array(dtype=wp.vec3i)
+    edge: wp.array(dtype=wp.vec2i)
+    vertex_edge_start: wp.array(dtype=int)
+    vertex_sheet: wp.array(dtype=int)
+    thickness: wp.array(dtype=float)
+    friction: wp.array(dtype=float)
+    rest_x: wp.array(dtype=wp.vec3)
+    sheet_self_collision: wp.array(dtype=int)
+
+
+@wp.struct
+class ClothCandidates:
+    """The candidate lists and what keeps them: per vertex its triangles (``vertex_count``, ``vertex_tri`` in
+    VERTEX_SLOTS slots), per edge its edges (``edge_count``, ``edge_edge`` in EDGE_SLOTS slots), the positions they were
+    found at (``build_x`` [m]), the box of every vertex's move since (``moved_lower``, ``moved_upper`` [m]) and the
+    flag that they are to be found again (``rebuild``)."""
+
+    vertex_count: wp.array(dtype=int)
+    vertex_tri: wp.array(dtype=int)
+    edge_count: wp.array(dtype=int)
+    edge_edge: wp.array(dtype=int)
+    build_x: wp.array(dtype=wp.vec3)
+    moved_lower: wp.array(dtype=wp.vec3)
+    moved_upper: wp.array(dtype=wp.vec3)
+    rebuild: wp.array(dtype=int)
+
+
+@wp.struct
+class ClothSheetBVH:
+    """One state's BVH of each cloth's triangles (``mesh``), each cloth's first triangle and its thickness [m]."""
+
+    mesh: wp.array(dtype=wp.uint64)
+    tri_start: wp.array(dtype=int)
+    thickness: wp.array(dtype=float)
+
+
 @wp.kernel
 def compute_cloth_candidates(
     index_offset: int,
-    sheet_mesh: wp.array(dtype=wp.uint64),
-    sheet_tri_start: wp.array(dtype=int),
-    sheet_thickness: wp.array(dtype=float),
+    sheets: ClothSheetBVH,
     skin: float,
-    rebuild: wp.array(dtype=int),
     cloth_x: wp.array(dtype=wp.vec3),
-    cloth_rest_x: wp.array(dtype=wp.vec3),
-    cloth_tri: wp.array(dtype=wp.vec3i),
-    cloth_tri_edge: wp.array(dtype=wp.vec3i),
-    cloth_edge: wp.array(dtype=wp.vec2i),
-    vertex_edge_start: wp.array(dtype=int),
-    cloth_vertex_sheet: wp.array(dtype=int),
-    cloth_thickness: wp.array(dtype=float),
-    sheet_self_collision: wp.array(dtype=int),
-    vertex_candidate_count: wp.array(dtype=int),
-    vertex_candidate_tri: wp.array(dtype=int),
-    edge_candidate_count: wp.array(dtype=int),
-    edge_candidate_edge: wp.array(dtype=int),
-    build_x: wp.array(dtype=wp.vec3),
+    features: ClothFeatures,
+    lists: ClothCandidates,
 ):
     """The triangles within (REACH + skin) h of vertex i, and the edges of higher index within it of each edge that
     vertex i owns (its edges to vertices of higher index, rows vertex_edge_start[i] on), from one query of each
     cloth's BVH of triangles with that pair's reach: an edge f within reach of edge e is owned by a triangle whose box
     meets e's box grown by the reach. Vertex i writes its own slots and those of its own edges only."""
     i = wp.tid() + index_offset
-    if rebuild[0] == 0:
+    if lists.rebuild[0] == 0:
         return
     p = cloth_x[i]
-    build_x[i] = p
-    h_i = cloth_thickness[i]
-    sheet_i = cloth_vertex_sheet[i]
-    first = vertex_edge_start[i]
-    last = vertex_edge_start[i + 1]
+    lists.build_x[i] = p
+    h_i = features.thickness[i]
+    sheet_i = features.vertex_sheet[i]
+    first = features.vertex_edge_start[i]
+    last = features.vertex_edge_start[i + 1]
     for e in range(first, last):
-        edge_candidate_count[e] = 0
-    rest = cloth_rest_x
+        lists.edge_count[e] = 0
+    rest = features.rest_x
     found = int(0)
-    for sheet in range(sheet_mesh.shape[0]):
-        kind = sheet_pair_excluded(sheet_i, sheet, sheet_self_collision)
+    for sheet in range(sheets.mesh.shape[0]):
+        kind = sheet_pair_excluded(sheet_i, sheet, features.sheet_self_collision)
         if kind == 1:
             continue
-        far = (REACH + skin) * 0.5 * (h_i + sheet_thickness[sheet])
+        far = (REACH + skin) * 0.5 * (h_i + sheets.thickness[sheet])
         r = wp.vec3(far)
         lower = p - r
         upper = p + r
         for e in range(first, last):
-            q = cloth_x[cloth_edge[e][1]]
+            q = cloth_x[features.edge[e][1]]
             lower = wp.min(lower, q - r)
             upper = wp.max(upper, q + r)
-        tri_start = sheet_tri_start[sheet]
-        query = wp.mesh_query_aabb(sheet_mesh[sheet], lower, upper)
+        tri_start = sheets.tri_start[sheet]
+        query = wp.mesh_query_aabb(sheets.mesh[sheet], lower, upper)
         local = int(0)
         while wp.mesh_query_aabb_next(query, local):
             t = tri_start + local
-            v = cloth_tri[t]
+            v = features.tri[t]
             a = cloth_x[v[0]]
             b = cloth_x[v[1]]
             c = cloth_x[v[2]]
@@ -194,11 +224,11 @@ def compute_cloth_candidates(
                 if not excluded:
                     if triangle_distance(p, a, b, c) <= far:
                         if found < VERTEX_SLOTS:
-                            vertex_candidate_tri[i * VERTEX_SLOTS + found] = t
+                            lists.vertex_tri[i * VERTEX_SLOTS + found] = t
                         found += 1
-            owned = cloth_tri_edge[t]
+            owned = features.tri_edge[t]
             for e in range(first, last):
-                ev = cloth_edge[e]
+                ev = features.edge[e]
                 q = cloth_x[ev[1]]
                 if boxes_apart(t_lower, t_upper, wp.min(p, q), wp.max(p, q)):
                     continue  # the triangle's box grown by the reach misses the edge's
@@ -206,7 +236,7 @@ def compute_cloth_candidates(
                     f = owned[k]
                     if f <= e:
                         continue
-                    fv = cloth_edge[f]
+                    fv = features.edge[f]
                     if fv[0] == ev[0] or fv[0] == ev[1] or fv[1] == ev[0] or fv[1] == ev[1]:
                         continue
                     if kind == 2:
@@ -214,11 +244,11 @@ def compute_cloth_candidates(
                             continue
                     if segment_distance(p, cloth_x[ev[1]], cloth_x[fv[0]], cloth_x[fv[1]]) > far:
                         continue
-                    n = edge_candidate_count[e]
+                    n = lists.edge_count[e]
                     if n < EDGE_SLOTS:
-                        edge_candidate_edge[e * EDGE_SLOTS + n] = f
-                    edge_candidate_count[e] = n + 1
-    vertex_candidate_count[i] = found
+                        lists.edge_edge[e * EDGE_SLOTS + n] = f
+                    lists.edge_count[e] = n + 1
+    lists.vertex_count[i] = found
 
 
 row_kernel(compute_cloth_candidates)
