@@ -28,6 +28,8 @@ import math
 import numpy as np
 import warp as wp
 
+from .xpbd import ClothDisplacement
+
 ROWS_PER_ELEMENT = wp.constant(3)
 """Stencils per interior triangle: x_uu, x_uv, x_vv, consecutive."""
 
@@ -140,83 +142,84 @@ def bending_energy(stencils: BendingStencils, x: np.ndarray) -> float:
     return float(0.5 * np.sum(stencils.stiffness * np.sum(np.asarray(L) ** 2, axis=1)))
 
 
+@wp.struct
+class ExplicitBending:
+    """The stencils of the mass-spring cloths on the device (``BendingStencils``: ``start``, ``vertex``, ``weight``
+    [1/m^2], ``stiffness`` [J m^2]), the gather list of each vertex's entries (``vertex_entry_start``,
+    ``vertex_entry``, each entry's stencil ``entry_stencil``) and each stencil's L_s [m] (``bend_vector``)."""
+
+    start: wp.array(dtype=int)
+    vertex: wp.array(dtype=int)
+    weight: wp.array(dtype=float)
+    stiffness: wp.array(dtype=float)
+    vertex_entry_start: wp.array(dtype=int)
+    vertex_entry: wp.array(dtype=int)
+    entry_stencil: wp.array(dtype=int)
+    bend_vector: wp.array(dtype=wp.vec3)
+
+
+@wp.struct
+class BendingConstraints:
+    """The stencils of the XPBD cloths on the device, a triangle's three consecutive and the triangles in colour
+    order: ``start``, ``vertex``, ``weight`` [1/m^2], ``compliance`` 1 / k_s [1/(J m^2)] and the step's Lagrange
+    multipliers (``multiplier``)."""
+
+    start: wp.array(dtype=int)
+    vertex: wp.array(dtype=int)
+    weight: wp.array(dtype=float)
+    compliance: wp.array(dtype=float)
+    multiplier: wp.array(dtype=wp.vec3)
+
+
 @wp.kernel
-def compute_cloth_bending_vector(
-    index_offset: int,
-    cloth_x: wp.array(dtype=wp.vec3),
-    stencil_start: wp.array(dtype=int),
-    stencil_vertex: wp.array(dtype=int),
-    stencil_weight: wp.array(dtype=float),
-    bend_vector: wp.array(dtype=wp.vec3),
-):
-    """L_v [m^2 / m = m] of each stencil: the cotangent Laplacian of the positions (sum of weights is zero)."""
+def compute_cloth_bending_vector(index_offset: int, cloth_x: wp.array(dtype=wp.vec3), bending: ExplicitBending):
+    """L_s [m^2 / m = m] of each stencil into ``bending.bend_vector`` (its weights sum to zero)."""
     s = wp.tid() + index_offset
-    b = stencil_start[s]
-    xc = cloth_x[stencil_vertex[b]]
+    b = bending.start[s]
+    xc = cloth_x[bending.vertex[b]]
     L = wp.vec3(0.0)
-    for k in range(b + 1, stencil_start[s + 1]):
-        L += stencil_weight[k] * (cloth_x[stencil_vertex[k]] - xc)
-    bend_vector[s] = L
+    for k in range(b + 1, bending.start[s + 1]):
+        L += bending.weight[k] * (cloth_x[bending.vertex[k]] - xc)
+    bending.bend_vector[s] = L
 
 
 @wp.kernel
-def eval_cloth_bending_force(
-    index_offset: int,
-    vertex_entry_start: wp.array(dtype=int),
-    vertex_entry: wp.array(dtype=int),
-    entry_stencil: wp.array(dtype=int),
-    stencil_weight: wp.array(dtype=float),
-    stencil_stiffness: wp.array(dtype=float),
-    bend_vector: wp.array(dtype=wp.vec3),
-    cloth_force: wp.array(dtype=wp.vec3),
-):
+def eval_cloth_bending_force(index_offset: int, bending: ExplicitBending, cloth_force: wp.array(dtype=wp.vec3)):
     """-dE/dx_i [N] gathered over the stencils that hold vertex i (each entry k: weight w_k of stencil s)."""
     i = wp.tid() + index_offset
     f = wp.vec3(0.0)
-    for e in range(vertex_entry_start[i], vertex_entry_start[i + 1]):
-        k = vertex_entry[e]
-        s = entry_stencil[k]
-        f -= (stencil_stiffness[s] * stencil_weight[k]) * bend_vector[s]
+    for e in range(bending.vertex_entry_start[i], bending.vertex_entry_start[i + 1]):
+        k = bending.vertex_entry[e]
+        s = bending.entry_stencil[k]
+        f -= (bending.stiffness[s] * bending.weight[k]) * bending.bend_vector[s]
     cloth_force[i] = f
 
 
 @wp.kernel
-def solve_cloth_bending(
-    index_offset: int,
-    begin: int,
-    cloth_x: wp.array(dtype=wp.vec3),
-    cloth_inv_mass: wp.array(dtype=float),
-    stencil_start: wp.array(dtype=int),
-    stencil_vertex: wp.array(dtype=int),
-    stencil_weight: wp.array(dtype=float),
-    stencil_compliance: wp.array(dtype=float),
-    dt: float,
-    bend_lambda: wp.array(dtype=wp.vec3),
-    cloth_dx: wp.array(dtype=wp.vec3),
-):
+def solve_cloth_bending(index_offset: int, begin: int, dt: float, c: BendingConstraints, cloth: ClothDisplacement):
     """XPBD for the linear constraints L_s(x + dx) = 0 of compliance 1 / k_s [1/(J m^2)], the three of one triangle
     in turn (one colour of triangles: no shared vertex)."""
     element = wp.tid() + index_offset + begin
     for r in range(ROWS_PER_ELEMENT):
         s = element * ROWS_PER_ELEMENT + r
-        b = stencil_start[s]
-        e = stencil_start[s + 1]
-        c = stencil_vertex[b]
-        xc = cloth_x[c]
-        dc = cloth_dx[c]
-        wc = stencil_weight[b]
-        w_sum = cloth_inv_mass[c] * wc * wc
+        b = c.start[s]
+        e = c.start[s + 1]
+        v = c.vertex[b]
+        xc = cloth.x[v]
+        dc = cloth.dx[v]
+        wc = c.weight[b]
+        w_sum = cloth.inv_mass[v] * wc * wc
         L = wp.vec3(0.0)
         for k in range(b + 1, e):
-            j = stencil_vertex[k]
-            wk = stencil_weight[k]
+            j = c.vertex[k]
+            wk = c.weight[k]
             # relative positions first: float32 positions a metre from the origin would swamp the step's motion
-            L += wk * ((cloth_x[j] - xc) + (cloth_dx[j] - dc))
-            w_sum += cloth_inv_mass[j] * wk * wk
-        alpha = stencil_compliance[s] / (dt * dt)
+            L += wk * ((cloth.x[j] - xc) + (cloth.dx[j] - dc))
+            w_sum += cloth.inv_mass[j] * wk * wk
+        alpha = c.compliance[s] / (dt * dt)
         if w_sum + alpha > 0.0:
-            dl = (-L - alpha * bend_lambda[s]) / (w_sum + alpha)
-            bend_lambda[s] = bend_lambda[s] + dl
+            dl = (-L - alpha * c.multiplier[s]) / (w_sum + alpha)
+            c.multiplier[s] = c.multiplier[s] + dl
             for k in range(b, e):
-                j = stencil_vertex[k]
-                cloth_dx[j] = cloth_dx[j] + (cloth_inv_mass[j] * stencil_weight[k]) * dl
+                j = c.vertex[k]
+                cloth.dx[j] = cloth.dx[j] + (cloth.inv_mass[j] * c.weight[k]) * dl

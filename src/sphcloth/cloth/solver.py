@@ -19,7 +19,9 @@ import warp as wp
 
 from .bending import (
     ROWS_PER_ELEMENT,
+    BendingConstraints,
     BendingStencils,
+    ExplicitBending,
     bending_stencils,
     compute_cloth_bending_vector,
     eval_cloth_bending_force,
@@ -27,6 +29,10 @@ from .bending import (
 )
 from .spec import ClothModelSpec
 from .xpbd import (
+    ClothDisplacement,
+    DistanceConstraints,
+    StrainLimits,
+    Tethers,
     apply_cloth_displacement,
     color_constraints,
     color_order,
@@ -189,6 +195,13 @@ class ClothSolverModel:
         )
 
 
+def _struct(cls, **fields):
+    out = cls()
+    for name, value in fields.items():
+        setattr(out, name, value)
+    return out
+
+
 class ClothSolver:
     """The constraint and bending phases of one Simulator (scratch arrays preallocated)."""
 
@@ -201,68 +214,85 @@ class ClothSolver:
         self.bend_lambda = wp.zeros(max(sm.bend_count, 1), dtype=wp.vec3, device=device)
         self.bend_vector = wp.zeros(max(sm.explicit_bend_count, 1), dtype=wp.vec3, device=device)
         self.cloth_bending_force = wp.zeros(n, dtype=wp.vec3, device=device)
+        self.distance = _struct(
+            DistanceConstraints,
+            pair=sm.distance_pair,
+            rest=sm.distance_rest,
+            compliance=sm.distance_compliance,
+            multiplier=self.distance_lambda,
+        )
+        self.strain = _struct(
+            StrainLimits,
+            pair=sm.strain_pair,
+            rest=sm.strain_rest,
+            max_strain=sm.strain_max,
+            max_compression=sm.strain_min,
+        )
+        self.tethers = _struct(Tethers, start=sm.tether_start, pin=sm.tether_pin, length=sm.tether_length)
+        self.bending = _struct(
+            BendingConstraints,
+            start=sm.bend_start,
+            vertex=sm.bend_vertex,
+            weight=sm.bend_weight,
+            compliance=sm.bend_compliance,
+            multiplier=self.bend_lambda,
+        )
+        self.explicit_bending = _struct(
+            ExplicitBending,
+            start=sm.explicit_start,
+            vertex=sm.explicit_vertex,
+            weight=sm.explicit_weight,
+            stiffness=sm.explicit_stiffness,
+            vertex_entry_start=sm.explicit_vertex_entry_start,
+            vertex_entry=sm.explicit_vertex_entry,
+            entry_stencil=sm.explicit_entry_stencil,
+            bend_vector=self.bend_vector,
+        )
+        self._displacements = {}
+        """``ClothDisplacement`` by the start positions and inverse masses it holds (one a state)."""
+
+    def _displacement(self, cloth_x, inv_mass):
+        key = (cloth_x.ptr, inv_mass.ptr)
+        cloth = self._displacements.get(key)
+        if cloth is None:
+            cloth = _struct(ClothDisplacement, x=cloth_x, inv_mass=inv_mass, dx=self.cloth_dx)
+            self._displacements[key] = cloth
+        return cloth
 
     def eval_bending_forces(self, cloth_x) -> bool:
         """The explicit bending force of mass-spring cloths into ``cloth_bending_force``; False if there is none."""
         sm = self.sm
         if sm.explicit_bend_count == 0:
             return False
-        self.launcher.launch_rows(
-            compute_cloth_bending_vector,
-            sm.explicit_bend_count,
-            inputs=[cloth_x, sm.explicit_start, sm.explicit_vertex, sm.explicit_weight],
-            outputs=[self.bend_vector],
-        )
-        self.launcher.launch_rows(
-            eval_cloth_bending_force,
-            sm.vertex_count,
-            inputs=[
-                sm.explicit_vertex_entry_start,
-                sm.explicit_vertex_entry,
-                sm.explicit_entry_stencil,
-                sm.explicit_weight,
-                sm.explicit_stiffness,
-                self.bend_vector,
-            ],
-            outputs=[self.cloth_bending_force],
-        )
+        bending = self.explicit_bending
+        self.launcher.launch_rows(compute_cloth_bending_vector, sm.explicit_bend_count, [cloth_x], [bending])
+        self.launcher.launch_rows(eval_cloth_bending_force, sm.vertex_count, [bending], [self.cloth_bending_force])
         return True
+
+    def _sweep(self, kernel, colors: list[int], head: list, constraints, cloth):
+        """One sweep of ``kernel`` over its constraints, a launch per colour (``colors``: the colours' offsets)."""
+        for begin, end in zip(colors[:-1], colors[1:], strict=True):
+            self.launcher.launch_rows(kernel, end - begin, inputs=[begin, *head, constraints], outputs=[cloth])
 
     def solve_constraints(self, s, t, inv_mass, domain_lower, domain_upper, dt: float):
         """Steps 1-4 of ``xpbd``: ``s`` holds the step's start, ``t`` the integrated step, overwritten."""
         sm, lr = self.sm, self.launcher.launch_rows
         if not sm.has_constraints:
             return
+        cloth = self._displacement(s.cloth_x, inv_mass)
         lr(compute_cloth_displacement, sm.vertex_count, inputs=[t.cloth_v, dt], outputs=[self.cloth_dx])
         if sm.iterations > 0:
             self.distance_lambda.zero_()
             self.bend_lambda.zero_()
         for _ in range(sm.iterations):
-            for begin, end in zip(sm.distance_colors[:-1], sm.distance_colors[1:], strict=True):
-                inputs = [begin, s.cloth_x, inv_mass, sm.distance_pair, sm.distance_rest, sm.distance_compliance, dt]
-                lr(solve_cloth_distance, end - begin, inputs=inputs, outputs=[self.distance_lambda, self.cloth_dx])
-            for begin, end in zip(sm.bend_colors[:-1], sm.bend_colors[1:], strict=True):
-                inputs = [begin, s.cloth_x, inv_mass, sm.bend_start, sm.bend_vertex, sm.bend_weight]
-                lr(
-                    solve_cloth_bending,
-                    end - begin,
-                    inputs=[*inputs, sm.bend_compliance, dt],
-                    outputs=[self.bend_lambda, self.cloth_dx],
-                )
+            self._sweep(solve_cloth_distance, sm.distance_colors, [dt], self.distance, cloth)
+            self._sweep(solve_cloth_bending, sm.bend_colors, [dt], self.bending, cloth)
         if sm.strain_iterations and sm.tether_count:
             # once, before the sweeps: each vertex moves alone towards its pins, so the long-range bound needs no
-            # iteration across vertices; the edges' sweeps then settle the local stretch (run in every sweep, the
-            # tethers cost more than the edges did)
-            lr(
-                solve_cloth_tethers,
-                sm.vertex_count,
-                inputs=[s.cloth_x, inv_mass, sm.tether_start, sm.tether_pin, sm.tether_length],
-                outputs=[self.cloth_dx],
-            )
+            # iteration across vertices; the edges' sweeps then settle the local stretch
+            lr(solve_cloth_tethers, sm.vertex_count, inputs=[self.tethers], outputs=[cloth])
         for _ in range(sm.strain_iterations):
-            for begin, end in zip(sm.strain_colors[:-1], sm.strain_colors[1:], strict=True):
-                inputs = [begin, s.cloth_x, inv_mass, sm.strain_pair, sm.strain_rest, sm.strain_max, sm.strain_min]
-                lr(solve_cloth_strain_limit, end - begin, inputs=inputs, outputs=[self.cloth_dx])
+            self._sweep(solve_cloth_strain_limit, sm.strain_colors, [], self.strain, cloth)
         lr(
             apply_cloth_displacement,
             sm.vertex_count,

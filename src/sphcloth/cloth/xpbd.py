@@ -65,6 +65,61 @@ def color_order(color: np.ndarray) -> tuple[np.ndarray, list[int]]:
     return order, [0, *np.cumsum(counts).tolist()]
 
 
+@wp.struct
+class ClothDisplacement:
+    """The cloth under its constraints: start positions ``x`` [m], inverse masses ``inv_mass`` [1/kg] and the step's
+    displacement ``dx`` [m], which the sweeps correct."""
+
+    x: wp.array(dtype=wp.vec3)
+    inv_mass: wp.array(dtype=float)
+    dx: wp.array(dtype=wp.vec3)
+
+
+@wp.struct
+class DistanceConstraints:
+    """XPBD distance constraints, in colour order: vertex pairs, rest lengths [m], compliance 1 / k [m/N] and the
+    step's Lagrange multipliers [N s^2]."""
+
+    pair: wp.array(dtype=wp.vec2i)
+    rest: wp.array(dtype=float)
+    compliance: wp.array(dtype=float)
+    multiplier: wp.array(dtype=float)
+
+
+@wp.struct
+class StrainLimits:
+    """Strain-limited edges, in colour order: vertex pairs, rest lengths [m] and the largest stretch and compression
+    (fractions of the rest length)."""
+
+    pair: wp.array(dtype=wp.vec2i)
+    rest: wp.array(dtype=float)
+    max_strain: wp.array(dtype=float)
+    max_compression: wp.array(dtype=float)
+
+
+@wp.struct
+class Tethers:
+    """Long-range attachments: vertex i's pins ``pin[start[i]:start[i + 1]]`` and the farthest it may be from each
+    [m]."""
+
+    start: wp.array(dtype=int)
+    pin: wp.array(dtype=int)
+    length: wp.array(dtype=float)
+
+
+@wp.func
+def eval_edge_vector(cloth: ClothDisplacement, a: int, b: int):
+    """x_b - x_a [m] after the displacement, relative positions first: float32 positions a metre from the origin
+    would swamp the step's motion."""
+    return (cloth.x[b] - cloth.x[a]) + (cloth.dx[b] - cloth.dx[a])
+
+
+@wp.func
+def apply_edge_shift(cloth: ClothDisplacement, a: int, b: int, shift_a: wp.vec3, shift_b: wp.vec3):
+    cloth.dx[a] = cloth.dx[a] + shift_a
+    cloth.dx[b] = cloth.dx[b] + shift_b
+
+
 @wp.kernel
 def compute_cloth_displacement(
     index_offset: int,
@@ -78,60 +133,38 @@ def compute_cloth_displacement(
 
 
 @wp.kernel
-def solve_cloth_distance(
-    index_offset: int,
-    begin: int,
-    cloth_x: wp.array(dtype=wp.vec3),
-    cloth_inv_mass: wp.array(dtype=float),
-    constraint_pair: wp.array(dtype=wp.vec2i),
-    constraint_rest: wp.array(dtype=float),
-    constraint_compliance: wp.array(dtype=float),
-    dt: float,
-    constraint_lambda: wp.array(dtype=float),
-    cloth_dx: wp.array(dtype=wp.vec3),
-):
+def solve_cloth_distance(index_offset: int, begin: int, dt: float, c: DistanceConstraints, cloth: ClothDisplacement):
     """XPBD distance constraint |x_b - x_a| = rest [m] of compliance alpha = 1 / k [m/N] (one colour)."""
     j = wp.tid() + index_offset + begin
-    a = constraint_pair[j][0]
-    b = constraint_pair[j][1]
-    wa = cloth_inv_mass[a]
-    wb = cloth_inv_mass[b]
-    e = (cloth_x[b] - cloth_x[a]) + (cloth_dx[b] - cloth_dx[a])
+    a = c.pair[j][0]
+    b = c.pair[j][1]
+    wa = cloth.inv_mass[a]
+    wb = cloth.inv_mass[b]
+    e = eval_edge_vector(cloth, a, b)
     length = wp.length(e)
-    alpha = constraint_compliance[j] / (dt * dt)
+    alpha = c.compliance[j] / (dt * dt)
     if wa + wb == 0.0 or length < 1.0e-12:
         return
-    dl = (constraint_rest[j] - length - alpha * constraint_lambda[j]) / (wa + wb + alpha)
-    constraint_lambda[j] = constraint_lambda[j] + dl
+    dl = (c.rest[j] - length - alpha * c.multiplier[j]) / (wa + wb + alpha)
+    c.multiplier[j] = c.multiplier[j] + dl
     n = e / length
-    cloth_dx[a] = cloth_dx[a] - (wa * dl) * n
-    cloth_dx[b] = cloth_dx[b] + (wb * dl) * n
+    apply_edge_shift(cloth, a, b, -((wa * dl) * n), (wb * dl) * n)
 
 
 @wp.kernel
-def solve_cloth_strain_limit(
-    index_offset: int,
-    begin: int,
-    cloth_x: wp.array(dtype=wp.vec3),
-    cloth_inv_mass: wp.array(dtype=float),
-    edge_pair: wp.array(dtype=wp.vec2i),
-    edge_rest: wp.array(dtype=float),
-    edge_max_strain: wp.array(dtype=float),
-    edge_max_compression: wp.array(dtype=float),
-    cloth_dx: wp.array(dtype=wp.vec3),
-):
+def solve_cloth_strain_limit(index_offset: int, begin: int, c: StrainLimits, cloth: ClothDisplacement):
     """Provot's correction: an edge outside [(1 - max_compression), (1 + max_strain)] x rest is brought to the bound."""
     j = wp.tid() + index_offset + begin
-    a = edge_pair[j][0]
-    b = edge_pair[j][1]
-    wa = cloth_inv_mass[a]
-    wb = cloth_inv_mass[b]
+    a = c.pair[j][0]
+    b = c.pair[j][1]
+    wa = cloth.inv_mass[a]
+    wb = cloth.inv_mass[b]
     if wa + wb == 0.0:
         return
-    e = (cloth_x[b] - cloth_x[a]) + (cloth_dx[b] - cloth_dx[a])
+    e = eval_edge_vector(cloth, a, b)
     length = wp.length(e)
-    longest = (1.0 + edge_max_strain[j]) * edge_rest[j]
-    shortest = (1.0 - edge_max_compression[j]) * edge_rest[j]
+    longest = (1.0 + c.max_strain[j]) * c.rest[j]
+    shortest = (1.0 - c.max_compression[j]) * c.rest[j]
     target = length
     if length > longest:
         target = longest
@@ -141,34 +174,25 @@ def solve_cloth_strain_limit(
         return
     # mass-weighted: m_a dx_a + m_b dx_b = 0
     shift = ((length - target) / (wa + wb)) * (e / length)
-    cloth_dx[a] = cloth_dx[a] + wa * shift
-    cloth_dx[b] = cloth_dx[b] - wb * shift
+    apply_edge_shift(cloth, a, b, wa * shift, -(wb * shift))
 
 
 @wp.kernel
-def solve_cloth_tethers(
-    index_offset: int,
-    cloth_x: wp.array(dtype=wp.vec3),
-    cloth_inv_mass: wp.array(dtype=float),
-    tether_start: wp.array(dtype=int),
-    tether_pin: wp.array(dtype=int),
-    tether_length: wp.array(dtype=float),
-    cloth_dx: wp.array(dtype=wp.vec3),
-):
+def solve_cloth_tethers(index_offset: int, tethers: Tethers, cloth: ClothDisplacement):
     """Long-range attachments (Kim, Chentanez, Müller, "Long Range Attachments", SCA 2012): a free vertex no farther
     from each of its nearest pins than (1 + max_strain) x their rest distance [m]; only the vertex moves (the pin is
     held), so every vertex is independent and the whole sheet's stretch is bounded in one pass."""
     i = wp.tid() + index_offset
-    if cloth_inv_mass[i] == 0.0:
+    if cloth.inv_mass[i] == 0.0:
         return
-    dx = cloth_dx[i]
-    for k in range(tether_start[i], tether_start[i + 1]):
-        p = tether_pin[k]
-        d = (cloth_x[i] - cloth_x[p]) + (dx - cloth_dx[p])
+    dx = cloth.dx[i]
+    for k in range(tethers.start[i], tethers.start[i + 1]):
+        p = tethers.pin[k]
+        d = (cloth.x[i] - cloth.x[p]) + (dx - cloth.dx[p])
         length = wp.length(d)
-        if length > tether_length[k]:
-            dx = dx - ((length - tether_length[k]) / length) * d
-    cloth_dx[i] = dx
+        if length > tethers.length[k]:
+            dx = dx - ((length - tethers.length[k]) / length) * d
+    cloth.dx[i] = dx
 
 
 @wp.kernel
