@@ -143,14 +143,21 @@ def bending_energy(stencils: BendingStencils, x: np.ndarray) -> float:
 
 
 @wp.struct
-class ExplicitBending:
-    """The stencils of the mass-spring cloths on the device (``BendingStencils``: ``start``, ``vertex``, ``weight``
-    [1/m^2], ``stiffness`` [J m^2]), the gather list of each vertex's entries (``vertex_entry_start``,
-    ``vertex_entry``, each entry's stencil ``entry_stencil``) and each stencil's L_s [m] (``bend_vector``)."""
+class StencilArrays:
+    """``BendingStencils`` on the device: ``start`` offsets into ``vertex`` and ``weight`` [1/m^2]."""
 
     start: wp.array(dtype=int)
     vertex: wp.array(dtype=int)
     weight: wp.array(dtype=float)
+
+
+@wp.struct
+class ExplicitBending:
+    """The stencils of the mass-spring cloths and their ``stiffness`` k_s [J m^2], the gather list of each vertex's
+    entries (``vertex_entry_start``, ``vertex_entry``, each entry's stencil ``entry_stencil``) and each stencil's L_s
+    [m] (``bend_vector``)."""
+
+    stencils: StencilArrays
     stiffness: wp.array(dtype=float)
     vertex_entry_start: wp.array(dtype=int)
     vertex_entry: wp.array(dtype=int)
@@ -160,13 +167,10 @@ class ExplicitBending:
 
 @wp.struct
 class BendingConstraints:
-    """The stencils of the XPBD cloths on the device, a triangle's three consecutive and the triangles in colour
-    order: ``start``, ``vertex``, ``weight`` [1/m^2], ``compliance`` 1 / k_s [1/(J m^2)] and the step's Lagrange
-    multipliers (``multiplier``)."""
+    """The stencils of the XPBD cloths, a triangle's three consecutive and the triangles in colour order, their
+    ``compliance`` 1 / k_s [1/(J m^2)] and the step's Lagrange multipliers (``multiplier``)."""
 
-    start: wp.array(dtype=int)
-    vertex: wp.array(dtype=int)
-    weight: wp.array(dtype=float)
+    stencils: StencilArrays
     compliance: wp.array(dtype=float)
     multiplier: wp.array(dtype=wp.vec3)
 
@@ -175,11 +179,11 @@ class BendingConstraints:
 def compute_cloth_bending_vector(index_offset: int, cloth_x: wp.array(dtype=wp.vec3), bending: ExplicitBending):
     """L_s [m^2 / m = m] of each stencil into ``bending.bend_vector`` (its weights sum to zero)."""
     s = wp.tid() + index_offset
-    b = bending.start[s]
-    xc = cloth_x[bending.vertex[b]]
+    b = bending.stencils.start[s]
+    xc = cloth_x[bending.stencils.vertex[b]]
     L = wp.vec3(0.0)
-    for k in range(b + 1, bending.start[s + 1]):
-        L += bending.weight[k] * (cloth_x[bending.vertex[k]] - xc)
+    for k in range(b + 1, bending.stencils.start[s + 1]):
+        L += bending.stencils.weight[k] * (cloth_x[bending.stencils.vertex[k]] - xc)
     bending.bend_vector[s] = L
 
 
@@ -191,7 +195,7 @@ def eval_cloth_bending_force(index_offset: int, bending: ExplicitBending, cloth_
     for e in range(bending.vertex_entry_start[i], bending.vertex_entry_start[i + 1]):
         k = bending.vertex_entry[e]
         s = bending.entry_stencil[k]
-        f -= (bending.stiffness[s] * bending.weight[k]) * bending.bend_vector[s]
+        f -= (bending.stiffness[s] * bending.stencils.weight[k]) * bending.bend_vector[s]
     cloth_force[i] = f
 
 
@@ -202,17 +206,17 @@ def solve_cloth_bending(index_offset: int, begin: int, dt: float, c: BendingCons
     element = wp.tid() + index_offset + begin
     for r in range(ROWS_PER_ELEMENT):
         s = element * ROWS_PER_ELEMENT + r
-        b = c.start[s]
-        e = c.start[s + 1]
-        v = c.vertex[b]
+        b = c.stencils.start[s]
+        e = c.stencils.start[s + 1]
+        v = c.stencils.vertex[b]
         xc = cloth.x[v]
         dc = cloth.dx[v]
-        wc = c.weight[b]
+        wc = c.stencils.weight[b]
         w_sum = cloth.inv_mass[v] * wc * wc
         L = wp.vec3(0.0)
         for k in range(b + 1, e):
-            j = c.vertex[k]
-            wk = c.weight[k]
+            j = c.stencils.vertex[k]
+            wk = c.stencils.weight[k]
             # relative positions first: float32 positions a metre from the origin would swamp the step's motion
             L += wk * ((cloth.x[j] - xc) + (cloth.dx[j] - dc))
             w_sum += cloth.inv_mass[j] * wk * wk
@@ -221,5 +225,5 @@ def solve_cloth_bending(index_offset: int, begin: int, dt: float, c: BendingCons
             dl = (-L - alpha * c.multiplier[s]) / (w_sum + alpha)
             c.multiplier[s] = c.multiplier[s] + dl
             for k in range(b, e):
-                j = c.vertex[k]
-                cloth.dx[j] = cloth.dx[j] + (cloth.inv_mass[j] * c.weight[k]) * dl
+                j = c.stencils.vertex[k]
+                cloth.dx[j] = cloth.dx[j] + (cloth.inv_mass[j] * c.stencils.weight[k]) * dl

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from .sheet import BuiltSheet, rotation_matrix
-from .spec import ClothSpec
+from .spec import PlacedClothSpec
 
 MESH_VERTEX_COUNT_LIMIT = 2_000_000  # vertices or triangles; beyond this the numpy topology work needs gigabytes
 MESHIO_FORMATS = {".obj": "obj", ".ply": "ply", ".stl": "stl"}
@@ -29,7 +29,7 @@ DEGENERATE_AREA = 1e-12  # of the bounding-box diagonal squared
 
 
 @dataclasses.dataclass
-class ClothMesh(ClothSpec):
+class ClothMesh(PlacedClothSpec):
     """Cloth from the triangle mesh at ``path`` (already resolved by the caller).
 
     The file's vertices are scaled by ``scale`` (one factor or one per axis), turned by ``rotation`` (Euler angles in
@@ -43,12 +43,6 @@ class ClothMesh(ClothSpec):
 
     path: str | Path
     scale: float | tuple[float, float, float] = 1.0
-    center: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    rotation: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    areal_density: float = 0.5
-    stretch_stiffness: float = 1000.0
-    shear_stiffness: float = 500.0
-    damping: float = 1.0
     pin_vertices: list[int] = dataclasses.field(default_factory=list)
     pin_box: tuple | None = None
 

@@ -7,13 +7,13 @@ import math
 
 import numpy as np
 
-from .spec import ClothSpec
+from .spec import PlacedClothSpec
 
 PIN_NAMES = ("none", "corners", "all", "edge-x0", "edge-x1", "edge-y0", "edge-y1", "edges")
 
 
 @dataclasses.dataclass
-class ClothSheet(ClothSpec):
+class ClothSheet(PlacedClothSpec):
     """A sheet of ``resolution = (nx, ny)`` vertices spanning ``size`` [m] in its local x-y plane.
 
     The sheet is centred at ``center`` [m] and turned by ``rotation`` (Euler angles about x, then y, then z, in
@@ -28,12 +28,6 @@ class ClothSheet(ClothSpec):
 
     resolution: tuple[int, int] = (65, 65)
     size: tuple[float, float] = (1.0, 1.0)
-    center: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    rotation: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    areal_density: float = 0.5
-    stretch_stiffness: float = 1000.0
-    shear_stiffness: float = 500.0
-    damping: float = 1.0
     pin: str | list = "corners"
 
 

@@ -22,6 +22,7 @@ from .bending import (
     BendingConstraints,
     BendingStencils,
     ExplicitBending,
+    StencilArrays,
     bending_stencils,
     compute_cloth_bending_vector,
     eval_cloth_bending_force,
@@ -146,7 +147,8 @@ class ClothSolverModel:
         order, self.strain_colors = color_order(color_constraints(pairs, vertex_count))
         self.strain_count = len(pairs)
         self.strain_pair = f(pairs[order].astype(np.int32), wp.vec2i)
-        self.strain_rest, self.strain_max, self.strain_min = f(rest[order]), f(smax[order]), f(cmax[order])
+        self.strain_rest = f(rest[order])
+        self.strain_max_strain, self.strain_max_compression = f(smax[order]), f(cmax[order])
         self.iterations = max((s.iterations for s, on in zip(specs, xpbd, strict=True) if on), default=0)
         self.strain_iterations = max(
             (s.strain_iterations for s in specs if math.isfinite(s.max_strain) or math.isfinite(s.max_compression)),
@@ -195,10 +197,11 @@ class ClothSolverModel:
         )
 
 
-def _struct(cls, **fields):
+def _struct(cls, source, prefix: str, **arrays):
+    """A ``cls`` whose fields are ``arrays`` and otherwise ``source``'s attributes ``prefix_<field>``."""
     out = cls()
-    for name, value in fields.items():
-        setattr(out, name, value)
+    for name in cls.vars:
+        setattr(out, name, arrays[name] if name in arrays else getattr(source, f"{prefix}_{name}"))
     return out
 
 
@@ -214,39 +217,14 @@ class ClothSolver:
         self.bend_lambda = wp.zeros(max(sm.bend_count, 1), dtype=wp.vec3, device=device)
         self.bend_vector = wp.zeros(max(sm.explicit_bend_count, 1), dtype=wp.vec3, device=device)
         self.cloth_bending_force = wp.zeros(n, dtype=wp.vec3, device=device)
-        self.distance = _struct(
-            DistanceConstraints,
-            pair=sm.distance_pair,
-            rest=sm.distance_rest,
-            compliance=sm.distance_compliance,
-            multiplier=self.distance_lambda,
-        )
-        self.strain = _struct(
-            StrainLimits,
-            pair=sm.strain_pair,
-            rest=sm.strain_rest,
-            max_strain=sm.strain_max,
-            max_compression=sm.strain_min,
-        )
-        self.tethers = _struct(Tethers, start=sm.tether_start, pin=sm.tether_pin, length=sm.tether_length)
-        self.bending = _struct(
-            BendingConstraints,
-            start=sm.bend_start,
-            vertex=sm.bend_vertex,
-            weight=sm.bend_weight,
-            compliance=sm.bend_compliance,
-            multiplier=self.bend_lambda,
-        )
+        self.distance = _struct(DistanceConstraints, sm, "distance", multiplier=self.distance_lambda)
+        self.strain = _struct(StrainLimits, sm, "strain")
+        self.tethers = _struct(Tethers, sm, "tether")
+        stencils = _struct(StencilArrays, sm, "bend")
+        self.bending = _struct(BendingConstraints, sm, "bend", stencils=stencils, multiplier=self.bend_lambda)
+        stencils = _struct(StencilArrays, sm, "explicit")
         self.explicit_bending = _struct(
-            ExplicitBending,
-            start=sm.explicit_start,
-            vertex=sm.explicit_vertex,
-            weight=sm.explicit_weight,
-            stiffness=sm.explicit_stiffness,
-            vertex_entry_start=sm.explicit_vertex_entry_start,
-            vertex_entry=sm.explicit_vertex_entry,
-            entry_stencil=sm.explicit_entry_stencil,
-            bend_vector=self.bend_vector,
+            ExplicitBending, sm, "explicit", stencils=stencils, bend_vector=self.bend_vector
         )
         self._displacements = {}
         """``ClothDisplacement`` by the start positions and inverse masses it holds (one a state)."""
@@ -255,7 +233,7 @@ class ClothSolver:
         key = (cloth_x.ptr, inv_mass.ptr)
         cloth = self._displacements.get(key)
         if cloth is None:
-            cloth = _struct(ClothDisplacement, x=cloth_x, inv_mass=inv_mass, dx=self.cloth_dx)
+            cloth = _struct(ClothDisplacement, None, "", x=cloth_x, inv_mass=inv_mass, dx=self.cloth_dx)
             self._displacements[key] = cloth
         return cloth
 

@@ -38,6 +38,21 @@ class ClothSpec(ClothModelSpec):
     drip_threshold: float = 0.9
 
 
+@dataclasses.dataclass(kw_only=True)
+class PlacedClothSpec(ClothSpec):
+    """A cloth's placement and material, shared by sheets and meshes: its centre [m], its ``rotation`` (Euler angles
+    in degrees as in sheet.rotation_matrix), ``areal_density`` [kg/m^2], ``stretch_stiffness`` and
+    ``shear_stiffness`` [N/m] (k_adj and k_diag of Harada 2007, eq. 4) and ``damping`` [1/s] (eq. 3's
+    d = exp(-damping * dt))."""
+
+    center: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    rotation: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    areal_density: float = 0.5
+    stretch_stiffness: float = 1000.0
+    shear_stiffness: float = 500.0
+    damping: float = 1.0
+
+
 def spec_keys(source) -> dict:
     """Every ClothSpec field of ``source`` (a scene's cloth table, or any object with those attributes)."""
     return {f.name: getattr(source, f.name) for f in dataclasses.fields(ClothSpec)}

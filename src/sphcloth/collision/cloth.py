@@ -126,13 +126,6 @@ def projection_weights(p: wp.vec3, a: wp.vec3, b: wp.vec3, c: wp.vec3):
 
 
 @wp.func
-def pair_lambda(depth: float, inv_mass_sum: float):
-    if inv_mass_sum <= 0.0:
-        return 0.0
-    return depth / inv_mass_sum
-
-
-@wp.func
 def friction_lambda(relative_move: wp.vec3, n: wp.vec3, inv_mass_sum: float, normal_lambda: float, mu: float):
     """The tangential correction (direction, lambda) that removes a pair's sliding up to mu times the normal one."""
     tangential = relative_move - wp.dot(relative_move, n) * n
@@ -181,7 +174,9 @@ def apply_pair_contact(
     for k in range(4):
         inv_sum += w[k] * w[k] * shared_inv_mass(cloth_inv_mass[idx[k]], sums.count[idx[k]])
         move += w[k] * (cloth_x1[idx[k]] - cloth_x0[idx[k]])
-    lam = pair_lambda(depth, inv_sum)
+    lam = float(0.0)
+    if inv_sum > 0.0:
+        lam = depth / inv_sum
     tangent, lam_t = friction_lambda(move, n, inv_sum, lam, mu)
     dx = lam * n - lam_t * tangent
     for k in range(4):
@@ -189,8 +184,9 @@ def apply_pair_contact(
 
 
 @wp.kernel
-def solve_vertex_triangle_contacts(
+def solve_cloth_contacts(
     rows: wp.array(dtype=int),
+    vertex_rows: int,
     count_only: int,
     dt: float,
     cloth_x0: wp.array(dtype=wp.vec3),
@@ -200,62 +196,48 @@ def solve_vertex_triangle_contacts(
     lists: ClothCandidates,
     sums: ClothContactSums,
 ):
-    """Vertex-triangle contacts of the vertices ``rows`` at the end positions, on the start side: counted
-    (``count_only``) or corrected. A scatter into shared vertices: never split."""
-    i = rows[wp.tid()]
-    n_found = wp.min(lists.vertex_count[i], VERTEX_SLOTS)
-    p0 = cloth_x0[i]
-    p1 = cloth_x1[i]
-    for slot in range(n_found):
-        v = features.tri[lists.vertex_tri[i * VERTEX_SLOTS + slot]]
-        a0 = cloth_x0[v[0]]
-        a1 = cloth_x1[v[0]]
-        b1 = cloth_x1[v[1]]
-        c1 = cloth_x1[v[2]]
-        n0 = wp.cross(cloth_x0[v[1]] - a0, cloth_x0[v[2]] - a0)
-        n1 = wp.cross(b1 - a1, c1 - a1)
-        if wp.length(n0) < 1.0e-20 or wp.length(n1) < 1.0e-20:
-            continue
-        n0 = wp.normalize(n0)
-        start = wp.dot(p0 - a0, n0)
-        n = wp.normalize(n1)
-        if start < 0.0:
-            n = -n
-        w = projection_weights(p1, a1, b1, c1)
-        if wp.min(w[0], wp.min(w[1], w[2])) < -BARY_MARGIN:
-            continue
-        h = 0.5 * (features.thickness[i] + features.thickness[v[0]])
-        target = wp.min(h, wp.abs(start) + SEPARATION_SPEED * dt)
-        depth = target - wp.dot(p1 - a1, n)
-        if depth <= 0.0:
-            continue
-        w = wp.vec3(wp.max(w[0], 0.0), wp.max(w[1], 0.0), wp.max(w[2], 0.0))
-        w = w / (w[0] + w[1] + w[2])
-        # the vertex against its projection on the triangle: weight +1 on it, -b_k on the triangle's vertices
-        idx = wp.vec4i(i, v[0], v[1], v[2])
-        mu = 0.5 * (features.friction[i] + features.friction[v[0]])
-        signed = wp.vec4(1.0, -w[0], -w[1], -w[2])
-        apply_pair_contact(count_only, idx, signed, depth, n, mu, cloth_x0, cloth_x1, cloth_inv_mass, sums)
-
-
-@wp.kernel
-def solve_edge_edge_contacts(
-    rows: wp.array(dtype=int),
-    count_only: int,
-    dt: float,
-    cloth_x0: wp.array(dtype=wp.vec3),
-    cloth_x1: wp.array(dtype=wp.vec3),
-    cloth_inv_mass: wp.array(dtype=float),
-    features: ClothFeatures,
-    lists: ClothCandidates,
-    sums: ClothContactSums,
-):
-    """Edge-edge contacts of the edges ``rows`` at the end positions, on the start side: counted (``count_only``)
-    or corrected. A scatter into shared vertices: never split."""
-    e = rows[wp.tid()]
-    n_found = wp.min(lists.edge_count[e], EDGE_SLOTS)
+    """One pass over the contacts at the end positions, on the start side, counted (``count_only``) or corrected:
+    the vertex-triangle contacts of the vertices ``rows[:vertex_rows]``, then the edge-edge contacts of the edges in
+    the rows after them. A scatter into shared vertices: never split."""
+    r = wp.tid()
+    if r < vertex_rows:
+        i = rows[r]
+        p0 = cloth_x0[i]
+        p1 = cloth_x1[i]
+        for slot in range(wp.min(lists.vertex_count[i], VERTEX_SLOTS)):
+            v = features.tri[lists.vertex_tri[i * VERTEX_SLOTS + slot]]
+            a0 = cloth_x0[v[0]]
+            a1 = cloth_x1[v[0]]
+            b1 = cloth_x1[v[1]]
+            c1 = cloth_x1[v[2]]
+            n0 = wp.cross(cloth_x0[v[1]] - a0, cloth_x0[v[2]] - a0)
+            n1 = wp.cross(b1 - a1, c1 - a1)
+            if wp.length(n0) < 1.0e-20 or wp.length(n1) < 1.0e-20:
+                continue
+            n0 = wp.normalize(n0)
+            start = wp.dot(p0 - a0, n0)
+            n = wp.normalize(n1)
+            if start < 0.0:
+                n = -n
+            w = projection_weights(p1, a1, b1, c1)
+            if wp.min(w[0], wp.min(w[1], w[2])) < -BARY_MARGIN:
+                continue
+            h = 0.5 * (features.thickness[i] + features.thickness[v[0]])
+            target = wp.min(h, wp.abs(start) + SEPARATION_SPEED * dt)
+            depth = target - wp.dot(p1 - a1, n)
+            if depth <= 0.0:
+                continue
+            w = wp.vec3(wp.max(w[0], 0.0), wp.max(w[1], 0.0), wp.max(w[2], 0.0))
+            w = w / (w[0] + w[1] + w[2])
+            # the vertex against its projection on the triangle: weight +1 on it, -b_k on the triangle's vertices
+            idx = wp.vec4i(i, v[0], v[1], v[2])
+            signed = wp.vec4(1.0, -w[0], -w[1], -w[2])
+            mu = 0.5 * (features.friction[i] + features.friction[v[0]])
+            apply_pair_contact(count_only, idx, signed, depth, n, mu, cloth_x0, cloth_x1, cloth_inv_mass, sums)
+        return
+    e = rows[r]
     ev = features.edge[e]
-    for slot in range(n_found):
+    for slot in range(wp.min(lists.edge_count[e], EDGE_SLOTS)):
         fv = features.edge[lists.edge_edge[e * EDGE_SLOTS + slot]]
         idx = wp.vec4i(ev[0], ev[1], fv[0], fv[1])
         st0 = segment_closest_params(cloth_x0[idx[0]], cloth_x0[idx[1]], cloth_x0[idx[2]], cloth_x0[idx[3]])
@@ -275,9 +257,9 @@ def solve_edge_edge_contacts(
         if depth <= 0.0:
             continue
         # signed weights: +(1 - s), +s on the first edge, -(1 - t), -t on the second
-        w = wp.vec4(1.0 - st[0], st[0], -(1.0 - st[1]), -st[1])
+        signed = wp.vec4(1.0 - st[0], st[0], -(1.0 - st[1]), -st[1])
         mu = 0.5 * (features.friction[idx[0]] + features.friction[idx[2]])
-        apply_pair_contact(count_only, idx, w, depth, n, mu, cloth_x0, cloth_x1, cloth_inv_mass, sums)
+        apply_pair_contact(count_only, idx, signed, depth, n, mu, cloth_x0, cloth_x1, cloth_inv_mass, sums)
 
 
 @wp.kernel
@@ -416,10 +398,11 @@ class ClothCollision:
         self._sweeps_dt = None
         """Per start state, on CPU: one sweep's launches recorded (found again with the lists), replayed without the
         launcher's argument keys."""
-        self.rows = [wp.array(np.arange(n, dtype=np.int32), dtype=int, device=d) for n in (nv, self.edge_count)]
+        rows = np.concatenate([np.arange(nv), np.arange(self.edge_count)]).astype(np.int32)
+        self.rows = wp.array(rows, dtype=int, device=d)
         self.row_count = [nv, self.edge_count]
-        """The vertices and edges the sweeps visit: on CPU those with candidates (set when the lists are found), on
-        CUDA all of them (fixed work)."""
+        """The vertices and then the edges the sweeps visit (``rows``, ``row_count`` of each): on CPU those with
+        candidates (set when the lists are found), on CUDA all of them (fixed work)."""
 
     def _sheet_bvh(self, mesh_ids) -> ClothSheetBVH:
         sheets = ClothSheetBVH()
@@ -455,8 +438,12 @@ class ClothCollision:
         if sweep is None:
             for _ in range(ITERATIONS):
                 for count_only in (1, 0):
-                    for kernel, dim, inputs in self._contact_launches(s, t, count_only):
-                        self.sim.launcher.launch_whole(kernel, dim, inputs=inputs, outputs=[])
+                    self.sim.launcher.launch_whole(
+                        solve_cloth_contacts,
+                        sum(self.row_count),
+                        inputs=self._contact_inputs(s, t, count_only),
+                        outputs=[],
+                    )
                 self._apply(s, t, 0.0)
             return
         for _ in range(ITERATIONS):
@@ -474,10 +461,9 @@ class ClothCollision:
             outputs=[self.lists],
         )
         if self.on_host:
-            for k, count in enumerate((self.vertex_candidate_count, self.edge_candidate_count)):
-                rows = np.flatnonzero(count.numpy())
-                self.rows[k].numpy()[: len(rows)] = rows  # a view of the array on CPU
-                self.row_count[k] = len(rows)
+            rows = [np.flatnonzero(count.numpy()) for count in (self.vertex_candidate_count, self.edge_candidate_count)]
+            self.rows.numpy()[: len(rows[0]) + len(rows[1])] = np.concatenate(rows)  # a view of the array on CPU
+            self.row_count = [len(rows[0]), len(rows[1])]
             self._sweeps = {}
             if any(self.row_count) and m.cloth_vertex_count < 2 * LIGHT_SPLIT_ROWS:  # the correction: one launch
                 self._sweeps = {key: self._record_sweep(s, t) for key, (s, t) in self._state_pairs().items()}
@@ -488,22 +474,19 @@ class ClothCollision:
         return {id(a): (a, b), id(b): (b, a)}
 
     def _record_sweep(self, s, t) -> list:
-        launches = [*self._contact_launches(s, t, 1), *self._contact_launches(s, t, 0)]
-        apply = [0, *self._apply_inputs(s, t, 0.0)]  # a row kernel's index_offset first
-        launches.append((apply_cloth_collision_correction, self.sim.model.cloth_vertex_count, apply))
+        launches = [(solve_cloth_contacts, self._contact_inputs(s, t, count_only)) for count_only in (1, 0)]
+        # a row kernel's index_offset first
+        launches.append((apply_cloth_collision_correction, [0, *self._apply_inputs(s, t, 0.0)]))
+        dims = [sum(self.row_count), sum(self.row_count), self.sim.model.cloth_vertex_count]
         return [
             wp.launch(kernel, dim=dim, inputs=inputs, record_cmd=True, device=self.sim.device)
-            for kernel, dim, inputs in launches
-            if dim > 0
+            for (kernel, inputs), dim in zip(launches, dims, strict=True)
         ]
 
-    def _contact_launches(self, s, t, count_only: int) -> list:
-        """(kernel, rows, inputs) of one count or correction pass over the vertices' and edges' candidates."""
-        pair = [count_only, self.sim.dt, s.cloth_x, t.cloth_x, self.sim.cloth_inv_mass, self.features, self.lists]
-        return [
-            (solve_vertex_triangle_contacts, self.row_count[0], [self.rows[0], *pair, self.sums]),
-            (solve_edge_edge_contacts, self.row_count[1], [self.rows[1], *pair, self.sums]),
-        ]
+    def _contact_inputs(self, s, t, count_only: int) -> list:
+        """The inputs of one count or correction pass over the vertices' and edges' candidates."""
+        head = [self.rows, self.row_count[0], count_only, self.sim.dt, s.cloth_x, t.cloth_x, self.sim.cloth_inv_mass]
+        return [*head, self.features, self.lists, self.sums]
 
     def _apply_inputs(self, s, t, half_skin: float) -> list:
         """The inputs of ``apply_cloth_collision_correction`` after its ``index_offset``, outputs included."""
