@@ -155,27 +155,51 @@ def eval_collider_distance(c: ColliderParams, time: float, x: wp.vec3, reach: fl
     return d, n
 
 
+@wp.struct
+class ColliderSet:
+    """The colliders (``params``) and the step counter (``step_index``) their poses follow."""
+
+    params: wp.array(dtype=ColliderParams)
+    step_index: wp.array(dtype=int)
+
+
+@wp.struct
+class ColliderWallTables:
+    """The wall tables of eq. 7-9 by distance (``wall_tables``): density, viscosity and pressure factors."""
+
+    density: wp.array(dtype=float)
+    viscosity: wp.array(dtype=float)
+    pressure: wp.array(dtype=float)
+
+
 @wp.func
-def step_end_time(host_time: float, step_index: wp.array(dtype=int), dt: float):
+def step_end_time(host_time: float, colliders: ColliderSet, dt: float):
     """The step's end [s]: the host's where an adaptive solver varies the step (``host_time`` >= 0), else from the
     step counter, which the emitter phase has advanced to this step's end already."""
     if host_time >= 0.0:
         return host_time
-    return float(step_index[0]) * dt
+    return float(colliders.step_index[0]) * dt
+
+
+@wp.func
+def push_out_of_collider(c: ColliderParams, time: float, x: wp.vec3, gap: float, reach: float):
+    """x put back at ``gap`` [m] from collider c along its outward normal n if it is closer (or inside): the new x,
+    whether it moved (1) or not (0), and n."""
+    d, n = eval_collider_distance(c, time, x, reach)
+    if d < gap:
+        return x + (gap - d) * n, 1, n
+    return x, 0, n
 
 
 @wp.kernel
 def compute_collider_density(
     index_offset: int,
     p: FluidParams,
-    colliders: wp.array(dtype=ColliderParams),
-    step_index: wp.array(dtype=int),
+    colliders: ColliderSet,
+    tables: ColliderWallTables,
     active_count: wp.array(dtype=int),
     fluid_x: wp.array(dtype=wp.vec3),
     fluid_v: wp.array(dtype=wp.vec3),
-    wall_density_table: wp.array(dtype=float),
-    wall_viscosity_table: wp.array(dtype=float),
-    wall_pressure_table: wp.array(dtype=float),
     fluid_density: wp.array(dtype=float),
     fluid_pressure: wp.array(dtype=float),
     fluid_collider_acceleration: wp.array(dtype=wp.vec3),
@@ -186,7 +210,7 @@ def compute_collider_density(
     fluid_collider_acceleration[i] = wp.vec3(0.0)
     if i >= active_count[0]:
         return
-    time = float(step_index[0] - 1) * p.dt  # the emitter phase has counted this step already
+    time = float(colliders.step_index[0] - 1) * p.dt  # the emitter phase has counted this step already
     x = fluid_x[i]
     v = fluid_v[i]
     rho = fluid_density[i]
@@ -194,16 +218,16 @@ def compute_collider_density(
     viscous = wp.vec3(0.0)
     pressure_direction = wp.vec3(0.0)
     near = int(0)
-    for k in range(colliders.shape[0]):
-        c = colliders[k]
+    for k in range(colliders.params.shape[0]):
+        c = colliders.params[k]
         d, n = eval_collider_distance(c, time, x, p.h)
         if d < p.h:
             near = 1
             relative_v = collider_surface_velocity(c, time, x) - v
-            rho += lookup_wall_table(wall_density_table, d, p.wall_table_inv_step)
+            rho += lookup_wall_table(tables.density, d, p.wall_table_inv_step)
             penalty += wall_penalty(p, d, n, wp.dot(relative_v, n))
-            viscous += lookup_wall_table(wall_viscosity_table, d, p.wall_table_inv_step) * relative_v
-            pressure_direction += lookup_wall_table(wall_pressure_table, d, p.wall_table_inv_step) * n
+            viscous += lookup_wall_table(tables.viscosity, d, p.wall_table_inv_step) * relative_v
+            pressure_direction += lookup_wall_table(tables.pressure, d, p.wall_table_inv_step) * n
     if near == 0:
         return
     pressure = tait_pressure(p, rho)
@@ -220,8 +244,7 @@ def solve_fluid_colliders(
     p: FluidParams,
     gap: float,
     host_time: float,
-    colliders: wp.array(dtype=ColliderParams),
-    step_index: wp.array(dtype=int),
+    colliders: ColliderSet,
     active_count: wp.array(dtype=int),
     fluid_collider_acceleration: wp.array(dtype=wp.vec3),
     fluid_x: wp.array(dtype=wp.vec3),
@@ -232,15 +255,14 @@ def solve_fluid_colliders(
     i = wp.tid() + index_offset
     if i >= active_count[0]:
         return
-    time = step_end_time(host_time, step_index, p.dt)
+    time = step_end_time(host_time, colliders, p.dt)
     a = fluid_collider_acceleration[i]
     v = fluid_v[i] + a * p.dt
     x = fluid_x[i] + a * (p.dt * p.dt)
-    for k in range(colliders.shape[0]):
-        c = colliders[k]
-        d, n = eval_collider_distance(c, time, x, gap)
-        if d < gap:
-            x = x + (gap - d) * n
+    for k in range(colliders.params.shape[0]):
+        c = colliders.params[k]
+        x, pushed, n = push_out_of_collider(c, time, x, gap, gap)
+        if pushed != 0:
             approach = wp.dot(v - collider_surface_velocity(c, time, x), n)
             if approach < 0.0:
                 v = v - approach * n
@@ -253,8 +275,7 @@ def solve_cloth_colliders(
     index_offset: int,
     dt: float,
     host_time: float,
-    colliders: wp.array(dtype=ColliderParams),
-    step_index: wp.array(dtype=int),
+    colliders: ColliderSet,
     cloth_inv_mass: wp.array(dtype=float),
     cloth_thickness: wp.array(dtype=float),
     cloth_x: wp.array(dtype=wp.vec3),
@@ -264,17 +285,16 @@ def solve_cloth_colliders(
     i = wp.tid() + index_offset
     if cloth_inv_mass[i] == 0.0:
         return
-    time = step_end_time(host_time, step_index, dt)
+    time = step_end_time(host_time, colliders, dt)
     x = cloth_x[i]
     v = cloth_v[i]
     thickness = cloth_thickness[i]
     # a vertex moved |v| dt this step: a mesh surface it passed within that reach is still found
     reach = thickness + wp.length(v) * dt
-    for k in range(colliders.shape[0]):
-        c = colliders[k]
-        d, n = eval_collider_distance(c, time, x, reach)
-        if d < thickness:
-            x = x + (thickness - d) * n
+    for k in range(colliders.params.shape[0]):
+        c = colliders.params[k]
+        x, pushed, n = push_out_of_collider(c, time, x, thickness, reach)
+        if pushed != 0:
             surface_v = collider_surface_velocity(c, time, x)
             relative_v = v - surface_v
             approach = wp.dot(relative_v, n)
@@ -305,8 +325,7 @@ def compute_collider_distance_points(
     best = float(FAR)
     best_n = wp.vec3(0.0, 0.0, 1.0)
     for k in range(colliders.shape[0]):
-        c = colliders[k]
-        d, n = eval_collider_distance(c, time, points[i], reach)
+        d, n = eval_collider_distance(colliders[k], time, points[i], reach)
         if d < best:
             best = d
             best_n = n
@@ -374,25 +393,22 @@ class Colliders:
         m = sim.model
         self.fluid_collider_acceleration = wp.zeros(m.fluid_particle_capacity, dtype=wp.vec3, device=sim.device)
         """The colliders' eq. 7-8 and wall pressure on each particle [m/s^2], shape (capacity,), vec3."""
+        self.colliders = ColliderSet()
+        self.colliders.params = m.collider_params
+        self.colliders.step_index = sim.state_0.step_index  # one counter, shared by the states
+        self.tables = ColliderWallTables()
+        self.tables.density = m.wall_density_table
+        self.tables.viscosity = m.wall_viscosity_table
+        self.tables.pressure = m.wall_pressure_table
 
     def compute_density(self, t):
-        sim, m = self.sim, self.sim.model
+        sim = self.sim
         if sim.fluid_solver.colliders_in_solve:
             return  # the solver's boundary (``fluid.dfsph_boundary.compute_fluid_collider_boundary``)
         sim.launcher.launch_rows(
             compute_collider_density,
-            m.fluid_particle_capacity,
-            inputs=[
-                sim.params,
-                m.collider_params,
-                t.step_index,
-                t.fluid_active_count,
-                t.fluid_x,
-                t.fluid_v,
-                m.wall_density_table,
-                m.wall_viscosity_table,
-                m.wall_pressure_table,
-            ],
+            sim.model.fluid_particle_capacity,
+            inputs=[sim.params, self.colliders, self.tables, t.fluid_active_count, t.fluid_x, t.fluid_v],
             outputs=[sim.fluid_density, sim.fluid_pressure, self.fluid_collider_acceleration],
         )
 
@@ -401,23 +417,17 @@ class Colliders:
         # an adaptive step's end from the host's clock (advanced after the step), else from the step counter
         end = sim.time + sim.dt if sim.fluid_solver.adaptive else -1.0
         if m.cloth_vertex_count > 0:
+            cloth = [sim.cloth_inv_mass, m.cloth_thickness]
             sim.launcher.launch_rows(
                 solve_cloth_colliders,
                 m.cloth_vertex_count,
-                inputs=[sim.dt, end, m.collider_params, t.step_index, sim.cloth_inv_mass, m.cloth_thickness],
+                inputs=[sim.dt, end, self.colliders, *cloth],
                 outputs=[t.cloth_x, t.cloth_v],
             )
+        fluid = [t.fluid_active_count, self.fluid_collider_acceleration]
         sim.launcher.launch_rows(
             solve_fluid_colliders,
             m.fluid_particle_capacity,
-            inputs=[
-                sim.params,
-                FLUID_GAP * m.fluid_spacing,
-                end,
-                m.collider_params,
-                t.step_index,
-                t.fluid_active_count,
-                self.fluid_collider_acceleration,
-            ],
+            inputs=[sim.params, FLUID_GAP * m.fluid_spacing, end, self.colliders, *fluid],
             outputs=[t.fluid_x, t.fluid_v],
         )
