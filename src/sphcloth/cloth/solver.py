@@ -32,6 +32,7 @@ from .spec import ClothModelSpec
 from .xpbd import (
     ClothDisplacement,
     DistanceConstraints,
+    EdgeList,
     StrainLimits,
     Tethers,
     apply_cloth_displacement,
@@ -217,8 +218,9 @@ class ClothSolver:
         self.bend_lambda = wp.zeros(max(sm.bend_count, 1), dtype=wp.vec3, device=device)
         self.bend_vector = wp.zeros(max(sm.explicit_bend_count, 1), dtype=wp.vec3, device=device)
         self.cloth_bending_force = wp.zeros(n, dtype=wp.vec3, device=device)
-        self.distance = _struct(DistanceConstraints, sm, "distance", multiplier=self.distance_lambda)
-        self.strain = _struct(StrainLimits, sm, "strain")
+        edges = _struct(EdgeList, sm, "distance")
+        self.distance = _struct(DistanceConstraints, sm, "distance", edges=edges, multiplier=self.distance_lambda)
+        self.strain = _struct(StrainLimits, sm, "strain", edges=_struct(EdgeList, sm, "strain"))
         self.tethers = _struct(Tethers, sm, "tether")
         stencils = _struct(StencilArrays, sm, "bend")
         self.bending = _struct(BendingConstraints, sm, "bend", stencils=stencils, multiplier=self.bend_lambda)

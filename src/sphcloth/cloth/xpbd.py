@@ -76,23 +76,28 @@ class ClothDisplacement:
 
 
 @wp.struct
-class DistanceConstraints:
-    """XPBD distance constraints, in colour order: vertex pairs, rest lengths [m], compliance 1 / k [m/N] and the
-    step's Lagrange multipliers [N s^2]."""
+class EdgeList:
+    """Edges between two vertices (``pair``) with their rest lengths [m] (``rest``), in colour order."""
 
     pair: wp.array(dtype=wp.vec2i)
     rest: wp.array(dtype=float)
+
+
+@wp.struct
+class DistanceConstraints:
+    """XPBD distance constraints: their edges, compliance 1 / k [m/N] and the step's Lagrange multipliers
+    [N s^2]."""
+
+    edges: EdgeList
     compliance: wp.array(dtype=float)
     multiplier: wp.array(dtype=float)
 
 
 @wp.struct
 class StrainLimits:
-    """Strain-limited edges, in colour order: vertex pairs, rest lengths [m] and the largest stretch and compression
-    (fractions of the rest length)."""
+    """Strain-limited edges and each one's largest stretch and compression (fractions of its rest length)."""
 
-    pair: wp.array(dtype=wp.vec2i)
-    rest: wp.array(dtype=float)
+    edges: EdgeList
     max_strain: wp.array(dtype=float)
     max_compression: wp.array(dtype=float)
 
@@ -108,10 +113,13 @@ class Tethers:
 
 
 @wp.func
-def eval_edge_vector(cloth: ClothDisplacement, a: int, b: int):
-    """x_b - x_a [m] after the displacement, relative positions first: float32 positions a metre from the origin
-    would swamp the step's motion."""
-    return (cloth.x[b] - cloth.x[a]) + (cloth.dx[b] - cloth.dx[a])
+def eval_edge(cloth: ClothDisplacement, edges: EdgeList, j: int):
+    """Edge j's vertices a, b, their inverse masses, and x_b - x_a [m] after the displacement with its length
+    (relative positions first: float32 positions a metre from the origin would swamp the step's motion)."""
+    a = edges.pair[j][0]
+    b = edges.pair[j][1]
+    e = (cloth.x[b] - cloth.x[a]) + (cloth.dx[b] - cloth.dx[a])
+    return a, b, cloth.inv_mass[a], cloth.inv_mass[b], e, wp.length(e)
 
 
 @wp.func
@@ -136,16 +144,11 @@ def compute_cloth_displacement(
 def solve_cloth_distance(index_offset: int, begin: int, dt: float, c: DistanceConstraints, cloth: ClothDisplacement):
     """XPBD distance constraint |x_b - x_a| = rest [m] of compliance alpha = 1 / k [m/N] (one colour)."""
     j = wp.tid() + index_offset + begin
-    a = c.pair[j][0]
-    b = c.pair[j][1]
-    wa = cloth.inv_mass[a]
-    wb = cloth.inv_mass[b]
-    e = eval_edge_vector(cloth, a, b)
-    length = wp.length(e)
+    a, b, wa, wb, e, length = eval_edge(cloth, c.edges, j)
     alpha = c.compliance[j] / (dt * dt)
     if wa + wb == 0.0 or length < 1.0e-12:
         return
-    dl = (c.rest[j] - length - alpha * c.multiplier[j]) / (wa + wb + alpha)
+    dl = (c.edges.rest[j] - length - alpha * c.multiplier[j]) / (wa + wb + alpha)
     c.multiplier[j] = c.multiplier[j] + dl
     n = e / length
     apply_edge_shift(cloth, a, b, -((wa * dl) * n), (wb * dl) * n)
@@ -155,16 +158,11 @@ def solve_cloth_distance(index_offset: int, begin: int, dt: float, c: DistanceCo
 def solve_cloth_strain_limit(index_offset: int, begin: int, c: StrainLimits, cloth: ClothDisplacement):
     """Provot's correction: an edge outside [(1 - max_compression), (1 + max_strain)] x rest is brought to the bound."""
     j = wp.tid() + index_offset + begin
-    a = c.pair[j][0]
-    b = c.pair[j][1]
-    wa = cloth.inv_mass[a]
-    wb = cloth.inv_mass[b]
+    a, b, wa, wb, e, length = eval_edge(cloth, c.edges, j)
     if wa + wb == 0.0:
         return
-    e = eval_edge_vector(cloth, a, b)
-    length = wp.length(e)
-    longest = (1.0 + c.max_strain[j]) * c.rest[j]
-    shortest = (1.0 - c.max_compression[j]) * c.rest[j]
+    longest = (1.0 + c.max_strain[j]) * c.edges.rest[j]
+    shortest = (1.0 - c.max_compression[j]) * c.edges.rest[j]
     target = length
     if length > longest:
         target = longest

@@ -172,6 +172,30 @@ class ColliderWallTables:
     pressure: wp.array(dtype=float)
 
 
+@wp.struct
+class ColliderFluid:
+    """One state's fluid as the colliders see it: the active count, positions [m] and velocities [m/s], and the
+    step's density [kg/m^3], pressure [Pa] and the colliders' acceleration on each particle [m/s^2]."""
+
+    active_count: wp.array(dtype=int)
+    x: wp.array(dtype=wp.vec3)
+    v: wp.array(dtype=wp.vec3)
+    density: wp.array(dtype=float)
+    pressure: wp.array(dtype=float)
+    collider_acceleration: wp.array(dtype=wp.vec3)
+
+
+@wp.struct
+class ColliderCloth:
+    """One state's cloth as the colliders see it: inverse masses [1/kg], thickness [m], positions [m] and velocities
+    [m/s]."""
+
+    inv_mass: wp.array(dtype=float)
+    thickness: wp.array(dtype=float)
+    x: wp.array(dtype=wp.vec3)
+    v: wp.array(dtype=wp.vec3)
+
+
 @wp.func
 def step_end_time(host_time: float, colliders: ColliderSet, dt: float):
     """The step's end [s]: the host's where an adaptive solver varies the step (``host_time`` >= 0), else from the
@@ -193,27 +217,18 @@ def push_out_of_collider(c: ColliderParams, time: float, x: wp.vec3, gap: float,
 
 @wp.kernel
 def compute_collider_density(
-    index_offset: int,
-    p: FluidParams,
-    colliders: ColliderSet,
-    tables: ColliderWallTables,
-    active_count: wp.array(dtype=int),
-    fluid_x: wp.array(dtype=wp.vec3),
-    fluid_v: wp.array(dtype=wp.vec3),
-    fluid_density: wp.array(dtype=float),
-    fluid_pressure: wp.array(dtype=float),
-    fluid_collider_acceleration: wp.array(dtype=wp.vec3),
+    index_offset: int, p: FluidParams, colliders: ColliderSet, tables: ColliderWallTables, fluid: ColliderFluid
 ):
     """Eq. 9 of the colliders added to each particle's density (and its pressure recomputed), and the colliders'
     eq. 7-8 and wall pressure [m/s^2] kept for ``solve_fluid_colliders``; the poses at the step's start."""
     i = wp.tid() + index_offset
-    fluid_collider_acceleration[i] = wp.vec3(0.0)
-    if i >= active_count[0]:
+    fluid.collider_acceleration[i] = wp.vec3(0.0)
+    if i >= fluid.active_count[0]:
         return
     time = float(colliders.step_index[0] - 1) * p.dt  # the emitter phase has counted this step already
-    x = fluid_x[i]
-    v = fluid_v[i]
-    rho = fluid_density[i]
+    x = fluid.x[i]
+    v = fluid.v[i]
+    rho = fluid.density[i]
     penalty = wp.vec3(0.0)
     viscous = wp.vec3(0.0)
     pressure_direction = wp.vec3(0.0)
@@ -231,34 +246,26 @@ def compute_collider_density(
     if near == 0:
         return
     pressure = tait_pressure(p, rho)
-    fluid_density[i] = rho
-    fluid_pressure[i] = pressure
-    fluid_collider_acceleration[i] = (
+    fluid.density[i] = rho
+    fluid.pressure[i] = pressure
+    fluid.collider_acceleration[i] = (
         penalty + (p.viscosity / rho) * viscous + (pressure / (rho * rho)) * pressure_direction
     )
 
 
 @wp.kernel
 def solve_fluid_colliders(
-    index_offset: int,
-    p: FluidParams,
-    gap: float,
-    host_time: float,
-    colliders: ColliderSet,
-    active_count: wp.array(dtype=int),
-    fluid_collider_acceleration: wp.array(dtype=wp.vec3),
-    fluid_x: wp.array(dtype=wp.vec3),
-    fluid_v: wp.array(dtype=wp.vec3),
+    index_offset: int, p: FluidParams, gap: float, host_time: float, colliders: ColliderSet, fluid: ColliderFluid
 ):
     """The colliders' share of the symplectic Euler step, then no particle closer than ``gap`` [m] to a collider
     (poses at the step's end: ``host_time`` [s] where the step varies, else from the step counter)."""
     i = wp.tid() + index_offset
-    if i >= active_count[0]:
+    if i >= fluid.active_count[0]:
         return
     time = step_end_time(host_time, colliders, p.dt)
-    a = fluid_collider_acceleration[i]
-    v = fluid_v[i] + a * p.dt
-    x = fluid_x[i] + a * (p.dt * p.dt)
+    a = fluid.collider_acceleration[i]
+    v = fluid.v[i] + a * p.dt
+    x = fluid.x[i] + a * (p.dt * p.dt)
     for k in range(colliders.params.shape[0]):
         c = colliders.params[k]
         x, pushed, n = push_out_of_collider(c, time, x, gap, gap)
@@ -266,29 +273,20 @@ def solve_fluid_colliders(
             approach = wp.dot(v - collider_surface_velocity(c, time, x), n)
             if approach < 0.0:
                 v = v - approach * n
-    fluid_x[i] = x
-    fluid_v[i] = v
+    fluid.x[i] = x
+    fluid.v[i] = v
 
 
 @wp.kernel
-def solve_cloth_colliders(
-    index_offset: int,
-    dt: float,
-    host_time: float,
-    colliders: ColliderSet,
-    cloth_inv_mass: wp.array(dtype=float),
-    cloth_thickness: wp.array(dtype=float),
-    cloth_x: wp.array(dtype=wp.vec3),
-    cloth_v: wp.array(dtype=wp.vec3),
-):
+def solve_cloth_colliders(index_offset: int, dt: float, host_time: float, colliders: ColliderSet, cloth: ColliderCloth):
     """Each free vertex at least its thickness [m] from every collider, with Coulomb friction (the module notes)."""
     i = wp.tid() + index_offset
-    if cloth_inv_mass[i] == 0.0:
+    if cloth.inv_mass[i] == 0.0:
         return
     time = step_end_time(host_time, colliders, dt)
-    x = cloth_x[i]
-    v = cloth_v[i]
-    thickness = cloth_thickness[i]
+    x = cloth.x[i]
+    v = cloth.v[i]
+    thickness = cloth.thickness[i]
     # a vertex moved |v| dt this step: a mesh surface it passed within that reach is still found
     reach = thickness + wp.length(v) * dt
     for k in range(colliders.params.shape[0]):
@@ -307,8 +305,8 @@ def solve_cloth_colliders(
                 # the tangential motion friction stopped this step is taken back from the position too
                 x = x + (kept - 1.0) * tangential * dt
                 v = surface_v + kept * tangential
-    cloth_x[i] = x
-    cloth_v[i] = v
+    cloth.x[i] = x
+    cloth.v[i] = v
 
 
 @wp.kernel
@@ -400,34 +398,44 @@ class Colliders:
         self.tables.density = m.wall_density_table
         self.tables.viscosity = m.wall_viscosity_table
         self.tables.pressure = m.wall_pressure_table
+        self._views = {}
+
+    def _fluid(self, t) -> ColliderFluid:
+        """``t``'s fluid as a ``ColliderFluid`` (one a state, kept while its arrays are)."""
+        sim = self.sim
+        key = ("fluid", t.fluid_x.ptr, t.fluid_v.ptr)
+        if key not in self._views:
+            fluid = ColliderFluid()
+            fluid.active_count, fluid.x, fluid.v = t.fluid_active_count, t.fluid_x, t.fluid_v
+            fluid.density, fluid.pressure = sim.fluid_density, sim.fluid_pressure
+            fluid.collider_acceleration = self.fluid_collider_acceleration
+            self._views[key] = fluid
+        return self._views[key]
+
+    def _cloth(self, t) -> ColliderCloth:
+        """``t``'s cloth as a ``ColliderCloth`` (one a state, kept while its arrays are)."""
+        sim = self.sim
+        key = ("cloth", t.cloth_x.ptr, t.cloth_v.ptr, sim.cloth_inv_mass.ptr)
+        if key not in self._views:
+            cloth = ColliderCloth()
+            cloth.inv_mass, cloth.thickness = sim.cloth_inv_mass, sim.model.cloth_thickness
+            cloth.x, cloth.v = t.cloth_x, t.cloth_v
+            self._views[key] = cloth
+        return self._views[key]
 
     def compute_density(self, t):
         sim = self.sim
         if sim.fluid_solver.colliders_in_solve:
             return  # the solver's boundary (``fluid.dfsph_boundary.compute_fluid_collider_boundary``)
-        sim.launcher.launch_rows(
-            compute_collider_density,
-            sim.model.fluid_particle_capacity,
-            inputs=[sim.params, self.colliders, self.tables, t.fluid_active_count, t.fluid_x, t.fluid_v],
-            outputs=[sim.fluid_density, sim.fluid_pressure, self.fluid_collider_acceleration],
-        )
+        inputs = [sim.params, self.colliders, self.tables, self._fluid(t)]
+        sim.launcher.launch_rows(compute_collider_density, sim.model.fluid_particle_capacity, inputs, [])
 
     def solve(self, t):
         sim, m = self.sim, self.sim.model
         # an adaptive step's end from the host's clock (advanced after the step), else from the step counter
         end = sim.time + sim.dt if sim.fluid_solver.adaptive else -1.0
         if m.cloth_vertex_count > 0:
-            cloth = [sim.cloth_inv_mass, m.cloth_thickness]
-            sim.launcher.launch_rows(
-                solve_cloth_colliders,
-                m.cloth_vertex_count,
-                inputs=[sim.dt, end, self.colliders, *cloth],
-                outputs=[t.cloth_x, t.cloth_v],
-            )
-        fluid = [t.fluid_active_count, self.fluid_collider_acceleration]
-        sim.launcher.launch_rows(
-            solve_fluid_colliders,
-            m.fluid_particle_capacity,
-            inputs=[sim.params, FLUID_GAP * m.fluid_spacing, end, self.colliders, *fluid],
-            outputs=[t.fluid_x, t.fluid_v],
-        )
+            inputs = [sim.dt, end, self.colliders, self._cloth(t)]
+            sim.launcher.launch_rows(solve_cloth_colliders, m.cloth_vertex_count, inputs, [])
+        inputs = [sim.params, FLUID_GAP * m.fluid_spacing, end, self.colliders, self._fluid(t)]
+        sim.launcher.launch_rows(solve_fluid_colliders, m.fluid_particle_capacity, inputs, [])
