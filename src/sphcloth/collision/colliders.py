@@ -157,19 +157,14 @@ def eval_collider_distance(c: ColliderParams, time: float, x: wp.vec3, reach: fl
 
 @wp.struct
 class ColliderSet:
-    """The colliders (``params``) and the step counter (``step_index``) their poses follow."""
+    """The colliders (``params``), the step counter their poses follow (``step_index``) and the wall tables by
+    distance through which the fluid sees them (eq. 7-9, ``wall_tables``): density, viscosity and pressure."""
 
     params: wp.array(dtype=ColliderParams)
     step_index: wp.array(dtype=int)
-
-
-@wp.struct
-class ColliderWallTables:
-    """The wall tables of eq. 7-9 by distance (``wall_tables``): density, viscosity and pressure factors."""
-
-    density: wp.array(dtype=float)
-    viscosity: wp.array(dtype=float)
-    pressure: wp.array(dtype=float)
+    density_table: wp.array(dtype=float)
+    viscosity_table: wp.array(dtype=float)
+    pressure_table: wp.array(dtype=float)
 
 
 @wp.struct
@@ -216,9 +211,7 @@ def push_out_of_collider(c: ColliderParams, time: float, x: wp.vec3, gap: float,
 
 
 @wp.kernel
-def compute_collider_density(
-    index_offset: int, p: FluidParams, colliders: ColliderSet, tables: ColliderWallTables, fluid: ColliderFluid
-):
+def compute_collider_density(index_offset: int, p: FluidParams, colliders: ColliderSet, fluid: ColliderFluid):
     """Eq. 9 of the colliders added to each particle's density (and its pressure recomputed), and the colliders'
     eq. 7-8 and wall pressure [m/s^2] kept for ``solve_fluid_colliders``; the poses at the step's start."""
     i = wp.tid() + index_offset
@@ -239,10 +232,10 @@ def compute_collider_density(
         if d < p.h:
             near = 1
             relative_v = collider_surface_velocity(c, time, x) - v
-            rho += lookup_wall_table(tables.density, d, p.wall_table_inv_step)
+            rho += lookup_wall_table(colliders.density_table, d, p.wall_table_inv_step)
             penalty += wall_penalty(p, d, n, wp.dot(relative_v, n))
-            viscous += lookup_wall_table(tables.viscosity, d, p.wall_table_inv_step) * relative_v
-            pressure_direction += lookup_wall_table(tables.pressure, d, p.wall_table_inv_step) * n
+            viscous += lookup_wall_table(colliders.viscosity_table, d, p.wall_table_inv_step) * relative_v
+            pressure_direction += lookup_wall_table(colliders.pressure_table, d, p.wall_table_inv_step) * n
     if near == 0:
         return
     pressure = tait_pressure(p, rho)
@@ -311,10 +304,10 @@ def solve_cloth_colliders(index_offset: int, dt: float, host_time: float, collid
 
 @wp.kernel
 def compute_collider_distance_points(
-    time: float,
-    reach: float,
     colliders: wp.array(dtype=ColliderParams),
     points: wp.array(dtype=wp.vec3),
+    time: float,
+    reach: float,
     distance: wp.array(dtype=float),
     normal: wp.array(dtype=wp.vec3),
 ):
@@ -370,13 +363,8 @@ def collider_distance_at(colliders: wp.array, points: np.ndarray, time: float, r
     distance = wp.zeros(n, dtype=float, device=device)
     normal = wp.zeros(n, dtype=wp.vec3, device=device)
     if n:
-        wp.launch(
-            compute_collider_distance_points,
-            n,
-            inputs=[float(time), float(reach), colliders, x],
-            outputs=[distance, normal],
-            device=device,
-        )
+        inputs = [colliders, x, float(time), float(reach)]
+        wp.launch(compute_collider_distance_points, n, inputs=inputs, outputs=[distance, normal], device=device)
     return distance.numpy().copy(), normal.numpy().copy()
 
 
@@ -394,10 +382,9 @@ class Colliders:
         self.colliders = ColliderSet()
         self.colliders.params = m.collider_params
         self.colliders.step_index = sim.state_0.step_index  # one counter, shared by the states
-        self.tables = ColliderWallTables()
-        self.tables.density = m.wall_density_table
-        self.tables.viscosity = m.wall_viscosity_table
-        self.tables.pressure = m.wall_pressure_table
+        self.colliders.density_table = m.wall_density_table
+        self.colliders.viscosity_table = m.wall_viscosity_table
+        self.colliders.pressure_table = m.wall_pressure_table
         self._views = {}
 
     def _fluid(self, t) -> ColliderFluid:
@@ -427,7 +414,7 @@ class Colliders:
         sim = self.sim
         if sim.fluid_solver.colliders_in_solve:
             return  # the solver's boundary (``fluid.dfsph_boundary.compute_fluid_collider_boundary``)
-        inputs = [sim.params, self.colliders, self.tables, self._fluid(t)]
+        inputs = [sim.params, self.colliders, self._fluid(t)]
         sim.launcher.launch_rows(compute_collider_density, sim.model.fluid_particle_capacity, inputs, [])
 
     def solve(self, t):
