@@ -13,23 +13,30 @@ one, so it may be split over CPU threads.
 import warp as wp
 
 
+@wp.struct
+class ClothMassSpring:
+    """The cloths' mass-spring model: each vertex's inverse mass [1/kg] and damping rate [1/s], and its springs
+    ``vertex_spring_start[i]`` to ``[i + 1]`` (each spring listed at both ends) with the neighbour at the other end,
+    rest length [m] and stiffness [N/m]."""
+
+    inv_mass: wp.array(dtype=float)
+    damping: wp.array(dtype=float)
+    vertex_spring_start: wp.array(dtype=int)
+    neighbor: wp.array(dtype=int)
+    rest_length: wp.array(dtype=float)
+    stiffness: wp.array(dtype=float)
+
+
 @wp.func
-def eval_cloth_spring_force(
-    i: int,
-    cloth_x: wp.array(dtype=wp.vec3),
-    vertex_spring_start: wp.array(dtype=int),
-    spring_neighbor: wp.array(dtype=int),
-    spring_rest_length: wp.array(dtype=float),
-    spring_stiffness: wp.array(dtype=float),
-):
+def eval_cloth_spring_force(i: int, cloth_x: wp.array(dtype=wp.vec3), springs: ClothMassSpring):
     """Eq. 4: the force [N] of vertex i's adjacent and diagonal springs on it."""
     xi = cloth_x[i]
     f = wp.vec3(0.0)
-    for s in range(vertex_spring_start[i], vertex_spring_start[i + 1]):
-        xij = cloth_x[spring_neighbor[s]] - xi
+    for s in range(springs.vertex_spring_start[i], springs.vertex_spring_start[i + 1]):
+        xij = cloth_x[springs.neighbor[s]] - xi
         length = wp.length(xij)
         if length > 1.0e-12:
-            f += (spring_stiffness[s] * (length - spring_rest_length[s]) / length) * xij
+            f += (springs.stiffness[s] * (length - springs.rest_length[s]) / length) * xij
     return f
 
 
@@ -50,12 +57,7 @@ def integrate_cloth(
     cloth_v: wp.array(dtype=wp.vec3),
     cloth_fluid_force: wp.array(dtype=wp.vec3),
     cloth_extra_force: wp.array(dtype=wp.vec3),
-    cloth_inv_mass: wp.array(dtype=float),
-    cloth_damping: wp.array(dtype=float),
-    vertex_spring_start: wp.array(dtype=int),
-    spring_neighbor: wp.array(dtype=int),
-    spring_rest_length: wp.array(dtype=float),
-    spring_stiffness: wp.array(dtype=float),
+    springs: ClothMassSpring,
     gravity: wp.vec3,
     domain_lower: wp.vec3,
     domain_upper: wp.vec3,
@@ -67,15 +69,13 @@ def integrate_cloth(
     + ``cloth_extra_force`` (bending, zero without it) [N]."""
     i = wp.tid() + index_offset
     x = cloth_x[i]
-    w = cloth_inv_mass[i]
+    w = springs.inv_mass[i]
     if w == 0.0:
         cloth_x_out[i] = x
         cloth_v_out[i] = wp.vec3(0.0)
         return
-    f = (cloth_fluid_force[i] + cloth_extra_force[i]) + eval_cloth_spring_force(
-        i, cloth_x, vertex_spring_start, spring_neighbor, spring_rest_length, spring_stiffness
-    )
-    d = wp.exp(-cloth_damping[i] * dt)
+    f = (cloth_fluid_force[i] + cloth_extra_force[i]) + eval_cloth_spring_force(i, cloth_x, springs)
+    d = wp.exp(-springs.damping[i] * dt)
     a = gravity + f * w
     # eq. 3 with v = (x(t) - x(t-dt)) / dt kept instead of x(t-dt): the same update, but float32 positions 1.5 m
     # from the origin cannot hold a step's g dt^2 = 0.4 um (their spacing is 0.12 um): 9 % of gravity was lost there

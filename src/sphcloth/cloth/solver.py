@@ -28,6 +28,7 @@ from .bending import (
     eval_cloth_bending_force,
     solve_cloth_bending,
 )
+from .mass_spring import ClothMassSpring
 from .spec import ClothModelSpec
 from .xpbd import (
     ClothDisplacement,
@@ -228,16 +229,26 @@ class ClothSolver:
         self.explicit_bending = _struct(
             ExplicitBending, sm, "explicit", stencils=stencils, bend_vector=self.bend_vector
         )
-        self._displacements = {}
-        """``ClothDisplacement`` by the start positions and inverse masses it holds (one a state)."""
+        self._views = {}
+        """The structs over arrays given at a launch (``ClothDisplacement``, ``ClothMassSpring``), by those arrays'
+        pointers: one a state."""
 
     def _displacement(self, cloth_x, inv_mass):
-        key = (cloth_x.ptr, inv_mass.ptr)
-        cloth = self._displacements.get(key)
+        key = ("displacement", cloth_x.ptr, inv_mass.ptr)
+        cloth = self._views.get(key)
         if cloth is None:
             cloth = _struct(ClothDisplacement, None, "", x=cloth_x, inv_mass=inv_mass, dx=self.cloth_dx)
-            self._displacements[key] = cloth
+            self._views[key] = cloth
         return cloth
+
+    def mass_spring(self, model, inv_mass) -> ClothMassSpring:
+        """The ``model``'s springs and damping with the inverse masses ``inv_mass``, for ``integrate_cloth``."""
+        key = ("mass_spring", inv_mass.ptr)
+        if key not in self._views:
+            own = {"inv_mass": inv_mass, "damping": model.cloth_damping}
+            own["vertex_spring_start"] = model.cloth_vertex_spring_start
+            self._views[key] = _struct(ClothMassSpring, model, "cloth_spring", **own)
+        return self._views[key]
 
     def eval_bending_forces(self, cloth_x) -> bool:
         """The explicit bending force of mass-spring cloths into ``cloth_bending_force``; False if there is none."""
