@@ -13,7 +13,7 @@ Each interior triangle (three neighbours across its edges) fits the quadratic th
 three opposite ones in its rest plane; x_uu, x_uv and x_vv are then fixed linear combinations of those six positions
 (``weight`` [1/m^2], summing to zero), so E = 1/2 sum_s k_s |L_s|^2 over three stencils a triangle, k_s = D A_T
 (twice that for x_uv) [J m^2]. It is zero for the rest shape and every rigid motion of it. The trace alone (Bergou's
-Laplacian, Poisson's ratio 1) leaves saddle-shaped bending free: a cantilevered strip came out 11 times too soft. The
+Laplacian, Poisson's ratio 1) leaves saddle-shaped bending free, which makes a cantilevered strip far too soft. The
 mass-spring solver adds -dE/dx explicitly; the XPBD solver treats each L_s as a linear constraint of compliance
 1 / k_s, which it meets exactly. Triangles on a free border carry no stencil: the energy misses a strip about a third
 of an edge wide along it (a stated discretisation error: D is effectively D A_interior / A). The rest shape must be

@@ -78,7 +78,7 @@ def integrate_cloth(
     d = wp.exp(-springs.damping[i] * dt)
     a = gravity + f * w
     # eq. 3 with v = (x(t) - x(t-dt)) / dt kept instead of x(t-dt): the same update, but float32 positions 1.5 m
-    # from the origin cannot hold a step's g dt^2 = 0.4 um (their spacing is 0.12 um): 9 % of gravity was lost there
+    # from the origin cannot hold a step's g dt^2 = 0.4 um (their spacing is 0.12 um)
     v_new = d * cloth_v[i] + a * dt
     x_new = x + v_new * dt
     # the box walls hold the cloth too; the paper has no cloth-wall contact, this only keeps it in the domain

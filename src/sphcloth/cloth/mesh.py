@@ -175,7 +175,7 @@ def _vector(name: str, value, length: int = 3) -> np.ndarray:
 
 def _unique_rows(rows: np.ndarray, **kwargs):
     """np.unique(rows, axis=0) for non-negative int rows, through one int64 key per row when that cannot overflow
-    (row-wise unique sorts structured records and is several times slower); the rows come back sorted either way."""
+    (row-wise unique sorts structured records, which is slower); the rows come back sorted either way."""
     rows = rows.astype(np.int64)
     base = int(rows.max()) + 1 if rows.size else 1
     if base ** rows.shape[1] >= 2**63:

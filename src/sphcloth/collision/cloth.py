@@ -15,9 +15,9 @@ contact and friction for cloth animation*, SIGGRAPH 2002, resolved in position-b
    h_i its cloth's thickness. A point of a triangle is a convex combination of its vertices, so no point of any pair
    moves more than that: a pair farther apart than h + 2 STEP_LIMIT h at the start cannot come within h of each other
    at any time of the step, nor cross. This is why the test is continuous although it looks only at the two ends:
-   it needs no root finding of the cubic coplanarity equation (fragile in float32), and the limit (0.25 h per step,
-   e.g. 8.9 m/s for pour's cloth at its 2.2e-4 s step) lies far above the speeds these scenes reach; where it bites,
-   a vertex is slowed, which is counted as changed momentum, not as a crossing.
+   it needs no root finding of the cubic coplanarity equation (fragile in float32), and the limit (0.25 h per step)
+   lies far above the speeds these scenes reach; where it bites, a vertex is slowed, which is counted as changed
+   momentum, not as a crossing.
 2. Candidates (broad phase, ``collision/cloth_candidates.py``). One BVH per cloth over its triangles (``wp.Mesh`` over
    the positions) gives each vertex the triangles within (REACH + SKIN) h of it, and each of its edges the edges within
    that distance, in one query per vertex and cloth; the exact distance filters them. Each vertex keeps them in its own

@@ -27,7 +27,7 @@ REACH = 1.0 + 2.0 * STEP_LIMIT
 """Candidate pairs lie within REACH h at the start of the step: farther ones cannot come within h in the step."""
 SKIN = 0.5
 """The skin of the candidate lists, as a fraction of the pair's thickness: they are found again after a vertex has moved
-half of its own. 1.0 halved two-sheets' searches but overflowed the slots of a heap (tests/test_cloth_candidates.py)."""
+half of its own. A wider skin searches less often but fills more slots (tests/test_cloth_candidates.py)."""
 VERTEX_SLOTS = 24
 """Candidate triangles kept per vertex."""
 EDGE_SLOTS = 32
