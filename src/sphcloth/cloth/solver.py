@@ -199,11 +199,13 @@ class ClothSolverModel:
         )
 
 
-def _struct(cls, source, prefix: str, **arrays):
-    """A ``cls`` whose fields are ``arrays`` and otherwise ``source``'s attributes ``prefix_<field>``."""
+def fill_struct(cls, source=None, prefix: str = "", **fields):
+    """A ``cls`` (a ``wp.struct``) whose fields are ``fields`` and otherwise ``source``'s attributes
+    ``<prefix>_<field>`` (``<field>`` without a prefix)."""
     out = cls()
     for name in cls.vars:
-        setattr(out, name, arrays[name] if name in arrays else getattr(source, f"{prefix}_{name}"))
+        attribute = f"{prefix}_{name}" if prefix else name
+        setattr(out, name, fields[name] if name in fields else getattr(source, attribute))
     return out
 
 
@@ -219,14 +221,14 @@ class ClothSolver:
         self.bend_lambda = wp.zeros(max(sm.bend_count, 1), dtype=wp.vec3, device=device)
         self.bend_vector = wp.zeros(max(sm.explicit_bend_count, 1), dtype=wp.vec3, device=device)
         self.cloth_bending_force = wp.zeros(n, dtype=wp.vec3, device=device)
-        edges = _struct(EdgeList, sm, "distance")
-        self.distance = _struct(DistanceConstraints, sm, "distance", edges=edges, multiplier=self.distance_lambda)
-        self.strain = _struct(StrainLimits, sm, "strain", edges=_struct(EdgeList, sm, "strain"))
-        self.tethers = _struct(Tethers, sm, "tether")
-        stencils = _struct(StencilArrays, sm, "bend")
-        self.bending = _struct(BendingConstraints, sm, "bend", stencils=stencils, multiplier=self.bend_lambda)
-        stencils = _struct(StencilArrays, sm, "explicit")
-        self.explicit_bending = _struct(
+        edges = fill_struct(EdgeList, sm, "distance")
+        self.distance = fill_struct(DistanceConstraints, sm, "distance", edges=edges, multiplier=self.distance_lambda)
+        self.strain = fill_struct(StrainLimits, sm, "strain", edges=fill_struct(EdgeList, sm, "strain"))
+        self.tethers = fill_struct(Tethers, sm, "tether")
+        stencils = fill_struct(StencilArrays, sm, "bend")
+        self.bending = fill_struct(BendingConstraints, sm, "bend", stencils=stencils, multiplier=self.bend_lambda)
+        stencils = fill_struct(StencilArrays, sm, "explicit")
+        self.explicit_bending = fill_struct(
             ExplicitBending, sm, "explicit", stencils=stencils, bend_vector=self.bend_vector
         )
         self._views = {}
@@ -237,7 +239,7 @@ class ClothSolver:
         key = ("displacement", cloth_x.ptr, inv_mass.ptr)
         cloth = self._views.get(key)
         if cloth is None:
-            cloth = _struct(ClothDisplacement, None, "", x=cloth_x, inv_mass=inv_mass, dx=self.cloth_dx)
+            cloth = fill_struct(ClothDisplacement, x=cloth_x, inv_mass=inv_mass, dx=self.cloth_dx)
             self._views[key] = cloth
         return cloth
 
@@ -247,7 +249,7 @@ class ClothSolver:
         if key not in self._views:
             own = {"inv_mass": inv_mass, "damping": model.cloth_damping}
             own["vertex_spring_start"] = model.cloth_vertex_spring_start
-            self._views[key] = _struct(ClothMassSpring, model, "cloth_spring", **own)
+            self._views[key] = fill_struct(ClothMassSpring, model, "cloth_spring", **own)
         return self._views[key]
 
     def eval_bending_forces(self, cloth_x) -> bool:

@@ -56,7 +56,7 @@ import numpy as np
 import warp as wp
 
 from ..cloth.mass_spring import clamp_to_box
-from ..cloth.solver import triangle_edges
+from ..cloth.solver import fill_struct, triangle_edges
 from ..parallel import LIGHT_SPLIT_ROWS, row_kernel
 from .cloth_candidates import (
     EDGE_SLOTS,
@@ -335,16 +335,15 @@ class ClothCollision:
         start = np.searchsorted(edges[:, 0], np.arange(m.cloth_vertex_count + 1)).astype(np.int32)
         self.vertex_edge_start = wp.array(start, dtype=int, device=d)
         self.cloth_rest_x = wp.array(m.cloth_x0, dtype=wp.vec3, device=d)
-        self.features = ClothFeatures()
-        self.features.tri = m.cloth_tri
-        self.features.tri_edge = self.cloth_tri_edge
-        self.features.edge = self.cloth_edge
-        self.features.vertex_edge_start = self.vertex_edge_start
-        self.features.vertex_sheet = m.cloth_vertex_sheet
-        self.features.thickness = m.cloth_thickness
-        self.features.friction = m.cloth_friction
-        self.features.rest_x = self.cloth_rest_x
-        self.features.sheet_self_collision = m.cloth_sheet_self_collision
+        self.features = fill_struct(
+            ClothFeatures,
+            m,
+            "cloth",
+            tri_edge=self.cloth_tri_edge,
+            edge=self.cloth_edge,
+            vertex_edge_start=self.vertex_edge_start,
+            rest_x=self.cloth_rest_x,
+        )
         # one BVH per cloth and state over that state's positions (no copy), each queried with its pair's reach
         tri_sheet = m.cloth_tri_sheet.numpy()
         starts = np.searchsorted(tri_sheet, np.arange(m.cloth_sheet_count + 1))
@@ -363,7 +362,7 @@ class ClothCollision:
             key: wp.array(np.array([mesh.id for mesh in meshes], np.uint64), dtype=wp.uint64, device=d)
             for key, meshes in self.meshes.items()
         }
-        self.sheets = {key: self._sheet_bvh(ids) for key, ids in self.mesh_ids.items()}
+        self.sheets = {key: fill_struct(ClothSheetBVH, self, "sheet", mesh=ids) for key, ids in self.mesh_ids.items()}
         nv = m.cloth_vertex_count
         self.vertex_candidate_count = wp.zeros(nv, dtype=int, device=d)
         self.vertex_candidate_tri = wp.zeros(nv * VERTEX_SLOTS, dtype=int, device=d)
@@ -371,9 +370,7 @@ class ClothCollision:
         self.edge_candidate_edge = wp.zeros(self.edge_count * EDGE_SLOTS, dtype=int, device=d)
         self.contact_count = wp.zeros(nv, dtype=int, device=d)
         self.correction = wp.zeros(nv, dtype=wp.vec3, device=d)
-        self.sums = ClothContactSums()
-        self.sums.count = self.contact_count
-        self.sums.correction = self.correction
+        self.sums = fill_struct(ClothContactSums, count=self.contact_count, correction=self.correction)
         self.skin = SKIN
         self.half_skin = 0.5 * SKIN
         # two vertices far apart in different directions: the lists are found at the first step
@@ -381,14 +378,17 @@ class ClothCollision:
         self.build_x = wp.array((m.cloth_x0 + far).astype(np.float32), dtype=wp.vec3, device=d)
         self.moved_bounds = [wp.zeros(1, dtype=wp.vec3, device=d) for _ in range(2)]
         self.rebuild = wp.zeros(1, dtype=int, device=d)
-        self.lists = ClothCandidates()
-        self.lists.vertex_count = self.vertex_candidate_count
-        self.lists.vertex_tri = self.vertex_candidate_tri
-        self.lists.edge_count = self.edge_candidate_count
-        self.lists.edge_edge = self.edge_candidate_edge
-        self.lists.build_x = self.build_x
-        self.lists.moved_lower, self.lists.moved_upper = self.moved_bounds
-        self.lists.rebuild = self.rebuild
+        self.lists = fill_struct(
+            ClothCandidates,
+            self,
+            "",
+            vertex_count=self.vertex_candidate_count,
+            vertex_tri=self.vertex_candidate_tri,
+            edge_count=self.edge_candidate_count,
+            edge_edge=self.edge_candidate_edge,
+            moved_lower=self.moved_bounds[0],
+            moved_upper=self.moved_bounds[1],
+        )
         self.on_host = not wp.get_device(d).is_cuda
         if self.on_host:  # views of the arrays on CPU
             self._rebuild_host = self.rebuild.numpy()
@@ -403,13 +403,6 @@ class ClothCollision:
         self.row_count = [nv, self.edge_count]
         """The vertices and then the edges the sweeps visit (``rows``, ``row_count`` of each): on CPU those with
         candidates (set when the lists are found), on CUDA all of them (fixed work)."""
-
-    def _sheet_bvh(self, mesh_ids) -> ClothSheetBVH:
-        sheets = ClothSheetBVH()
-        sheets.mesh = mesh_ids
-        sheets.tri_start = self.sheet_tri_start
-        sheets.thickness = self.sheet_thickness
-        return sheets
 
     def solve(self, s, t):
         """Move the cloth of ``t`` (predicted from ``s``) so that no pair ends within its thickness or crossed."""

@@ -34,6 +34,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
+from ..cloth.solver import fill_struct
 from ..fluid.wcsph import FluidParams, tait_pressure, wall_penalty
 from ..wall_tables import lookup_wall_table
 from .shapes import BuiltCollider
@@ -379,12 +380,10 @@ class Colliders:
         m = sim.model
         self.fluid_collider_acceleration = wp.zeros(m.fluid_particle_capacity, dtype=wp.vec3, device=sim.device)
         """The colliders' eq. 7-8 and wall pressure on each particle [m/s^2], shape (capacity,), vec3."""
-        self.colliders = ColliderSet()
-        self.colliders.params = m.collider_params
-        self.colliders.step_index = sim.state_0.step_index  # one counter, shared by the states
-        self.colliders.density_table = m.wall_density_table
-        self.colliders.viscosity_table = m.wall_viscosity_table
-        self.colliders.pressure_table = m.wall_pressure_table
+        # one step counter, shared by the states
+        self.colliders = fill_struct(
+            ColliderSet, m, "wall", params=m.collider_params, step_index=sim.state_0.step_index
+        )
         self._views = {}
 
     def _fluid(self, t) -> ColliderFluid:
@@ -392,11 +391,9 @@ class Colliders:
         sim = self.sim
         key = ("fluid", t.fluid_x.ptr, t.fluid_v.ptr)
         if key not in self._views:
-            fluid = ColliderFluid()
-            fluid.active_count, fluid.x, fluid.v = t.fluid_active_count, t.fluid_x, t.fluid_v
-            fluid.density, fluid.pressure = sim.fluid_density, sim.fluid_pressure
-            fluid.collider_acceleration = self.fluid_collider_acceleration
-            self._views[key] = fluid
+            own = {"density": sim.fluid_density, "pressure": sim.fluid_pressure}
+            own["collider_acceleration"] = self.fluid_collider_acceleration
+            self._views[key] = fill_struct(ColliderFluid, t, "fluid", **own)
         return self._views[key]
 
     def _cloth(self, t) -> ColliderCloth:
@@ -404,10 +401,8 @@ class Colliders:
         sim = self.sim
         key = ("cloth", t.cloth_x.ptr, t.cloth_v.ptr, sim.cloth_inv_mass.ptr)
         if key not in self._views:
-            cloth = ColliderCloth()
-            cloth.inv_mass, cloth.thickness = sim.cloth_inv_mass, sim.model.cloth_thickness
-            cloth.x, cloth.v = t.cloth_x, t.cloth_v
-            self._views[key] = cloth
+            own = {"inv_mass": sim.cloth_inv_mass, "thickness": sim.model.cloth_thickness}
+            self._views[key] = fill_struct(ColliderCloth, t, "cloth", **own)
         return self._views[key]
 
     def compute_density(self, t):
