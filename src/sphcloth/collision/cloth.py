@@ -204,8 +204,8 @@ def solve_cloth_contacts(
         i = rows[r]
         p0 = cloth_x0[i]
         p1 = cloth_x1[i]
-        for slot in range(wp.min(lists.vertex_count[i], VERTEX_SLOTS)):
-            v = features.tri[lists.vertex_tri[i * VERTEX_SLOTS + slot]]
+        for slot in range(wp.min(lists.vertex_candidate_count[i], VERTEX_SLOTS)):
+            v = features.tri[lists.vertex_candidate_tri[i * VERTEX_SLOTS + slot]]
             a0 = cloth_x0[v[0]]
             a1 = cloth_x1[v[0]]
             b1 = cloth_x1[v[1]]
@@ -237,8 +237,8 @@ def solve_cloth_contacts(
         return
     e = rows[r]
     ev = features.edge[e]
-    for slot in range(wp.min(lists.edge_count[e], EDGE_SLOTS)):
-        fv = features.edge[lists.edge_edge[e * EDGE_SLOTS + slot]]
+    for slot in range(wp.min(lists.edge_candidate_count[e], EDGE_SLOTS)):
+        fv = features.edge[lists.edge_candidate_edge[e * EDGE_SLOTS + slot]]
         idx = wp.vec4i(ev[0], ev[1], fv[0], fv[1])
         st0 = segment_closest_params(cloth_x0[idx[0]], cloth_x0[idx[1]], cloth_x0[idx[2]], cloth_x0[idx[3]])
         r0 = wp.lerp(cloth_x0[idx[0]], cloth_x0[idx[1]], st0[0]) - wp.lerp(cloth_x0[idx[2]], cloth_x0[idx[3]], st0[1])
@@ -379,15 +379,7 @@ class ClothCollision:
         self.moved_bounds = [wp.zeros(1, dtype=wp.vec3, device=d) for _ in range(2)]
         self.rebuild = wp.zeros(1, dtype=int, device=d)
         self.lists = fill_struct(
-            ClothCandidates,
-            self,
-            "",
-            vertex_count=self.vertex_candidate_count,
-            vertex_tri=self.vertex_candidate_tri,
-            edge_count=self.edge_candidate_count,
-            edge_edge=self.edge_candidate_edge,
-            moved_lower=self.moved_bounds[0],
-            moved_upper=self.moved_bounds[1],
+            ClothCandidates, self, moved_lower=self.moved_bounds[0], moved_upper=self.moved_bounds[1]
         )
         self.on_host = not wp.get_device(d).is_cuda
         if self.on_host:  # views of the arrays on CPU

@@ -143,15 +143,15 @@ class ClothFeatures:
 
 @wp.struct
 class ClothCandidates:
-    """The candidate lists and what keeps them: per vertex its triangles (``vertex_count``, ``vertex_tri`` in
-    VERTEX_SLOTS slots), per edge its edges (``edge_count``, ``edge_edge`` in EDGE_SLOTS slots), the positions they were
-    found at (``build_x`` [m]), the box of every vertex's move since (``moved_lower``, ``moved_upper`` [m]) and the
-    flag that they are to be found again (``rebuild``)."""
+    """The candidate lists and what keeps them: per vertex its triangles (a count and VERTEX_SLOTS slots), per edge
+    its edges (a count and EDGE_SLOTS slots), the positions they were found at (``build_x`` [m]), the box of every
+    vertex's move since (``moved_lower``, ``moved_upper`` [m]) and the flag that they are to be found again
+    (``rebuild``)."""
 
-    vertex_count: wp.array(dtype=int)
-    vertex_tri: wp.array(dtype=int)
-    edge_count: wp.array(dtype=int)
-    edge_edge: wp.array(dtype=int)
+    vertex_candidate_count: wp.array(dtype=int)
+    vertex_candidate_tri: wp.array(dtype=int)
+    edge_candidate_count: wp.array(dtype=int)
+    edge_candidate_edge: wp.array(dtype=int)
     build_x: wp.array(dtype=wp.vec3)
     moved_lower: wp.array(dtype=wp.vec3)
     moved_upper: wp.array(dtype=wp.vec3)
@@ -190,7 +190,7 @@ def compute_cloth_candidates(
     first = features.vertex_edge_start[i]
     last = features.vertex_edge_start[i + 1]
     for e in range(first, last):
-        lists.edge_count[e] = 0
+        lists.edge_candidate_count[e] = 0
     rest = features.rest_x
     found = int(0)
     for sheet in range(sheets.mesh.shape[0]):
@@ -224,7 +224,7 @@ def compute_cloth_candidates(
                 if not excluded:
                     if triangle_distance(p, a, b, c) <= far:
                         if found < VERTEX_SLOTS:
-                            lists.vertex_tri[i * VERTEX_SLOTS + found] = t
+                            lists.vertex_candidate_tri[i * VERTEX_SLOTS + found] = t
                         found += 1
             owned = features.tri_edge[t]
             for e in range(first, last):
@@ -244,11 +244,11 @@ def compute_cloth_candidates(
                             continue
                     if segment_distance(p, cloth_x[ev[1]], cloth_x[fv[0]], cloth_x[fv[1]]) > far:
                         continue
-                    n = lists.edge_count[e]
+                    n = lists.edge_candidate_count[e]
                     if n < EDGE_SLOTS:
-                        lists.edge_edge[e * EDGE_SLOTS + n] = f
-                    lists.edge_count[e] = n + 1
-    lists.vertex_count[i] = found
+                        lists.edge_candidate_edge[e * EDGE_SLOTS + n] = f
+                    lists.edge_candidate_count[e] = n + 1
+    lists.vertex_candidate_count[i] = found
 
 
 row_kernel(compute_cloth_candidates)
