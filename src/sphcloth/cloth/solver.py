@@ -19,14 +19,23 @@ import warp as wp
 
 from .bending import (
     ROWS_PER_ELEMENT,
+    BendingConstraints,
     BendingStencils,
+    ExplicitBending,
+    StencilArrays,
     bending_stencils,
     compute_cloth_bending_vector,
     eval_cloth_bending_force,
     solve_cloth_bending,
 )
+from .mass_spring import ClothMassSpring
 from .spec import ClothModelSpec
 from .xpbd import (
+    ClothDisplacement,
+    DistanceConstraints,
+    EdgeList,
+    StrainLimits,
+    Tethers,
     apply_cloth_displacement,
     color_constraints,
     color_order,
@@ -140,7 +149,8 @@ class ClothSolverModel:
         order, self.strain_colors = color_order(color_constraints(pairs, vertex_count))
         self.strain_count = len(pairs)
         self.strain_pair = f(pairs[order].astype(np.int32), wp.vec2i)
-        self.strain_rest, self.strain_max, self.strain_min = f(rest[order]), f(smax[order]), f(cmax[order])
+        self.strain_rest = f(rest[order])
+        self.strain_max_strain, self.strain_max_compression = f(smax[order]), f(cmax[order])
         self.iterations = max((s.iterations for s, on in zip(specs, xpbd, strict=True) if on), default=0)
         self.strain_iterations = max(
             (s.strain_iterations for s in specs if math.isfinite(s.max_strain) or math.isfinite(s.max_compression)),
@@ -189,6 +199,16 @@ class ClothSolverModel:
         )
 
 
+def fill_struct(cls, source=None, prefix: str = "", **fields):
+    """A ``cls`` (a ``wp.struct``) whose fields are ``fields`` and otherwise ``source``'s attributes
+    ``<prefix>_<field>`` (``<field>`` without a prefix)."""
+    out = cls()
+    for name in cls.vars:
+        attribute = f"{prefix}_{name}" if prefix else name
+        setattr(out, name, fields[name] if name in fields else getattr(source, attribute))
+    return out
+
+
 class ClothSolver:
     """The constraint and bending phases of one Simulator (scratch arrays preallocated)."""
 
@@ -201,68 +221,71 @@ class ClothSolver:
         self.bend_lambda = wp.zeros(max(sm.bend_count, 1), dtype=wp.vec3, device=device)
         self.bend_vector = wp.zeros(max(sm.explicit_bend_count, 1), dtype=wp.vec3, device=device)
         self.cloth_bending_force = wp.zeros(n, dtype=wp.vec3, device=device)
+        edges = fill_struct(EdgeList, sm, "distance")
+        self.distance = fill_struct(DistanceConstraints, sm, "distance", edges=edges, multiplier=self.distance_lambda)
+        self.strain = fill_struct(StrainLimits, sm, "strain", edges=fill_struct(EdgeList, sm, "strain"))
+        self.tethers = fill_struct(Tethers, sm, "tether")
+        stencils = fill_struct(StencilArrays, sm, "bend")
+        self.bending = fill_struct(BendingConstraints, sm, "bend", stencils=stencils, multiplier=self.bend_lambda)
+        stencils = fill_struct(StencilArrays, sm, "explicit")
+        self.explicit_bending = fill_struct(
+            ExplicitBending, sm, "explicit", stencils=stencils, bend_vector=self.bend_vector
+        )
+        self._views = {}
+        """The structs over arrays given at a launch (``ClothDisplacement``, ``ClothMassSpring``), by those arrays'
+        pointers: one a state."""
+
+    def _displacement(self, cloth_x, inv_mass):
+        key = ("displacement", cloth_x.ptr, inv_mass.ptr)
+        cloth = self._views.get(key)
+        if cloth is None:
+            cloth = fill_struct(ClothDisplacement, x=cloth_x, inv_mass=inv_mass, dx=self.cloth_dx)
+            self._views[key] = cloth
+        return cloth
+
+    def mass_spring(self, model, inv_mass) -> ClothMassSpring:
+        """The ``model``'s springs and damping with the inverse masses ``inv_mass``, for ``integrate_cloth``."""
+        key = ("mass_spring", inv_mass.ptr)
+        if key not in self._views:
+            own = {"inv_mass": inv_mass, "damping": model.cloth_damping}
+            own["vertex_spring_start"] = model.cloth_vertex_spring_start
+            self._views[key] = fill_struct(ClothMassSpring, model, "cloth_spring", **own)
+        return self._views[key]
 
     def eval_bending_forces(self, cloth_x) -> bool:
         """The explicit bending force of mass-spring cloths into ``cloth_bending_force``; False if there is none."""
         sm = self.sm
         if sm.explicit_bend_count == 0:
             return False
-        self.launcher.launch_rows(
-            compute_cloth_bending_vector,
-            sm.explicit_bend_count,
-            inputs=[cloth_x, sm.explicit_start, sm.explicit_vertex, sm.explicit_weight],
-            outputs=[self.bend_vector],
-        )
-        self.launcher.launch_rows(
-            eval_cloth_bending_force,
-            sm.vertex_count,
-            inputs=[
-                sm.explicit_vertex_entry_start,
-                sm.explicit_vertex_entry,
-                sm.explicit_entry_stencil,
-                sm.explicit_weight,
-                sm.explicit_stiffness,
-                self.bend_vector,
-            ],
-            outputs=[self.cloth_bending_force],
-        )
+        bending = self.explicit_bending
+        self.launcher.launch_rows(compute_cloth_bending_vector, sm.explicit_bend_count, [cloth_x], [bending])
+        self.launcher.launch_rows(eval_cloth_bending_force, sm.vertex_count, [bending], [self.cloth_bending_force])
         return True
+
+    def _sweep(self, kernel, colors: list[int], head: list, constraints, cloth):
+        """One sweep of ``kernel`` over its constraints, a launch per colour (``colors``: the colours' offsets)."""
+        for begin, end in zip(colors[:-1], colors[1:], strict=True):
+            self.launcher.launch_rows(kernel, end - begin, inputs=[begin, *head, constraints], outputs=[cloth])
 
     def solve_constraints(self, s, t, inv_mass, domain_lower, domain_upper, dt: float):
         """Steps 1-4 of ``xpbd``: ``s`` holds the step's start, ``t`` the integrated step, overwritten."""
         sm, lr = self.sm, self.launcher.launch_rows
         if not sm.has_constraints:
             return
+        cloth = self._displacement(s.cloth_x, inv_mass)
         lr(compute_cloth_displacement, sm.vertex_count, inputs=[t.cloth_v, dt], outputs=[self.cloth_dx])
         if sm.iterations > 0:
             self.distance_lambda.zero_()
             self.bend_lambda.zero_()
         for _ in range(sm.iterations):
-            for begin, end in zip(sm.distance_colors[:-1], sm.distance_colors[1:], strict=True):
-                inputs = [begin, s.cloth_x, inv_mass, sm.distance_pair, sm.distance_rest, sm.distance_compliance, dt]
-                lr(solve_cloth_distance, end - begin, inputs=inputs, outputs=[self.distance_lambda, self.cloth_dx])
-            for begin, end in zip(sm.bend_colors[:-1], sm.bend_colors[1:], strict=True):
-                inputs = [begin, s.cloth_x, inv_mass, sm.bend_start, sm.bend_vertex, sm.bend_weight]
-                lr(
-                    solve_cloth_bending,
-                    end - begin,
-                    inputs=[*inputs, sm.bend_compliance, dt],
-                    outputs=[self.bend_lambda, self.cloth_dx],
-                )
+            self._sweep(solve_cloth_distance, sm.distance_colors, [dt], self.distance, cloth)
+            self._sweep(solve_cloth_bending, sm.bend_colors, [dt], self.bending, cloth)
         if sm.strain_iterations and sm.tether_count:
             # once, before the sweeps: each vertex moves alone towards its pins, so the long-range bound needs no
-            # iteration across vertices; the edges' sweeps then settle the local stretch (run in every sweep, the
-            # tethers cost more than the edges did)
-            lr(
-                solve_cloth_tethers,
-                sm.vertex_count,
-                inputs=[s.cloth_x, inv_mass, sm.tether_start, sm.tether_pin, sm.tether_length],
-                outputs=[self.cloth_dx],
-            )
+            # iteration across vertices; the edges' sweeps then settle the local stretch
+            lr(solve_cloth_tethers, sm.vertex_count, inputs=[self.tethers], outputs=[cloth])
         for _ in range(sm.strain_iterations):
-            for begin, end in zip(sm.strain_colors[:-1], sm.strain_colors[1:], strict=True):
-                inputs = [begin, s.cloth_x, inv_mass, sm.strain_pair, sm.strain_rest, sm.strain_max, sm.strain_min]
-                lr(solve_cloth_strain_limit, end - begin, inputs=inputs, outputs=[self.cloth_dx])
+            self._sweep(solve_cloth_strain_limit, sm.strain_colors, [], self.strain, cloth)
         lr(
             apply_cloth_displacement,
             sm.vertex_count,

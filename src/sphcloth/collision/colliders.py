@@ -34,6 +34,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
+from ..cloth.solver import fill_struct
 from ..fluid.wcsph import FluidParams, tait_pressure, wall_penalty
 from ..wall_tables import lookup_wall_table
 from .shapes import BuiltCollider
@@ -155,126 +156,137 @@ def eval_collider_distance(c: ColliderParams, time: float, x: wp.vec3, reach: fl
     return d, n
 
 
+@wp.struct
+class ColliderSet:
+    """The colliders (``params``), the step counter their poses follow (``step_index``) and the wall tables by
+    distance through which the fluid sees them (eq. 7-9, ``wall_tables``): density, viscosity and pressure."""
+
+    params: wp.array(dtype=ColliderParams)
+    step_index: wp.array(dtype=int)
+    density_table: wp.array(dtype=float)
+    viscosity_table: wp.array(dtype=float)
+    pressure_table: wp.array(dtype=float)
+
+
+@wp.struct
+class ColliderFluid:
+    """One state's fluid as the colliders see it: the active count, positions [m] and velocities [m/s], and the
+    step's density [kg/m^3], pressure [Pa] and the colliders' acceleration on each particle [m/s^2]."""
+
+    active_count: wp.array(dtype=int)
+    x: wp.array(dtype=wp.vec3)
+    v: wp.array(dtype=wp.vec3)
+    density: wp.array(dtype=float)
+    pressure: wp.array(dtype=float)
+    collider_acceleration: wp.array(dtype=wp.vec3)
+
+
+@wp.struct
+class ColliderCloth:
+    """One state's cloth as the colliders see it: inverse masses [1/kg], thickness [m], positions [m] and velocities
+    [m/s]."""
+
+    inv_mass: wp.array(dtype=float)
+    thickness: wp.array(dtype=float)
+    x: wp.array(dtype=wp.vec3)
+    v: wp.array(dtype=wp.vec3)
+
+
 @wp.func
-def step_end_time(host_time: float, step_index: wp.array(dtype=int), dt: float):
+def step_end_time(host_time: float, colliders: ColliderSet, dt: float):
     """The step's end [s]: the host's where an adaptive solver varies the step (``host_time`` >= 0), else from the
     step counter, which the emitter phase has advanced to this step's end already."""
     if host_time >= 0.0:
         return host_time
-    return float(step_index[0]) * dt
+    return float(colliders.step_index[0]) * dt
+
+
+@wp.func
+def push_out_of_collider(c: ColliderParams, time: float, x: wp.vec3, gap: float, reach: float):
+    """x put back at ``gap`` [m] from collider c along its outward normal n if it is closer (or inside): the new x,
+    whether it moved (1) or not (0), and n."""
+    d, n = eval_collider_distance(c, time, x, reach)
+    if d < gap:
+        return x + (gap - d) * n, 1, n
+    return x, 0, n
 
 
 @wp.kernel
-def compute_collider_density(
-    index_offset: int,
-    p: FluidParams,
-    colliders: wp.array(dtype=ColliderParams),
-    step_index: wp.array(dtype=int),
-    active_count: wp.array(dtype=int),
-    fluid_x: wp.array(dtype=wp.vec3),
-    fluid_v: wp.array(dtype=wp.vec3),
-    wall_density_table: wp.array(dtype=float),
-    wall_viscosity_table: wp.array(dtype=float),
-    wall_pressure_table: wp.array(dtype=float),
-    fluid_density: wp.array(dtype=float),
-    fluid_pressure: wp.array(dtype=float),
-    fluid_collider_acceleration: wp.array(dtype=wp.vec3),
-):
+def compute_collider_density(index_offset: int, p: FluidParams, colliders: ColliderSet, fluid: ColliderFluid):
     """Eq. 9 of the colliders added to each particle's density (and its pressure recomputed), and the colliders'
     eq. 7-8 and wall pressure [m/s^2] kept for ``solve_fluid_colliders``; the poses at the step's start."""
     i = wp.tid() + index_offset
-    fluid_collider_acceleration[i] = wp.vec3(0.0)
-    if i >= active_count[0]:
+    fluid.collider_acceleration[i] = wp.vec3(0.0)
+    if i >= fluid.active_count[0]:
         return
-    time = float(step_index[0] - 1) * p.dt  # the emitter phase has counted this step already
-    x = fluid_x[i]
-    v = fluid_v[i]
-    rho = fluid_density[i]
+    time = float(colliders.step_index[0] - 1) * p.dt  # the emitter phase has counted this step already
+    x = fluid.x[i]
+    v = fluid.v[i]
+    rho = fluid.density[i]
     penalty = wp.vec3(0.0)
     viscous = wp.vec3(0.0)
     pressure_direction = wp.vec3(0.0)
     near = int(0)
-    for k in range(colliders.shape[0]):
-        c = colliders[k]
+    for k in range(colliders.params.shape[0]):
+        c = colliders.params[k]
         d, n = eval_collider_distance(c, time, x, p.h)
         if d < p.h:
             near = 1
             relative_v = collider_surface_velocity(c, time, x) - v
-            rho += lookup_wall_table(wall_density_table, d, p.wall_table_inv_step)
+            rho += lookup_wall_table(colliders.density_table, d, p.wall_table_inv_step)
             penalty += wall_penalty(p, d, n, wp.dot(relative_v, n))
-            viscous += lookup_wall_table(wall_viscosity_table, d, p.wall_table_inv_step) * relative_v
-            pressure_direction += lookup_wall_table(wall_pressure_table, d, p.wall_table_inv_step) * n
+            viscous += lookup_wall_table(colliders.viscosity_table, d, p.wall_table_inv_step) * relative_v
+            pressure_direction += lookup_wall_table(colliders.pressure_table, d, p.wall_table_inv_step) * n
     if near == 0:
         return
     pressure = tait_pressure(p, rho)
-    fluid_density[i] = rho
-    fluid_pressure[i] = pressure
-    fluid_collider_acceleration[i] = (
+    fluid.density[i] = rho
+    fluid.pressure[i] = pressure
+    fluid.collider_acceleration[i] = (
         penalty + (p.viscosity / rho) * viscous + (pressure / (rho * rho)) * pressure_direction
     )
 
 
 @wp.kernel
 def solve_fluid_colliders(
-    index_offset: int,
-    p: FluidParams,
-    gap: float,
-    host_time: float,
-    colliders: wp.array(dtype=ColliderParams),
-    step_index: wp.array(dtype=int),
-    active_count: wp.array(dtype=int),
-    fluid_collider_acceleration: wp.array(dtype=wp.vec3),
-    fluid_x: wp.array(dtype=wp.vec3),
-    fluid_v: wp.array(dtype=wp.vec3),
+    index_offset: int, p: FluidParams, gap: float, host_time: float, colliders: ColliderSet, fluid: ColliderFluid
 ):
     """The colliders' share of the symplectic Euler step, then no particle closer than ``gap`` [m] to a collider
     (poses at the step's end: ``host_time`` [s] where the step varies, else from the step counter)."""
     i = wp.tid() + index_offset
-    if i >= active_count[0]:
+    if i >= fluid.active_count[0]:
         return
-    time = step_end_time(host_time, step_index, p.dt)
-    a = fluid_collider_acceleration[i]
-    v = fluid_v[i] + a * p.dt
-    x = fluid_x[i] + a * (p.dt * p.dt)
-    for k in range(colliders.shape[0]):
-        c = colliders[k]
-        d, n = eval_collider_distance(c, time, x, gap)
-        if d < gap:
-            x = x + (gap - d) * n
+    time = step_end_time(host_time, colliders, p.dt)
+    a = fluid.collider_acceleration[i]
+    v = fluid.v[i] + a * p.dt
+    x = fluid.x[i] + a * (p.dt * p.dt)
+    for k in range(colliders.params.shape[0]):
+        c = colliders.params[k]
+        x, pushed, n = push_out_of_collider(c, time, x, gap, gap)
+        if pushed != 0:
             approach = wp.dot(v - collider_surface_velocity(c, time, x), n)
             if approach < 0.0:
                 v = v - approach * n
-    fluid_x[i] = x
-    fluid_v[i] = v
+    fluid.x[i] = x
+    fluid.v[i] = v
 
 
 @wp.kernel
-def solve_cloth_colliders(
-    index_offset: int,
-    dt: float,
-    host_time: float,
-    colliders: wp.array(dtype=ColliderParams),
-    step_index: wp.array(dtype=int),
-    cloth_inv_mass: wp.array(dtype=float),
-    cloth_thickness: wp.array(dtype=float),
-    cloth_x: wp.array(dtype=wp.vec3),
-    cloth_v: wp.array(dtype=wp.vec3),
-):
+def solve_cloth_colliders(index_offset: int, dt: float, host_time: float, colliders: ColliderSet, cloth: ColliderCloth):
     """Each free vertex at least its thickness [m] from every collider, with Coulomb friction (the module notes)."""
     i = wp.tid() + index_offset
-    if cloth_inv_mass[i] == 0.0:
+    if cloth.inv_mass[i] == 0.0:
         return
-    time = step_end_time(host_time, step_index, dt)
-    x = cloth_x[i]
-    v = cloth_v[i]
-    thickness = cloth_thickness[i]
+    time = step_end_time(host_time, colliders, dt)
+    x = cloth.x[i]
+    v = cloth.v[i]
+    thickness = cloth.thickness[i]
     # a vertex moved |v| dt this step: a mesh surface it passed within that reach is still found
     reach = thickness + wp.length(v) * dt
-    for k in range(colliders.shape[0]):
-        c = colliders[k]
-        d, n = eval_collider_distance(c, time, x, reach)
-        if d < thickness:
-            x = x + (thickness - d) * n
+    for k in range(colliders.params.shape[0]):
+        c = colliders.params[k]
+        x, pushed, n = push_out_of_collider(c, time, x, thickness, reach)
+        if pushed != 0:
             surface_v = collider_surface_velocity(c, time, x)
             relative_v = v - surface_v
             approach = wp.dot(relative_v, n)
@@ -287,16 +299,16 @@ def solve_cloth_colliders(
                 # the tangential motion friction stopped this step is taken back from the position too
                 x = x + (kept - 1.0) * tangential * dt
                 v = surface_v + kept * tangential
-    cloth_x[i] = x
-    cloth_v[i] = v
+    cloth.x[i] = x
+    cloth.v[i] = v
 
 
 @wp.kernel
 def compute_collider_distance_points(
-    time: float,
-    reach: float,
     colliders: wp.array(dtype=ColliderParams),
     points: wp.array(dtype=wp.vec3),
+    time: float,
+    reach: float,
     distance: wp.array(dtype=float),
     normal: wp.array(dtype=wp.vec3),
 ):
@@ -305,8 +317,7 @@ def compute_collider_distance_points(
     best = float(FAR)
     best_n = wp.vec3(0.0, 0.0, 1.0)
     for k in range(colliders.shape[0]):
-        c = colliders[k]
-        d, n = eval_collider_distance(c, time, points[i], reach)
+        d, n = eval_collider_distance(colliders[k], time, points[i], reach)
         if d < best:
             best = d
             best_n = n
@@ -353,13 +364,8 @@ def collider_distance_at(colliders: wp.array, points: np.ndarray, time: float, r
     distance = wp.zeros(n, dtype=float, device=device)
     normal = wp.zeros(n, dtype=wp.vec3, device=device)
     if n:
-        wp.launch(
-            compute_collider_distance_points,
-            n,
-            inputs=[float(time), float(reach), colliders, x],
-            outputs=[distance, normal],
-            device=device,
-        )
+        inputs = [colliders, x, float(time), float(reach)]
+        wp.launch(compute_collider_distance_points, n, inputs=inputs, outputs=[distance, normal], device=device)
     return distance.numpy().copy(), normal.numpy().copy()
 
 
@@ -374,50 +380,44 @@ class Colliders:
         m = sim.model
         self.fluid_collider_acceleration = wp.zeros(m.fluid_particle_capacity, dtype=wp.vec3, device=sim.device)
         """The colliders' eq. 7-8 and wall pressure on each particle [m/s^2], shape (capacity,), vec3."""
+        # one step counter, shared by the states
+        self.colliders = fill_struct(
+            ColliderSet, m, "wall", params=m.collider_params, step_index=sim.state_0.step_index
+        )
+        self._views = {}
+
+    def _fluid(self, t) -> ColliderFluid:
+        """``t``'s fluid as a ``ColliderFluid`` (one a state, kept while its arrays are)."""
+        sim = self.sim
+        key = ("fluid", t.fluid_x.ptr, t.fluid_v.ptr)
+        if key not in self._views:
+            own = {"density": sim.fluid_density, "pressure": sim.fluid_pressure}
+            own["collider_acceleration"] = self.fluid_collider_acceleration
+            self._views[key] = fill_struct(ColliderFluid, t, "fluid", **own)
+        return self._views[key]
+
+    def _cloth(self, t) -> ColliderCloth:
+        """``t``'s cloth as a ``ColliderCloth`` (one a state, kept while its arrays are)."""
+        sim = self.sim
+        key = ("cloth", t.cloth_x.ptr, t.cloth_v.ptr, sim.cloth_inv_mass.ptr)
+        if key not in self._views:
+            own = {"inv_mass": sim.cloth_inv_mass, "thickness": sim.model.cloth_thickness}
+            self._views[key] = fill_struct(ColliderCloth, t, "cloth", **own)
+        return self._views[key]
 
     def compute_density(self, t):
-        sim, m = self.sim, self.sim.model
+        sim = self.sim
         if sim.fluid_solver.colliders_in_solve:
             return  # the solver's boundary (``fluid.dfsph_boundary.compute_fluid_collider_boundary``)
-        sim.launcher.launch_rows(
-            compute_collider_density,
-            m.fluid_particle_capacity,
-            inputs=[
-                sim.params,
-                m.collider_params,
-                t.step_index,
-                t.fluid_active_count,
-                t.fluid_x,
-                t.fluid_v,
-                m.wall_density_table,
-                m.wall_viscosity_table,
-                m.wall_pressure_table,
-            ],
-            outputs=[sim.fluid_density, sim.fluid_pressure, self.fluid_collider_acceleration],
-        )
+        inputs = [sim.params, self.colliders, self._fluid(t)]
+        sim.launcher.launch_rows(compute_collider_density, sim.model.fluid_particle_capacity, inputs, [])
 
     def solve(self, t):
         sim, m = self.sim, self.sim.model
         # an adaptive step's end from the host's clock (advanced after the step), else from the step counter
         end = sim.time + sim.dt if sim.fluid_solver.adaptive else -1.0
         if m.cloth_vertex_count > 0:
-            sim.launcher.launch_rows(
-                solve_cloth_colliders,
-                m.cloth_vertex_count,
-                inputs=[sim.dt, end, m.collider_params, t.step_index, sim.cloth_inv_mass, m.cloth_thickness],
-                outputs=[t.cloth_x, t.cloth_v],
-            )
-        sim.launcher.launch_rows(
-            solve_fluid_colliders,
-            m.fluid_particle_capacity,
-            inputs=[
-                sim.params,
-                FLUID_GAP * m.fluid_spacing,
-                end,
-                m.collider_params,
-                t.step_index,
-                t.fluid_active_count,
-                self.fluid_collider_acceleration,
-            ],
-            outputs=[t.fluid_x, t.fluid_v],
-        )
+            inputs = [sim.dt, end, self.colliders, self._cloth(t)]
+            sim.launcher.launch_rows(solve_cloth_colliders, m.cloth_vertex_count, inputs, [])
+        inputs = [sim.params, FLUID_GAP * m.fluid_spacing, end, self.colliders, self._fluid(t)]
+        sim.launcher.launch_rows(solve_fluid_colliders, m.fluid_particle_capacity, inputs, [])
