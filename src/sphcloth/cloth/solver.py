@@ -17,6 +17,7 @@ import math
 import numpy as np
 import warp as wp
 
+from .. import registry
 from .bending import (
     ROWS_PER_ELEMENT,
     BendingConstraints,
@@ -45,7 +46,6 @@ from .xpbd import (
     solve_cloth_tethers,
 )
 
-CLOTH_SOLVERS = ("xpbd", "mass-spring")
 TETHER_PINS = 4
 """Long-range attachments per vertex: to its nearest few pins (corners: all four; an edge: the closest stretch)."""
 
@@ -94,7 +94,8 @@ class ClothSolverModel:
     def __init__(self, built, specs: list[ClothModelSpec], vertex_offsets: list[int], vertex_count: int, device):
         f = lambda a, dt=float: wp.array(np.asarray(a), dtype=dt, device=device)  # noqa: E731
         self.vertex_count = vertex_count
-        xpbd = [s.solver == "xpbd" for s in specs]
+        # a cloth of constraints (XPBD) solves its springs and bending here; an explicit one feels them as forces
+        xpbd = [not registry.get("cloth_solver", s.solver).explicit_forces for s in specs]
         # XPBD distance constraints: the springs of XPBD cloths, compliance 1 / k
         pairs, rest, comp = [np.zeros((0, 2), np.int64)], [np.zeros(0)], [np.zeros(0)]
         for b, o, on in zip(built, vertex_offsets, xpbd, strict=True):
@@ -110,10 +111,10 @@ class ClothSolverModel:
         self.distance_compliance = f(comp[order])
         # bending: XPBD stencils (coloured) and explicit ones (with the vertex -> entry gather list)
         implicit, explicit = [], []
-        for b, o, s in zip(built, vertex_offsets, specs, strict=True):
+        for b, o, s, on in zip(built, vertex_offsets, specs, xpbd, strict=True):
             st = bending_stencils(b.x, b.tri, s.bend_stiffness)
             if len(st):
-                (implicit if s.solver == "xpbd" else explicit).append((st, o))
+                (implicit if on else explicit).append((st, o))
         st = _concat_stencils(implicit)
         # a triangle's three stencils (x_uu, x_uv, x_vv) share its six vertices and are solved by one thread
         elements = st.padded()[0::ROWS_PER_ELEMENT]

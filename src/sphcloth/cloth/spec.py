@@ -9,7 +9,7 @@ import math
 
 @dataclasses.dataclass(kw_only=True)
 class ClothModelSpec:
-    """``solver`` (one of cloth.solver.CLOTH_SOLVERS), ``bend_stiffness`` D [N m], ``max_strain`` and
+    """``solver`` (a registered cloth model, ``sphcloth.registry``), ``bend_stiffness`` D [N m], ``max_strain`` and
     ``max_compression`` (fractions of the rest length; inf: no limit), ``iterations`` (XPBD sweeps a step) and
     ``strain_iterations`` (strain-limiting sweeps a step). The defaults are the paper's model."""
 
