@@ -9,9 +9,9 @@ import warp as wp
 from helpers import fluid_scene, run_cli, water_on_held_sheet
 
 from sphcloth import ClothSheet, ModelBuilder, Run, SceneError, Simulator, parse_scene
+from sphcloth.core.fluid_params import FluidParams
 from sphcloth.fluid.dfsph_boundary import box_density, box_gradient
 from sphcloth.fluid.emitter import emitter_previous_time, emitter_releases, emitter_time
-from sphcloth.fluid.wcsph import FluidParams
 from sphcloth.sph_kernels import cubic_spline_gradient_np, cubic_spline_np
 from sphcloth.wall_tables import (
     compute_edge_tables,

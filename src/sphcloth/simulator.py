@@ -25,6 +25,7 @@ from .cloth.xpbd import (
 )
 from .collision.cloth import ClothCollision, needs_cloth_collision
 from .collision.colliders import Colliders, compute_collider_density, solve_cloth_colliders, solve_fluid_colliders
+from .core.fluid_params import FluidParams
 from .coupling.exact import (
     ExactCoupling,
     compute_closest_cloth_point,
@@ -49,7 +50,6 @@ from .coupling.wetting import (
 from .fluid.dfsph import DFSPHSolver
 from .fluid.emitter import apply_emitter, apply_emitter_count, apply_step_count
 from .fluid.wcsph import (
-    FluidParams,
     WCSPHSolver,
     apply_cell_order,
     compute_fluid_density,

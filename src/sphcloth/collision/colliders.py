@@ -34,7 +34,8 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from ..fluid.wcsph import FluidParams, tait_pressure, wall_penalty
+from ..core.fluid_params import FluidParams
+from ..core.walls import tait_pressure, wall_penalty
 from ..wall_tables import lookup_wall_table
 from .shapes import BuiltCollider
 

@@ -17,8 +17,8 @@ velocity the next iteration's prediction uses (``fluid.dfsph``).
 
 import warp as wp
 
-from ..fluid.dfsph_boundary import BOUNDARY_PRESSURE
-from ..fluid.wcsph import FluidParams, fluid_particle_mass
+from ..core.fluid_params import FluidParams, fluid_particle_mass
+from ..core.walls import BOUNDARY_PRESSURE
 from ..wall_tables import lookup_wall_table
 from .exact import closest_point_weights, contact_normal, side_normal, weighted
 from .harada2007 import FAR, side_bit, side_triangle, triangle_normal

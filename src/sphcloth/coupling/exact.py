@@ -38,7 +38,8 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from ..fluid.wcsph import FluidParams, eval_wall_contact_acceleration, fluid_particle_mass
+from ..core.fluid_params import FluidParams, fluid_particle_mass
+from ..core.walls import eval_wall_contact_acceleration
 from .harada2007 import (
     FAR,
     NO_SIDE,

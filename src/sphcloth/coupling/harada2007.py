@@ -47,7 +47,8 @@ past the edges of a sheet. The paper leaves this edge discontinuity alone.
 
 import warp as wp
 
-from ..fluid.wcsph import FluidParams, eval_wall_contact_acceleration, fluid_particle_mass
+from ..core.fluid_params import FluidParams, fluid_particle_mass
+from ..core.walls import eval_wall_contact_acceleration
 from ..grid import GridParams, grid_cell_coord, grid_row_span
 
 NO_SIDE = -1

@@ -12,7 +12,7 @@ so that a Jacobi step on particle i alone changes its density by -dt^2 k_i / alp
 
 with G_i = sum_j m grad W_ij and B_i = sum_b Psi_b grad W_ib
 
-(the boundary acts with the particle's stiffness once, ``dfsph_boundary.BOUNDARY_PRESSURE``).
+(the boundary acts with the particle's stiffness once, ``core.walls.BOUNDARY_PRESSURE``).
 
 Two solvers iterate that update over the same neighbour loops (``eval_density_change``, ``apply_pressure_velocity``):
 
@@ -133,7 +133,7 @@ RELAXATION = 0.5
 """omega of the projected Jacobi step k_i <- max(k_i + omega r_i alpha_i / dt^n, 0): the iteration matrix D^-1 A
 reaches 2.69-2.75 on the rest lattice, so omega = 1 diverges in its stiffest modes."""
 PENALTY_DISTANCE = 0.5
-"""eq. 7's eps as a share of the spacing under DFSPH (``fluid.wcsph.wall_penalty``)."""
+"""eq. 7's eps as a share of the spacing under DFSPH (``core.walls.wall_penalty``)."""
 
 
 class DFSPHSolver:

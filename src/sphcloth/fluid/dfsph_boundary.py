@@ -3,7 +3,7 @@
 
 Per surface the tables give the density (eq. 9, ``wall_tables``) and the gradient sum_b m grad W_ib
 (``wall_tables.compute_wall_gradient_table``). The boundary's pressure mirrors the particle's own
-(``BOUNDARY_PRESSURE``). A hydrostatic extrapolation of it along gravity (Band, Gissler and Teschner 2018, "Pressure
+(``core.walls.BOUNDARY_PRESSURE``). A hydrostatic extrapolation of it along gravity (Band, Gissler and Teschner 2018, "Pressure
 boundaries for implicit incompressible SPH", with the gravity term only: k_b = k_i + g . (x_b - x_i) / M_bulk, from
 the moment tensor sum_b m grad W_ib (x_b - x_i)^T of each surface) was tried with twice the particle's stiffness and
 left the column moving faster (the notes of ``fluid.dfsph``); it was removed with its moment tables.
@@ -30,21 +30,14 @@ from ..collision.colliders import (
     collider_surface_velocity,
     eval_collider_distance,
 )
+from ..core.fluid_params import FluidParams
+from ..core.walls import box_wall_density, wall_penalty
 from ..coupling.harada2007 import FAR
 from ..wall_tables import lookup_edge_table, lookup_wall_table
-from .wcsph import FluidParams, box_wall_density, wall_penalty
 
 CORNER_TABLE_SIZE = 24
 """Samples per axis of the corner tables over [0, h]: the octant's contribution is small (a few per cent of W(0) at
 its nearest), so a coarse table is enough."""
-
-
-BOUNDARY_PRESSURE = wp.constant(1.0)
-"""The boundary's virtual particles act with the particle's own stiffness once: a_i gets -k_i sum_b Psi_b grad W_ib
-(Akinci et al. 2012's pressure mirroring in DFSPH's symmetric form, as SPlisHSPlasH applies it), so the Jacobi operator
-stays symmetric. The fluid then rests with its wall layer at 0.6 spacings from a wall instead of 1.0 (SPlisHSPlasH
-2.19's Akinci boundary at 0.8, ``benchmarks/splishsplash_column.py``); twice k_i (a pressure that balances at 1.0) with
-a hydrostatic extrapolation was tried and left the column moving faster (the notes of ``fluid.dfsph``)."""
 
 
 # -- tables (numpy, built once) ---------------------------------------------------------------------------------------

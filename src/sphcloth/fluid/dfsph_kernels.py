@@ -4,6 +4,8 @@ integration. Gather kernels writing their own row only, so all but the cloth rea
 
 import warp as wp
 
+from ..core.fluid_params import FluidParams, neighbor_mass_share
+from ..core.walls import BOUNDARY_PRESSURE, box_wall_acceleration
 from ..coupling.boundary import compute_fluid_cloth_boundary, compute_fluid_cloth_velocity
 from ..coupling.harada2007 import FAR
 from ..grid import GridParams, grid_cell_coord, grid_neighbor_spans
@@ -11,7 +13,6 @@ from ..parallel import LIGHT_SPLIT_ROWS, row_kernel
 from ..sph_kernels import cubic_spline, cubic_spline_gradient_scale, viscosity_laplacian
 from ..wall_tables import lookup_wall_table
 from .dfsph_boundary import (
-    BOUNDARY_PRESSURE,
     add_cloth_gradient,
     box_density,
     box_gradient,
@@ -19,7 +20,6 @@ from .dfsph_boundary import (
     collider_gradient_at,
     compute_fluid_collider_boundary,
 )
-from .wcsph import FluidParams, box_wall_acceleration, neighbor_mass_share
 
 NEIGHBOUR_CAPACITY = 48
 """Neighbour slots a particle's list starts with (``compute_dfsph_density``): at h = 2 spacings a particle at rest has

@@ -7,166 +7,24 @@
 
 The pressure term is the usual symmetric form (Monaghan 1992) rather than Müller's m (p_i + p_j) / (2 rho_j): both
 conserve momentum, but in a linear pressure field Müller's average halves the gradient, so a column at rest needs
-twice the hydrostatic pressure, twice the compression, to hold itself up (measured: 2.2 rho g h before the change).
+twice the hydrostatic pressure, twice the compression, to hold itself up.
 The equation of state is Tait's with exponent 7 rather than Müller's linear k (rho - rho0): for the same speed of
 sound c it resists compression more steeply, so the density error stays near (v/c)^2 at a time step set by the same
 CFL limit, dt <= 0.4 h / c. Negative pressure is clamped to zero so free surfaces do not clump (tensile instability).
 Symplectic Euler: v += a dt, then x += v dt.
 
-The box walls use the paper's wall model: the penalty of eq. 7, m (eps - d) n / dt^2 when d < eps, with the depth
-made inelastic (see ``wall_penalty``), the tables of eq. 8 and 9 looked up by distance (``wall_tables``), and the
-pressure term that goes with the wall density of eq. 9: the particle's own half of the symmetric pressure force,
--(p_i / rho_i^2) grad rho_wall, which balances the push of its fluid neighbours toward the wall so that a column at
-rest stands on its pressure and not on the penalty. Kernels whose threads write only their own row take
-``index_offset`` first, so ``parallel.StepLauncher.launch_rows`` may split them over CPU threads.
+The box walls use the paper's wall model, eq. 7-9 with the wall pressure that goes with eq. 9's density
+(``core.walls``). Kernels whose threads write only their own row take ``index_offset`` first, so
+``parallel.StepLauncher.launch_rows`` may split them over CPU threads.
 """
 
 import warp as wp
 
+from ..core.fluid_params import FluidParams, neighbor_mass_share
+from ..core.walls import box_wall_acceleration, box_wall_density, tait_pressure
 from ..grid import GridParams, grid_cell_coord, grid_neighbor_spans
 from ..sph_kernels import poly6, spiky_gradient, viscosity_laplacian
 from ..wall_tables import lookup_wall_table
-
-
-@wp.struct
-class FluidParams:
-    """Constants of the fluid step (SI units)."""
-
-    particle_mass: float
-    spacing: float
-    h: float
-    rest_density: float
-    stiffness: float
-    viscosity: float
-    gravity: wp.vec3
-    domain_lower: wp.vec3
-    domain_upper: wp.vec3
-    dt: float
-    contact_speed: float
-    poly6_coefficient: float
-    spiky_coefficient: float
-    viscosity_coefficient: float
-    wall_table_inv_step: float
-    variable_mass: int
-    """1 where particles have masses of their own (``fluid_mass``, wet cloth), else 0: all particle_mass."""
-    cubic_coefficient: float
-    cubic_gradient_coefficient: float
-
-
-@wp.func
-def neighbor_mass_share(p: FluidParams, fluid_mass_share: wp.array(dtype=float), j: int):
-    """m_j / particle_mass (``fluid_mass_share``, computed once a step): exactly 1.0 (an exact factor) unless particles
-    have masses of their own."""
-    if p.variable_mass != 0:
-        return fluid_mass_share[j]
-    return 1.0
-
-
-@wp.func
-def fluid_particle_mass(p: FluidParams, fluid_mass: wp.array(dtype=float), i: int):
-    """m_i [kg]."""
-    if p.variable_mass != 0:
-        return fluid_mass[i]
-    return p.particle_mass
-
-
-@wp.func
-def box_wall_density(p: FluidParams, x: wp.vec3, table: wp.array(dtype=float)):
-    rho = float(0.0)
-    for k in range(3):
-        rho += lookup_wall_table(table, x[k] - p.domain_lower[k], p.wall_table_inv_step)
-        rho += lookup_wall_table(table, p.domain_upper[k] - x[k], p.wall_table_inv_step)
-    return rho
-
-
-@wp.func
-def wall_penalty(p: FluidParams, d: float, n: wp.vec3, approach_speed: float):
-    """Eq. 7 per unit mass, (eps - d) n / dt^2 when the wall is closer than eps = s, made an inelastic contact.
-
-    ``approach_speed`` = -(v - v_wall).n [m/s], positive when the particle closes in. Eq. 7 alone is an undamped
-    spring at omega = 1 / dt: it returns every particle at its impact speed and, where a moving sheet catches a
-    particle deep (its border sweeping over it, where the distance of eq. 6 jumps), fires it off at (eps - d) / dt,
-    tens of m/s. So the contact sets the particle's speed away from the wall, within the step, to the one that resolves
-    the depth at no more than ``contact_speed``, min(eps - d, contact_speed dt) / dt: the approach velocity is removed,
-    and a particle already leaving that fast gets nothing. Adding the depth's push on top of the particle's own
-    separation every step, as before, threw a layer released half a spacing deep off at 12 m/s
-    (tests/test_coupling_exact.py).
-    """
-    if d >= p.spacing:
-        return wp.vec3(0.0)
-    target = wp.min(p.spacing - d, p.contact_speed * p.dt) / p.dt
-    return (wp.max(target + approach_speed, 0.0) / p.dt) * n
-
-
-@wp.func
-def wall_viscosity(p: FluidParams, d: float, relative_v: wp.vec3, rho: float, visc_table: wp.array(dtype=float)):
-    """Eq. 8 per unit mass, the wall moving at ``relative_v`` against the particle of density rho."""
-    return (p.viscosity / rho * lookup_wall_table(visc_table, d, p.wall_table_inv_step)) * relative_v
-
-
-@wp.func
-def wall_pressure(
-    p: FluidParams, d: float, n: wp.vec3, rho: float, pressure: float, press_table: wp.array(dtype=float)
-):
-    """Pressure of the wall's virtual particles mirrored from the particle (p_j = p_i, rho_j = rho_i), per unit mass."""
-    return (pressure / (rho * rho) * lookup_wall_table(press_table, d, p.wall_table_inv_step)) * n
-
-
-@wp.func
-def eval_wall_contact_acceleration(
-    p: FluidParams,
-    d: float,
-    n: wp.vec3,
-    relative_v: wp.vec3,
-    reduced_mass: float,
-    particle_mass: float,
-    rho: float,
-    pressure: float,
-    visc_table: wp.array(dtype=float),
-    press_table: wp.array(dtype=float),
-):
-    """A particle's acceleration [m/s^2] from a moving wall (a cloth's contact point) at distance d [m] along the unit
-    normal n: eq. 7's penalty with the pair's ``reduced_mass`` [kg] on the particle of ``particle_mass`` [kg], eq. 8
-    and the wall pressure; ``relative_v`` is the wall's velocity minus the particle's [m/s]. Nearer than the rest
-    spacing the particle is in contact, which eq. 7 resolves: the wall pressure is read at the spacing, as the sheet's
-    wall density is (``compute_fluid_density``)."""
-    f = reduced_mass * wall_penalty(p, d, n, wp.dot(relative_v, n))
-    a = wall_viscosity(p, d, relative_v, rho, visc_table)
-    a += wall_pressure(p, wp.max(d, p.spacing), n, rho, pressure, press_table)
-    return f / particle_mass + a
-
-
-@wp.func
-def box_wall_acceleration(
-    p: FluidParams,
-    x: wp.vec3,
-    v: wp.vec3,
-    rho: float,
-    pressure: float,
-    visc_table: wp.array(dtype=float),
-    press_table: wp.array(dtype=float),
-):
-    a = wp.vec3(0.0)
-    for k in range(3):
-        n = wp.vec3(0.0)
-        n[k] = 1.0
-        d_lo = x[k] - p.domain_lower[k]
-        if d_lo < p.h:
-            a += wall_penalty(p, d_lo, n, -v[k]) + wall_viscosity(p, d_lo, -v, rho, visc_table)
-            a += wall_pressure(p, d_lo, n, rho, pressure, press_table)
-        d_hi = p.domain_upper[k] - x[k]
-        if d_hi < p.h:
-            a += wall_penalty(p, d_hi, -n, v[k]) + wall_viscosity(p, d_hi, -v, rho, visc_table)
-            a += wall_pressure(p, d_hi, -n, rho, pressure, press_table)
-    return a
-
-
-@wp.func
-def tait_pressure(p: FluidParams, rho: float):
-    r = rho / p.rest_density
-    r2 = r * r
-    r7 = r2 * r2 * r2 * r
-    return wp.max(p.stiffness * (r7 - 1.0), 0.0)
 
 
 @wp.kernel
@@ -199,13 +57,11 @@ def compute_fluid_density(
     rho = p.particle_mass * kernel_sum + box_wall_density(p, xi, wall_density_table)
     d_cloth = fluid_cloth_distance[i]
     # the sheet's wall table stands for the fluid beyond it, seen from the particle's kept side; one that has leaked
-    # (d < 0) is in that fluid, whose particles it already sums: read at d = 0 the table doubled a leaked slab's density
-    # (tests/test_coupling_exact.py), and in an experiment on fold at 65,536 particles such a particle at 1.5 rho0 was
-    # thrown off at 13 m/s.
-    # Nearer than the rest spacing a particle is in contact with the sheet, which eq. 7 resolves; the table is read at
-    # the spacing there, the fluid's own layering at rest. Read at d, the virtual layer's overlap (810 kg/m^3 at d = 0
-    # against 195 at the spacing) raised particles that a moving sheet pressed to 0.01-0.1 h to 1.25-1.65 rho0, and
-    # Tait's pressure threw them off (fold at 16,384 particles: 3-12 m/s gained in one step, the sheet at 3-4 m/s).
+    # (d < 0) is in that fluid, whose particles it already sums, so the table is not read for it (it would double a
+    # leaked slab's density). Nearer than the rest spacing a particle is in contact with the sheet, which eq. 7
+    # resolves; the table is read at the spacing there, the fluid's own layering at rest: read at d, the virtual
+    # layer's overlap would raise a particle a moving sheet presses close far above rho0, and Tait's pressure would
+    # throw it off.
     if d_cloth >= 0.0:
         rho += lookup_wall_table(wall_density_table, wp.max(d_cloth, p.spacing), p.wall_table_inv_step)
     fluid_density[i] = rho
