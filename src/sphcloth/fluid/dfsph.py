@@ -24,9 +24,8 @@ Two solvers iterate that update over the same neighbour loops (``eval_density_ch
 Both start from half their last step's stiffness (warm start; the stiffness arrays follow the particles through the cell
 sort). A warm start's pressure needs the gradients and the stiffness, not the velocities, so it is summed in a pass that
 reads the neighbours anyway: the divergence solver's in the density pass, the constant-density solver's in the
-non-pressure forces' (the same operations in the same order as a pass of its own, one pass fewer each: pour at 65,536
-particles, 20 frames in, 4-8 % less wall time a step, ``benchmarks/compare_revisions.py``; the states the same to the
-bit). Density and gradient are the cubic spline's (``sph_kernels.cubic_spline``), so that the predicted density change
+non-pressure forces' (the same operations in the same order as a pass of its own, one pass fewer each). Density and
+gradient are the cubic spline's (``sph_kernels.cubic_spline``), so that the predicted density change
 is the derivative of the density summed. Boundaries (``fluid.dfsph_boundary``) are Akinci-style virtual particles on the
 rest lattice behind each surface, summed into tables by distance: density and gradient for the box's planes, edges and
 corners, through the coupling's closest distance, normal and velocity per particle (``coupling.boundary``) for the
@@ -34,58 +33,15 @@ cloth, and each collider as a plane at its signed distance, moving with its surf
 pressure forces on the fluid; their reaction goes to the cloth's vertices (eq. 10-11) by the coupling's weights. The
 cloth yields to it within the solve: each iteration's reaction is given to the vertices as a velocity change (dt f w_c /
 m_c), which the next iteration's prediction sees in the cloth's velocity, and alpha counts the cloth's own motion (m
-|B_cloth|^2 sum_c w_c^2 / m_c). Taking the cloth for a wall at its start-of-step velocity instead, a vertex lighter than
-a particle got more than the particle's momentum and flung the fluid back (pour at 4,096 particles: 8-9 m/s from a 3.7
-m/s stream; now 3.7-4.2 m/s over 1 s, tests/test_dfsph.py for a light free sheet). Kernels: ``fluid.dfsph_kernels``. Wet
+|B_cloth|^2 sum_c w_c^2 / m_c): a cloth taken for a wall at its start-of-step velocity would give a vertex lighter than
+a particle more than the particle's momentum and fling the fluid back. Kernels: ``fluid.dfsph_kernels``. Wet
 cloth gives particles masses of their own (``coupling.wetting``): m_j enters each sum above, the factor's square term is
 m_i sum_j m_j |grad W_ij|^2, and the cloth's reaction is by the particle's mass.
 
 Solver: both solves are a projected, relaxed Jacobi iteration on the stiffness, k_i <- max(k_i + omega r_i alpha_i /
 dt^n, 0) with the two-sided residual r_i (the predicted compression or compression rate, negative where the fluid
 expands) and omega = ``RELAXATION``: a stiffness that overshoots comes back down within the step, and none is negative
-(no tension). Before this, increments came from max(r_i, 0) only, so no overshoot was ever taken back.
-
-Measured (tests/test_dfsph.py, the column at rest: 0.12 x 0.12 m, spacing 0.01 m, dt 2 ms, 0.001 Pa s):
-
-- the start on the lattice is not the rest state: the wall layer sinks from 1.0 to 0.6 spacings (SPlisHSPlasH's Akinci
-  boundary rests it at 0.8, its volume maps at 1.05), and at XSPH 0 the energy released keeps a mean speed of 76 mm/s
-  after 800 steps; at XSPH 0.01 16 mm/s, at 0.05 10 mm/s after 800 and 400 steps.
-- the column goes on compacting for seconds: under XSPH 0.1 its centre of mass sinks from 97.106 mm at 1 s to 97.073
-  from 3.4 s on. Measured after 1 s (as before), the potential energy still being released kept a mean speed of
-  8-9 mm/s at XSPH 0.01 with single particles at 30-90 mm/s; with XSPH 0 the total energy, kinetic plus potential,
-  stayed within its measuring noise while the kinetic grew tenfold, so that flow was released, not injected. It was
-  no smaller with the density solve converged to 0.002 %, no divergence solve, dt 1 ms, viscosity 0 or a quarter of g.
-- settled 4 s, then 1 s at XSPH 0.01: mean compression 0.0995-0.0999 %, dp/dz 0.98-1.10 rho0 g, a mean speed of 1.0-1.3
-  mm/s (0.35-0.8 more than 2 spacings below the surface), but single particles reach 17-32 mm/s, at or near the free
-  surface mostly, above "every speed below 1 % of sqrt(2 g H)" (17.7 mm/s; settled longer it holds, below). From the
-  same rest, 0.5 s at XSPH 0.02 keeps every particle below 14.7 mm/s, at 0.05 below 7.7; but over the whole second at
-  0.02 one reached 32.7 mm/s (``tools/dfsph_rest.py --settle 2000 --steps 2500 --fluid '{"xsph": 0.02}'``). Not the
-  solver's tolerance: settled and measured at ``max_density_error`` 1e-4 (108 iterations a step), single particles
-  reached 21.7 mm/s after 0.3 s and 31.3 after 0.4, the fastest in the wall layer rising along the wall near the
-  surface; and not the step: at dt 1 ms (twice the steps) the mean was 2.2-2.8 mm/s and single particles 18-42 mm/s.
-  Nor wall friction: XSPH against the box walls
-  too (at rest, c (rho_wall / rho0) (0 - v_i), settled and measured with it) left 1.7-2.3 mm/s mean and single particles
-  at 17-48 mm/s. The fluid near the walls stands in layers one spacing apart (the first at 0.6-0.75 spacings); the few
-  particles between layers are the fastest below the surface. Tried on the column settled 1 s, and no better: the
-  density solve two-sided where rho > 0.95 rho0 (a pull on particles next to a vacancy), and a kernel gradient held at
-  its largest value inside h / 3 (Thomas and Couchman 1992): the closest pairs went from 0.13-0.31 to 0.43-0.49
-  spacings, the speeds stayed.
-- what fed those speeds: the packing's potential energy, still released micrometres at a time after 4 s. The energy
-  budget over the second after a 4 s settle (``tools/dfsph_rest.py --settle 2000 --steps 2500 --energy``: each phase's
-  change of sum m v^2 / 2, summed over the steps): the potential m g z 11-43 uJ below its start at the ten snapshots (36
-  at the end, the centre of mass 1.6 um lower; a particle at 30 mm/s has 0.5 uJ), the divergence solve -1.1 uJ and XSPH
-  -22.4 uJ of work, the non-pressure forces with the density solve +30.5 (gravity's work on the sinking column). A
-  tighter divergence solve made it worse (``max_divergence_error`` 1e-6: up to 125 iterations, a mean of 1.6-3.5 mm/s
-  and single particles at 71.5). Settled longer under XSPH 0.1 the release dies out: over the second after 8 s the
-  largest speed was 16.9 mm/s, after 11, 12 and 13 s 9.6, 8.4 and 8.6 (after 12 s: mean 0.2-0.7 mm/s, the potential
-  within -18 to +9 uJ of its start, the column's breathing; divergence -0.85, XSPH -1.78, forces and density +3.22
-  uJ). tests/test_dfsph.py settles 12 s.
-- tried and left: twice k_i at the boundary (a balance at 1.0 spacings) with and without the boundary's pressure
-  extrapolated along gravity (``fluid.dfsph_boundary``): the column moved faster, without it 0.2-0.34 m/s mean and
-  single particles up to 1.9 m/s; unrelaxed
-  Jacobi (the iteration matrix D^-1 A reaches 2.69-2.75 on the rest lattice, ``tools/dfsph_column.py``).
-- SPlisHSPlasH 2.19's DFSPH (Akinci 2012 and Bender 2019 boundaries), a column of the same spacing in a 0.14 m box:
-  75-170 mm/s mean at 1e-6 m^2/s, so a DFSPH fluid at water's viscosity is not at rest there either.
+(no tension). The column at rest and what was tried on it are in benchmarks/RESULTS.md.
 
 Viscosity is the physical one (Müller's Laplacian with mu, the same loop as ``fluid.wcsph``) plus XSPH smoothing
 (Monaghan 1989) v_i += c sum_j (m / rho_j) (v_j - v_i) W_ij with c = ``xsph`` after each step; the divergence solve
@@ -104,6 +60,7 @@ import numpy as np
 import warp as wp
 
 from ..collision.shapes import collider_surface_speed
+from ..core.fluid_params import fluid_grid
 from ..coupling.boundary import (
     apply_cloth_pressure_impulse,
     compute_fluid_cloth_boundary,
@@ -111,7 +68,7 @@ from ..coupling.boundary import (
     eval_cloth_pressure_reaction,
 )
 from ..sph_kernels import cubic_spline_gradient_np, cubic_spline_np
-from .dfsph_boundary import BoundaryTables, compute_fluid_collider_boundary
+from .dfsph_boundary import BoundaryTables, DFSPHBoundary, compute_fluid_collider_boundary
 from .dfsph_kernels import (
     NEIGHBOUR_CAPACITY,
     apply_pressure_velocity,
@@ -131,7 +88,7 @@ MIN_DENSITY_ITERATIONS = 2
 WARM_START = 0.5
 RELAXATION = 0.5
 """omega of the projected Jacobi step k_i <- max(k_i + omega r_i alpha_i / dt^n, 0): the iteration matrix D^-1 A
-reaches 2.69-2.75 on the rest lattice, so omega = 1 diverges in its stiffest modes."""
+reaches beyond 2 on the rest lattice (``tools/dfsph_column.py``), so omega = 1 diverges in its stiffest modes."""
 PENALTY_DISTANCE = 0.5
 """eq. 7's eps as a share of the spacing under DFSPH (``core.walls.wall_penalty``)."""
 
@@ -146,8 +103,7 @@ class DFSPHSolver:
     non-pressure acceleration); the step's neighbour list, a count and ``NEIGHBOUR_CAPACITY`` slots of index and the
     gradient's scale s_ij (grad W_ij = s_ij (x_i - x_j): 388 B, more if a step needs more slots); and per cloth vertex
     the velocity the solvers' pressure has given it (12 B). The list makes an iteration a loop over the particle's own
-    neighbours with their gradients instead of a search of 27 cells, 85 % of whose points lie outside the support:
-    dam-break-water at 8,000 particles, 4 frames, 13.6 -> 4.1 s on the 2-core CPU, with the same iteration counts. The
+    neighbours with their gradients instead of a search of 27 cells, 85 % of whose points lie outside the support. The
     non-pressure forces and XSPH read the list too (the positions do not move before the integration), in the grid
     search's order, so their sums are the same to the bit. The neighbour passes launch over the active rows
     (``Simulator.fluid_rows``), so that a filling pour's empty rows do not leave a thread idle.
@@ -202,6 +158,8 @@ class DFSPHSolver:
         self.fluid_collider_gradient = wp.zeros(rows, dtype=wp.vec3, device=d)
         self.fluid_collider_flux = wp.zeros(rows, dtype=float, device=d)
         self.fluid_collider_acceleration = wp.zeros(rows, dtype=wp.vec3, device=d)
+        self.grid = fluid_grid(sim.fluid_grid)
+        self.fluid_boundary = self._boundary_struct()
         reach = float(np.linalg.norm(m.domain_upper - m.domain_lower))
         self.collider_speed = max((collider_surface_speed(c, reach) for c in m.colliders), default=0.0)
         # the boundaries' pressure holds the fluid at its rest distance; eq. 7's penalty stays only as a guard much
@@ -215,8 +173,29 @@ class DFSPHSolver:
         for e in m.emitters:
             self.max_speed = max(self.max_speed, e.speed)
 
-    def _colliders(self, *arrays):
-        return [int(self.sim.model.collider_count > 0), *arrays]
+    def _boundary_struct(self) -> DFSPHBoundary:
+        """The boundary arrays and tables the solver's kernels read, in one struct built once (its arrays are never
+        reallocated, so the CPU launcher's recorded launches stay valid)."""
+        sim, m = self.sim, self.sim.model
+        b = DFSPHBoundary()
+        b.wall_gradient = self.fluid_wall_gradient
+        b.cloth_distance = sim.fluid_cloth_distance
+        b.cloth_normal = self.fluid_cloth_normal
+        b.cloth_inv_mass = self.fluid_cloth_inv_mass
+        b.cloth_velocity = self.fluid_cloth_velocity_solved
+        b.has_colliders = int(m.collider_count > 0)
+        b.collider_density = self.fluid_collider_density
+        b.collider_gradient = self.fluid_collider_gradient
+        b.collider_flux = self.fluid_collider_flux
+        b.density_table = m.wall_density_table
+        b.gradient_table = m.wall_gradient_table
+        b.viscosity_table = m.wall_viscosity_table
+        b.pressure_table = m.wall_pressure_table
+        b.edge_density_table = m.wall_edge_density_table
+        b.edge_gradient_table = m.wall_edge_gradient_table
+        b.corner_table = self.boundary.corner
+        b.corner_inv_step = self.boundary.corner_inv_step
+        return b
 
     # -- time step ----------------------------------------------------------------------------------------------
     def stable_dt(self) -> float:
@@ -313,28 +292,19 @@ class DFSPHSolver:
         self.fluid_neighbour_scale = wp.zeros(n * capacity, dtype=float, device=d)
 
     def _compute_density_alpha(self, t):
-        sim, m = self.sim, self.sim.model
+        sim = self.sim
         sim.launcher.launch_rows(
             compute_dfsph_density,
             sim.fluid_rows(),
             inputs=[
                 sim.params,
-                *self._grid(),
+                self.grid,
                 t.fluid_active_count,
                 t.fluid_x,
                 sim.mass_shares(),
-                sim.fluid_cloth_distance,
-                self.fluid_cloth_normal,
-                self.fluid_cloth_inv_mass,
-                *self._colliders(self.fluid_collider_density, self.fluid_collider_gradient),
-                m.wall_density_table,
-                m.wall_gradient_table,
-                m.wall_edge_density_table,
-                m.wall_edge_gradient_table,
-                *self._corner(),
+                self.fluid_boundary,  # its box walls' gradient is written here
                 self.neighbour_capacity,
                 WARM_START,
-                sim.dt,
                 t.fluid_v,
                 self._spare[0],  # the last divergence stiffness, in cell order (``compute_density``)
             ],
@@ -342,7 +312,6 @@ class DFSPHSolver:
                 sim.fluid_density,
                 self.fluid_alpha,
                 sim.fluid_pressure,
-                self.fluid_wall_gradient,
                 *self._neighbours()[1:],
                 self.fluid_warm_velocity,
                 self.divergence_stiffness,
@@ -373,15 +342,9 @@ class DFSPHSolver:
                 sim.mass_shares(),
                 sim.fluid_density,
                 int(sim.coupling is not None),
-                m.wall_viscosity_table,
-                m.wall_pressure_table,
+                self.fluid_boundary,
                 WARM_START,
                 self.density_stiffness,
-                self.fluid_wall_gradient,
-                sim.fluid_cloth_distance,
-                self.fluid_cloth_normal,
-                *self._colliders(self.fluid_collider_gradient),
-                m.wall_gradient_table,
                 *self._neighbours(),
             ],
             outputs=[sim.fluid_acceleration, self.fluid_pressure_acceleration],
@@ -394,7 +357,8 @@ class DFSPHSolver:
                 sim.dt,
                 WARM_START,
                 sim.fluid_acceleration,
-                *self._colliders(self.fluid_collider_acceleration),
+                self.fluid_boundary.has_colliders,
+                self.fluid_collider_acceleration,
                 self.fluid_pressure_acceleration,
             ],
             outputs=[t.fluid_v, self.density_stiffness, self.stiffness_increment],
@@ -460,9 +424,6 @@ class DFSPHSolver:
         self.max_speed = math.sqrt(float(self.fluid_speed2.numpy()[:n].max(initial=0.0)))
 
     # -- helpers ------------------------------------------------------------------------------------------------
-    def _corner(self):
-        return [self.boundary.corner, self.boundary.corner_inv_step]
-
     def _neighbours(self):
         return [
             self.neighbour_capacity,
@@ -470,10 +431,6 @@ class DFSPHSolver:
             self.fluid_neighbour_index,
             self.fluid_neighbour_scale,
         ]
-
-    def _grid(self):
-        g = self.sim.fluid_grid
-        return [g.params, g.row_start, g.cell_offset]
 
     def _solve(self, t, mode: int, stiffness, tolerance: float, min_iterations: int):
         """From the warm start (applied with the density or the forces pass), Jacobi iterations until the mean error
@@ -492,7 +449,7 @@ class DFSPHSolver:
 
     def _eval(self, t, mode: int, stiffness):
         """The density change at the velocities so far: the increment of each stiffness and each particle's error."""
-        sim, m = self.sim, self.sim.model
+        sim = self.sim
         sim.launcher.launch_rows(
             eval_density_change,
             sim.fluid_rows(),
@@ -500,18 +457,12 @@ class DFSPHSolver:
                 sim.params,
                 t.fluid_active_count,
                 mode,
-                sim.dt,
                 t.fluid_x,
                 t.fluid_v,
                 sim.mass_shares(),
                 sim.fluid_density,
                 self.fluid_alpha,
-                self.fluid_wall_gradient,
-                sim.fluid_cloth_distance,
-                self.fluid_cloth_normal,
-                self.fluid_cloth_velocity_solved,
-                *self._colliders(self.fluid_collider_gradient, self.fluid_collider_flux),
-                m.wall_gradient_table,
+                self.fluid_boundary,
                 stiffness,
                 RELAXATION,
                 *self._neighbours(),
@@ -520,21 +471,16 @@ class DFSPHSolver:
         )
 
     def _apply(self, t, stiffness):
-        sim, m = self.sim, self.sim.model
+        sim = self.sim
         sim.launcher.launch_rows(
             apply_pressure_velocity,
             sim.fluid_rows(),
             inputs=[
                 sim.params,
                 t.fluid_active_count,
-                sim.dt,
                 t.fluid_x,
                 sim.mass_shares(),
-                self.fluid_wall_gradient,
-                sim.fluid_cloth_distance,
-                self.fluid_cloth_normal,
-                *self._colliders(self.fluid_collider_gradient),
-                m.wall_gradient_table,
+                self.fluid_boundary,
                 self.stiffness_increment,
                 *self._neighbours(),
             ],

@@ -3,10 +3,8 @@
 
 Per surface the tables give the density (eq. 9, ``wall_tables``) and the gradient sum_b m grad W_ib
 (``wall_tables.compute_wall_gradient_table``). The boundary's pressure mirrors the particle's own
-(``core.walls.BOUNDARY_PRESSURE``). A hydrostatic extrapolation of it along gravity (Band, Gissler and Teschner 2018, "Pressure
-boundaries for implicit incompressible SPH", with the gravity term only: k_b = k_i + g . (x_b - x_i) / M_bulk, from
-the moment tensor sum_b m grad W_ib (x_b - x_i)^T of each surface) was tried with twice the particle's stiffness and
-left the column moving faster (the notes of ``fluid.dfsph``); it was removed with its moment tables.
+(``core.walls.BOUNDARY_PRESSURE``), with no extrapolation along gravity: the one tried moved the column at rest faster
+(benchmarks/RESULTS.md).
 
 The box sums the six planes, takes back each edge's quarter space (counted twice by its two planes) and adds each
 corner's octant back (counted three times by the planes, taken back three times by the edges): inclusion-exclusion
@@ -38,6 +36,42 @@ from ..wall_tables import lookup_edge_table, lookup_wall_table
 CORNER_TABLE_SIZE = 24
 """Samples per axis of the corner tables over [0, h]: the octant's contribution is small (a few per cent of W(0) at
 its nearest), so a coarse table is enough."""
+
+
+@wp.struct
+class DFSPHBoundary:
+    """The boundaries of the DFSPH solve: per particle (capacity rows) what the step's density pass and the coupling
+    leave for its iterations, and the tables by distance they read. Built once (``DFSPHSolver``); the cloth's arrays
+    are stubs of one row without cloth, the colliders' without colliders."""
+
+    wall_gradient: wp.array(dtype=wp.vec3)
+    """The box walls' sum_b Psi_b grad W_ib [kg/m^4] (``compute_dfsph_density``)."""
+    cloth_distance: wp.array(dtype=float)
+    """Distance [m] to the closest cloth point, FAR where none is within reach (the coupling's)."""
+    cloth_normal: wp.array(dtype=wp.vec3)
+    """The cloth's unit normal towards the particle (``coupling.boundary.compute_fluid_cloth_boundary``)."""
+    cloth_inv_mass: wp.array(dtype=float)
+    """sum_c w_c^2 / m_c [1/kg] of the closest point's vertices: how the cloth yields to the particle's pressure."""
+    cloth_velocity: wp.array(dtype=wp.vec3)
+    """The cloth's velocity [m/s] at the closest point with what the solvers' pressure has given it so far."""
+    has_colliders: int
+    collider_density: wp.array(dtype=float)
+    """The colliders' boundary density [kg/m^3] (``compute_fluid_collider_boundary``)."""
+    collider_gradient: wp.array(dtype=wp.vec3)
+    """The colliders' sum_b Psi_b grad W_ib [kg/m^4]."""
+    collider_flux: wp.array(dtype=float)
+    """The colliders' B . v_b [kg/(m^3 s)], with each one's surface velocity."""
+    density_table: wp.array(dtype=float)
+    gradient_table: wp.array(dtype=float)
+    viscosity_table: wp.array(dtype=float)
+    pressure_table: wp.array(dtype=float)
+    """A plane wall's density, gradient, viscosity and pressure tables by distance (``wall_tables``)."""
+    edge_density_table: wp.array2d(dtype=float)
+    edge_gradient_table: wp.array2d(dtype=float)
+    """An edge's overlap of its two planes (``wall_tables.compute_edge_tables``)."""
+    corner_table: wp.array4d(dtype=float)
+    corner_inv_step: float
+    """A corner's octant (``compute_corner_tables``) and its samples per metre [1/m]."""
 
 
 # -- tables (numpy, built once) ---------------------------------------------------------------------------------------
@@ -89,18 +123,10 @@ def lookup_corner_table(
 
 
 @wp.func
-def cloth_normal_at(fluid_cloth_normal: wp.array(dtype=wp.vec3), i: int, cloth_distance: float):
-    """The cloth's normal at particle i, zero where no cloth is within reach (the array may then be a stub)."""
-    if cloth_distance < FAR:
-        return fluid_cloth_normal[i]
-    return wp.vec3(0.0)
-
-
-@wp.func
-def collider_gradient_at(has_colliders: int, fluid_collider_gradient: wp.array(dtype=wp.vec3), i: int):
+def collider_gradient_at(b: DFSPHBoundary, i: int):
     """The colliders' boundary gradient at particle i [kg/m^4], zero without colliders (the array is then a stub)."""
-    if has_colliders != 0:
-        return fluid_collider_gradient[i]
+    if b.has_colliders != 0:
+        return b.collider_gradient[i]
     return wp.vec3(0.0)
 
 
@@ -171,14 +197,29 @@ def box_gradient(
 
 
 @wp.func
-def add_cloth_gradient(
-    p: FluidParams, g: wp.vec3, cloth_distance: float, cloth_normal: wp.vec3, gradient_table: wp.array(dtype=float)
-):
-    """``g`` with the cloth's sum_b Psi_b grad W_ib [kg/m^4] added, -grad_wall(d) n (n towards the particle), where
-    the cloth is within reach."""
-    if cloth_distance < FAR:
-        return g - lookup_wall_table(gradient_table, cloth_distance, p.wall_table_inv_step) * cloth_normal
+def add_cloth_gradient(p: FluidParams, b: DFSPHBoundary, i: int, g: wp.vec3):
+    """``g`` with the cloth's sum_b Psi_b grad W_ib [kg/m^4] at particle i added, -grad_wall(d) n (n towards the
+    particle), where the cloth is within reach (the cloth's arrays may else be stubs)."""
+    d = b.cloth_distance[i]
+    if d < FAR:
+        return g - lookup_wall_table(b.gradient_table, d, p.wall_table_inv_step) * b.cloth_normal[i]
     return g
+
+
+@wp.func
+def add_boundary_density_change(p: FluidParams, b: DFSPHBoundary, i: int, v: wp.vec3, change: float):
+    """``change`` with the boundaries' sum_b Psi_b (v_i - v_b) . grad W_ib [kg/(m^3 s)] added for particle i at
+    velocity v [m/s]: the walls are at rest; the cloth moves at its velocity at the closest point, with what the
+    solvers' pressure has given it so far (``coupling.boundary.apply_cloth_pressure_impulse``); the colliders' B . v_b
+    was summed per collider with its own surface velocity (``compute_fluid_collider_boundary``)."""
+    total = change + wp.dot(v, b.wall_gradient[i])
+    d = b.cloth_distance[i]
+    if d < FAR:
+        cloth = -lookup_wall_table(b.gradient_table, d, p.wall_table_inv_step) * b.cloth_normal[i]
+        total += wp.dot(v - b.cloth_velocity[i], cloth)
+    if b.has_colliders != 0:
+        total += wp.dot(v, b.collider_gradient[i]) - b.collider_flux[i]
+    return total
 
 
 @wp.kernel

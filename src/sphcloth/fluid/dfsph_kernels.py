@@ -4,19 +4,19 @@ integration. Gather kernels writing their own row only, so all but the cloth rea
 
 import warp as wp
 
-from ..core.fluid_params import FluidParams, neighbor_mass_share
+from ..core.fluid_params import FluidGrid, FluidParams, fluid_neighbor_spans, neighbor_mass_share
 from ..core.walls import BOUNDARY_PRESSURE, box_wall_acceleration
 from ..coupling.boundary import compute_fluid_cloth_boundary, compute_fluid_cloth_velocity
 from ..coupling.harada2007 import FAR
-from ..grid import GridParams, grid_cell_coord, grid_neighbor_spans
 from ..parallel import LIGHT_SPLIT_ROWS, row_kernel
 from ..sph_kernels import cubic_spline, cubic_spline_gradient_scale, viscosity_laplacian
 from ..wall_tables import lookup_wall_table
 from .dfsph_boundary import (
+    DFSPHBoundary,
+    add_boundary_density_change,
     add_cloth_gradient,
     box_density,
     box_gradient,
-    cloth_normal_at,
     collider_gradient_at,
     compute_fluid_collider_boundary,
 )
@@ -38,47 +38,37 @@ def mass_gradient(p: FluidParams, share_j: float, scale: float, r: wp.vec3):
 
 
 @wp.func
-def boundary_pressure_acceleration(
-    k_i: float, walls_cloth: wp.vec3, has_colliders: int, fluid_collider_gradient: wp.array(dtype=wp.vec3), i: int
-):
+def boundary_pressure_acceleration(k_i: float, walls_cloth: wp.vec3, boundary: DFSPHBoundary, i: int):
     """The boundaries' share of the module's a_i for stiffness k_i [m/s^2 is -this]: BOUNDARY_PRESSURE k_i (B_walls
     + B_cloth + B_colliders), with ``walls_cloth`` = B_walls + B_cloth (``add_cloth_gradient``); one expression for
     every pass that applies a stiffness (``apply_pressure_velocity``, and the warm starts in ``compute_dfsph_density``
     and ``eval_dfsph_forces``), so that they agree to the bit."""
-    return (BOUNDARY_PRESSURE * k_i) * (walls_cloth + collider_gradient_at(has_colliders, fluid_collider_gradient, i))
+    return (BOUNDARY_PRESSURE * k_i) * (walls_cloth + collider_gradient_at(boundary, i))
+
+
+@wp.func
+def stored_boundary_pressure_acceleration(p: FluidParams, boundary: DFSPHBoundary, i: int, k_i: float):
+    """``boundary_pressure_acceleration`` with the box walls' gradient the density pass stored."""
+    walls_cloth = add_cloth_gradient(p, boundary, i, boundary.wall_gradient[i])
+    return boundary_pressure_acceleration(k_i, walls_cloth, boundary, i)
 
 
 @wp.kernel
 def compute_dfsph_density(
     index_offset: int,
     p: FluidParams,
-    grid: GridParams,
-    row_start: wp.array(dtype=int),
-    cell_offset: wp.array(dtype=wp.uint16),
+    grid: FluidGrid,
     active_count: wp.array(dtype=int),
     fluid_x: wp.array(dtype=wp.vec3),
     fluid_mass_share: wp.array(dtype=float),
-    fluid_cloth_distance: wp.array(dtype=float),
-    fluid_cloth_normal: wp.array(dtype=wp.vec3),
-    fluid_cloth_inv_mass: wp.array(dtype=float),
-    has_colliders: int,
-    fluid_collider_density: wp.array(dtype=float),
-    fluid_collider_gradient: wp.array(dtype=wp.vec3),
-    wall_density_table: wp.array(dtype=float),
-    wall_gradient_table: wp.array(dtype=float),
-    wall_edge_density_table: wp.array2d(dtype=float),
-    wall_edge_gradient_table: wp.array2d(dtype=float),
-    corner_table: wp.array4d(dtype=float),
-    corner_inv_step: float,
+    boundary: DFSPHBoundary,
     neighbour_capacity: int,
     warm: float,
-    dt: float,
     fluid_v: wp.array(dtype=wp.vec3),
     fluid_stiffness: wp.array(dtype=float),
     fluid_density: wp.array(dtype=float),
     fluid_alpha: wp.array(dtype=float),
     fluid_pressure: wp.array(dtype=float),
-    fluid_wall_gradient: wp.array(dtype=wp.vec3),
     fluid_neighbour_count: wp.array(dtype=int),
     fluid_neighbour_index: wp.array(dtype=int),
     fluid_neighbour_scale: wp.array(dtype=float),
@@ -88,7 +78,7 @@ def compute_dfsph_density(
 ):
     """Density [kg/m^3] (cubic spline, walls, cloth, colliders) and the DFSPH factor alpha [m^8/kg^2]; the pressure
     the coupling applies at the cloth is zero (the solvers apply it). The cloth yields to the pressure on it: the factor
-    counts the density change of the cloth's own motion, m |B_cloth|^2 / m_cloth (``fluid_cloth_inv_mass``).
+    counts the density change of the cloth's own motion, m |B_cloth|^2 / m_cloth (``boundary.cloth_inv_mass``).
 
     Particles of masses of their own (wet cloth, ``fluid_mass_share`` m_j / m0): rho_i = sum_j m_j W_ij, and the
     factor's sum_j |m_j grad W_ij|^2 becomes m_i sum_j m_j |grad W_ij|^2 (the density change of i's own stiffness,
@@ -96,10 +86,11 @@ def compute_dfsph_density(
 
     With them, each particle's neighbours j != i and the scale s_ij of grad W_ij = s_ij (x_i - x_j) [1/m^5], up to
     ``neighbour_capacity`` in row i's slots, and their count (all of them, so the caller sees a list that
-    overflowed), and the box walls' gradient sum_b Psi_b grad W_ib [kg/m^4]: the positions do not change until the
-    step's integration, so the solvers' iterations read these instead of searching the grid and the wall tables
-    again. The passes form m_j grad W_ij from s_ij and the positions (``neighbour_gradient``) with the same
-    operations as here, so their sums are the same to the bit as with the vector stored, in half the list's bytes.
+    overflowed), and the box walls' gradient sum_b Psi_b grad W_ib [kg/m^4] into ``boundary.wall_gradient``: the
+    positions do not change until the step's integration, so the solvers' iterations read these instead of searching
+    the grid and the wall tables again. The passes form m_j grad W_ij from s_ij and the positions
+    (``neighbour_gradient``) with the same operations as here, so their sums are the same to the bit as with the vector
+    stored, in half the list's bytes.
 
     And the divergence solver's warm start, which needs these gradients and not the velocities: the increment k_i =
     ``warm`` times the last step's stiffness (``fluid_stiffness``, in cell order), which becomes the stiffness
@@ -117,7 +108,6 @@ def compute_dfsph_density(
         return
     xi = fluid_x[i]
     h2 = p.h * p.h
-    c = grid_cell_coord(grid, xi)
     kernel_sum = float(0.0)
     gradient_sum = wp.vec3(0.0)
     gradient_square_sum = float(0.0)
@@ -126,7 +116,7 @@ def compute_dfsph_density(
     share_i = neighbor_mass_share(p, fluid_mass_share, i)
     k_i = warm * fluid_stiffness[i]
     a = wp.vec3(0.0)
-    begin, end = grid_neighbor_spans(grid, row_start, cell_offset, c)
+    begin, end = fluid_neighbor_spans(grid, xi)
     for k in range(9):
         for j in range(begin[k], end[k]):
             r = xi - fluid_x[j]
@@ -147,28 +137,29 @@ def compute_dfsph_density(
                     fluid_neighbour_scale[base + count] = scale
                 count += 1
     fluid_neighbour_count[i] = count
-    d_cloth = fluid_cloth_distance[i]
+    d_cloth = boundary.cloth_distance[i]
     rho = p.particle_mass * kernel_sum + box_density(
-        p, xi, wall_density_table, wall_edge_density_table, corner_table, corner_inv_step
+        p, xi, boundary.density_table, boundary.edge_density_table, boundary.corner_table, boundary.corner_inv_step
     )
-    rho += lookup_wall_table(wall_density_table, d_cloth, p.wall_table_inv_step)
-    n_cloth = cloth_normal_at(fluid_cloth_normal, i, d_cloth)
-    walls = box_gradient(p, xi, wall_gradient_table, wall_edge_gradient_table, corner_table, corner_inv_step)
-    fluid_wall_gradient[i] = walls
-    boundary = add_cloth_gradient(p, walls, d_cloth, n_cloth, wall_gradient_table)
-    a -= boundary_pressure_acceleration(k_i, boundary, has_colliders, fluid_collider_gradient, i)
-    fluid_v_out[i] = fluid_v[i] + dt * a
+    rho += lookup_wall_table(boundary.density_table, d_cloth, p.wall_table_inv_step)
+    walls = box_gradient(
+        p, xi, boundary.gradient_table, boundary.edge_gradient_table, boundary.corner_table, boundary.corner_inv_step
+    )
+    boundary.wall_gradient[i] = walls
+    b_i = add_cloth_gradient(p, boundary, i, walls)
+    a -= boundary_pressure_acceleration(k_i, b_i, boundary, i)
+    fluid_v_out[i] = fluid_v[i] + p.dt * a
     fluid_stiffness_out[i] = 0.0 + k_i
     stiffness_increment[i] = k_i
-    if has_colliders != 0:
-        rho += fluid_collider_density[i]
-        boundary += fluid_collider_gradient[i]
-    # the boundary's pressure is mirrored (2 k_i, see the module notes), so its share of the factor is too
-    mirrored = wp.dot(gradient_sum + BOUNDARY_PRESSURE * boundary, gradient_sum + boundary)
+    if boundary.has_colliders != 0:
+        rho += boundary.collider_density[i]
+        b_i += boundary.collider_gradient[i]
+    # the boundary acts with BOUNDARY_PRESSURE k_i (see the module notes), so its share of the factor does too
+    mirrored = wp.dot(gradient_sum + BOUNDARY_PRESSURE * b_i, gradient_sum + b_i)
     denominator = wp.max(mirrored, 0.0) + gradient_square_sum
     if d_cloth < FAR:
-        cloth = lookup_wall_table(wall_gradient_table, d_cloth, p.wall_table_inv_step)
-        denominator += share_i * p.particle_mass * BOUNDARY_PRESSURE * fluid_cloth_inv_mass[i] * cloth * cloth
+        cloth = lookup_wall_table(boundary.gradient_table, d_cloth, p.wall_table_inv_step)
+        denominator += share_i * p.particle_mass * BOUNDARY_PRESSURE * boundary.cloth_inv_mass[i] * cloth * cloth
     alpha = float(0.0)
     if denominator > 0.0:
         alpha = 1.0 / denominator
@@ -195,20 +186,12 @@ def eval_density_change(
     p: FluidParams,
     active_count: wp.array(dtype=int),
     mode: int,
-    dt: float,
     fluid_x: wp.array(dtype=wp.vec3),
     fluid_v: wp.array(dtype=wp.vec3),
     fluid_mass_share: wp.array(dtype=float),
     fluid_density: wp.array(dtype=float),
     fluid_alpha: wp.array(dtype=float),
-    fluid_wall_gradient: wp.array(dtype=wp.vec3),
-    fluid_cloth_distance: wp.array(dtype=float),
-    fluid_cloth_normal: wp.array(dtype=wp.vec3),
-    fluid_cloth_velocity: wp.array(dtype=wp.vec3),
-    has_colliders: int,
-    fluid_collider_gradient: wp.array(dtype=wp.vec3),
-    fluid_collider_flux: wp.array(dtype=float),
-    wall_gradient_table: wp.array(dtype=float),
+    boundary: DFSPHBoundary,
     fluid_stiffness: wp.array(dtype=float),
     relaxation: float,
     neighbour_capacity: int,
@@ -234,27 +217,18 @@ def eval_density_change(
         j = fluid_neighbour_index[base + s]
         g = neighbour_gradient(p, fluid_x, fluid_mass_share, xi, j, fluid_neighbour_scale[base + s])
         change += wp.dot(vi - fluid_v[j], g)
-    d_cloth = fluid_cloth_distance[i]
-    # the walls are at rest; the cloth moves at its velocity at the closest point, with what the solvers' pressure
-    # has given it so far (``coupling.boundary.apply_cloth_pressure_impulse``)
-    change += wp.dot(vi, fluid_wall_gradient[i])
-    if d_cloth < FAR:
-        cloth = -lookup_wall_table(wall_gradient_table, d_cloth, p.wall_table_inv_step) * fluid_cloth_normal[i]
-        change += wp.dot(vi - fluid_cloth_velocity[i], cloth)
-    if has_colliders != 0:
-        # (v_i - v_b) . B summed over the colliders: B . v_b was summed per collider with its own surface velocity
-        change += wp.dot(vi, fluid_collider_gradient[i]) - fluid_collider_flux[i]
+    change = add_boundary_density_change(p, boundary, i, vi, change)
     rho = fluid_density[i]
     k_i = fluid_stiffness[i]
     if mode == 0:
         residual = change
         if rho < DIVERGENCE_MIN_DENSITY * p.rest_density:
             residual = 0.0
-        stiffness_increment[i] = wp.max(k_i + relaxation * residual * fluid_alpha[i] / dt, 0.0) - k_i
-        fluid_error[i] = wp.max(residual, 0.0) * dt / p.rest_density
+        stiffness_increment[i] = wp.max(k_i + relaxation * residual * fluid_alpha[i] / p.dt, 0.0) - k_i
+        fluid_error[i] = wp.max(residual, 0.0) * p.dt / p.rest_density
     else:
-        residual = rho + dt * change - p.rest_density
-        stiffness_increment[i] = wp.max(k_i + relaxation * residual * fluid_alpha[i] / (dt * dt), 0.0) - k_i
+        residual = rho + p.dt * change - p.rest_density
+        stiffness_increment[i] = wp.max(k_i + relaxation * residual * fluid_alpha[i] / (p.dt * p.dt), 0.0) - k_i
         fluid_error[i] = wp.max(residual, 0.0) / p.rest_density
 
 
@@ -263,15 +237,9 @@ def apply_pressure_velocity(
     index_offset: int,
     p: FluidParams,
     active_count: wp.array(dtype=int),
-    dt: float,
     fluid_x: wp.array(dtype=wp.vec3),
     fluid_mass_share: wp.array(dtype=float),
-    fluid_wall_gradient: wp.array(dtype=wp.vec3),
-    fluid_cloth_distance: wp.array(dtype=float),
-    fluid_cloth_normal: wp.array(dtype=wp.vec3),
-    has_colliders: int,
-    fluid_collider_gradient: wp.array(dtype=wp.vec3),
-    wall_gradient_table: wp.array(dtype=float),
+    boundary: DFSPHBoundary,
     stiffness_increment: wp.array(dtype=float),
     neighbour_capacity: int,
     fluid_neighbour_count: wp.array(dtype=int),
@@ -292,11 +260,8 @@ def apply_pressure_velocity(
         j = fluid_neighbour_index[base + s]
         g = neighbour_gradient(p, fluid_x, fluid_mass_share, xi, j, fluid_neighbour_scale[base + s])
         a -= (ki + stiffness_increment[j]) * g
-    d_cloth = fluid_cloth_distance[i]
-    n_cloth = cloth_normal_at(fluid_cloth_normal, i, d_cloth)
-    boundary = add_cloth_gradient(p, fluid_wall_gradient[i], d_cloth, n_cloth, wall_gradient_table)
-    a -= boundary_pressure_acceleration(ki, boundary, has_colliders, fluid_collider_gradient, i)
-    fluid_v[i] = fluid_v[i] + dt * a
+    a -= stored_boundary_pressure_acceleration(p, boundary, i, ki)
+    fluid_v[i] = fluid_v[i] + p.dt * a
     fluid_stiffness[i] = fluid_stiffness[i] + ki
 
 
@@ -389,16 +354,9 @@ def eval_dfsph_forces(
     fluid_mass_share: wp.array(dtype=float),
     fluid_density: wp.array(dtype=float),
     add_coupling: int,
-    wall_viscosity_table: wp.array(dtype=float),
-    wall_pressure_table: wp.array(dtype=float),
+    boundary: DFSPHBoundary,
     warm: float,
     fluid_stiffness: wp.array(dtype=float),
-    fluid_wall_gradient: wp.array(dtype=wp.vec3),
-    fluid_cloth_distance: wp.array(dtype=float),
-    fluid_cloth_normal: wp.array(dtype=wp.vec3),
-    has_colliders: int,
-    fluid_collider_gradient: wp.array(dtype=wp.vec3),
-    wall_gradient_table: wp.array(dtype=float),
     neighbour_capacity: int,
     fluid_neighbour_count: wp.array(dtype=int),
     fluid_neighbour_index: wp.array(dtype=int),
@@ -434,14 +392,11 @@ def eval_dfsph_forces(
         )
         a_pressure -= (k_i + warm * fluid_stiffness[j]) * mass_gradient(p, share, fluid_neighbour_scale[base + s], r)
     a = p.particle_mass * ((p.viscosity / rho_i) * a_viscous) + p.gravity
-    a += box_wall_acceleration(p, xi, vi, rho_i, 0.0, wall_viscosity_table, wall_pressure_table)
+    a += box_wall_acceleration(p, xi, vi, rho_i, 0.0, boundary.viscosity_table, boundary.pressure_table)
     if add_coupling != 0:
         a += fluid_acceleration[i]
     fluid_acceleration[i] = a
-    d_cloth = fluid_cloth_distance[i]
-    n_cloth = cloth_normal_at(fluid_cloth_normal, i, d_cloth)
-    boundary = add_cloth_gradient(p, fluid_wall_gradient[i], d_cloth, n_cloth, wall_gradient_table)
-    a_pressure -= boundary_pressure_acceleration(k_i, boundary, has_colliders, fluid_collider_gradient, i)
+    a_pressure -= stored_boundary_pressure_acceleration(p, boundary, i, k_i)
     fluid_pressure_acceleration[i] = a_pressure
 
 

@@ -43,9 +43,8 @@ def emitter_previous_time(step: int, dt: float, host_time: float, host_previous_
         return host_previous_time
     if step > 0:
         # the last step's time to the bit, so that every disc's release lies in exactly one step's (previous, t]:
-        # t - dt rounds apart from it in float32 and released a disc twice (drape at 65,536 particles, dt 1.5e-4:
-        # t = 0.08400001 passed layer 21, then t - dt = 0.084 at the next step fell back in layer 20, and the disc left
-        # again on top of itself; the stream blew up at 6-23 m/s)
+        # t - dt rounds apart from it in float32, and a disc whose release it puts back in the layer before leaves
+        # twice, on top of itself
         return float(step - 1) * dt
     return -1.0
 

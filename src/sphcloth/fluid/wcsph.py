@@ -20,9 +20,8 @@ The box walls use the paper's wall model, eq. 7-9 with the wall pressure that go
 
 import warp as wp
 
-from ..core.fluid_params import FluidParams, neighbor_mass_share
+from ..core.fluid_params import FluidGrid, FluidParams, fluid_grid, fluid_neighbor_spans, neighbor_mass_share
 from ..core.walls import box_wall_acceleration, box_wall_density, tait_pressure
-from ..grid import GridParams, grid_cell_coord, grid_neighbor_spans
 from ..sph_kernels import poly6, spiky_gradient, viscosity_laplacian
 from ..wall_tables import lookup_wall_table
 
@@ -31,9 +30,7 @@ from ..wall_tables import lookup_wall_table
 def compute_fluid_density(
     index_offset: int,
     p: FluidParams,
-    grid: GridParams,
-    row_start: wp.array(dtype=int),
-    cell_offset: wp.array(dtype=wp.uint16),
+    grid: FluidGrid,
     active_count: wp.array(dtype=int),
     fluid_x: wp.array(dtype=wp.vec3),
     fluid_mass_share: wp.array(dtype=float),
@@ -47,9 +44,8 @@ def compute_fluid_density(
         return
     xi = fluid_x[i]
     h2 = p.h * p.h
-    c = grid_cell_coord(grid, xi)
     kernel_sum = float(0.0)
-    begin, end = grid_neighbor_spans(grid, row_start, cell_offset, c)
+    begin, end = fluid_neighbor_spans(grid, xi)
     for k in range(9):
         for j in range(begin[k], end[k]):
             r = xi - fluid_x[j]
@@ -72,9 +68,7 @@ def compute_fluid_density(
 def eval_fluid_forces(
     index_offset: int,
     p: FluidParams,
-    grid: GridParams,
-    row_start: wp.array(dtype=int),
-    cell_offset: wp.array(dtype=wp.uint16),
+    grid: FluidGrid,
     active_count: wp.array(dtype=int),
     fluid_x: wp.array(dtype=wp.vec3),
     fluid_v: wp.array(dtype=wp.vec3),
@@ -96,10 +90,9 @@ def eval_fluid_forces(
     rho_i = fluid_density[i]
     p_i_over_rho2 = fluid_pressure[i] / (rho_i * rho_i)
     h2 = p.h * p.h
-    c = grid_cell_coord(grid, xi)
     a_pressure = wp.vec3(0.0)
     a_viscous = wp.vec3(0.0)
-    begin, end = grid_neighbor_spans(grid, row_start, cell_offset, c)
+    begin, end = fluid_neighbor_spans(grid, xi)
     for k in range(9):
         for j in range(begin[k], end[k]):
             r = xi - fluid_x[j]
@@ -170,13 +163,10 @@ class WCSPHSolver:
 
     def __init__(self, sim):
         self.sim = sim
+        self.grid = fluid_grid(sim.fluid_grid)
 
     def stable_dt(self) -> float:
         return self.sim.model.dt
-
-    def _grid(self):
-        g = self.sim.fluid_grid
-        return [g.params, g.row_start, g.cell_offset]
 
     def compute_density(self, t):
         sim, m = self.sim, self.sim.model
@@ -185,7 +175,7 @@ class WCSPHSolver:
             sim.fluid_rows(),
             inputs=[
                 sim.params,
-                *self._grid(),
+                self.grid,
                 t.fluid_active_count,
                 t.fluid_x,
                 sim.mass_shares(),
@@ -205,7 +195,7 @@ class WCSPHSolver:
             sim.fluid_rows(),
             inputs=[
                 sim.params,
-                *self._grid(),
+                self.grid,
                 t.fluid_active_count,
                 t.fluid_x,
                 t.fluid_v,
