@@ -372,14 +372,7 @@ class DFSPHSolver:
                 eval_cloth_pressure_reaction,
                 sim.fluid_rows(),
                 inputs=[
-                    sim.params,
-                    sim.masses(t),
-                    m.wall_table_inv_step,
-                    t.fluid_active_count,
-                    sim.fluid_cloth_distance,
-                    t.fluid_cloth_side,
-                    self.fluid_cloth_normal,
-                    self.fluid_cloth_weights,
+                    *self._cloth_reaction(t),
                     self.divergence_stiffness,
                     self.density_stiffness,
                     m.wall_gradient_table,
@@ -424,6 +417,22 @@ class DFSPHSolver:
         self.max_speed = math.sqrt(float(self.fluid_speed2.numpy()[:n].max(initial=0.0)))
 
     # -- helpers ------------------------------------------------------------------------------------------------
+    def _cloth_reaction(self, t, *dt) -> list:
+        """The arguments the coupling's pressure reaction kernels begin with (``coupling.boundary``): constants,
+        masses, the tables' step, ``dt`` where given, and the particles' contact with the cloth."""
+        sim = self.sim
+        return [
+            sim.params,
+            sim.masses(t),
+            sim.model.wall_table_inv_step,
+            *dt,
+            t.fluid_active_count,
+            sim.fluid_cloth_distance,
+            t.fluid_cloth_side,
+            self.fluid_cloth_normal,
+            self.fluid_cloth_weights,
+        ]
+
     def _neighbours(self):
         return [
             self.neighbour_capacity,
@@ -497,15 +506,7 @@ class DFSPHSolver:
                 apply_cloth_pressure_impulse,
                 sim.fluid_rows(),
                 inputs=[
-                    sim.params,
-                    sim.masses(t),
-                    m.wall_table_inv_step,
-                    sim.dt,
-                    t.fluid_active_count,
-                    sim.fluid_cloth_distance,
-                    t.fluid_cloth_side,
-                    self.fluid_cloth_normal,
-                    self.fluid_cloth_weights,
+                    *self._cloth_reaction(t, sim.dt),
                     self.stiffness_increment,
                     m.wall_gradient_table,
                     m.cloth_tri,

@@ -168,20 +168,16 @@ class WCSPHSolver:
     def stable_dt(self) -> float:
         return self.sim.model.dt
 
+    def _neighbour_pass(self, t) -> list:
+        """The arguments both neighbour passes begin with: constants, grid, active count, positions."""
+        return [self.sim.params, self.grid, t.fluid_active_count, t.fluid_x]
+
     def compute_density(self, t):
         sim, m = self.sim, self.sim.model
         sim.launcher.launch_rows(
             compute_fluid_density,
             sim.fluid_rows(),
-            inputs=[
-                sim.params,
-                self.grid,
-                t.fluid_active_count,
-                t.fluid_x,
-                sim.mass_shares(),
-                sim.fluid_cloth_distance,
-                m.wall_density_table,
-            ],
+            inputs=[*self._neighbour_pass(t), sim.mass_shares(), sim.fluid_cloth_distance, m.wall_density_table],
             outputs=[sim.fluid_density, sim.fluid_pressure],
         )
 
@@ -194,10 +190,7 @@ class WCSPHSolver:
             eval_fluid_forces,
             sim.fluid_rows(),
             inputs=[
-                sim.params,
-                self.grid,
-                t.fluid_active_count,
-                t.fluid_x,
+                *self._neighbour_pass(t),
                 t.fluid_v,
                 sim.mass_shares(),
                 sim.fluid_density,
