@@ -261,16 +261,9 @@ class DFSPHSolver:
                     t.fluid_active_count,
                     t.fluid_x,
                     t.fluid_v,
-                    m.wall_density_table,
-                    m.wall_gradient_table,
-                    m.wall_viscosity_table,
+                    self.fluid_boundary,  # its collider density, gradient and flux are written here
                 ],
-                outputs=[
-                    self.fluid_collider_density,
-                    self.fluid_collider_gradient,
-                    self.fluid_collider_flux,
-                    self.fluid_collider_acceleration,
-                ],
+                outputs=[self.fluid_collider_acceleration],
             )
         self._compute_density_alpha(t)
         n = int(t.fluid_active_count.numpy()[0])

@@ -231,19 +231,15 @@ def compute_fluid_collider_boundary(
     active_count: wp.array(dtype=int),
     fluid_x: wp.array(dtype=wp.vec3),
     fluid_v: wp.array(dtype=wp.vec3),
-    wall_density_table: wp.array(dtype=float),
-    wall_gradient_table: wp.array(dtype=float),
-    wall_viscosity_table: wp.array(dtype=float),
-    fluid_collider_density: wp.array(dtype=float),
-    fluid_collider_gradient: wp.array(dtype=wp.vec3),
-    fluid_collider_flux: wp.array(dtype=float),
+    boundary: DFSPHBoundary,
     fluid_collider_acceleration: wp.array(dtype=wp.vec3),
 ):
     """The colliders as the pressure solvers' boundary at ``time`` [s] (the step's start): per particle their density
     [kg/m^3], gradient B = sum_b Psi_b grad W_ib [kg/m^4] and B . v_b [kg/(m^3 s)] with their surfaces' velocity v_b
-    (the density change is (v_i - v_b) . B), and the non-pressure acceleration [m/s^2] the fluid gets from them: eq.
-    7's penalty as the guard the box walls have (``fluid.dfsph.PENALTY_DISTANCE``) and eq. 8's wall viscosity, taken
-    at rho0 (a DFSPH fluid is within its density tolerance of it)."""
+    (the density change is (v_i - v_b) . B) into ``boundary``'s collider arrays, and the non-pressure acceleration
+    [m/s^2] the fluid gets from them: eq. 7's penalty as the guard the box walls have
+    (``fluid.dfsph.PENALTY_DISTANCE``) and eq. 8's wall viscosity, taken at rho0 (a DFSPH fluid is within its density
+    tolerance of it)."""
     i = wp.tid() + index_offset
     rho = float(0.0)
     gradient = wp.vec3(0.0)
@@ -257,17 +253,17 @@ def compute_fluid_collider_boundary(
             d, n = eval_collider_distance(c, time, x, p.h)
             if d < p.h:
                 surface_v = collider_surface_velocity(c, time, x)
-                g = -lookup_wall_table(wall_gradient_table, d, p.wall_table_inv_step) * n
-                rho += lookup_wall_table(wall_density_table, d, p.wall_table_inv_step)
+                g = -lookup_wall_table(boundary.gradient_table, d, p.wall_table_inv_step) * n
+                rho += lookup_wall_table(boundary.density_table, d, p.wall_table_inv_step)
                 gradient += g
                 flux += wp.dot(surface_v, g)
                 relative_v = surface_v - v
                 acceleration += wall_penalty(p, d, n, wp.dot(relative_v, n))
-                viscous = lookup_wall_table(wall_viscosity_table, d, p.wall_table_inv_step)
+                viscous = lookup_wall_table(boundary.viscosity_table, d, p.wall_table_inv_step)
                 acceleration += (p.viscosity / p.rest_density * viscous) * relative_v
-    fluid_collider_density[i] = rho
-    fluid_collider_gradient[i] = gradient
-    fluid_collider_flux[i] = flux
+    boundary.collider_density[i] = rho
+    boundary.collider_gradient[i] = gradient
+    boundary.collider_flux[i] = flux
     fluid_collider_acceleration[i] = acceleration
 
 
