@@ -26,6 +26,7 @@ from .cloth.xpbd import (
 )
 from .collision.cloth import ClothCollision, needs_cloth_collision
 from .collision.colliders import Colliders, compute_collider_density, solve_cloth_colliders, solve_fluid_colliders
+from .core.fluid_params import FluidParams
 from .coupling.exact import (
     compute_closest_cloth_point,
     compute_fluid_cloth_crossing,
@@ -47,7 +48,6 @@ from .coupling.wetting import (
 )
 from .fluid.emitter import apply_emitter, apply_emitter_count, apply_step_count
 from .fluid.wcsph import (
-    FluidParams,
     apply_cell_order,
     compute_fluid_density,
     eval_fluid_forces,

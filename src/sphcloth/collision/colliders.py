@@ -35,7 +35,8 @@ import numpy as np
 import warp as wp
 
 from ..cloth.solver import fill_struct
-from ..fluid.wcsph import FluidParams, tait_pressure, wall_penalty
+from ..core.fluid_params import FluidParams
+from ..core.walls import tait_pressure, wall_penalty
 from ..wall_tables import lookup_wall_table
 from .shapes import BuiltCollider
 
