@@ -11,8 +11,7 @@ from test_coupling import closest_triangles, point_triangle_distance
 from sphcloth import Run, Simulator, parse_scene
 from sphcloth.cloth.mesh import ClothMesh
 from sphcloth.cloth.sheet import ClothSheet
-from sphcloth.coupling.exact import closest_point_weights
-from sphcloth.coupling.harada2007 import FAR
+from sphcloth.core.surface import FAR, closest_point_weights
 from sphcloth.model import ModelBuilder
 from sphcloth.scene import shipped_scenes
 

@@ -24,7 +24,7 @@ import warp as wp
 
 from .cloth.sheet import rotation_matrix
 from .cloth.spec import ClothModelSpec
-from .coupling.harada2007 import FAR
+from .core.surface import FAR
 from .model import ModelBuilder
 from .parallel import default_thread_count
 from .scene import build_model_builder, load_scene

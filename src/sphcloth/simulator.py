@@ -25,18 +25,9 @@ from .cloth.xpbd import (
 )
 from .collision.cloth import ClothCollision, needs_cloth_collision
 from .collision.colliders import Colliders, compute_collider_density, solve_cloth_colliders, solve_fluid_colliders
-from .coupling.exact import (
-    ExactCoupling,
-    compute_closest_cloth_point,
-    compute_fluid_cloth_crossing,
-    eval_fluid_cloth_forces_exact,
-)
-from .coupling.harada2007 import (
-    Harada2007Coupling,
-    compute_closest_triangle,
-    compute_cloth_centroids,
-    eval_fluid_cloth_forces,
-)
+from .coupling.contact import eval_fluid_cloth_forces
+from .coupling.exact import ExactCoupling, compute_closest_cloth_point, compute_fluid_cloth_crossing
+from .coupling.harada2007 import Harada2007Coupling, compute_closest_triangle, compute_cloth_centroids
 from .coupling.wetting import (
     Wetting,
     apply_absorbed_momentum,
@@ -70,7 +61,6 @@ for _kernel in (
     compute_closest_cloth_point,
     compute_fluid_cloth_crossing,
     eval_fluid_cloth_forces,
-    eval_fluid_cloth_forces_exact,
     integrate_cloth,
     eval_cloth_bending_force,
     solve_cloth_tethers,
@@ -105,6 +95,7 @@ KERNEL_MODULES = tuple(
         "sphcloth.fluid.dfsph_kernels",
         "sphcloth.coupling.boundary",
         "sphcloth.fluid.emitter",
+        "sphcloth.coupling.contact",
         "sphcloth.coupling.harada2007",
         "sphcloth.coupling.exact",
         "sphcloth.cloth.mass_spring",

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import warp as wp
 
-from ..coupling.exact import closest_point_weights
+from ..core.surface import closest_point_weights
 from ..parallel import row_kernel
 
 STEP_LIMIT = 0.25

@@ -2,26 +2,22 @@
 reaction of the pressure the solver applies through it (``fluid.dfsph``).
 
 Both couplings leave per particle the distance to the cloth, signed towards the kept side, and the side code
-(``fluid_cloth_side`` = 4 t + 2 c + s) naming its triangle t. From them:
-
-- ``harada2007``: the normal is the triangle's unit normal turned to the kept side, the velocity the mean of its
-  vertices', and the reaction goes a third to each vertex (eq. 10-11);
-- ``exact``: the normal is along the line from the closest point q to the particle (``exact.contact_normal``), the
-  velocity the cloth's at q, and the reaction goes by q's barycentric weights.
-
-This is what the coupling's own force kernels compute for eq. 7-9; it is kept per particle here because a pressure
-solver reads it in every iteration. The cloth yields within the solve: ``apply_cloth_pressure_impulse`` gives each
-iteration's reaction to the vertices as a velocity change and ``compute_fluid_cloth_velocity`` folds it into the
-velocity the next iteration's prediction uses (``fluid.dfsph``).
+(``fluid_cloth_side`` = 4 t + 2 c + s) naming its triangle t. From them, as the couplings' force kernels do for eq. 7-9
+(``contact``): the normal (harada2007: the triangle's, turned to the kept side; exact: along the line from the closest
+point q to the particle), the cloth's velocity at the contact and the weights its reaction goes to the vertices by (a
+third each; q's barycentric weights). They are kept per particle here because a pressure solver reads them in every
+iteration. The cloth yields within the solve: ``apply_cloth_pressure_impulse`` gives each iteration's reaction to the
+vertices as a velocity change and ``compute_fluid_cloth_velocity`` folds it into the velocity the next iteration's
+prediction uses (``fluid.dfsph``).
 """
 
 import warp as wp
 
+from ..core.surface import FAR, side_triangle, weighted
 from ..fluid.dfsph_boundary import BOUNDARY_PRESSURE
 from ..fluid.wcsph import FluidParams, fluid_particle_mass
 from ..wall_tables import lookup_wall_table
-from .exact import closest_point_weights, contact_normal, side_normal, weighted
-from .harada2007 import FAR, side_bit, side_triangle, triangle_normal
+from .contact import contact_point_weights, contact_side_normal
 
 
 @wp.kernel
@@ -60,16 +56,9 @@ def compute_fluid_cloth_boundary(
     a = cloth_x[v[0]]
     b = cloth_x[v[1]]
     c = cloth_x[v[2]]
-    w = wp.vec3(1.0 / 3.0)
-    if exact != 0:
-        x = fluid_x[i]
-        w = closest_point_weights(a, b, c, x)
-        fluid_cloth_normal[i] = contact_normal(x, weighted(w, a, b, c), d, side_normal(cloth_x, v, code), h)
-    else:
-        n = triangle_normal(a, b, c)
-        if side_bit(code) == 0:
-            n = -n
-        fluid_cloth_normal[i] = n
+    x = fluid_x[i]
+    w = contact_point_weights(exact, a, b, c, x)
+    fluid_cloth_normal[i] = contact_side_normal(exact, x, d, code, w, a, b, c, cloth_x, v, h)
     fluid_cloth_velocity[i] = weighted(w, cloth_v[v[0]], cloth_v[v[1]], cloth_v[v[2]])
     fluid_cloth_weights[i] = w
     fluid_cloth_inv_mass[i] = (

@@ -38,17 +38,19 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from ..fluid.wcsph import FluidParams, eval_wall_contact_acceleration, fluid_particle_mass
-from .harada2007 import (
+from ..core.surface import (
     FAR,
     NO_SIDE,
-    compute_cloth_contact_count,
+    closest_point_weights,
     outside_border,
     side_bit,
     side_code,
     side_in_contact,
     side_triangle,
+    weighted,
 )
+from ..fluid.wcsph import FluidParams, fluid_particle_mass
+from .contact import launch_contact_forces
 
 CROSSING_GAP = 0.05
 """How far short of the surface a particle stopped at the cloth is left, as a fraction of the spacing."""
@@ -57,63 +59,6 @@ LEAK_REACH = wp.constant(0.5)
 """How far past the cloth [fraction of h] a particle on the other side from its kept one can be and still have
 crossed within the step: at the CFL bound a particle moves 0.4 h a step at the speed of sound. Farther, its kept side
 was not what it faces (see ``compute_closest_cloth_point``) and it is observed anew."""
-
-
-@wp.func
-def closest_point_weights(a: wp.vec3, b: wp.vec3, c: wp.vec3, p: wp.vec3):
-    """Barycentric weights (wa, wb, wc) of the point of triangle abc closest to p (Ericson 2005, 5.1.5)."""
-    ab = b - a
-    ac = c - a
-    ap = p - a
-    d1 = wp.dot(ab, ap)
-    d2 = wp.dot(ac, ap)
-    if d1 <= 0.0 and d2 <= 0.0:
-        return wp.vec3(1.0, 0.0, 0.0)
-    bp = p - b
-    d3 = wp.dot(ab, bp)
-    d4 = wp.dot(ac, bp)
-    if d3 >= 0.0 and d4 <= d3:
-        return wp.vec3(0.0, 1.0, 0.0)
-    vc = d1 * d4 - d3 * d2
-    if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
-        v = d1 / (d1 - d3)
-        return wp.vec3(1.0 - v, v, 0.0)
-    cp = p - c
-    d5 = wp.dot(ab, cp)
-    d6 = wp.dot(ac, cp)
-    if d6 >= 0.0 and d5 <= d6:
-        return wp.vec3(0.0, 0.0, 1.0)
-    vb = d5 * d2 - d1 * d6
-    if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
-        w = d2 / (d2 - d6)
-        return wp.vec3(1.0 - w, 0.0, w)
-    va = d3 * d6 - d5 * d4
-    if va <= 0.0 and (d4 - d3) >= 0.0 and (d5 - d6) >= 0.0:
-        w = (d4 - d3) / ((d4 - d3) + (d5 - d6))
-        return wp.vec3(0.0, 1.0 - w, w)
-    denom = 1.0 / (va + vb + vc)
-    v = vb * denom
-    w = vc * denom
-    return wp.vec3(1.0 - v - w, v, w)
-
-
-@wp.func
-def weighted(w: wp.vec3, a: wp.vec3, b: wp.vec3, c: wp.vec3):
-    return w[0] * a + w[1] * b + w[2] * c
-
-
-@wp.func
-def contact_normal(x: wp.vec3, q: wp.vec3, d: float, n_side: wp.vec3, h: float):
-    """Unit direction from the cloth point q towards the kept side: from q to the particle x while it is on that side
-    (d >= 0), the reverse when it has leaked (d < 0), and the face normal turned to that side (``n_side``) where x
-    lies on the surface."""
-    r = x - q
-    length = wp.length(r)
-    if length < 1.0e-6 * h:
-        return n_side
-    if d < 0.0:
-        return -r / length
-    return r / length
 
 
 @wp.kernel
@@ -199,108 +144,6 @@ def compute_closest_cloth_point(
     if side != observed:
         d = -d  # on the far side from the kept one: a leak
     fluid_cloth_distance[i] = d
-
-
-@wp.func
-def side_normal(cloth_x: wp.array(dtype=wp.vec3), v: wp.vec3i, code: int):
-    a = cloth_x[v[0]]
-    n = wp.normalize(wp.cross(cloth_x[v[1]] - a, cloth_x[v[2]] - a))
-    if side_bit(code) == 0:
-        n = -n
-    return n
-
-
-@wp.kernel
-def eval_fluid_cloth_forces_exact(
-    index_offset: int,
-    p: FluidParams,
-    active_count: wp.array(dtype=int),
-    fluid_x: wp.array(dtype=wp.vec3),
-    fluid_v: wp.array(dtype=wp.vec3),
-    fluid_mass: wp.array(dtype=float),
-    fluid_density: wp.array(dtype=float),
-    fluid_pressure: wp.array(dtype=float),
-    fluid_cloth_distance: wp.array(dtype=float),
-    fluid_cloth_side: wp.array(dtype=int),
-    cloth_x: wp.array(dtype=wp.vec3),
-    cloth_v: wp.array(dtype=wp.vec3),
-    cloth_tri: wp.array(dtype=wp.vec3i),
-    cloth_inv_mass: wp.array(dtype=float),
-    cloth_contact_count: wp.array(dtype=int),
-    wall_viscosity_table: wp.array(dtype=float),
-    wall_pressure_table: wp.array(dtype=float),
-    fluid_acceleration: wp.array(dtype=wp.vec3),
-):
-    """Eq. 7-9 at the closest point, written as the particle's acceleration [m/s^2] (the fluid forces add to it)."""
-    i = wp.tid() + index_offset
-    fluid_acceleration[i] = wp.vec3(0.0)
-    if i >= active_count[0]:
-        return
-    d = fluid_cloth_distance[i]
-    if d >= FAR:
-        return
-    code = fluid_cloth_side[i]
-    v = cloth_tri[side_triangle(code)]
-    a = cloth_x[v[0]]
-    b = cloth_x[v[1]]
-    c = cloth_x[v[2]]
-    x = fluid_x[i]
-    w = closest_point_weights(a, b, c, x)
-    point_v = weighted(w, cloth_v[v[0]], cloth_v[v[1]], cloth_v[v[2]])
-    inv_mass = float(0.0)
-    for k in range(3):
-        inv_mass += w[k] * w[k] * cloth_inv_mass[v[k]] * float(wp.max(cloth_contact_count[v[k]], 1))
-    mass = fluid_particle_mass(p, fluid_mass, i)
-    reduced_mass = mass / (1.0 + mass * inv_mass)
-    n = contact_normal(x, weighted(w, a, b, c), d, side_normal(cloth_x, v, code), p.h)
-    fluid_acceleration[i] = eval_wall_contact_acceleration(
-        p,
-        d,
-        n,
-        point_v - fluid_v[i],
-        reduced_mass,
-        mass,
-        fluid_density[i],
-        fluid_pressure[i],
-        wall_viscosity_table,
-        wall_pressure_table,
-    )
-
-
-@wp.kernel
-def eval_cloth_reaction_exact(
-    eps: float,
-    p: FluidParams,
-    fluid_mass: wp.array(dtype=float),
-    active_count: wp.array(dtype=int),
-    fluid_x: wp.array(dtype=wp.vec3),
-    fluid_cloth_distance: wp.array(dtype=float),
-    fluid_cloth_side: wp.array(dtype=int),
-    fluid_acceleration: wp.array(dtype=wp.vec3),
-    cloth_x: wp.array(dtype=wp.vec3),
-    cloth_tri: wp.array(dtype=wp.vec3i),
-    cloth_fluid_force: wp.array(dtype=wp.vec3),
-    near_count: wp.array(dtype=int),
-    leak_count: wp.array(dtype=int),
-    force_on_cloth: wp.array(dtype=wp.vec3),
-):
-    """Eq. 10-11 by the closest point's weights, and the step's counters; a scatter: never split."""
-    i = wp.tid()
-    if i >= active_count[0]:
-        return
-    d = fluid_cloth_distance[i]
-    if d >= FAR:
-        return
-    f = fluid_acceleration[i] * (-fluid_particle_mass(p, fluid_mass, i))
-    v = cloth_tri[side_triangle(fluid_cloth_side[i])]
-    w = closest_point_weights(cloth_x[v[0]], cloth_x[v[1]], cloth_x[v[2]], fluid_x[i])
-    for k in range(3):
-        wp.atomic_add(cloth_fluid_force, v[k], f * w[k])
-    wp.atomic_add(force_on_cloth, 0, f)
-    if d < eps:
-        wp.atomic_add(near_count, 0, 1)
-    if d < 0.0:
-        wp.atomic_add(leak_count, 0, 1)
 
 
 @wp.kernel
@@ -455,55 +298,8 @@ class ExactCoupling:
         )
 
     def eval_forces(self, t, s):
-        sim, m = self.sim, self.sim.model
-        sim.cloth_contact_count.zero_()
-        sim.launcher.launch_whole(
-            compute_cloth_contact_count,
-            m.fluid_particle_capacity,
-            inputs=[m.fluid_spacing, t.fluid_active_count, sim.fluid_cloth_distance, t.fluid_cloth_side, m.cloth_tri],
-            outputs=[sim.cloth_contact_count],
-        )
-        sim.launcher.launch_rows(
-            eval_fluid_cloth_forces_exact,
-            m.fluid_particle_capacity,
-            inputs=[
-                sim.params,
-                t.fluid_active_count,
-                t.fluid_x,
-                t.fluid_v,
-                sim.masses(t),
-                sim.fluid_density,
-                sim.fluid_pressure,
-                sim.fluid_cloth_distance,
-                t.fluid_cloth_side,
-                s.cloth_x,
-                s.cloth_v,
-                m.cloth_tri,
-                sim.cloth_inv_mass,
-                sim.cloth_contact_count,
-                m.wall_viscosity_table,
-                m.wall_pressure_table,
-            ],
-            outputs=[sim.fluid_acceleration],
-        )
-        sim.zero_coupling_counters()
-        sim.launcher.launch_whole(
-            eval_cloth_reaction_exact,
-            m.fluid_particle_capacity,
-            inputs=[
-                m.fluid_spacing,
-                sim.params,
-                sim.masses(t),
-                t.fluid_active_count,
-                t.fluid_x,
-                sim.fluid_cloth_distance,
-                t.fluid_cloth_side,
-                sim.fluid_acceleration,
-                s.cloth_x,
-                m.cloth_tri,
-            ],
-            outputs=[sim.cloth_fluid_force, sim.stat_near_count, sim.stat_leak_count, sim.stat_force_on_cloth],
-        )
+        """Eq. 7-9 at the closest point on the fluid, then eq. 10-11 by its weights on the cloth (``contact``)."""
+        launch_contact_forces(self.sim, 1, t, s)
 
     def solve_crossings(self, s, t):
         """After the fluid's integration: no particle of ``t`` passes through the cloth moved from ``s`` to ``t``."""

@@ -47,11 +47,17 @@ past the edges of a sheet. The paper leaves this edge discontinuity alone.
 
 import warp as wp
 
-from ..fluid.wcsph import FluidParams, eval_wall_contact_acceleration, fluid_particle_mass
+from ..core.surface import (
+    FAR,
+    NO_SIDE,
+    outside_border,
+    side_bit,
+    side_code,
+    side_in_contact,
+    side_triangle,
+)
 from ..grid import GridParams, grid_cell_coord, grid_row_span
-
-NO_SIDE = -1
-FAR = 1.0e9
+from .contact import launch_contact_forces
 
 
 @wp.kernel
@@ -85,27 +91,6 @@ def compute_cloth_bounds(
         wp.atomic_max(cloth_bounds, 3 + k, c[k])
         wp.atomic_min(cloth_bounds, 6 * (s + 1) + k, u[k])
         wp.atomic_max(cloth_bounds, 6 * (s + 1) + 3 + k, u[k])
-
-
-@wp.func
-def side_code(t: int, in_contact: int, side: int):
-    """``fluid_cloth_side`` of a particle whose nearest triangle is t: 4 t + 2 in_contact + side (see the notes)."""
-    return 4 * t + 2 * in_contact + side
-
-
-@wp.func
-def side_triangle(code: int):
-    return code / 4
-
-
-@wp.func
-def side_in_contact(code: int):
-    return (code / 2) % 2
-
-
-@wp.func
-def side_bit(code: int):
-    return code % 2
 
 
 @wp.func
@@ -212,30 +197,6 @@ def find_closest_triangle(
 
 
 @wp.func
-def triangle_normal(a: wp.vec3, b: wp.vec3, c: wp.vec3):
-    """Unit normal of triangle abc (right-handed); the same bits wherever it is evaluated."""
-    n = wp.cross(b - a, c - a)
-    return n / wp.length(n)
-
-
-@wp.func
-def outside_border(a: wp.vec3, b: wp.vec3, c: wp.vec3, n: wp.vec3, p: wp.vec3, border: int):
-    """True when p (in the triangle's plane) lies beyond one of the triangle's border edges."""
-    # barycentric coordinate of vertex k is the signed area of the sub-triangle opposite it
-    area = wp.dot(wp.cross(b - a, c - a), n)
-    wa = wp.dot(wp.cross(c - b, p - b), n) / area
-    wb = wp.dot(wp.cross(a - c, p - c), n) / area
-    wc = 1.0 - wa - wb
-    if (border & 1) != 0 and wa < 0.0:
-        return True
-    if (border & 2) != 0 and wb < 0.0:
-        return True
-    if (border & 4) != 0 and wc < 0.0:
-        return True
-    return False
-
-
-@wp.func
 def kept_side(
     cloth_x: wp.array(dtype=wp.vec3),
     cloth_tri: wp.array(dtype=wp.vec3i),
@@ -330,120 +291,6 @@ def compute_closest_triangle(
     fluid_cloth_distance[i] = sign * d_signed
 
 
-@wp.kernel
-def eval_fluid_cloth_forces(
-    index_offset: int,
-    p: FluidParams,
-    active_count: wp.array(dtype=int),
-    fluid_v: wp.array(dtype=wp.vec3),
-    fluid_mass: wp.array(dtype=float),
-    fluid_density: wp.array(dtype=float),
-    fluid_pressure: wp.array(dtype=float),
-    fluid_cloth_distance: wp.array(dtype=float),
-    fluid_cloth_side: wp.array(dtype=int),
-    cloth_x: wp.array(dtype=wp.vec3),
-    cloth_v: wp.array(dtype=wp.vec3),
-    cloth_tri: wp.array(dtype=wp.vec3i),
-    cloth_inv_mass: wp.array(dtype=float),
-    cloth_contact_count: wp.array(dtype=int),
-    wall_viscosity_table: wp.array(dtype=float),
-    wall_pressure_table: wp.array(dtype=float),
-    fluid_acceleration: wp.array(dtype=wp.vec3),
-):
-    """The coupling force on each particle, written as its acceleration [m/s^2] (the fluid forces add to it)."""
-    i = wp.tid() + index_offset
-    fluid_acceleration[i] = wp.vec3(0.0)
-    if i >= active_count[0]:
-        return
-    d = fluid_cloth_distance[i]
-    if d >= FAR:
-        return
-    t = side_triangle(fluid_cloth_side[i])
-    v = cloth_tri[t]
-    triangle_v = (cloth_v[v[0]] + cloth_v[v[1]] + cloth_v[v[2]]) / 3.0
-    # eq. 7 with the reduced mass of the particle and its share of the triangle (see the module notes)
-    w = 0.0
-    for k in range(3):
-        w += cloth_inv_mass[v[k]] * float(wp.max(cloth_contact_count[v[k]], 1))
-    mass = fluid_particle_mass(p, fluid_mass, i)
-    reduced_mass = mass / (1.0 + mass * w / 9.0)
-    # the unit normal towards the kept side, recomputed rather than stored (12 B per particle)
-    n = triangle_normal(cloth_x[v[0]], cloth_x[v[1]], cloth_x[v[2]])
-    if side_bit(fluid_cloth_side[i]) == 0:
-        n = -n
-    fluid_acceleration[i] = eval_wall_contact_acceleration(
-        p,
-        d,
-        n,
-        triangle_v - fluid_v[i],
-        reduced_mass,
-        mass,
-        fluid_density[i],
-        fluid_pressure[i],
-        wall_viscosity_table,
-        wall_pressure_table,
-    )
-
-
-@wp.kernel
-def compute_cloth_contact_count(
-    eps: float,
-    active_count: wp.array(dtype=int),
-    fluid_cloth_distance: wp.array(dtype=float),
-    fluid_cloth_side: wp.array(dtype=int),
-    cloth_tri: wp.array(dtype=wp.vec3i),
-    cloth_contact_count: wp.array(dtype=int),
-):
-    """Penalty contacts per vertex this step; a scatter into shared vertices, so never split."""
-    i = wp.tid()
-    if i >= active_count[0]:
-        return
-    if fluid_cloth_distance[i] >= eps:
-        return
-    v = cloth_tri[side_triangle(fluid_cloth_side[i])]
-    wp.atomic_add(cloth_contact_count, v[0], 1)
-    wp.atomic_add(cloth_contact_count, v[1], 1)
-    wp.atomic_add(cloth_contact_count, v[2], 1)
-
-
-@wp.kernel
-def eval_cloth_reaction(
-    eps: float,
-    p: FluidParams,
-    fluid_mass: wp.array(dtype=float),
-    active_count: wp.array(dtype=int),
-    fluid_cloth_distance: wp.array(dtype=float),
-    fluid_cloth_side: wp.array(dtype=int),
-    fluid_acceleration: wp.array(dtype=wp.vec3),
-    cloth_tri: wp.array(dtype=wp.vec3i),
-    cloth_fluid_force: wp.array(dtype=wp.vec3),
-    near_count: wp.array(dtype=int),
-    leak_count: wp.array(dtype=int),
-    force_on_cloth: wp.array(dtype=wp.vec3),
-):
-    """Eq. 10-11 from the coupling accelerations, and the step's counters (contacts within eps, leaks, total force).
-
-    Threads of different particles add into shared vertices and counters, so this kernel is never split.
-    """
-    i = wp.tid()
-    if i >= active_count[0]:
-        return
-    d = fluid_cloth_distance[i]
-    if d >= FAR:
-        return
-    f = fluid_acceleration[i] * (-fluid_particle_mass(p, fluid_mass, i))
-    v = cloth_tri[side_triangle(fluid_cloth_side[i])]
-    f_vertex = f * (1.0 / 3.0)
-    wp.atomic_add(cloth_fluid_force, v[0], f_vertex)
-    wp.atomic_add(cloth_fluid_force, v[1], f_vertex)
-    wp.atomic_add(cloth_fluid_force, v[2], f_vertex)
-    wp.atomic_add(force_on_cloth, 0, f)
-    if d < eps:
-        wp.atomic_add(near_count, 0, 1)
-    if d < 0.0:
-        wp.atomic_add(leak_count, 0, 1)
-
-
 class Harada2007Coupling:
     """The paper's coupling for a ``Simulator`` (``sim``): the centroid grid, eq. 5-11 launches, no crossing phase."""
 
@@ -518,52 +365,7 @@ class Harada2007Coupling:
 
     def eval_forces(self, t, s):
         """Eq. 7-9 on the fluid (into ``fluid_acceleration``), then eq. 10-11 on the cloth and the step's counters."""
-        sim, m = self.sim, self.sim.model
-        sim.cloth_contact_count.zero_()
-        sim.launcher.launch_whole(
-            compute_cloth_contact_count,
-            m.fluid_particle_capacity,
-            inputs=[m.fluid_spacing, t.fluid_active_count, sim.fluid_cloth_distance, t.fluid_cloth_side, m.cloth_tri],
-            outputs=[sim.cloth_contact_count],
-        )
-        sim.launcher.launch_rows(
-            eval_fluid_cloth_forces,
-            m.fluid_particle_capacity,
-            inputs=[
-                sim.params,
-                t.fluid_active_count,
-                t.fluid_v,
-                sim.masses(t),
-                sim.fluid_density,
-                sim.fluid_pressure,
-                sim.fluid_cloth_distance,
-                t.fluid_cloth_side,
-                s.cloth_x,
-                s.cloth_v,
-                m.cloth_tri,
-                sim.cloth_inv_mass,
-                sim.cloth_contact_count,
-                m.wall_viscosity_table,
-                m.wall_pressure_table,
-            ],
-            outputs=[sim.fluid_acceleration],
-        )
-        sim.zero_coupling_counters()
-        sim.launcher.launch_whole(
-            eval_cloth_reaction,
-            m.fluid_particle_capacity,
-            inputs=[
-                m.fluid_spacing,
-                sim.params,
-                sim.masses(t),
-                t.fluid_active_count,
-                sim.fluid_cloth_distance,
-                t.fluid_cloth_side,
-                sim.fluid_acceleration,
-                m.cloth_tri,
-            ],
-            outputs=[sim.cloth_fluid_force, sim.stat_near_count, sim.stat_leak_count, sim.stat_force_on_cloth],
-        )
+        launch_contact_forces(self.sim, 0, t, s)
 
     def solve_crossings(self, s, t):
         """The paper has no such phase: its side keeping and penalty are all that stop a crossing."""

@@ -39,8 +39,7 @@ import math
 import numpy as np
 import warp as wp
 
-from .exact import closest_point_weights
-from .harada2007 import FAR, side_in_contact, side_triangle
+from ..core.surface import FAR, closest_point_weights, side_in_contact, side_triangle
 
 REMOVE_FRACTION = 0.05
 """A particle with less than this share of the nominal mass left gives the rest to the cloth and is removed."""

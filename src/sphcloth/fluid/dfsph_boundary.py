@@ -30,7 +30,7 @@ from ..collision.colliders import (
     collider_surface_velocity,
     eval_collider_distance,
 )
-from ..coupling.harada2007 import FAR
+from ..core.surface import FAR
 from ..wall_tables import lookup_edge_table, lookup_wall_table
 from .wcsph import FluidParams, box_wall_density, wall_penalty
 

@@ -4,8 +4,8 @@ integration. Gather kernels writing their own row only, so all but the cloth rea
 
 import warp as wp
 
+from ..core.surface import FAR
 from ..coupling.boundary import compute_fluid_cloth_boundary, compute_fluid_cloth_velocity
-from ..coupling.harada2007 import FAR
 from ..grid import GridParams, grid_cell_coord, grid_neighbor_spans
 from ..parallel import LIGHT_SPLIT_ROWS, row_kernel
 from ..sph_kernels import cubic_spline, cubic_spline_gradient_scale, viscosity_laplacian

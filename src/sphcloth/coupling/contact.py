@@ -1,0 +1,264 @@
+"""The particle-cloth contact both couplings share: eq. 7-9 on the fluid and eq. 10-11 on the cloth (Harada,
+Koshizuka and Kawaguchi 2007, 5.3-5.4).
+
+Each coupling leaves per particle the distance to the cloth, signed towards the kept side, and the side code naming
+its triangle (``core.surface``); the two differ only in where on that triangle the contact acts, chosen by the kernels'
+``exact`` flag:
+
+- ``harada2007`` (``exact = 0``): the triangle's unit normal turned to the kept side, the mean of its vertices'
+  velocities, and a third of the reaction to each vertex;
+- ``exact`` (``exact = 1``): the closest point q with barycentric weights w (``core.surface.closest_point_weights``),
+  the normal along q -> x (``core.surface.contact_normal``), the cloth's velocity at q, and the reaction by w.
+
+Eq. 7's penalty uses the reduced mass of the particle and the cloth at the contact, m_i / (1 + m_i w_q), with w_q the
+inverse mass the triangle offers one contact: sum_k w_k^2 n_k / m_k, vertex k's inverse mass shared among the n_k
+contacts pushing it this step (``compute_cloth_contact_count``), as a Jacobi solver splits a vertex among its
+constraints (harada2007: w_k = 1/3, so sum_k n_k / m_k / 9). A pinned triangle offers none and gets eq. 7 exactly;
+the force on the fluid and its reaction stay equal and opposite.
+"""
+
+import warp as wp
+
+from ..core.surface import (
+    FAR,
+    closest_point_weights,
+    contact_normal,
+    side_bit,
+    side_normal,
+    side_triangle,
+    triangle_normal,
+    weighted,
+)
+from ..fluid.wcsph import FluidParams, eval_wall_contact_acceleration, fluid_particle_mass
+
+
+@wp.func
+def contact_point_weights(exact: int, a: wp.vec3, b: wp.vec3, c: wp.vec3, x: wp.vec3):
+    """The weights by which the contact of particle x acts on triangle abc's vertices: the closest point's (exact),
+    else a third each."""
+    if exact != 0:
+        return closest_point_weights(a, b, c, x)
+    return wp.vec3(1.0 / 3.0)
+
+
+@wp.func
+def contact_side_normal(
+    exact: int,
+    x: wp.vec3,
+    d: float,
+    code: int,
+    w: wp.vec3,
+    a: wp.vec3,
+    b: wp.vec3,
+    c: wp.vec3,
+    cloth_x: wp.array(dtype=wp.vec3),
+    v: wp.vec3i,
+    h: float,
+):
+    """Unit normal of the contact towards the kept side: from the point with weights w towards x (exact, see
+    ``contact_normal``), else triangle abc's normal turned to that side."""
+    if exact != 0:
+        return contact_normal(x, weighted(w, a, b, c), d, side_normal(cloth_x, v, code), h)
+    n = triangle_normal(a, b, c)
+    if side_bit(code) == 0:
+        n = -n
+    return n
+
+
+@wp.func
+def contact_reduced_mass(
+    exact: int,
+    mass: float,
+    w: wp.vec3,
+    v: wp.vec3i,
+    cloth_inv_mass: wp.array(dtype=float),
+    cloth_contact_count: wp.array(dtype=int),
+):
+    """m_i / (1 + m_i w_q) [kg] for the particle of ``mass`` and the contact point with weights w (module notes)."""
+    if exact != 0:
+        inv_mass = float(0.0)
+        for k in range(3):
+            inv_mass += w[k] * w[k] * cloth_inv_mass[v[k]] * float(wp.max(cloth_contact_count[v[k]], 1))
+        return mass / (1.0 + mass * inv_mass)
+    inv_mass_sum = float(0.0)
+    for k in range(3):
+        inv_mass_sum += cloth_inv_mass[v[k]] * float(wp.max(cloth_contact_count[v[k]], 1))
+    return mass / (1.0 + mass * inv_mass_sum / 9.0)
+
+
+@wp.func
+def contact_point_velocity(exact: int, w: wp.vec3, v: wp.vec3i, cloth_v: wp.array(dtype=wp.vec3)):
+    """The cloth's velocity [m/s] at the contact: at the point with weights w (exact), else its vertices' mean."""
+    if exact != 0:
+        return weighted(w, cloth_v[v[0]], cloth_v[v[1]], cloth_v[v[2]])
+    return (cloth_v[v[0]] + cloth_v[v[1]] + cloth_v[v[2]]) / 3.0
+
+
+@wp.kernel
+def compute_cloth_contact_count(
+    eps: float,
+    active_count: wp.array(dtype=int),
+    fluid_cloth_distance: wp.array(dtype=float),
+    fluid_cloth_side: wp.array(dtype=int),
+    cloth_tri: wp.array(dtype=wp.vec3i),
+    cloth_contact_count: wp.array(dtype=int),
+):
+    """Penalty contacts per vertex this step; a scatter into shared vertices, so never split."""
+    i = wp.tid()
+    if i >= active_count[0]:
+        return
+    if fluid_cloth_distance[i] >= eps:
+        return
+    v = cloth_tri[side_triangle(fluid_cloth_side[i])]
+    wp.atomic_add(cloth_contact_count, v[0], 1)
+    wp.atomic_add(cloth_contact_count, v[1], 1)
+    wp.atomic_add(cloth_contact_count, v[2], 1)
+
+
+@wp.kernel
+def eval_fluid_cloth_forces(
+    index_offset: int,
+    exact: int,
+    p: FluidParams,
+    active_count: wp.array(dtype=int),
+    fluid_x: wp.array(dtype=wp.vec3),
+    fluid_v: wp.array(dtype=wp.vec3),
+    fluid_mass: wp.array(dtype=float),
+    fluid_density: wp.array(dtype=float),
+    fluid_pressure: wp.array(dtype=float),
+    fluid_cloth_distance: wp.array(dtype=float),
+    fluid_cloth_side: wp.array(dtype=int),
+    cloth_x: wp.array(dtype=wp.vec3),
+    cloth_v: wp.array(dtype=wp.vec3),
+    cloth_tri: wp.array(dtype=wp.vec3i),
+    cloth_inv_mass: wp.array(dtype=float),
+    cloth_contact_count: wp.array(dtype=int),
+    wall_viscosity_table: wp.array(dtype=float),
+    wall_pressure_table: wp.array(dtype=float),
+    fluid_acceleration: wp.array(dtype=wp.vec3),
+):
+    """Eq. 7-9 at the contact, written as the particle's acceleration [m/s^2] (the fluid forces add to it)."""
+    i = wp.tid() + index_offset
+    fluid_acceleration[i] = wp.vec3(0.0)
+    if i >= active_count[0]:
+        return
+    d = fluid_cloth_distance[i]
+    if d >= FAR:
+        return
+    code = fluid_cloth_side[i]
+    v = cloth_tri[side_triangle(code)]
+    a = cloth_x[v[0]]
+    b = cloth_x[v[1]]
+    c = cloth_x[v[2]]
+    x = fluid_x[i]
+    w = contact_point_weights(exact, a, b, c, x)
+    mass = fluid_particle_mass(p, fluid_mass, i)
+    reduced_mass = contact_reduced_mass(exact, mass, w, v, cloth_inv_mass, cloth_contact_count)
+    # the normal recomputed rather than stored (12 B per particle)
+    n = contact_side_normal(exact, x, d, code, w, a, b, c, cloth_x, v, p.h)
+    fluid_acceleration[i] = eval_wall_contact_acceleration(
+        p,
+        d,
+        n,
+        contact_point_velocity(exact, w, v, cloth_v) - fluid_v[i],
+        reduced_mass,
+        mass,
+        fluid_density[i],
+        fluid_pressure[i],
+        wall_viscosity_table,
+        wall_pressure_table,
+    )
+
+
+@wp.kernel
+def eval_cloth_reaction(
+    eps: float,
+    exact: int,
+    p: FluidParams,
+    fluid_mass: wp.array(dtype=float),
+    active_count: wp.array(dtype=int),
+    fluid_x: wp.array(dtype=wp.vec3),
+    fluid_cloth_distance: wp.array(dtype=float),
+    fluid_cloth_side: wp.array(dtype=int),
+    fluid_acceleration: wp.array(dtype=wp.vec3),
+    cloth_x: wp.array(dtype=wp.vec3),
+    cloth_tri: wp.array(dtype=wp.vec3i),
+    cloth_fluid_force: wp.array(dtype=wp.vec3),
+    near_count: wp.array(dtype=int),
+    leak_count: wp.array(dtype=int),
+    force_on_cloth: wp.array(dtype=wp.vec3),
+):
+    """Eq. 10-11 from the coupling accelerations, by the contact's weights, and the step's counters (contacts within
+    eps, leaks, total force). Threads of different particles add into shared vertices and counters: never split."""
+    i = wp.tid()
+    if i >= active_count[0]:
+        return
+    d = fluid_cloth_distance[i]
+    if d >= FAR:
+        return
+    f = fluid_acceleration[i] * (-fluid_particle_mass(p, fluid_mass, i))
+    v = cloth_tri[side_triangle(fluid_cloth_side[i])]
+    w = contact_point_weights(exact, cloth_x[v[0]], cloth_x[v[1]], cloth_x[v[2]], fluid_x[i])
+    for k in range(3):
+        wp.atomic_add(cloth_fluid_force, v[k], f * w[k])
+    wp.atomic_add(force_on_cloth, 0, f)
+    if d < eps:
+        wp.atomic_add(near_count, 0, 1)
+    if d < 0.0:
+        wp.atomic_add(leak_count, 0, 1)
+
+
+def launch_contact_forces(sim, exact: int, t, s):
+    """Eq. 7-9 on the fluid of ``t`` (into ``sim.fluid_acceleration``) against the cloth of ``s``, then eq. 10-11 on
+    the cloth and the step's counters, for the coupling that ``exact`` names (module notes)."""
+    m = sim.model
+    sim.cloth_contact_count.zero_()
+    sim.launcher.launch_whole(
+        compute_cloth_contact_count,
+        m.fluid_particle_capacity,
+        inputs=[m.fluid_spacing, t.fluid_active_count, sim.fluid_cloth_distance, t.fluid_cloth_side, m.cloth_tri],
+        outputs=[sim.cloth_contact_count],
+    )
+    sim.launcher.launch_rows(
+        eval_fluid_cloth_forces,
+        m.fluid_particle_capacity,
+        inputs=[
+            exact,
+            sim.params,
+            t.fluid_active_count,
+            t.fluid_x,
+            t.fluid_v,
+            sim.masses(t),
+            sim.fluid_density,
+            sim.fluid_pressure,
+            sim.fluid_cloth_distance,
+            t.fluid_cloth_side,
+            s.cloth_x,
+            s.cloth_v,
+            m.cloth_tri,
+            sim.cloth_inv_mass,
+            sim.cloth_contact_count,
+            m.wall_viscosity_table,
+            m.wall_pressure_table,
+        ],
+        outputs=[sim.fluid_acceleration],
+    )
+    sim.zero_coupling_counters()
+    sim.launcher.launch_whole(
+        eval_cloth_reaction,
+        m.fluid_particle_capacity,
+        inputs=[
+            m.fluid_spacing,
+            exact,
+            sim.params,
+            sim.masses(t),
+            t.fluid_active_count,
+            t.fluid_x,
+            sim.fluid_cloth_distance,
+            t.fluid_cloth_side,
+            sim.fluid_acceleration,
+            s.cloth_x,
+            m.cloth_tri,
+        ],
+        outputs=[sim.cloth_fluid_force, sim.stat_near_count, sim.stat_leak_count, sim.stat_force_on_cloth],
+    )
