@@ -111,19 +111,14 @@ def compute_closest_cloth_point(
     # on the other side has leaked; but only where it could have crossed. When the closest triangle changes, the side
     # carries over only if the particle is past the kept triangle's plane too (as in harada2007) and the two triangles
     # face the same way: where the sheet bends sharply or has folded over (a flap turned onto the sheet), a particle
-    # can face the other side of the new triangle without having crossed anything, and kept, that side read as a leak
-    # that the penalty then pushed through the cloth (drops at 4,096 with strain limiting: 2 cm above a stack of two
-    # triangles with opposite normals, and 0.5 h from a crumpled patch of turned-over triangles whose planes pass
-    # within 0.1 h of it; sphere-drape at 8,192: 0.64 h below one triangle and above its neighbour, 66 degrees apart).
-    # On the same triangle, where q lies on an edge or a vertex and the pseudo-normal disagrees with the kept side,
-    # it is observed anew too: in a crumpled region the pseudo-normal averages faces of opposite orientation, and its
-    # sign flipped from one step to the next for a particle that stayed 0.5 h from the cloth. A particle that did
-    # cross the face itself is past its plane with q inside: that is a leak (the swept test should have stopped it),
-    # kept and counted. But only within the reach of one step (``LEAK_REACH``): a side adopted at an edge of a fold,
-    # where the pseudo-normal averages faces of opposite orientation, can disagree with the face that the particle
-    # then faces, with no crossing (fold at 65,536: a particle between the two layers of a fold, 0.79 h from each,
-    # kept the side that the crease's pseudo-normal gave it; one step later q lay inside the face, 0.79 h on the
-    # face's other side, and it read as a leak that the penalty would push through the layer).
+    # can face the other side of the new triangle without having crossed anything, and kept, that side would read as a
+    # leak that the penalty pushes through the cloth. On the same triangle, where q lies on an edge or a vertex and the
+    # pseudo-normal disagrees with the kept side, it is observed anew too: in a crumpled region the pseudo-normal
+    # averages faces of opposite orientation, and its sign can flip from one step to the next for a particle that
+    # stays put. A particle that did cross the face itself is past its plane with q inside: that is a leak (the swept
+    # test should have stopped it), kept and counted. But only within the reach of one step (``LEAK_REACH``): a side
+    # adopted at an edge of a fold, where the pseudo-normal averages faces of opposite orientation, can disagree with
+    # the face that the particle then faces, with no crossing.
     side = observed
     if kept >= 0 and side_in_contact(kept) == 1 and cloth_tri_sheet[side_triangle(kept)] == cloth_tri_sheet[t]:
         kt = side_triangle(kept)

@@ -4,18 +4,15 @@
 2. Approximate distance (5.2): the closest triangle is the one whose centroid is nearest among the 27 voxels around
    the particle (eq. 5); the distance is that to the triangle's plane, with a unit normal (eq. 6).
 3. Fluid reaction (5.3): penalty m (eps - d) n / dt^2 when d < eps (eq. 7), wall viscosity (eq. 8) and wall density
-   (eq. 9) from the precomputed tables shared with the box walls.
-
-Penalty mass. Eq. 7 moves the particle back to eps in one step as if the sheet did not move. Its reaction (eq. 10-11)
-moves the sheet too, and when the fluid touching a triangle weighs as much as the triangle's vertices the pair
-overshoots and the contact goes unstable (measured: a 0.36 m sheet of 1 kg/m^2 under a block of 1 cm particles blew up
-within 500 steps). The penalty therefore uses the pair's reduced mass, m_i / (1 + m_i w_t), where w_t is the inverse
-mass the triangle offers one contact: sum_k w_k n_k / 9, a third of the force to each vertex and a third of each
-vertex's motion seen at the centroid, with vertex k's inverse mass w_k shared among the n_k contacts pushing it this
-step (``compute_cloth_contact_count``), as a Jacobi solver splits a vertex among its constraints. A pinned triangle
-has w_t = 0 and gets eq. 7 exactly; the force on the fluid and its reaction stay equal and opposite.
+   (eq. 9) from the precomputed tables shared with the box walls, at the triangle's plane (``contact``).
 4. Cloth reaction (5.4): the negative of each particle's coupling force goes to its triangle, a third to each vertex
    (eq. 10-11), accumulated with atomics (the paper scatters point sprites for the same purpose).
+
+Penalty mass. Eq. 7 moves the particle back to eps in one step as if the sheet did not move. Its reaction moves the
+sheet too, and when the fluid touching a triangle weighs as much as the triangle's vertices the pair overshoots and the
+contact goes unstable. The penalty therefore uses the pair's reduced mass (``contact``), with the inverse mass the
+triangle offers one contact: sum_k n_k / (9 m_k), a third of the force to each vertex and a third of each vertex's
+motion seen at the centroid, vertex k's inverse mass 1 / m_k shared among the n_k contacts pushing it this step.
 
 Keeping the side. Each particle remembers which side of which sheet it was on (``fluid_cloth_side`` = 4 t + 2 c + s:
 t its last nearest triangle, which also seeds the next step's search (``find_closest_triangle``); s = 1 on the side
@@ -26,13 +23,11 @@ the step it comes into contact; while it stays in contact the remembered side is
 towards it, so a particle that was pushed slightly past the plane is pushed back rather than adopted by the other
 side. When its nearest triangle changes, the side is kept only if the particle is past the old triangle's plane too:
 where the sheet folds or bends sharply, two neighbouring centroids can have planes that disagree by more than h about
-the particle, and keeping the side would push it through the sheet (measured in the drops scene at 4,096 particles: a
-particle +0.9 h above one triangle's plane and -0.9 h below the next one's was driven through at up to 8 m/s over 15
-steps). A side observed out of contact is not kept on entering for the same reason: beyond a border the particle was
-seen against the extended plane of a border triangle, which a curved sheet's next triangle need not share. Neither
-lets a real crossing go unseen: a particle cannot cross the band of h around the sheet in one step (at the CFL limit
-it moves at most 0.4 h a step at the speed of sound), so one entering contact has not crossed the cloth, and one that
-crosses while in contact is past both planes.
+the particle, and keeping the side would push it through the sheet. A side observed out of contact is not kept on
+entering for the same reason: beyond a border the particle was seen against the extended plane of a border triangle,
+which a curved sheet's next triangle need not share. Neither lets a real crossing go unseen: a particle cannot cross
+the band of h around the sheet in one step (at the CFL limit it moves at most 0.4 h a step at the speed of sound), so
+one entering contact has not crossed the cloth, and one that crosses while in contact is past both planes.
 
 Per particle the step keeps only ``fluid_cloth_distance``: the plane distance of eq. 6 signed towards the kept side
 while in contact (within h, inside the footprint; the triangle is ``fluid_cloth_side // 4``), else ``FAR``. A particle
