@@ -36,6 +36,20 @@ def side_bit(code: int):
 
 
 @wp.func
+def in_cloth_contact(i: int, active_count: wp.array(dtype=int), fluid_cloth_distance: wp.array(dtype=float)):
+    """True where particle i is active and in contact with the cloth (its distance is not ``FAR``)."""
+    if i >= active_count[0]:
+        return False
+    return not fluid_cloth_distance[i] >= FAR
+
+
+@wp.func
+def triangle_points(cloth_x: wp.array(dtype=wp.vec3), v: wp.vec3i):
+    """The corners of the cloth triangle with vertices v [m]."""
+    return cloth_x[v[0]], cloth_x[v[1]], cloth_x[v[2]]
+
+
+@wp.func
 def closest_point_weights(a: wp.vec3, b: wp.vec3, c: wp.vec3, p: wp.vec3):
     """Barycentric weights (wa, wb, wc) of the point of triangle abc closest to p (Ericson 2005, 5.1.5)."""
     ab = b - a

@@ -13,11 +13,11 @@ prediction uses (``fluid.dfsph``).
 
 import warp as wp
 
-from ..core.surface import FAR, side_triangle, weighted
+from ..core.surface import in_cloth_contact, side_triangle, weighted
 from ..fluid.dfsph_boundary import BOUNDARY_PRESSURE
 from ..fluid.wcsph import FluidParams, fluid_particle_mass
 from ..wall_tables import lookup_wall_table
-from .contact import contact_point_weights, contact_side_normal
+from .contact import add_triangle_force, contact_frame
 
 
 @wp.kernel
@@ -46,19 +46,10 @@ def compute_fluid_cloth_boundary(
     fluid_cloth_velocity[i] = wp.vec3(0.0)
     fluid_cloth_weights[i] = wp.vec3(0.0)
     fluid_cloth_inv_mass[i] = 0.0
-    if i >= active_count[0]:
+    if not in_cloth_contact(i, active_count, fluid_cloth_distance):
         return
-    d = fluid_cloth_distance[i]
-    if d >= FAR:
-        return
-    code = fluid_cloth_side[i]
-    v = cloth_tri[side_triangle(code)]
-    a = cloth_x[v[0]]
-    b = cloth_x[v[1]]
-    c = cloth_x[v[2]]
-    x = fluid_x[i]
-    w = contact_point_weights(exact, a, b, c, x)
-    fluid_cloth_normal[i] = contact_side_normal(exact, x, d, code, w, a, b, c, cloth_x, v, h)
+    v, w, n = contact_frame(exact, i, h, fluid_x, fluid_cloth_distance, fluid_cloth_side, cloth_x, cloth_tri)
+    fluid_cloth_normal[i] = n
     fluid_cloth_velocity[i] = weighted(w, cloth_v[v[0]], cloth_v[v[1]], cloth_v[v[2]])
     fluid_cloth_weights[i] = w
     fluid_cloth_inv_mass[i] = (
@@ -95,13 +86,13 @@ def apply_cloth_pressure_impulse(
     """The velocity change [m/s] the pressure a solver iteration added (``stiffness_increment``) gives the cloth's
     vertices: dt f w_c / m_c for the reaction f of ``eval_cloth_pressure_reaction``. A scatter: never split."""
     i = wp.tid()
-    if i >= active_count[0]:
+    if not in_cloth_contact(i, active_count, fluid_cloth_distance):
         return
-    d = fluid_cloth_distance[i]
     dk = stiffness_increment[i]
-    if d >= FAR or dk == 0.0:
+    if dk == 0.0:
         return
     m_i = fluid_particle_mass(p, fluid_mass, i)
+    d = fluid_cloth_distance[i]
     f = cloth_pressure_force(m_i, dk, d, fluid_cloth_normal[i], wall_gradient_table, table_inv_step)
     v = cloth_tri[side_triangle(fluid_cloth_side[i])]
     w = fluid_cloth_weights[i]
@@ -124,7 +115,7 @@ def compute_fluid_cloth_velocity(
     """The cloth's velocity at each particle in contact with what the solvers' pressure has given it so far [m/s]."""
     i = wp.tid() + index_offset
     fluid_cloth_velocity_solved[i] = wp.vec3(0.0)
-    if i >= active_count[0] or fluid_cloth_distance[i] >= FAR:
+    if not in_cloth_contact(i, active_count, fluid_cloth_distance):
         return
     v = cloth_tri[side_triangle(fluid_cloth_side[i])]
     fluid_cloth_velocity_solved[i] = fluid_cloth_velocity[i] + weighted(
@@ -152,16 +143,11 @@ def eval_cloth_pressure_reaction(
     """The cloth's share of the step's pressure [N]: ``cloth_pressure_force`` of k_div + k_density, to the vertices by
     the weights ``compute_fluid_cloth_boundary`` left. A scatter: never split."""
     i = wp.tid()
-    if i >= active_count[0]:
+    if not in_cloth_contact(i, active_count, fluid_cloth_distance):
         return
     d = fluid_cloth_distance[i]
-    if d >= FAR:
-        return
     k = divergence_stiffness[i] + density_stiffness[i]
     m_i = fluid_particle_mass(p, fluid_mass, i)
     f = cloth_pressure_force(m_i, k, d, fluid_cloth_normal[i], wall_gradient_table, table_inv_step)
     v = cloth_tri[side_triangle(fluid_cloth_side[i])]
-    w = fluid_cloth_weights[i]
-    for c in range(3):
-        wp.atomic_add(cloth_fluid_force, v[c], f * w[c])
-    wp.atomic_add(force_on_cloth, 0, f)
+    add_triangle_force(cloth_fluid_force, force_on_cloth, v, fluid_cloth_weights[i], f)

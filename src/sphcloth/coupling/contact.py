@@ -20,13 +20,14 @@ the force on the fluid and its reaction stay equal and opposite.
 import warp as wp
 
 from ..core.surface import (
-    FAR,
     closest_point_weights,
     contact_normal,
+    in_cloth_contact,
     side_bit,
     side_normal,
     side_triangle,
     triangle_normal,
+    triangle_points,
     weighted,
 )
 from ..fluid.wcsph import FluidParams, eval_wall_contact_acceleration, fluid_particle_mass
@@ -66,6 +67,27 @@ def contact_side_normal(
 
 
 @wp.func
+def contact_frame(
+    exact: int,
+    i: int,
+    h: float,
+    fluid_x: wp.array(dtype=wp.vec3),
+    fluid_cloth_distance: wp.array(dtype=float),
+    fluid_cloth_side: wp.array(dtype=int),
+    cloth_x: wp.array(dtype=wp.vec3),
+    cloth_tri: wp.array(dtype=wp.vec3i),
+):
+    """Where particle i in contact touches the cloth: its triangle's vertices v, the weights w by which the contact acts
+    on them, and the contact's unit normal towards the kept side."""
+    code = fluid_cloth_side[i]
+    v = cloth_tri[side_triangle(code)]
+    a, b, c = triangle_points(cloth_x, v)
+    x = fluid_x[i]
+    w = contact_point_weights(exact, a, b, c, x)
+    return v, w, contact_side_normal(exact, x, fluid_cloth_distance[i], code, w, a, b, c, cloth_x, v, h)
+
+
+@wp.func
 def contact_reduced_mass(
     exact: int,
     mass: float,
@@ -92,6 +114,20 @@ def contact_point_velocity(exact: int, w: wp.vec3, v: wp.vec3i, cloth_v: wp.arra
     if exact != 0:
         return weighted(w, cloth_v[v[0]], cloth_v[v[1]], cloth_v[v[2]])
     return (cloth_v[v[0]] + cloth_v[v[1]] + cloth_v[v[2]]) / 3.0
+
+
+@wp.func
+def add_triangle_force(
+    cloth_fluid_force: wp.array(dtype=wp.vec3),
+    force_on_cloth: wp.array(dtype=wp.vec3),
+    v: wp.vec3i,
+    w: wp.vec3,
+    f: wp.vec3,
+):
+    """Scatter the force f [N] on the cloth to triangle v's vertices by the weights w; add it to the step's total."""
+    for k in range(3):
+        wp.atomic_add(cloth_fluid_force, v[k], f * w[k])
+    wp.atomic_add(force_on_cloth, 0, f)
 
 
 @wp.kernel
@@ -140,25 +176,15 @@ def eval_fluid_cloth_forces(
     """Eq. 7-9 at the contact, written as the particle's acceleration [m/s^2] (the fluid forces add to it)."""
     i = wp.tid() + index_offset
     fluid_acceleration[i] = wp.vec3(0.0)
-    if i >= active_count[0]:
+    if not in_cloth_contact(i, active_count, fluid_cloth_distance):
         return
-    d = fluid_cloth_distance[i]
-    if d >= FAR:
-        return
-    code = fluid_cloth_side[i]
-    v = cloth_tri[side_triangle(code)]
-    a = cloth_x[v[0]]
-    b = cloth_x[v[1]]
-    c = cloth_x[v[2]]
-    x = fluid_x[i]
-    w = contact_point_weights(exact, a, b, c, x)
+    # the normal recomputed rather than stored (12 B per particle)
+    v, w, n = contact_frame(exact, i, p.h, fluid_x, fluid_cloth_distance, fluid_cloth_side, cloth_x, cloth_tri)
     mass = fluid_particle_mass(p, fluid_mass, i)
     reduced_mass = contact_reduced_mass(exact, mass, w, v, cloth_inv_mass, cloth_contact_count)
-    # the normal recomputed rather than stored (12 B per particle)
-    n = contact_side_normal(exact, x, d, code, w, a, b, c, cloth_x, v, p.h)
     fluid_acceleration[i] = eval_wall_contact_acceleration(
         p,
-        d,
+        fluid_cloth_distance[i],
         n,
         contact_point_velocity(exact, w, v, cloth_v) - fluid_v[i],
         reduced_mass,
@@ -191,17 +217,13 @@ def eval_cloth_reaction(
     """Eq. 10-11 from the coupling accelerations, by the contact's weights, and the step's counters (contacts within
     eps, leaks, total force). Threads of different particles add into shared vertices and counters: never split."""
     i = wp.tid()
-    if i >= active_count[0]:
+    if not in_cloth_contact(i, active_count, fluid_cloth_distance):
         return
     d = fluid_cloth_distance[i]
-    if d >= FAR:
-        return
     f = fluid_acceleration[i] * (-fluid_particle_mass(p, fluid_mass, i))
     v = cloth_tri[side_triangle(fluid_cloth_side[i])]
-    w = contact_point_weights(exact, cloth_x[v[0]], cloth_x[v[1]], cloth_x[v[2]], fluid_x[i])
-    for k in range(3):
-        wp.atomic_add(cloth_fluid_force, v[k], f * w[k])
-    wp.atomic_add(force_on_cloth, 0, f)
+    a, b, c = triangle_points(cloth_x, v)
+    add_triangle_force(cloth_fluid_force, force_on_cloth, v, contact_point_weights(exact, a, b, c, fluid_x[i]), f)
     if d < eps:
         wp.atomic_add(near_count, 0, 1)
     if d < 0.0:

@@ -46,7 +46,9 @@ from ..core.surface import (
     side_bit,
     side_code,
     side_in_contact,
+    side_normal,
     side_triangle,
+    triangle_points,
     weighted,
 )
 from ..fluid.wcsph import FluidParams, fluid_particle_mass
@@ -89,10 +91,7 @@ def compute_closest_cloth_point(
         fluid_cloth_side[i] = NO_SIDE
         return
     t = query.face
-    v = cloth_tri[t]
-    a = cloth_x[v[0]]
-    b = cloth_x[v[1]]
-    c = cloth_x[v[2]]
+    a, b, c = triangle_points(cloth_x, cloth_tri[t])
     n = wp.cross(b - a, c - a)
     n_len = wp.length(n)
     if n_len < 1.0e-20:
@@ -168,11 +167,9 @@ def compute_fluid_cloth_crossing(
     x_new = fluid_x[i]
     x_old = x_new - fluid_v[i] * dt  # symplectic Euler moved it by v dt
     v = cloth_tri[side_triangle(code)]
-    a0 = cloth_x_old[v[0]]
-    b0 = cloth_x_old[v[1]]
-    c0 = cloth_x_old[v[2]]
-    w = closest_point_weights(a0, b0, c0, x_old)
-    moved = weighted(w, cloth_x_new[v[0]] - a0, cloth_x_new[v[1]] - b0, cloth_x_new[v[2]] - c0)
+    a0, b0, c0 = triangle_points(cloth_x_old, v)
+    a1, b1, c1 = triangle_points(cloth_x_new, v)
+    moved = weighted(closest_point_weights(a0, b0, c0, x_old), a1 - a0, b1 - b0, c1 - c0)
     start = x_old + moved  # where the particle would be had it moved with the cloth
     segment = x_new - start
     length = wp.length(segment)
@@ -185,15 +182,9 @@ def compute_fluid_cloth_crossing(
     # which side of the hit face the particle comes from; crossings towards the kept side are let through
     from_side = wp.sign(-wp.dot(direction, hit.normal))
     n_from = hit.normal * from_side
-    kept = wp.normalize(wp.cross(b0 - a0, c0 - a0))
-    if side_bit(code) == 0:
-        kept = -kept
-    if wp.dot(n_from, kept) < 0.0:
+    if wp.dot(n_from, side_normal(cloth_x_old, v, code)) < 0.0:
         return
-    f = cloth_tri[hit.face]
-    p0 = cloth_x_new[f[0]]
-    p1 = cloth_x_new[f[1]]
-    p2 = cloth_x_new[f[2]]
+    p0, p1, p2 = triangle_points(cloth_x_new, cloth_tri[hit.face])
     surface = weighted(closest_point_weights(p0, p1, p2, start + hit.t * direction), p0, p1, p2)
     fluid_x[i] = surface + n_from * gap
     fluid_crossing_face[i] = hit.face
@@ -224,9 +215,7 @@ def solve_fluid_cloth_crossing(
         return
     wp.atomic_add(crossing_count, 0, 1)
     f = cloth_tri[face]
-    p0 = cloth_x[f[0]]
-    p1 = cloth_x[f[1]]
-    p2 = cloth_x[f[2]]
+    p0, p1, p2 = triangle_points(cloth_x, f)
     x = fluid_x[i]
     # the particle was left on the face's normal through the hit point: the closest point gives back its weights
     w = closest_point_weights(p0, p1, p2, x)

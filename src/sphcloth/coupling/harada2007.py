@@ -50,6 +50,7 @@ from ..core.surface import (
     side_code,
     side_in_contact,
     side_triangle,
+    triangle_points,
 )
 from ..grid import GridParams, grid_cell_coord, grid_row_span
 from .contact import launch_contact_forces
@@ -258,10 +259,7 @@ def compute_closest_triangle(
     if t < 0:
         fluid_cloth_side[i] = NO_SIDE
         return
-    v = cloth_tri[t]
-    a = cloth_x[v[0]]
-    b = cloth_x[v[1]]
-    c = cloth_x[v[2]]
+    a, b, c = triangle_points(cloth_x, cloth_tri[t])
     # triangle_normal's two steps, split to catch a degenerate triangle before the division: the same bits
     n = wp.cross(b - a, c - a)
     n_len = wp.length(n)

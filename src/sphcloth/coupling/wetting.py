@@ -39,7 +39,7 @@ import math
 import numpy as np
 import warp as wp
 
-from ..core.surface import FAR, closest_point_weights, side_in_contact, side_triangle
+from ..core.surface import FAR, closest_point_weights, side_in_contact, side_triangle, triangle_points
 
 REMOVE_FRACTION = 0.05
 """A particle with less than this share of the nominal mass left gives the rest to the cloth and is removed."""
@@ -162,14 +162,15 @@ def contact_weights(
     cloth_x: wp.array(dtype=wp.vec3),
     cloth_tri: wp.array(dtype=wp.vec3i),
 ):
-    """The closest point's weights on the particle's triangle where it touches the cloth (0 <= d < spacing, on its
-    side), else zero weights."""
+    """The vertices of the particle's triangle and the closest point's weights on it where it touches the cloth
+    (0 <= d < spacing, on its side), else zero weights."""
     d = fluid_cloth_distance[i]
     code = fluid_cloth_side[i]
     if d >= spacing or d < 0.0 or d >= FAR or code < 0 or side_in_contact(code) == 0:
-        return wp.vec3(0.0)
+        return wp.vec3i(0), wp.vec3(0.0)
     v = cloth_tri[side_triangle(code)]
-    return closest_point_weights(cloth_x[v[0]], cloth_x[v[1]], cloth_x[v[2]], fluid_x[i])
+    a, b, c = triangle_points(cloth_x, v)
+    return v, closest_point_weights(a, b, c, fluid_x[i])
 
 
 @wp.kernel
@@ -195,10 +196,9 @@ def compute_absorption_demand(
     fluid_absorb[i] = 0.0
     if i >= active_count[0]:
         return
-    w = contact_weights(i, spacing, fluid_cloth_distance, fluid_cloth_side, fluid_x, cloth_x, cloth_tri)
+    v, w = contact_weights(i, spacing, fluid_cloth_distance, fluid_cloth_side, fluid_x, cloth_x, cloth_tri)
     if w[0] + w[1] + w[2] <= 0.0:
         return
-    v = cloth_tri[side_triangle(fluid_cloth_side[i])]
     s_q = float(0.0)
     r_q = float(0.0)
     for k in range(3):
@@ -257,8 +257,7 @@ def apply_absorption(
     dm = fluid_absorb[i]
     if dm <= 0.0:
         return
-    w = contact_weights(i, spacing, fluid_cloth_distance, fluid_cloth_side, fluid_x, cloth_x, cloth_tri)
-    v = cloth_tri[side_triangle(fluid_cloth_side[i])]
+    v, w = contact_weights(i, spacing, fluid_cloth_distance, fluid_cloth_side, fluid_x, cloth_x, cloth_tri)
     give = wp.vec3(0.0)
     for k in range(3):
         give[k] = w[k] * dm * vertex_factor[v[k]]
@@ -297,25 +296,37 @@ def apply_absorbed_momentum(
     cloth_v[k] = ((total - gain) * cloth_v[k] + vertex_momentum[k]) / total
 
 
+@wp.struct
+class WickingEdges:
+    """The wet cloth's edges as the wicking kernels read them (``WetModel``): C_k [kg] per vertex, and per vertex its
+    edges (both directions) from ``start[k]``, their other ends, rho_cap D kappa [kg/s] and rho_cap u kappa
+    [kg/(s m)]."""
+
+    vertex_capacity: wp.array(dtype=float)
+    start: wp.array(dtype=int)
+    neighbor: wp.array(dtype=int)
+    diffusion: wp.array(dtype=float)
+    drainage: wp.array(dtype=float)
+
+
 @wp.func
 def wicking_flux(
     i: int,
-    j: int,
     e: int,
     down: wp.vec3,
     cloth_x: wp.array(dtype=wp.vec3),
     water: wp.array(dtype=float),
-    vertex_capacity: wp.array(dtype=float),
-    edge_diffusion: wp.array(dtype=float),
-    edge_drainage: wp.array(dtype=float),
+    edges: WickingEdges,
 ):
-    """F_ij [kg/s], from i to j (see the module notes); F_ji = -F_ij exactly."""
-    s_i = saturation(water[i], vertex_capacity[i])
-    s_j = saturation(water[j], vertex_capacity[j])
-    if vertex_capacity[i] <= 0.0 or vertex_capacity[j] <= 0.0:
+    """F_ij [kg/s] along edge e, from i to its other end j (see the module notes); F_ji = -F_ij exactly."""
+    j = edges.neighbor[e]
+    capacity = edges.vertex_capacity
+    s_i = saturation(water[i], capacity[i])
+    s_j = saturation(water[j], capacity[j])
+    if capacity[i] <= 0.0 or capacity[j] <= 0.0:
         return 0.0
     dh = wp.dot(down, cloth_x[j] - cloth_x[i])  # h_i - h_j: how far i lies above j
-    return edge_diffusion[e] * (s_i - s_j) + edge_drainage[e] * (wp.max(dh, 0.0) * s_i - wp.max(-dh, 0.0) * s_j)
+    return edges.diffusion[e] * (s_i - s_j) + edges.drainage[e] * (wp.max(dh, 0.0) * s_i - wp.max(-dh, 0.0) * s_j)
 
 
 @wp.kernel
@@ -325,19 +336,14 @@ def compute_wicking_limit(
     down: wp.vec3,
     cloth_x: wp.array(dtype=wp.vec3),
     water: wp.array(dtype=float),
-    vertex_capacity: wp.array(dtype=float),
-    edge_start: wp.array(dtype=int),
-    edge_neighbor: wp.array(dtype=int),
-    edge_diffusion: wp.array(dtype=float),
-    edge_drainage: wp.array(dtype=float),
+    edges: WickingEdges,
     vertex_factor: wp.array(dtype=float),
 ):
     """The share of its outflows each vertex can send in the sub-step without going below zero."""
     i = wp.tid() + index_offset
     out = float(0.0)
-    for e in range(edge_start[i], edge_start[i + 1]):
-        f = wicking_flux(i, edge_neighbor[e], e, down, cloth_x, water, vertex_capacity, edge_diffusion, edge_drainage)
-        out += wp.max(f, 0.0)
+    for e in range(edges.start[i], edges.start[i + 1]):
+        out += wp.max(wicking_flux(i, e, down, cloth_x, water, edges), 0.0)
     share = float(1.0)
     if out * dt > water[i]:
         share = water[i] / (out * dt)
@@ -351,24 +357,19 @@ def apply_wicking(
     down: wp.vec3,
     cloth_x: wp.array(dtype=wp.vec3),
     water: wp.array(dtype=float),
-    vertex_capacity: wp.array(dtype=float),
-    edge_start: wp.array(dtype=int),
-    edge_neighbor: wp.array(dtype=int),
-    edge_diffusion: wp.array(dtype=float),
-    edge_drainage: wp.array(dtype=float),
+    edges: WickingEdges,
     vertex_factor: wp.array(dtype=float),
     water_out: wp.array(dtype=float),
 ):
     """One explicit sub-step of the limited fluxes, gathered per vertex (each edge's flux scaled by its donor's)."""
     i = wp.tid() + index_offset
     change = float(0.0)
-    for e in range(edge_start[i], edge_start[i + 1]):
-        j = edge_neighbor[e]
-        f = wicking_flux(i, j, e, down, cloth_x, water, vertex_capacity, edge_diffusion, edge_drainage)
+    for e in range(edges.start[i], edges.start[i + 1]):
+        f = wicking_flux(i, e, down, cloth_x, water, edges)
         if f > 0.0:
             change -= f * vertex_factor[i]
         else:
-            change -= f * vertex_factor[j]
+            change -= f * vertex_factor[edges.neighbor[e]]
     water_out[i] = water[i] + dt * change
 
 
@@ -469,6 +470,12 @@ class Wetting:
         self.down = wp.vec3(*(g / np.linalg.norm(g) if np.linalg.norm(g) > 0 else np.array([0.0, 0.0, -1.0])))
         self.inv_mass = wp.clone(m.cloth_inv_mass)
         """The cloth's inverse masses with the water it holds (the simulator's ``cloth_inv_mass``)."""
+        self.edges = WickingEdges()
+        self.edges.vertex_capacity = self.wm.vertex_capacity
+        self.edges.start = self.wm.edge_start
+        self.edges.neighbor = self.wm.edge_neighbor
+        self.edges.diffusion = self.wm.edge_diffusion
+        self.edges.drainage = self.wm.edge_drainage
 
     def update_inverse_mass(self, s):
         m = self.sim.model
@@ -525,19 +532,18 @@ class Wetting:
             outputs=[t.cloth_v],
         )
         dt_sub = sim.dt / wm.substeps  # the step's: an adaptive solver's is at most the model's
-        edges = [wm.vertex_capacity, wm.edge_start, wm.edge_neighbor, wm.edge_diffusion, wm.edge_drainage]
         water, other = t.cloth_water, self.water_scratch
         for _ in range(wm.substeps):
             lr(
                 compute_wicking_limit,
                 nv,
-                inputs=[dt_sub, self.down, t.cloth_x, water, *edges],
+                inputs=[dt_sub, self.down, t.cloth_x, water, self.edges],
                 outputs=[self.vertex_factor],
             )
             lr(
                 apply_wicking,
                 nv,
-                inputs=[dt_sub, self.down, t.cloth_x, water, *edges, self.vertex_factor],
+                inputs=[dt_sub, self.down, t.cloth_x, water, self.edges, self.vertex_factor],
                 outputs=[other],
             )
             water, other = other, water
