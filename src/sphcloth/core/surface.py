@@ -14,6 +14,27 @@ FAR = 1.0e9
 """``fluid_cloth_distance`` [m] of a particle out of contact with the cloth."""
 
 
+@wp.struct
+class FluidContact:
+    """One state's fluid as the cloth contact kernels read it: the active particle count, positions [m], and each
+    particle's distance to the cloth [m] (``FAR`` out of contact) and side code."""
+
+    active_count: wp.array(dtype=int)
+    x: wp.array(dtype=wp.vec3)
+    cloth_distance: wp.array(dtype=float)
+    cloth_side: wp.array(dtype=int)
+
+
+@wp.struct
+class ClothArrays:
+    """One state's cloth as the contact kernels read it: vertex positions [m] and velocities [m/s], and the triangles'
+    vertex indices."""
+
+    x: wp.array(dtype=wp.vec3)
+    v: wp.array(dtype=wp.vec3)
+    tri: wp.array(dtype=wp.vec3i)
+
+
 @wp.func
 def side_code(t: int, in_contact: int, side: int):
     """``fluid_cloth_side`` of a particle whose nearest triangle is t: 4 t + 2 in_contact + side."""

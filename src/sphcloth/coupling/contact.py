@@ -20,6 +20,8 @@ the force on the fluid and its reaction stay equal and opposite.
 import warp as wp
 
 from ..core.surface import (
+    ClothArrays,
+    FluidContact,
     closest_point_weights,
     contact_normal,
     in_cloth_contact,
@@ -133,19 +135,17 @@ def add_triangle_force(
 @wp.kernel
 def compute_cloth_contact_count(
     eps: float,
-    active_count: wp.array(dtype=int),
-    fluid_cloth_distance: wp.array(dtype=float),
-    fluid_cloth_side: wp.array(dtype=int),
+    fluid: FluidContact,
     cloth_tri: wp.array(dtype=wp.vec3i),
     cloth_contact_count: wp.array(dtype=int),
 ):
     """Penalty contacts per vertex this step; a scatter into shared vertices, so never split."""
     i = wp.tid()
-    if i >= active_count[0]:
+    if i >= fluid.active_count[0]:
         return
-    if fluid_cloth_distance[i] >= eps:
+    if fluid.cloth_distance[i] >= eps:
         return
-    v = cloth_tri[side_triangle(fluid_cloth_side[i])]
+    v = cloth_tri[side_triangle(fluid.cloth_side[i])]
     wp.atomic_add(cloth_contact_count, v[0], 1)
     wp.atomic_add(cloth_contact_count, v[1], 1)
     wp.atomic_add(cloth_contact_count, v[2], 1)
@@ -156,17 +156,12 @@ def eval_fluid_cloth_forces(
     index_offset: int,
     exact: int,
     p: FluidParams,
-    active_count: wp.array(dtype=int),
-    fluid_x: wp.array(dtype=wp.vec3),
+    fluid: FluidContact,
     fluid_v: wp.array(dtype=wp.vec3),
     fluid_mass: wp.array(dtype=float),
     fluid_density: wp.array(dtype=float),
     fluid_pressure: wp.array(dtype=float),
-    fluid_cloth_distance: wp.array(dtype=float),
-    fluid_cloth_side: wp.array(dtype=int),
-    cloth_x: wp.array(dtype=wp.vec3),
-    cloth_v: wp.array(dtype=wp.vec3),
-    cloth_tri: wp.array(dtype=wp.vec3i),
+    cloth: ClothArrays,
     cloth_inv_mass: wp.array(dtype=float),
     cloth_contact_count: wp.array(dtype=int),
     wall_viscosity_table: wp.array(dtype=float),
@@ -176,17 +171,17 @@ def eval_fluid_cloth_forces(
     """Eq. 7-9 at the contact, written as the particle's acceleration [m/s^2] (the fluid forces add to it)."""
     i = wp.tid() + index_offset
     fluid_acceleration[i] = wp.vec3(0.0)
-    if not in_cloth_contact(i, active_count, fluid_cloth_distance):
+    if not in_cloth_contact(i, fluid.active_count, fluid.cloth_distance):
         return
     # the normal recomputed rather than stored (12 B per particle)
-    v, w, n = contact_frame(exact, i, p.h, fluid_x, fluid_cloth_distance, fluid_cloth_side, cloth_x, cloth_tri)
+    v, w, n = contact_frame(exact, i, p.h, fluid.x, fluid.cloth_distance, fluid.cloth_side, cloth.x, cloth.tri)
     mass = fluid_particle_mass(p, fluid_mass, i)
     reduced_mass = contact_reduced_mass(exact, mass, w, v, cloth_inv_mass, cloth_contact_count)
     fluid_acceleration[i] = eval_wall_contact_acceleration(
         p,
-        fluid_cloth_distance[i],
+        fluid.cloth_distance[i],
         n,
-        contact_point_velocity(exact, w, v, cloth_v) - fluid_v[i],
+        contact_point_velocity(exact, w, v, cloth.v) - fluid_v[i],
         reduced_mass,
         mass,
         fluid_density[i],
@@ -202,13 +197,9 @@ def eval_cloth_reaction(
     exact: int,
     p: FluidParams,
     fluid_mass: wp.array(dtype=float),
-    active_count: wp.array(dtype=int),
-    fluid_x: wp.array(dtype=wp.vec3),
-    fluid_cloth_distance: wp.array(dtype=float),
-    fluid_cloth_side: wp.array(dtype=int),
+    fluid: FluidContact,
     fluid_acceleration: wp.array(dtype=wp.vec3),
-    cloth_x: wp.array(dtype=wp.vec3),
-    cloth_tri: wp.array(dtype=wp.vec3i),
+    cloth: ClothArrays,
     cloth_fluid_force: wp.array(dtype=wp.vec3),
     near_count: wp.array(dtype=int),
     leak_count: wp.array(dtype=int),
@@ -217,28 +208,54 @@ def eval_cloth_reaction(
     """Eq. 10-11 from the coupling accelerations, by the contact's weights, and the step's counters (contacts within
     eps, leaks, total force). Threads of different particles add into shared vertices and counters: never split."""
     i = wp.tid()
-    if not in_cloth_contact(i, active_count, fluid_cloth_distance):
+    if not in_cloth_contact(i, fluid.active_count, fluid.cloth_distance):
         return
-    d = fluid_cloth_distance[i]
+    d = fluid.cloth_distance[i]
     f = fluid_acceleration[i] * (-fluid_particle_mass(p, fluid_mass, i))
-    v = cloth_tri[side_triangle(fluid_cloth_side[i])]
-    a, b, c = triangle_points(cloth_x, v)
-    add_triangle_force(cloth_fluid_force, force_on_cloth, v, contact_point_weights(exact, a, b, c, fluid_x[i]), f)
+    v = cloth.tri[side_triangle(fluid.cloth_side[i])]
+    a, b, c = triangle_points(cloth.x, v)
+    add_triangle_force(cloth_fluid_force, force_on_cloth, v, contact_point_weights(exact, a, b, c, fluid.x[i]), f)
     if d < eps:
         wp.atomic_add(near_count, 0, 1)
     if d < 0.0:
         wp.atomic_add(leak_count, 0, 1)
 
 
-def launch_contact_forces(sim, exact: int, t, s):
+class ContactArrays:
+    """Each state's ``FluidContact`` and ``ClothArrays`` for a ``Simulator`` (``sim``), built once: they hold the
+    state's arrays (no copies), and a launch that gets the same struct each step replays its recorded commands."""
+
+    def __init__(self, sim):
+        self._fluid, self._cloth = {}, {}
+        for state in (sim.state_0, sim.state_1):
+            fluid = FluidContact()
+            fluid.active_count = state.fluid_active_count
+            fluid.x = state.fluid_x
+            fluid.cloth_distance = sim.fluid_cloth_distance
+            fluid.cloth_side = state.fluid_cloth_side
+            cloth = ClothArrays()
+            cloth.x = state.cloth_x
+            cloth.v = state.cloth_v
+            cloth.tri = sim.model.cloth_tri
+            self._fluid[id(state)], self._cloth[id(state)] = fluid, cloth
+
+    def fluid(self, state) -> FluidContact:
+        return self._fluid[id(state)]
+
+    def cloth(self, state) -> ClothArrays:
+        return self._cloth[id(state)]
+
+
+def launch_contact_forces(sim, arrays: ContactArrays, exact: int, t, s):
     """Eq. 7-9 on the fluid of ``t`` (into ``sim.fluid_acceleration``) against the cloth of ``s``, then eq. 10-11 on
     the cloth and the step's counters, for the coupling that ``exact`` names (module notes)."""
     m = sim.model
+    fluid, cloth = arrays.fluid(t), arrays.cloth(s)
     sim.cloth_contact_count.zero_()
     sim.launcher.launch_whole(
         compute_cloth_contact_count,
         m.fluid_particle_capacity,
-        inputs=[m.fluid_spacing, t.fluid_active_count, sim.fluid_cloth_distance, t.fluid_cloth_side, m.cloth_tri],
+        inputs=[m.fluid_spacing, fluid, m.cloth_tri],
         outputs=[sim.cloth_contact_count],
     )
     sim.launcher.launch_rows(
@@ -247,17 +264,12 @@ def launch_contact_forces(sim, exact: int, t, s):
         inputs=[
             exact,
             sim.params,
-            t.fluid_active_count,
-            t.fluid_x,
+            fluid,
             t.fluid_v,
             sim.masses(t),
             sim.fluid_density,
             sim.fluid_pressure,
-            sim.fluid_cloth_distance,
-            t.fluid_cloth_side,
-            s.cloth_x,
-            s.cloth_v,
-            m.cloth_tri,
+            cloth,
             sim.cloth_inv_mass,
             sim.cloth_contact_count,
             m.wall_viscosity_table,
@@ -269,18 +281,6 @@ def launch_contact_forces(sim, exact: int, t, s):
     sim.launcher.launch_whole(
         eval_cloth_reaction,
         m.fluid_particle_capacity,
-        inputs=[
-            m.fluid_spacing,
-            exact,
-            sim.params,
-            sim.masses(t),
-            t.fluid_active_count,
-            t.fluid_x,
-            sim.fluid_cloth_distance,
-            t.fluid_cloth_side,
-            sim.fluid_acceleration,
-            s.cloth_x,
-            m.cloth_tri,
-        ],
+        inputs=[m.fluid_spacing, exact, sim.params, sim.masses(t), fluid, sim.fluid_acceleration, cloth],
         outputs=[sim.cloth_fluid_force, sim.stat_near_count, sim.stat_leak_count, sim.stat_force_on_cloth],
     )

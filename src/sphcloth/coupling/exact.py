@@ -52,7 +52,7 @@ from ..core.surface import (
     weighted,
 )
 from ..fluid.wcsph import FluidParams, fluid_particle_mass
-from .contact import launch_contact_forces
+from .contact import ContactArrays, launch_contact_forces
 
 CROSSING_GAP = 0.05
 """How far short of the surface a particle stopped at the cloth is left, as a fraction of the spacing."""
@@ -254,6 +254,7 @@ class ExactCoupling:
         self.meshes = {id(s): wp.Mesh(points=s.cloth_x, indices=indices) for s in (sim.state_0, sim.state_1)}
         self._indices = indices
         self.fluid_crossing_face = wp.zeros(m.fluid_particle_capacity, dtype=int, device=sim.device)
+        self.contact_arrays = ContactArrays(sim)
 
     def mesh(self, state) -> wp.Mesh:
         return self.meshes[id(state)]
@@ -283,7 +284,7 @@ class ExactCoupling:
 
     def eval_forces(self, t, s):
         """Eq. 7-9 at the closest point on the fluid, then eq. 10-11 by its weights on the cloth (``contact``)."""
-        launch_contact_forces(self.sim, 1, t, s)
+        launch_contact_forces(self.sim, self.contact_arrays, 1, t, s)
 
     def solve_crossings(self, s, t):
         """After the fluid's integration: no particle of ``t`` passes through the cloth moved from ``s`` to ``t``."""

@@ -53,7 +53,7 @@ from ..core.surface import (
     triangle_points,
 )
 from ..grid import GridParams, grid_cell_coord, grid_row_span
-from .contact import launch_contact_forces
+from .contact import ContactArrays, launch_contact_forces
 
 
 @wp.kernel
@@ -307,6 +307,7 @@ class Harada2007Coupling:
         boxes = 1 + max(m.cloth_sheet_count, 1)  # all the cloth, then each sheet (compute_cloth_bounds)
         self.cloth_bounds = wp.zeros(6 * boxes, dtype=float, device=d)
         self.cloth_bounds_reset = wp.array(([1e30] * 3 + [-1e30] * 3) * boxes, dtype=float, device=d)
+        self.contact_arrays = ContactArrays(sim)
 
     def build(self, s):
         """The cloth grid over the triangle centroids of ``s`` (5.1) and the cloth's bounds."""
@@ -358,7 +359,7 @@ class Harada2007Coupling:
 
     def eval_forces(self, t, s):
         """Eq. 7-9 on the fluid (into ``fluid_acceleration``), then eq. 10-11 on the cloth and the step's counters."""
-        launch_contact_forces(self.sim, 0, t, s)
+        launch_contact_forces(self.sim, self.contact_arrays, 0, t, s)
 
     def solve_crossings(self, s, t):
         """The paper has no such phase: its side keeping and penalty are all that stop a crossing."""

@@ -39,7 +39,16 @@ import math
 import numpy as np
 import warp as wp
 
-from ..core.surface import FAR, closest_point_weights, side_in_contact, side_triangle, triangle_points
+from ..core.surface import (
+    FAR,
+    ClothArrays,
+    FluidContact,
+    closest_point_weights,
+    side_in_contact,
+    side_triangle,
+    triangle_points,
+)
+from .contact import ContactArrays
 
 REMOVE_FRACTION = 0.05
 """A particle with less than this share of the nominal mass left gives the rest to the cloth and is removed."""
@@ -153,24 +162,16 @@ def saturation(water: float, capacity: float):
 
 
 @wp.func
-def contact_weights(
-    i: int,
-    spacing: float,
-    fluid_cloth_distance: wp.array(dtype=float),
-    fluid_cloth_side: wp.array(dtype=int),
-    fluid_x: wp.array(dtype=wp.vec3),
-    cloth_x: wp.array(dtype=wp.vec3),
-    cloth_tri: wp.array(dtype=wp.vec3i),
-):
+def contact_weights(i: int, spacing: float, fluid: FluidContact, cloth: ClothArrays):
     """The vertices of the particle's triangle and the closest point's weights on it where it touches the cloth
     (0 <= d < spacing, on its side), else zero weights."""
-    d = fluid_cloth_distance[i]
-    code = fluid_cloth_side[i]
+    d = fluid.cloth_distance[i]
+    code = fluid.cloth_side[i]
     if d >= spacing or d < 0.0 or d >= FAR or code < 0 or side_in_contact(code) == 0:
         return wp.vec3i(0), wp.vec3(0.0)
-    v = cloth_tri[side_triangle(code)]
-    a, b, c = triangle_points(cloth_x, v)
-    return v, closest_point_weights(a, b, c, fluid_x[i])
+    v = cloth.tri[side_triangle(code)]
+    a, b, c = triangle_points(cloth.x, v)
+    return v, closest_point_weights(a, b, c, fluid.x[i])
 
 
 @wp.kernel
@@ -178,13 +179,9 @@ def compute_absorption_demand(
     dt: float,
     nominal_mass: float,
     spacing: float,
-    active_count: wp.array(dtype=int),
-    fluid_cloth_distance: wp.array(dtype=float),
-    fluid_cloth_side: wp.array(dtype=int),
-    fluid_x: wp.array(dtype=wp.vec3),
+    fluid: FluidContact,
     fluid_mass: wp.array(dtype=float),
-    cloth_x: wp.array(dtype=wp.vec3),
-    cloth_tri: wp.array(dtype=wp.vec3i),
+    cloth: ClothArrays,
     cloth_water: wp.array(dtype=float),
     vertex_capacity: wp.array(dtype=float),
     vertex_rate: wp.array(dtype=float),
@@ -194,9 +191,9 @@ def compute_absorption_demand(
     """Each touching particle's wish dm [kg] for the step, and its shares w_k dm summed per vertex (a scatter)."""
     i = wp.tid()
     fluid_absorb[i] = 0.0
-    if i >= active_count[0]:
+    if i >= fluid.active_count[0]:
         return
-    v, w = contact_weights(i, spacing, fluid_cloth_distance, fluid_cloth_side, fluid_x, cloth_x, cloth_tri)
+    v, w = contact_weights(i, spacing, fluid, cloth)
     if w[0] + w[1] + w[2] <= 0.0:
         return
     s_q = float(0.0)
@@ -234,14 +231,10 @@ def compute_absorption_factor(
 def apply_absorption(
     nominal_mass: float,
     spacing: float,
-    active_count: wp.array(dtype=int),
-    fluid_cloth_distance: wp.array(dtype=float),
-    fluid_cloth_side: wp.array(dtype=int),
-    fluid_x: wp.array(dtype=wp.vec3),
+    fluid: FluidContact,
     fluid_v: wp.array(dtype=wp.vec3),
     fluid_absorb: wp.array(dtype=float),
-    cloth_x: wp.array(dtype=wp.vec3),
-    cloth_tri: wp.array(dtype=wp.vec3i),
+    cloth: ClothArrays,
     vertex_factor: wp.array(dtype=float),
     fluid_mass: wp.array(dtype=float),
     cloth_water: wp.array(dtype=float),
@@ -252,12 +245,12 @@ def apply_absorption(
     """Move the granted water from each particle to its triangle's vertices, with its momentum; a particle left
     nearly empty gives all it has (a scatter: never split)."""
     i = wp.tid()
-    if i >= active_count[0]:
+    if i >= fluid.active_count[0]:
         return
     dm = fluid_absorb[i]
     if dm <= 0.0:
         return
-    v, w = contact_weights(i, spacing, fluid_cloth_distance, fluid_cloth_side, fluid_x, cloth_x, cloth_tri)
+    v, w = contact_weights(i, spacing, fluid, cloth)
     give = wp.vec3(0.0)
     for k in range(3):
         give[k] = w[k] * dm * vertex_factor[v[k]]
@@ -470,6 +463,7 @@ class Wetting:
         self.down = wp.vec3(*(g / np.linalg.norm(g) if np.linalg.norm(g) > 0 else np.array([0.0, 0.0, -1.0])))
         self.inv_mass = wp.clone(m.cloth_inv_mass)
         """The cloth's inverse masses with the water it holds (the simulator's ``cloth_inv_mass``)."""
+        self.contact_arrays = ContactArrays(sim)
         self.edges = WickingEdges()
         self.edges.vertex_capacity = self.wm.vertex_capacity
         self.edges.start = self.wm.edge_start
@@ -503,13 +497,13 @@ class Wetting:
         wp.copy(t.cloth_water, s.cloth_water)
         for a in (self.vertex_demand, self.vertex_gain, self.vertex_momentum):
             a.zero_()
-        contact = [sim.fluid_cloth_distance, t.fluid_cloth_side, t.fluid_x]
+        fluid, cloth = self.contact_arrays.fluid(t), self.contact_arrays.cloth(t)
         n, nv = m.fluid_particle_capacity, m.cloth_vertex_count
         lw(
             compute_absorption_demand,
             n,
-            inputs=[sim.dt, m.fluid_particle_mass, m.fluid_spacing, t.fluid_active_count, *contact, t.fluid_mass]
-            + [t.cloth_x, m.cloth_tri, t.cloth_water, wm.vertex_capacity, wm.vertex_rate],
+            inputs=[sim.dt, m.fluid_particle_mass, m.fluid_spacing, fluid, t.fluid_mass, cloth, t.cloth_water]
+            + [wm.vertex_capacity, wm.vertex_rate],
             outputs=[self.fluid_absorb, self.vertex_demand],
         )
         lr(
@@ -521,8 +515,15 @@ class Wetting:
         lw(
             apply_absorption,
             n,
-            inputs=[m.fluid_particle_mass, m.fluid_spacing, t.fluid_active_count, *contact, t.fluid_v]
-            + [self.fluid_absorb, t.cloth_x, m.cloth_tri, self.vertex_factor],
+            inputs=[
+                m.fluid_particle_mass,
+                m.fluid_spacing,
+                fluid,
+                t.fluid_v,
+                self.fluid_absorb,
+                cloth,
+                self.vertex_factor,
+            ],
             outputs=[t.fluid_mass, t.cloth_water, self.vertex_gain, self.vertex_momentum, self.absorbed_count],
         )
         lr(
