@@ -10,6 +10,9 @@ its triangle (``core.surface``); the two differ only in where on that triangle t
 - ``exact`` (``exact = 1``): the closest point q with barycentric weights w (``core.surface.closest_point_weights``),
   the normal along q -> x (``core.surface.contact_normal``), the cloth's velocity at q, and the reaction by w.
 
+The flag picks small functions that keep each coupling's own float operations: harada2007's vertex mean and division
+by 9 are not the same bits as weights of a third.
+
 Eq. 7's penalty uses the reduced mass of the particle and the cloth at the contact, m_i / (1 + m_i w_q), with w_q the
 inverse mass the triangle offers one contact: sum_k w_k^2 n_k / m_k, vertex k's inverse mass shared among the n_k
 contacts pushing it this step (``compute_cloth_contact_count``), as a Jacobi solver splits a vertex among its

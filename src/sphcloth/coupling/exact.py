@@ -7,11 +7,12 @@ triangle whose centroid is nearest (eq. 5-6), which assumes small, nearly unifor
    closest triangle within h (``wp.mesh_query_point_no_sign``); the closest point q of that triangle to the particle
    x, on its face, an edge or a vertex, and its barycentric weights w come from ``closest_point_weights`` (Ericson,
    *Real-Time Collision Detection*, 2005, 5.1.5). The distance is |x - q|, signed towards the particle's kept side.
-2. Forces. Eq. 7-9 act along n = (x - q) / |x - q| (the face normal where x lies on the face), oriented towards the
-   kept side; the cloth's velocity at q is sum_k w_k v_k. The reaction -f goes to the triangle's vertices by the same
-   weights (eq. 10-11 with w_k instead of a third each), so linear momentum is exchanged exactly and the normal force
-   acts along the line from q to x (no torque). The penalty uses the reduced mass of the particle and the point q,
-   whose inverse mass is sum_k w_k^2 / m_k (each vertex shared among its contacts, as in ``harada2007``).
+2. Forces (the kernels of ``contact``, shared with ``harada2007``). Eq. 7-9 act along n = (x - q) / |x - q| (the
+   face normal where x lies on the face), oriented towards the kept side; the cloth's velocity at q is sum_k w_k v_k.
+   The reaction -f goes to the triangle's vertices by the same weights (eq. 10-11 with w_k instead of a third each), so
+   linear momentum is exchanged exactly and the normal force acts along the line from q to x (no torque). The penalty
+   uses the reduced mass of the particle and the point q, whose inverse mass is sum_k w_k^2 / m_k (each vertex shared
+   among its contacts, as in ``harada2007``).
 3. No crossing. After the fluid's integration, each particle that had a triangle within h moves, in the frame of the
    cloth, from x_old + (cloth displacement at q) to x_new; a ray cast along that segment against the cloth at its new
    positions finds any triangle the particle would pass through within the step. Such a particle is stopped just
