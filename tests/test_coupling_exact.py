@@ -12,8 +12,7 @@ from sphcloth import Run, Simulator, parse_scene
 from sphcloth.builder import ModelBuilder
 from sphcloth.cloth.mesh import ClothMesh
 from sphcloth.cloth.sheet import ClothSheet
-from sphcloth.coupling.exact import closest_point_weights
-from sphcloth.coupling.harada2007 import FAR
+from sphcloth.core.surface import FAR, closest_point_weights
 from sphcloth.scene import shipped_scenes
 
 TABLECLOTH = str(shipped_scenes()["drape"].parent / "meshes" / "tablecloth.obj")

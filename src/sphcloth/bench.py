@@ -25,7 +25,7 @@ import warp as wp
 from .builder import ModelBuilder
 from .cloth.sheet import rotation_matrix
 from .cloth.spec import ClothModelSpec
-from .coupling.harada2007 import FAR
+from .core.surface import FAR
 from .parallel import default_thread_count
 from .scene import build_model_builder, load_scene
 from .simulator import PHASES, Simulator

@@ -2,26 +2,22 @@
 reaction of the pressure the solver applies through it (``fluid.dfsph``).
 
 Both couplings leave per particle the distance to the cloth, signed towards the kept side, and the side code
-(``fluid_cloth_side`` = 4 t + 2 c + s) naming its triangle t. From them:
-
-- ``harada2007``: the normal is the triangle's unit normal turned to the kept side, the velocity the mean of its
-  vertices', and the reaction goes a third to each vertex (eq. 10-11);
-- ``exact``: the normal is along the line from the closest point q to the particle (``exact.contact_normal``), the
-  velocity the cloth's at q, and the reaction goes by q's barycentric weights.
-
-This is what the coupling's own force kernels compute for eq. 7-9; it is kept per particle here because a pressure
-solver reads it in every iteration. The cloth yields within the solve: ``apply_cloth_pressure_impulse`` gives each
-iteration's reaction to the vertices as a velocity change and ``compute_fluid_cloth_velocity`` folds it into the
-velocity the next iteration's prediction uses (``fluid.dfsph``).
+(``fluid_cloth_side`` = 4 t + 2 c + s) naming its triangle t. From them, as the couplings' force kernels do for eq. 7-9
+(``contact``): the normal (harada2007: the triangle's, turned to the kept side; exact: along the line from the closest
+point q to the particle), the cloth's velocity at the contact and the weights its reaction goes to the vertices by (a
+third each; q's barycentric weights). They are kept per particle here because a pressure solver reads them in every
+iteration. The cloth yields within the solve: ``apply_cloth_pressure_impulse`` gives each iteration's reaction to the
+vertices as a velocity change and ``compute_fluid_cloth_velocity`` folds it into the velocity the next iteration's
+prediction uses (``fluid.dfsph``).
 """
 
 import warp as wp
 
 from ..core.fluid_params import FluidParams, fluid_particle_mass
+from ..core.surface import in_cloth_contact, side_triangle, weighted
 from ..core.walls import BOUNDARY_PRESSURE
 from ..wall_tables import lookup_wall_table
-from .exact import closest_point_weights, contact_normal, side_normal, weighted
-from .harada2007 import FAR, side_bit, side_triangle, triangle_normal
+from .contact import add_triangle_force, contact_frame
 
 
 @wp.kernel
@@ -50,26 +46,10 @@ def compute_fluid_cloth_boundary(
     fluid_cloth_velocity[i] = wp.vec3(0.0)
     fluid_cloth_weights[i] = wp.vec3(0.0)
     fluid_cloth_inv_mass[i] = 0.0
-    if i >= active_count[0]:
+    if not in_cloth_contact(i, active_count, fluid_cloth_distance):
         return
-    d = fluid_cloth_distance[i]
-    if d >= FAR:
-        return
-    code = fluid_cloth_side[i]
-    v = cloth_tri[side_triangle(code)]
-    a = cloth_x[v[0]]
-    b = cloth_x[v[1]]
-    c = cloth_x[v[2]]
-    w = wp.vec3(1.0 / 3.0)
-    if exact != 0:
-        x = fluid_x[i]
-        w = closest_point_weights(a, b, c, x)
-        fluid_cloth_normal[i] = contact_normal(x, weighted(w, a, b, c), d, side_normal(cloth_x, v, code), h)
-    else:
-        n = triangle_normal(a, b, c)
-        if side_bit(code) == 0:
-            n = -n
-        fluid_cloth_normal[i] = n
+    v, w, n = contact_frame(exact, i, h, fluid_x, fluid_cloth_distance, fluid_cloth_side, cloth_x, cloth_tri)
+    fluid_cloth_normal[i] = n
     fluid_cloth_velocity[i] = weighted(w, cloth_v[v[0]], cloth_v[v[1]], cloth_v[v[2]])
     fluid_cloth_weights[i] = w
     fluid_cloth_inv_mass[i] = (
@@ -106,13 +86,13 @@ def apply_cloth_pressure_impulse(
     """The velocity change [m/s] the pressure a solver iteration added (``stiffness_increment``) gives the cloth's
     vertices: dt f w_c / m_c for the reaction f of ``eval_cloth_pressure_reaction``. A scatter: never split."""
     i = wp.tid()
-    if i >= active_count[0]:
+    if not in_cloth_contact(i, active_count, fluid_cloth_distance):
         return
-    d = fluid_cloth_distance[i]
     dk = stiffness_increment[i]
-    if d >= FAR or dk == 0.0:
+    if dk == 0.0:
         return
     m_i = fluid_particle_mass(p, fluid_mass, i)
+    d = fluid_cloth_distance[i]
     f = cloth_pressure_force(m_i, dk, d, fluid_cloth_normal[i], wall_gradient_table, table_inv_step)
     v = cloth_tri[side_triangle(fluid_cloth_side[i])]
     w = fluid_cloth_weights[i]
@@ -135,7 +115,7 @@ def compute_fluid_cloth_velocity(
     """The cloth's velocity at each particle in contact with what the solvers' pressure has given it so far [m/s]."""
     i = wp.tid() + index_offset
     fluid_cloth_velocity_solved[i] = wp.vec3(0.0)
-    if i >= active_count[0] or fluid_cloth_distance[i] >= FAR:
+    if not in_cloth_contact(i, active_count, fluid_cloth_distance):
         return
     v = cloth_tri[side_triangle(fluid_cloth_side[i])]
     fluid_cloth_velocity_solved[i] = fluid_cloth_velocity[i] + weighted(
@@ -163,16 +143,11 @@ def eval_cloth_pressure_reaction(
     """The cloth's share of the step's pressure [N]: ``cloth_pressure_force`` of k_div + k_density, to the vertices by
     the weights ``compute_fluid_cloth_boundary`` left. A scatter: never split."""
     i = wp.tid()
-    if i >= active_count[0]:
+    if not in_cloth_contact(i, active_count, fluid_cloth_distance):
         return
     d = fluid_cloth_distance[i]
-    if d >= FAR:
-        return
     k = divergence_stiffness[i] + density_stiffness[i]
     m_i = fluid_particle_mass(p, fluid_mass, i)
     f = cloth_pressure_force(m_i, k, d, fluid_cloth_normal[i], wall_gradient_table, table_inv_step)
     v = cloth_tri[side_triangle(fluid_cloth_side[i])]
-    w = fluid_cloth_weights[i]
-    for c in range(3):
-        wp.atomic_add(cloth_fluid_force, v[c], f * w[c])
-    wp.atomic_add(force_on_cloth, 0, f)
+    add_triangle_force(cloth_fluid_force, force_on_cloth, v, fluid_cloth_weights[i], f)

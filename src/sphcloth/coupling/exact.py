@@ -7,11 +7,12 @@ triangle whose centroid is nearest (eq. 5-6), which assumes small, nearly unifor
    closest triangle within h (``wp.mesh_query_point_no_sign``); the closest point q of that triangle to the particle
    x, on its face, an edge or a vertex, and its barycentric weights w come from ``closest_point_weights`` (Ericson,
    *Real-Time Collision Detection*, 2005, 5.1.5). The distance is |x - q|, signed towards the particle's kept side.
-2. Forces. Eq. 7-9 act along n = (x - q) / |x - q| (the face normal where x lies on the face), oriented towards the
-   kept side; the cloth's velocity at q is sum_k w_k v_k. The reaction -f goes to the triangle's vertices by the same
-   weights (eq. 10-11 with w_k instead of a third each), so linear momentum is exchanged exactly and the normal force
-   acts along the line from q to x (no torque). The penalty uses the reduced mass of the particle and the point q,
-   whose inverse mass is sum_k w_k^2 / m_k (each vertex shared among its contacts, as in ``harada2007``).
+2. Forces (the kernels of ``contact``, shared with ``harada2007``). Eq. 7-9 act along n = (x - q) / |x - q| (the
+   face normal where x lies on the face), oriented towards the kept side; the cloth's velocity at q is sum_k w_k v_k.
+   The reaction -f goes to the triangle's vertices by the same weights (eq. 10-11 with w_k instead of a third each), so
+   linear momentum is exchanged exactly and the normal force acts along the line from q to x (no torque). The penalty
+   uses the reduced mass of the particle and the point q, whose inverse mass is sum_k w_k^2 / m_k (each vertex shared
+   among its contacts, as in ``harada2007``).
 3. No crossing. After the fluid's integration, each particle that had a triangle within h moves, in the frame of the
    cloth, from x_old + (cloth displacement at q) to x_new; a ray cast along that segment against the cloth at its new
    positions finds any triangle the particle would pass through within the step. Such a particle is stopped just
@@ -39,17 +40,20 @@ import numpy as np
 import warp as wp
 
 from ..core.fluid_params import FluidParams, fluid_particle_mass
-from ..core.walls import eval_wall_contact_acceleration
-from .harada2007 import (
+from ..core.surface import (
     FAR,
     NO_SIDE,
-    compute_cloth_contact_count,
+    closest_point_weights,
     outside_border,
     side_bit,
     side_code,
     side_in_contact,
+    side_normal,
     side_triangle,
+    triangle_points,
+    weighted,
 )
+from .contact import ContactArrays, launch_contact_forces
 
 CROSSING_GAP = 0.05
 """How far short of the surface a particle stopped at the cloth is left, as a fraction of the spacing."""
@@ -58,63 +62,6 @@ LEAK_REACH = wp.constant(0.5)
 """How far past the cloth [fraction of h] a particle on the other side from its kept one can be and still have
 crossed within the step: at the CFL bound a particle moves 0.4 h a step at the speed of sound. Farther, its kept side
 was not what it faces (see ``compute_closest_cloth_point``) and it is observed anew."""
-
-
-@wp.func
-def closest_point_weights(a: wp.vec3, b: wp.vec3, c: wp.vec3, p: wp.vec3):
-    """Barycentric weights (wa, wb, wc) of the point of triangle abc closest to p (Ericson 2005, 5.1.5)."""
-    ab = b - a
-    ac = c - a
-    ap = p - a
-    d1 = wp.dot(ab, ap)
-    d2 = wp.dot(ac, ap)
-    if d1 <= 0.0 and d2 <= 0.0:
-        return wp.vec3(1.0, 0.0, 0.0)
-    bp = p - b
-    d3 = wp.dot(ab, bp)
-    d4 = wp.dot(ac, bp)
-    if d3 >= 0.0 and d4 <= d3:
-        return wp.vec3(0.0, 1.0, 0.0)
-    vc = d1 * d4 - d3 * d2
-    if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
-        v = d1 / (d1 - d3)
-        return wp.vec3(1.0 - v, v, 0.0)
-    cp = p - c
-    d5 = wp.dot(ab, cp)
-    d6 = wp.dot(ac, cp)
-    if d6 >= 0.0 and d5 <= d6:
-        return wp.vec3(0.0, 0.0, 1.0)
-    vb = d5 * d2 - d1 * d6
-    if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
-        w = d2 / (d2 - d6)
-        return wp.vec3(1.0 - w, 0.0, w)
-    va = d3 * d6 - d5 * d4
-    if va <= 0.0 and (d4 - d3) >= 0.0 and (d5 - d6) >= 0.0:
-        w = (d4 - d3) / ((d4 - d3) + (d5 - d6))
-        return wp.vec3(0.0, 1.0 - w, w)
-    denom = 1.0 / (va + vb + vc)
-    v = vb * denom
-    w = vc * denom
-    return wp.vec3(1.0 - v - w, v, w)
-
-
-@wp.func
-def weighted(w: wp.vec3, a: wp.vec3, b: wp.vec3, c: wp.vec3):
-    return w[0] * a + w[1] * b + w[2] * c
-
-
-@wp.func
-def contact_normal(x: wp.vec3, q: wp.vec3, d: float, n_side: wp.vec3, h: float):
-    """Unit direction from the cloth point q towards the kept side: from q to the particle x while it is on that side
-    (d >= 0), the reverse when it has leaked (d < 0), and the face normal turned to that side (``n_side``) where x
-    lies on the surface."""
-    r = x - q
-    length = wp.length(r)
-    if length < 1.0e-6 * h:
-        return n_side
-    if d < 0.0:
-        return -r / length
-    return r / length
 
 
 @wp.kernel
@@ -145,10 +92,7 @@ def compute_closest_cloth_point(
         fluid_cloth_side[i] = NO_SIDE
         return
     t = query.face
-    v = cloth_tri[t]
-    a = cloth_x[v[0]]
-    b = cloth_x[v[1]]
-    c = cloth_x[v[2]]
+    a, b, c = triangle_points(cloth_x, cloth_tri[t])
     n = wp.cross(b - a, c - a)
     n_len = wp.length(n)
     if n_len < 1.0e-20:
@@ -167,19 +111,14 @@ def compute_closest_cloth_point(
     # on the other side has leaked; but only where it could have crossed. When the closest triangle changes, the side
     # carries over only if the particle is past the kept triangle's plane too (as in harada2007) and the two triangles
     # face the same way: where the sheet bends sharply or has folded over (a flap turned onto the sheet), a particle
-    # can face the other side of the new triangle without having crossed anything, and kept, that side read as a leak
-    # that the penalty then pushed through the cloth (drops at 4,096 with strain limiting: 2 cm above a stack of two
-    # triangles with opposite normals, and 0.5 h from a crumpled patch of turned-over triangles whose planes pass
-    # within 0.1 h of it; sphere-drape at 8,192: 0.64 h below one triangle and above its neighbour, 66 degrees apart).
-    # On the same triangle, where q lies on an edge or a vertex and the pseudo-normal disagrees with the kept side,
-    # it is observed anew too: in a crumpled region the pseudo-normal averages faces of opposite orientation, and its
-    # sign flipped from one step to the next for a particle that stayed 0.5 h from the cloth. A particle that did
-    # cross the face itself is past its plane with q inside: that is a leak (the swept test should have stopped it),
-    # kept and counted. But only within the reach of one step (``LEAK_REACH``): a side adopted at an edge of a fold,
-    # where the pseudo-normal averages faces of opposite orientation, can disagree with the face that the particle
-    # then faces, with no crossing (fold at 65,536: a particle between the two layers of a fold, 0.79 h from each,
-    # kept the side that the crease's pseudo-normal gave it; one step later q lay inside the face, 0.79 h on the
-    # face's other side, and it read as a leak that the penalty would push through the layer).
+    # can face the other side of the new triangle without having crossed anything, and kept, that side would read as a
+    # leak that the penalty pushes through the cloth. On the same triangle, where q lies on an edge or a vertex and the
+    # pseudo-normal disagrees with the kept side, it is observed anew too: in a crumpled region the pseudo-normal
+    # averages faces of opposite orientation, and its sign can flip from one step to the next for a particle that
+    # stays put. A particle that did cross the face itself is past its plane with q inside: that is a leak (the swept
+    # test should have stopped it), kept and counted. But only within the reach of one step (``LEAK_REACH``): a side
+    # adopted at an edge of a fold, where the pseudo-normal averages faces of opposite orientation, can disagree with
+    # the face that the particle then faces, with no crossing.
     side = observed
     if kept >= 0 and side_in_contact(kept) == 1 and cloth_tri_sheet[side_triangle(kept)] == cloth_tri_sheet[t]:
         kt = side_triangle(kept)
@@ -200,108 +139,6 @@ def compute_closest_cloth_point(
     if side != observed:
         d = -d  # on the far side from the kept one: a leak
     fluid_cloth_distance[i] = d
-
-
-@wp.func
-def side_normal(cloth_x: wp.array(dtype=wp.vec3), v: wp.vec3i, code: int):
-    a = cloth_x[v[0]]
-    n = wp.normalize(wp.cross(cloth_x[v[1]] - a, cloth_x[v[2]] - a))
-    if side_bit(code) == 0:
-        n = -n
-    return n
-
-
-@wp.kernel
-def eval_fluid_cloth_forces_exact(
-    index_offset: int,
-    p: FluidParams,
-    active_count: wp.array(dtype=int),
-    fluid_x: wp.array(dtype=wp.vec3),
-    fluid_v: wp.array(dtype=wp.vec3),
-    fluid_mass: wp.array(dtype=float),
-    fluid_density: wp.array(dtype=float),
-    fluid_pressure: wp.array(dtype=float),
-    fluid_cloth_distance: wp.array(dtype=float),
-    fluid_cloth_side: wp.array(dtype=int),
-    cloth_x: wp.array(dtype=wp.vec3),
-    cloth_v: wp.array(dtype=wp.vec3),
-    cloth_tri: wp.array(dtype=wp.vec3i),
-    cloth_inv_mass: wp.array(dtype=float),
-    cloth_contact_count: wp.array(dtype=int),
-    wall_viscosity_table: wp.array(dtype=float),
-    wall_pressure_table: wp.array(dtype=float),
-    fluid_acceleration: wp.array(dtype=wp.vec3),
-):
-    """Eq. 7-9 at the closest point, written as the particle's acceleration [m/s^2] (the fluid forces add to it)."""
-    i = wp.tid() + index_offset
-    fluid_acceleration[i] = wp.vec3(0.0)
-    if i >= active_count[0]:
-        return
-    d = fluid_cloth_distance[i]
-    if d >= FAR:
-        return
-    code = fluid_cloth_side[i]
-    v = cloth_tri[side_triangle(code)]
-    a = cloth_x[v[0]]
-    b = cloth_x[v[1]]
-    c = cloth_x[v[2]]
-    x = fluid_x[i]
-    w = closest_point_weights(a, b, c, x)
-    point_v = weighted(w, cloth_v[v[0]], cloth_v[v[1]], cloth_v[v[2]])
-    inv_mass = float(0.0)
-    for k in range(3):
-        inv_mass += w[k] * w[k] * cloth_inv_mass[v[k]] * float(wp.max(cloth_contact_count[v[k]], 1))
-    mass = fluid_particle_mass(p, fluid_mass, i)
-    reduced_mass = mass / (1.0 + mass * inv_mass)
-    n = contact_normal(x, weighted(w, a, b, c), d, side_normal(cloth_x, v, code), p.h)
-    fluid_acceleration[i] = eval_wall_contact_acceleration(
-        p,
-        d,
-        n,
-        point_v - fluid_v[i],
-        reduced_mass,
-        mass,
-        fluid_density[i],
-        fluid_pressure[i],
-        wall_viscosity_table,
-        wall_pressure_table,
-    )
-
-
-@wp.kernel
-def eval_cloth_reaction_exact(
-    eps: float,
-    p: FluidParams,
-    fluid_mass: wp.array(dtype=float),
-    active_count: wp.array(dtype=int),
-    fluid_x: wp.array(dtype=wp.vec3),
-    fluid_cloth_distance: wp.array(dtype=float),
-    fluid_cloth_side: wp.array(dtype=int),
-    fluid_acceleration: wp.array(dtype=wp.vec3),
-    cloth_x: wp.array(dtype=wp.vec3),
-    cloth_tri: wp.array(dtype=wp.vec3i),
-    cloth_fluid_force: wp.array(dtype=wp.vec3),
-    near_count: wp.array(dtype=int),
-    leak_count: wp.array(dtype=int),
-    force_on_cloth: wp.array(dtype=wp.vec3),
-):
-    """Eq. 10-11 by the closest point's weights, and the step's counters; a scatter: never split."""
-    i = wp.tid()
-    if i >= active_count[0]:
-        return
-    d = fluid_cloth_distance[i]
-    if d >= FAR:
-        return
-    f = fluid_acceleration[i] * (-fluid_particle_mass(p, fluid_mass, i))
-    v = cloth_tri[side_triangle(fluid_cloth_side[i])]
-    w = closest_point_weights(cloth_x[v[0]], cloth_x[v[1]], cloth_x[v[2]], fluid_x[i])
-    for k in range(3):
-        wp.atomic_add(cloth_fluid_force, v[k], f * w[k])
-    wp.atomic_add(force_on_cloth, 0, f)
-    if d < eps:
-        wp.atomic_add(near_count, 0, 1)
-    if d < 0.0:
-        wp.atomic_add(leak_count, 0, 1)
 
 
 @wp.kernel
@@ -331,11 +168,9 @@ def compute_fluid_cloth_crossing(
     x_new = fluid_x[i]
     x_old = x_new - fluid_v[i] * dt  # symplectic Euler moved it by v dt
     v = cloth_tri[side_triangle(code)]
-    a0 = cloth_x_old[v[0]]
-    b0 = cloth_x_old[v[1]]
-    c0 = cloth_x_old[v[2]]
-    w = closest_point_weights(a0, b0, c0, x_old)
-    moved = weighted(w, cloth_x_new[v[0]] - a0, cloth_x_new[v[1]] - b0, cloth_x_new[v[2]] - c0)
+    a0, b0, c0 = triangle_points(cloth_x_old, v)
+    a1, b1, c1 = triangle_points(cloth_x_new, v)
+    moved = weighted(closest_point_weights(a0, b0, c0, x_old), a1 - a0, b1 - b0, c1 - c0)
     start = x_old + moved  # where the particle would be had it moved with the cloth
     segment = x_new - start
     length = wp.length(segment)
@@ -348,15 +183,9 @@ def compute_fluid_cloth_crossing(
     # which side of the hit face the particle comes from; crossings towards the kept side are let through
     from_side = wp.sign(-wp.dot(direction, hit.normal))
     n_from = hit.normal * from_side
-    kept = wp.normalize(wp.cross(b0 - a0, c0 - a0))
-    if side_bit(code) == 0:
-        kept = -kept
-    if wp.dot(n_from, kept) < 0.0:
+    if wp.dot(n_from, side_normal(cloth_x_old, v, code)) < 0.0:
         return
-    f = cloth_tri[hit.face]
-    p0 = cloth_x_new[f[0]]
-    p1 = cloth_x_new[f[1]]
-    p2 = cloth_x_new[f[2]]
+    p0, p1, p2 = triangle_points(cloth_x_new, cloth_tri[hit.face])
     surface = weighted(closest_point_weights(p0, p1, p2, start + hit.t * direction), p0, p1, p2)
     fluid_x[i] = surface + n_from * gap
     fluid_crossing_face[i] = hit.face
@@ -387,9 +216,7 @@ def solve_fluid_cloth_crossing(
         return
     wp.atomic_add(crossing_count, 0, 1)
     f = cloth_tri[face]
-    p0 = cloth_x[f[0]]
-    p1 = cloth_x[f[1]]
-    p2 = cloth_x[f[2]]
+    p0, p1, p2 = triangle_points(cloth_x, f)
     x = fluid_x[i]
     # the particle was left on the face's normal through the hit point: the closest point gives back its weights
     w = closest_point_weights(p0, p1, p2, x)
@@ -420,7 +247,7 @@ class ExactCoupling:
     """
 
     name = "exact"
-    kernel_modules = ("sphcloth.coupling.exact",)
+    kernel_modules = ("sphcloth.coupling.exact", "sphcloth.coupling.contact")
 
     def __init__(self, sim):
         self.sim = sim
@@ -429,6 +256,7 @@ class ExactCoupling:
         self.meshes = {id(s): wp.Mesh(points=s.cloth_x, indices=indices) for s in (sim.state_0, sim.state_1)}
         self._indices = indices
         self.fluid_crossing_face = wp.zeros(m.fluid_particle_capacity, dtype=int, device=sim.device)
+        self.contact_arrays = ContactArrays(sim)
 
     def mesh(self, state) -> wp.Mesh:
         return self.meshes[id(state)]
@@ -457,55 +285,8 @@ class ExactCoupling:
         )
 
     def eval_forces(self, t, s):
-        sim, m = self.sim, self.sim.model
-        sim.cloth_contact_count.zero_()
-        sim.launcher.launch_whole(
-            compute_cloth_contact_count,
-            m.fluid_particle_capacity,
-            inputs=[m.fluid_spacing, t.fluid_active_count, sim.fluid_cloth_distance, t.fluid_cloth_side, m.cloth_tri],
-            outputs=[sim.cloth_contact_count],
-        )
-        sim.launcher.launch_rows(
-            eval_fluid_cloth_forces_exact,
-            m.fluid_particle_capacity,
-            inputs=[
-                sim.params,
-                t.fluid_active_count,
-                t.fluid_x,
-                t.fluid_v,
-                sim.masses(t),
-                sim.fluid_density,
-                sim.fluid_pressure,
-                sim.fluid_cloth_distance,
-                t.fluid_cloth_side,
-                s.cloth_x,
-                s.cloth_v,
-                m.cloth_tri,
-                sim.cloth_inv_mass,
-                sim.cloth_contact_count,
-                m.wall_viscosity_table,
-                m.wall_pressure_table,
-            ],
-            outputs=[sim.fluid_acceleration],
-        )
-        sim.zero_coupling_counters()
-        sim.launcher.launch_whole(
-            eval_cloth_reaction_exact,
-            m.fluid_particle_capacity,
-            inputs=[
-                m.fluid_spacing,
-                sim.params,
-                sim.masses(t),
-                t.fluid_active_count,
-                t.fluid_x,
-                sim.fluid_cloth_distance,
-                t.fluid_cloth_side,
-                sim.fluid_acceleration,
-                s.cloth_x,
-                m.cloth_tri,
-            ],
-            outputs=[sim.cloth_fluid_force, sim.stat_near_count, sim.stat_leak_count, sim.stat_force_on_cloth],
-        )
+        """Eq. 7-9 at the closest point on the fluid, then eq. 10-11 by its weights on the cloth (``contact``)."""
+        launch_contact_forces(self.sim, self.contact_arrays, 1, t, s)
 
     def solve_crossings(self, s, t):
         """After the fluid's integration: no particle of ``t`` passes through the cloth moved from ``s`` to ``t``."""

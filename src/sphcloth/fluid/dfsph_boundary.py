@@ -29,8 +29,8 @@ from ..collision.colliders import (
     eval_collider_distance,
 )
 from ..core.fluid_params import FluidParams
+from ..core.surface import FAR
 from ..core.walls import box_wall_density, wall_penalty
-from ..coupling.harada2007 import FAR
 from ..wall_tables import lookup_edge_table, lookup_wall_table
 
 CORNER_TABLE_SIZE = 24

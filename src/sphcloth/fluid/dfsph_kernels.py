@@ -5,9 +5,9 @@ integration. Gather kernels writing their own row only, so all but the cloth rea
 import warp as wp
 
 from ..core.fluid_params import FluidGrid, FluidParams, fluid_neighbor_spans, neighbor_mass_share
+from ..core.surface import FAR
 from ..core.walls import BOUNDARY_PRESSURE, box_wall_acceleration
 from ..coupling.boundary import compute_fluid_cloth_boundary, compute_fluid_cloth_velocity
-from ..coupling.harada2007 import FAR
 from ..parallel import LIGHT_SPLIT_ROWS, row_kernel
 from ..sph_kernels import cubic_spline, cubic_spline_gradient_scale, viscosity_laplacian
 from ..wall_tables import lookup_wall_table
