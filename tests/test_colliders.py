@@ -225,14 +225,14 @@ def test_a_scene_without_colliders_launches_nothing_new_and_steps_as_before():
 
     def reference_step(sim):
         s, t = sim.state_0, sim.state_1
-        sim.emit_fluid(s)
+        sim.emit_fluid(s, t)
         sim.build_grids(s, t)
-        sim.compute_cloth_distance(t, s)
-        sim.compute_fluid_density(t)
-        sim.eval_coupling_forces(t, s)
-        sim.eval_fluid_forces(t)
+        sim.compute_cloth_distance(s, t)
+        sim.compute_fluid_density(s, t)
+        sim.eval_coupling_forces(s, t)
+        sim.eval_fluid_forces(s, t)
         sim.integrate_cloth(s, t)
-        sim.integrate_fluid(t)
+        sim.integrate_fluid(s, t)
         sim.solve_cloth_crossings(s, t)
         sim.state_0, sim.state_1 = t, s
         sim.step_count += 1

@@ -44,8 +44,8 @@ def sheet_model(points, sheet: ClothSheet, spacing=0.01, lower=(-0.5, -0.5, -0.5
 def closest_triangles(sim):
     s, t = sim.state_0, sim.state_1
     sim.build_fluid_grid(s, t)
-    sim.build_cloth_grid(s)
-    sim.compute_cloth_distance(t, s)
+    sim.build_cloth_grid(s, t)
+    sim.compute_cloth_distance(s, t)
     n = int(t.fluid_active_count.numpy()[0])
     order = np.argsort(t.fluid_id.numpy()[:n])
     side = t.fluid_cloth_side.numpy()[:n][order]  # 4 * closest triangle + contact and side bits, or -1 if none found

@@ -325,9 +325,9 @@ def test_a_particle_that_has_leaked_counts_no_wall_density():
         run = Run(parse_scene(sandwich_scene(cloth)), device="cpu")
         sim = run.sim
         s, t = sim.state_0, sim.state_1
-        sim.emit_fluid(s)
+        sim.emit_fluid(s, t)
         sim.build_grids(s, t)
-        sim.compute_cloth_distance(t, s)
+        sim.compute_cloth_distance(s, t)
         n = int(t.fluid_active_count.numpy()[0])
         x0 = run.model.fluid_x0[t.fluid_id.numpy()[:n]]
         if cloth:
@@ -335,8 +335,8 @@ def test_a_particle_that_has_leaked_counts_no_wall_density():
             below = np.nonzero(x0[:, 2] < 0.2)[0]
             codes[below] ^= 1  # the other side kept: observed below, they now count as leaked
             wp.copy(t.fluid_cloth_side, wp.array(codes, dtype=int))
-            sim.compute_cloth_distance(t, s)
-        sim.compute_fluid_density(t)
+            sim.compute_cloth_distance(s, t)
+        sim.compute_fluid_density(s, t)
         d = sim.fluid_cloth_distance.numpy()[:n]
         rho = sim.fluid_density.numpy()[:n]
         keys = [tuple(np.round(x * 1e4).astype(int)) for x in x0]

@@ -17,7 +17,7 @@ from sphcloth.run import run_scene
 from sphcloth.scene import parse_scene
 
 G = -9.81
-DT = 1.0e-3
+DT = 2.5e-4
 FRAME_RATE = 50.0
 
 
@@ -43,6 +43,7 @@ class FreeFallSolver:
 
     name = "free-fall"
     kernel_modules = (__name__,)
+    penalty_distance = 1.0
     adaptive = False
     colliders_in_solve = False
     iterations = (0, 0)
@@ -98,7 +99,11 @@ class BlindCoupling:
         self.ctx.fluid_cloth_distance.fill_(1.0e9)
 
     def eval_forces(self, state_in, state_out):
+        self.ctx.fluid_acceleration.zero_()  # the coupling writes it; the fluid solver adds its forces to it
         self.ctx.zero_coupling_counters()
+
+    def grids(self):
+        return ()
 
     def solve_crossings(self, state_in, state_out):
         pass
@@ -120,7 +125,7 @@ def scene_table(**simulation) -> dict:
         "simulation": {"dt": DT, "frame_rate": FRAME_RATE, "frames": 8, **simulation},
         "domain": {"lower": [0.0, 0.0, 0.0], "upper": [0.5, 0.5, 1.0]},
         "fluid": {
-            "particle_count": 512,
+            "particle_count": 384,
             "spacing": 0.02,
             "viscosity": 2.0,
             "blocks": [{"lower": [0.17, 0.17, 0.5], "upper": [0.33, 0.33, 0.62]}],
@@ -151,10 +156,10 @@ def test_a_fluid_solver_from_this_file_runs_a_scene(registered, tmp_path):
     frames = frames_of(tmp_path)
     x0 = frames[0]["fluid_x"].astype(np.float64)
     steps_per_frame = round(1.0 / (FRAME_RATE * DT))
+    n0 = steps_per_frame  # frame k is written after (k + 1) frames of steps
     for k, f in enumerate(frames[1:], start=1):
-        n = k * steps_per_frame
+        n = (k + 1) * steps_per_frame
         # symplectic Euler from rest: v_n = n g dt, z_n = z_0 + g dt^2 n (n + 1) / 2, from the first saved frame
-        n0 = steps_per_frame
         expected = x0[:, 2] + G * DT * DT * (n * (n + 1) - n0 * (n0 + 1)) / 2
         np.testing.assert_allclose(f["fluid_x"][:, 2], expected, atol=5e-6)
         np.testing.assert_allclose(f["fluid_v"][:, 2], n * G * DT, rtol=1e-4)

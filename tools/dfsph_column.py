@@ -34,10 +34,10 @@ def jacobi_eigenvalue(run, iterations: int = 40) -> float:
     sim, m = run.sim, run.model
     fs = sim.fluid_solver
     s, t = sim.state_0, sim.state_1
-    sim.emit_fluid(s)
+    sim.emit_fluid(s, t)
     sim.build_grids(s, t)
-    sim.compute_cloth_distance(t, s)
-    sim.compute_fluid_density(t)
+    sim.compute_cloth_distance(s, t)
+    sim.compute_fluid_density(s, t)
     cap = m.fluid_particle_capacity
     n = int(t.fluid_active_count.numpy()[0])
     dt = sim.dt

@@ -76,7 +76,8 @@ def array_bytes(obj) -> int:
 
 
 def simulator_bytes(sim: Simulator) -> int:
-    grids = sum(g.nbytes for g in (sim.fluid_grid, getattr(sim.coupling, "cloth_grid", None)) if g is not None)
+    coupling_grids = sim.coupling.grids() if sim.coupling is not None else ()
+    grids = sum(g.nbytes for g in (sim.fluid_grid, *coupling_grids))
     shared = sim.state_0.fluid_active_count.capacity + sim.state_0.step_index.capacity
     states = array_bytes(sim.state_0) + array_bytes(sim.state_1) - shared
     coupling = array_bytes(sim.coupling) if sim.coupling is not None else 0

@@ -5,10 +5,13 @@ A checkpoint is ``out_dir/checkpoints/checkpoint_<frames_done:05d>.npz`` (uncomp
     state0_* / state1_*: every array of both double-buffered States (fluid_x, fluid_v, fluid_id, fluid_cloth_side,
         cloth_x, cloth_v, and with wet cloth fluid_mass and cloth_water) as they are, rows in cell order; the shared
         fluid_active_count and step_index;
-    emitter<k>_emitted: each emitter's counter; wetting_absorbed, wetting_dripped: the wet cloth's counters;
-    meta: JSON with sim.step_count, run.frames_done, the fluid parameters that a viewer may change (viscosity,
-        gravity), the statistics so far, the run options (scene source, particles, seed, frames, exports,
-        checkpoint interval), a fingerprint and a sha256 digest of the arrays.
+    emitter<k>_emitted: each emitter's counter;
+    <component>_<name>: what each component keeps across steps, by its own ``state_arrays()`` (``contracts.
+        Checkpointed``): the pressure solver's warm starts (``solver_``), the wet cloth's counters (``wetting_``);
+    meta: JSON with sim.step_count, run.frames_done, the clock, the fluid parameters that a viewer may change
+        (viscosity, gravity), each component's ``state_values()``, the statistics so far, the run options (scene
+        source, particles, seed, frames, exports, checkpoint interval), a fingerprint and a sha256 digest of the
+        arrays.
 
 Everything else the Simulator holds (grids, density, forces, closest triangles, counters) is scratch that a step
 recomputes before reading it (``stat_leak_count`` is zeroed at the start of each frame), so a run restored at a frame
@@ -45,9 +48,9 @@ __all__ = [
 ]
 
 CHECKPOINT_FOLDER = "checkpoints"
-# 5: the clock and an adaptive solver's warm starts; 4: cloth_v for cloth_x_prev; 3: fluid_cloth_side = 4 t + 2 c +
-# side (2: 2 t + side)
-FORMAT_VERSION = 5
+# 6: components' arrays and values by their contract; 5: the clock and an adaptive solver's warm starts; 4: cloth_v
+# for cloth_x_prev; 3: fluid_cloth_side = 4 t + 2 c + side (2: 2 t + side)
+FORMAT_VERSION = 6
 STATE_ARRAYS = ("fluid_x", "fluid_v", "fluid_id", "fluid_cloth_side", "cloth_x", "cloth_v")
 SHARED_ARRAYS = ("fluid_active_count", "step_index")
 WET_ARRAYS = ("fluid_mass", "cloth_water")
@@ -106,20 +109,16 @@ def _state_arrays(run) -> dict:
         arrays[name] = getattr(sim.state_0, name).numpy().copy()
     for k, emitted in enumerate(sim.emitter_emitted):
         arrays[f"emitter{k}_emitted"] = emitted.numpy().copy()
-    if sim.wetting is not None:
-        arrays["wetting_absorbed"] = sim.wetting.absorbed_count.numpy().copy()
-        arrays["wetting_dripped"] = sim.wetting.drip_count.numpy().copy()
-    for name in getattr(sim.fluid_solver, "checkpoint_arrays", ()):  # DFSPH's warm starts
-        arrays[f"solver_{name}"] = getattr(sim.fluid_solver, name).numpy().copy()
+    for prefix, component in sim.checkpointed().items():
+        for name, array in component.state_arrays().items():
+            arrays[f"{prefix}_{name}"] = array.numpy().copy()
     return arrays
 
 
 def save_checkpoint(run, out_dir, *, options: dict | None = None, recorders=(), keep: int = 2) -> Path:
     """Flush ``recorders`` (so every frame before the checkpoint is on disk), then save ``run``; returns the path."""
     for r in recorders:
-        flush = getattr(r, "flush", None)
-        if flush is not None:
-            flush()
+        r.flush()
     wp.synchronize_device(run.model.device)
     sim = run.sim
     arrays = _state_arrays(run)
@@ -130,8 +129,8 @@ def save_checkpoint(run, out_dir, *, options: dict | None = None, recorders=(), 
         "step_count": int(sim.step_count),
         # an adaptive solver's clock and the speed its next step is sized by (fluid.dfsph)
         "time": float(sim.time),
-        "previous_time": float(sim._previous_time),
-        "max_speed": float(getattr(sim.fluid_solver, "max_speed", 0.0)),
+        "previous_time": float(sim.previous_time),
+        "components": {prefix: c.state_values() for prefix, c in sim.checkpointed().items()},
         "viscosity": float(sim.params.viscosity),
         "gravity": [float(g) for g in sim.params.gravity],
         "stats": run.stats,
@@ -247,20 +246,16 @@ def restore_checkpoint(run, checkpoint: Checkpoint):
     for k, state in enumerate((sim.state_0, sim.state_1)):
         for name in _state_names(sim):
             getattr(state, name).assign(a[f"state{k}_{name}"])
-    if sim.wetting is not None:
-        sim.wetting.absorbed_count.assign(a["wetting_absorbed"])
-        sim.wetting.drip_count.assign(a["wetting_dripped"])
-        sim.wetting.update_inverse_mass(sim.state_0)
     for name in SHARED_ARRAYS:
         getattr(sim.state_0, name).assign(a[name])  # shared by both states
     for k, emitted in enumerate(sim.emitter_emitted):
         emitted.assign(a[f"emitter{k}_emitted"])
     sim.step_count = int(meta["step_count"])
-    sim.time, sim._previous_time = meta["time"], meta["previous_time"]
-    for name in getattr(sim.fluid_solver, "checkpoint_arrays", ()):
-        getattr(sim.fluid_solver, name).assign(a[f"solver_{name}"])
-    if hasattr(sim.fluid_solver, "max_speed"):
-        sim.fluid_solver.max_speed = meta["max_speed"]
+    sim.time, sim.previous_time = meta["time"], meta["previous_time"]
+    for prefix, component in sim.checkpointed().items():
+        for name, array in component.state_arrays().items():
+            array.assign(a[f"{prefix}_{name}"])
+        component.load_state(meta["components"][prefix])
     sim.set_fluid_parameters(viscosity=meta["viscosity"], gravity=meta["gravity"])
     run.frames_done = int(meta["frames_done"])
     run.stats = meta["stats"]

@@ -47,6 +47,9 @@ class FluidSolver(Checkpointed, Protocol):
     name: str
     kernel_modules: tuple[str, ...]
     """The modules whose kernels it launches: the Simulator loads them on its own thread before any step."""
+    penalty_distance: float
+    """Eq. 7's rest distance in spacings (1 for the paper's penalty; less where the solver's own boundary pressure
+    holds the fluid and the penalty is only a guard)."""
     adaptive: bool
     """True where the solver picks each step's dt (``stable_dt``); False for a fixed ``model.dt``."""
     colliders_in_solve: bool
@@ -102,8 +105,13 @@ class Coupling(Checkpointed, Protocol):
         ...
 
     def eval_forces(self, state_in, state_out) -> None:
-        """Eq. 7-9 on the fluid and eq. 10-11 on the cloth: W ctx.fluid_acceleration, ctx.cloth_fluid_force,
-        ctx.cloth_contact_count and the step's counters (near, leak, force on cloth)."""
+        """Eq. 7-9 on the fluid and eq. 10-11 on the cloth: W ctx.fluid_acceleration (every row written, not added
+        to: the fluid solver adds its forces to it), ctx.cloth_fluid_force, ctx.cloth_contact_count and the step's
+        counters (near, leak, force on cloth)."""
+        ...
+
+    def grids(self) -> tuple:
+        """The uniform grids (``grid.UniformGrid``) it keeps, whose overflow a run checks every frame."""
         ...
 
     def solve_crossings(self, state_in, state_out) -> None:

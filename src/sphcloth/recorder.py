@@ -44,6 +44,9 @@ class Recorder:
     def log_frame(self, frame: dict):
         pass
 
+    def flush(self):
+        """Block until every frame logged so far is on disk (a checkpoint is saved only after its frames are)."""
+
     def end(self):
         pass
 

@@ -199,8 +199,8 @@ class Run:
             if not np.all(np.isfinite(frame[key])):
                 raise SimulationUnstable(f"simulation unstable: non-finite {key} at {where}")
         grids = [("fluid", self.sim.fluid_grid)]
-        if getattr(self.sim.coupling, "cloth_grid", None) is not None:
-            grids.append(("cloth", self.sim.coupling.cloth_grid))
+        if self.sim.coupling is not None:
+            grids += [("cloth", g) for g in self.sim.coupling.grids()]
         for name, grid in grids:
             if int(grid.row_overflow.numpy()[0]):
                 raise SimulationUnstable(

@@ -26,6 +26,7 @@ from .cloth.xpbd import (
 )
 from .collision.cloth import ClothCollision, needs_cloth_collision
 from .collision.colliders import Colliders, compute_collider_density, solve_cloth_colliders, solve_fluid_colliders
+from .context import StepContext
 from .core.fluid_params import FluidParams
 from .coupling.contact import eval_fluid_cloth_forces
 from .coupling.exact import compute_closest_cloth_point, compute_fluid_cloth_crossing
@@ -115,9 +116,6 @@ PHASES = (
     "colliders",
     "wetting",
 )
-ROW_QUANTUM = 4096
-"""On CPU the neighbour passes launch over the active rows rounded up to this (``Simulator.fluid_rows``): few distinct
-sizes, so few recorded launches."""
 
 
 class Simulator:
@@ -145,7 +143,7 @@ class Simulator:
         for name in dict.fromkeys((*KERNEL_MODULES, *methods)):
             wp.load_module(importlib.import_module(name), device=d)
         self.launcher = StepLauncher(d, threads)
-        self.params = self._fluid_params()
+        self.params = self._fluid_params(fluid_solver_class.penalty_distance)
         active = wp.array([model.fluid_initial_count], dtype=int, device=d)
         step_index = wp.zeros(1, dtype=int, device=d)
         self.state_0 = self._new_state(active, step_index, initial=True)
@@ -154,47 +152,43 @@ class Simulator:
         self.fluid_grid = UniformGrid(
             model.domain_lower, model.domain_upper, model.fluid_smoothing_length, n, d, dense_limit=limit
         )
-        self.fluid_density = wp.zeros(n, dtype=float, device=d)
-        self.fluid_pressure = wp.zeros(n, dtype=float, device=d)
-        self.fluid_acceleration = wp.zeros(n, dtype=wp.vec3, device=d)
-        self.fluid_cloth_distance = wp.full(n, 1.0e9, dtype=float, device=d)
-        self.cloth_fluid_force = wp.zeros(nv, dtype=wp.vec3, device=d)
+        active_host = None if wp.get_device(d).is_cuda else active.numpy()  # a view of the count on CPU
+        self.ctx = ctx = StepContext(
+            model, self.launcher, self.params, self.fluid_grid, (self.state_0, self.state_1), active_host
+        )
+        """What the components share (``context.StepContext``): they are built from it, never from the Simulator."""
+        # the shared fields, read by runs, benchmarks and viewers as the Simulator's (the same arrays)
+        self.fluid_density, self.fluid_pressure = ctx.fluid_density, ctx.fluid_pressure
+        self.fluid_acceleration, self.fluid_cloth_distance = ctx.fluid_acceleration, ctx.fluid_cloth_distance
+        self.cloth_fluid_force, self.cloth_contact_count = ctx.cloth_fluid_force, ctx.cloth_contact_count
+        self.stat_near_count, self.stat_leak_count = ctx.stat_near_count, ctx.stat_leak_count
+        self.stat_crossing_count, self.stat_force_on_cloth = ctx.stat_crossing_count, ctx.stat_force_on_cloth
         self.cloth_no_force = wp.zeros(nv, dtype=wp.vec3, device=d)
         self.cloth_solver = ClothSolver(model.cloth_solver, self.launcher, d)
-        self.cloth_contact_count = wp.zeros(nv, dtype=int, device=d)
         self.emitter_emitted = [wp.zeros(1, dtype=int, device=d) for _ in model.emitters]
-        self.stat_near_count = wp.zeros(1, dtype=int, device=d)
-        self.stat_leak_count = wp.zeros(1, dtype=int, device=d)
-        self.stat_crossing_count = wp.zeros(1, dtype=int, device=d)
-        """Particles stopped at the cloth by the continuous contact (exact coupling) since the counter was zeroed."""
-        self.stat_force_on_cloth = wp.zeros(1, dtype=wp.vec3, device=d)
         self.step_count = 0
         self.phase_hook = None
-        self.coupling = coupling_class(self) if nt > 0 else None
-        """The particle-cloth coupling method (``coupling.harada2007`` or ``coupling.exact``), None without cloth."""
-        self.cloth_collision = ClothCollision(self) if nt > 0 and needs_cloth_collision(model) else None
-        """Cloth self- and cloth-cloth collision (``collision.cloth``), None where no cloth pair can meet."""
-        self.colliders = Colliders(self) if model.collider_count > 0 else None
-        """The colliders' fluid boundary and cloth contact (``collision.colliders``), None without colliders."""
-        self.wetting = Wetting(self) if model.wet is not None else None
+        self.previous_time = -1.0
+        """Simulated time [s] at the start of the last step (-1 before the first): an adaptive step's emitters."""
+        self.wetting = ctx.wetting = Wetting(ctx) if model.wet is not None else None
         """Wet cloth: absorption, wicking, drainage and drips (``coupling.wetting``); None if no cloth absorbs."""
-        self.cloth_inv_mass = self.wetting.inv_mass if self.wetting is not None else model.cloth_inv_mass
-        """Each cloth vertex's inverse mass [1/kg] in the step's phases: the model's, or with the water held."""
-        self._no_masses = wp.zeros(1, dtype=float, device=d)
-        self._active_host = None if wp.get_device(d).is_cuda else active.numpy()  # a view of the count on CPU
-        self.dt = model.dt
-        """The time step [s] the next step takes: model.dt, or for an adaptive solver what ``set_dt`` gave."""
-        self._time = 0.0
-        self._previous_time = -1.0
-        self.fluid_solver = fluid_solver_class(self)
-        """The pressure solver (``fluid.wcsph`` or ``fluid.dfsph``): the fluid's phases of the step."""
+        self.coupling = ctx.coupling = coupling_class(ctx) if nt > 0 else None
+        """The particle-cloth coupling (``contracts.Coupling``, a registered name), None without cloth."""
+        self.cloth_collision = ClothCollision(ctx) if nt > 0 and needs_cloth_collision(model) else None
+        """Cloth self- and cloth-cloth collision (``collision.cloth``), None where no cloth pair can meet."""
+        self.colliders = Colliders(ctx) if model.collider_count > 0 else None
+        """The colliders' fluid boundary and cloth contact (``collision.colliders``), None without colliders."""
+        self.fluid_solver = ctx.fluid_solver = fluid_solver_class(ctx)
+        """The pressure solver (``contracts.FluidSolver``, a registered name): the fluid's phases of the step."""
 
     # -- construction -------------------------------------------------------------------------------------------
-    def _fluid_params(self) -> FluidParams:
+    def _fluid_params(self, penalty_distance: float) -> FluidParams:
+        """The fluid's parameters as kernels take them; eq. 7's rest distance is ``penalty_distance`` spacings (the
+        pressure solver's: a solver whose boundaries hold the fluid keeps the penalty only as a guard closer in)."""
         m = self.model
         p = FluidParams()
         p.particle_mass = m.fluid_particle_mass
-        p.spacing = m.fluid_spacing
+        p.spacing = penalty_distance * m.fluid_spacing
         p.h = m.fluid_smoothing_length
         p.rest_density = m.fluid_rest_density
         p.stiffness = m.fluid_stiffness
@@ -210,23 +204,25 @@ class Simulator:
         p.cubic_coefficient, p.cubic_gradient_coefficient = m.cubic_coefficients
         return p
 
+    @property
+    def cloth_inv_mass(self) -> wp.array:
+        """Each cloth vertex's inverse mass [1/kg] in the step's phases (``context.StepContext.cloth_inv_mass``)."""
+        return self.ctx.cloth_inv_mass
+
     def fluid_rows(self) -> int:
-        """Rows the neighbour passes (density, forces) launch over, kernels that write nothing past the active
-        count: all of them on CUDA (a captured graph has fixed sizes); on CPU the active ones rounded up to
-        ``ROW_QUANTUM``, so that an inactive tail (emitter and drip slots) does not leave a thread its share of empty
-        rows (the wet scene's 25 % of drip rows made the density pass 20 % slower at 16,384 particles)."""
-        n = self.model.fluid_particle_capacity
-        if self._active_host is None:
-            return n
-        return min(n, -(-int(self._active_host[0]) // ROW_QUANTUM) * ROW_QUANTUM)
+        """Rows the neighbour passes launch over (``context.StepContext.fluid_rows``)."""
+        return self.ctx.fluid_rows()
 
     def mass_shares(self) -> wp.array:
-        """m / m0 of each row after the cell sort where particles have masses of their own, else a placeholder."""
-        return self.wetting.fluid_mass_share if self.wetting is not None else self._no_masses
+        return self.ctx.mass_shares()
 
     def masses(self, state: State) -> wp.array:
-        """The particles' own masses where they have them (wet cloth), else a placeholder the kernels never read."""
-        return state.fluid_mass if state.fluid_mass is not None else self._no_masses
+        return self.ctx.masses(state)
+
+    def checkpointed(self) -> dict:
+        """The components that keep state across steps (``contracts.Checkpointed``), by their checkpoint prefix."""
+        parts = {"solver": self.fluid_solver, "coupling": self.coupling, "wetting": self.wetting}
+        return {prefix: c for prefix, c in parts.items() if c is not None}
 
     def _new_state(self, active, step_index, initial: bool) -> State:
         m, d = self.model, self.device
@@ -246,20 +242,25 @@ class Simulator:
         return s
 
     @property
+    def dt(self) -> float:
+        """The time step [s] the next step takes: model.dt, or for an adaptive solver what ``set_dt`` gave."""
+        return self.ctx.dt
+
+    @property
     def time(self) -> float:
         """Simulated time [s] of the current state."""
         if self.fluid_solver.adaptive:
-            return self._time
+            return self.ctx.time
         return self.step_count * self.model.dt
 
     @time.setter
     def time(self, value: float):
-        self._time = float(value)
+        self.ctx.time = float(value)
 
     def set_dt(self, dt: float):
         """The next steps' time step [s] (adaptive solvers; ``run.Run`` picks it from ``fluid_solver.stable_dt``)."""
-        self.dt = float(dt)
-        self.params.dt = self.dt
+        self.ctx.dt = float(dt)
+        self.params.dt = self.ctx.dt
 
     @property
     def state(self) -> State:
@@ -275,39 +276,42 @@ class Simulator:
 
     # -- the step -----------------------------------------------------------------------------------------------
     def step(self):
-        """Advance one time step of ``self.dt`` seconds (``model.dt`` unless an adaptive solver's ``set_dt``)."""
-        s, t = self.state_0, self.state_1
-        self.emit_fluid(s)
-        self.build_grids(s, t)
-        self.compute_cloth_distance(t, s)
-        self.compute_fluid_density(t)
-        self.compute_collider_density(t)
-        self.solve_fluid_divergence(t)
-        self.eval_coupling_forces(t, s)
-        self.eval_fluid_forces(t)
-        self.integrate_cloth(s, t)
-        self.solve_cloth_constraints(s, t)
-        self.solve_cloth_collisions(s, t)
-        self.integrate_fluid(t)
-        self.solve_colliders(t)
-        self.solve_cloth_crossings(s, t)
-        self.solve_wetting(s, t)
-        self.state_0, self.state_1 = t, s
+        """Advance one time step of ``self.dt`` seconds (``model.dt`` unless an adaptive solver's ``set_dt``).
+
+        Every phase takes the step's start ``state_in`` and its result ``state_out`` (``contracts``), then the two
+        swap."""
+        state_in, state_out = self.state_0, self.state_1
+        self.emit_fluid(state_in, state_out)
+        self.build_grids(state_in, state_out)
+        self.compute_cloth_distance(state_in, state_out)
+        self.compute_fluid_density(state_in, state_out)
+        self.compute_collider_density(state_in, state_out)
+        self.solve_fluid_divergence(state_in, state_out)
+        self.eval_coupling_forces(state_in, state_out)
+        self.eval_fluid_forces(state_in, state_out)
+        self.integrate_cloth(state_in, state_out)
+        self.solve_cloth_constraints(state_in, state_out)
+        self.solve_cloth_collisions(state_in, state_out)
+        self.integrate_fluid(state_in, state_out)
+        self.solve_colliders(state_in, state_out)
+        self.solve_cloth_crossings(state_in, state_out)
+        self.solve_wetting(state_in, state_out)
+        self.state_0, self.state_1 = state_out, state_in
         self.step_count += 1
-        self._previous_time = self._time
-        self._time += self.dt
+        self.previous_time = self.ctx.time
+        self.ctx.time += self.dt
 
     def _phase(self, name: str):
         if self.phase_hook is not None:
             self.phase_hook(name)
 
-    def emit_fluid(self, s: State):
+    def emit_fluid(self, state_in: State, state_out: State):
         """Emitters' discs due this step: decided on the device from the step counter at a fixed step, or from the
         host's times where an adaptive solver varies it."""
         m = self.model
-        clock = [self._time, self._previous_time] if self.fluid_solver.adaptive else [-1.0, -1.0]
+        clock = [self.ctx.time, self.previous_time] if self.fluid_solver.adaptive else [-1.0, -1.0]
         for e, offsets, emitted in zip(m.emitters, m.emitter_disc_offsets, self.emitter_emitted, strict=True):
-            common = [s.step_index, m.dt, *clock]
+            common = [state_in.step_index, m.dt, *clock]
             timing = [e.start, e.stop, e.layer_spacing / e.speed, e.capacity, m.fluid_particle_capacity]
             self.launcher.launch_whole(
                 apply_emitter,
@@ -320,33 +324,35 @@ class Simulator:
                     *timing,
                     offsets,
                     emitted,
-                    s.fluid_active_count,
+                    state_in.fluid_active_count,
                 ],
-                outputs=[s.fluid_x, s.fluid_v, s.fluid_cloth_side],
+                outputs=[state_in.fluid_x, state_in.fluid_v, state_in.fluid_cloth_side],
             )
             self.launcher.launch_whole(
                 apply_emitter_count,
                 1,
                 inputs=[*common, *timing, len(e.disc_offsets)],
-                outputs=[emitted, s.fluid_active_count],
+                outputs=[emitted, state_in.fluid_active_count],
             )
-        self.launcher.launch_whole(apply_step_count, 1, inputs=[], outputs=[s.step_index])
+        self.launcher.launch_whole(apply_step_count, 1, inputs=[], outputs=[state_in.step_index])
 
-    def build_grids(self, s: State, t: State):
+    def build_grids(self, state_in: State, state_out: State):
         """The fluid's grid (``build_fluid_grid``) and the cloth's (``build_cloth_grid``), which is independent of it.
 
         On CPU the cloth's grid is built on a second thread while the fluid's keys sort (a single-threaded radix sort),
         unless a phase hook is timing the phases.
         """
         if self.phase_hook is None and self.model.cloth_tri_count > 0:
-            self.build_fluid_grid(s, t, beside=lambda: self.build_cloth_grid(s))
+            self.build_fluid_grid(state_in, state_out, beside=lambda: self.build_cloth_grid(state_in, state_out))
         else:
-            self.build_fluid_grid(s, t)
-            self.build_cloth_grid(s)
+            self.build_fluid_grid(state_in, state_out)
+            self.build_cloth_grid(state_in, state_out)
 
-    def build_fluid_grid(self, s: State, t: State, beside=None):
-        """Sort the fluid by cell and write it, cell-ordered, into ``t`` (``beside``: see ``UniformGrid.build``)."""
+    def build_fluid_grid(self, state_in: State, state_out: State, beside=None):
+        """Sort the fluid of ``state_in`` by cell and write it, cell-ordered, into ``state_out`` (``beside``: see
+        ``UniformGrid.build``)."""
         self._phase("fluid_grid")
+        s, t = state_in, state_out
         # particles soaked up by the cloth (no mass left) sort to the end and leave the active rows
         self.fluid_grid.build(s.fluid_x, s.fluid_active_count, self.launcher, beside=beside, alive=s.fluid_mass)
         self.launcher.launch_rows(
@@ -356,67 +362,62 @@ class Simulator:
             outputs=[t.fluid_x, t.fluid_v, t.fluid_id, t.fluid_cloth_side],
         )
         if self.wetting is not None:
-            self.wetting.order_masses(s, t)
+            self.wetting.order_masses(state_in, state_out)
 
-    def build_cloth_grid(self, s: State):
-        """The coupling's structure over the cloth in ``s``: the centroid grid (harada2007) or the BVH (exact)."""
+    def build_cloth_grid(self, state_in: State, state_out: State):
+        """The coupling's structure over the cloth in ``state_in`` (a centroid grid, a BVH)."""
         self._phase("cloth_grid")
         if self.coupling is not None:
-            self.coupling.build(s)
+            self.coupling.build(state_in, state_out)
 
-    def compute_cloth_distance(self, t: State, s: State):
-        """Each particle of the cell-ordered fluid in ``t``: its closest cloth triangle in ``s``, distance and side."""
+    def compute_cloth_distance(self, state_in: State, state_out: State):
+        """Each particle of the cell-ordered fluid in ``state_out``: its closest point of the cloth in ``state_in``,
+        distance and side."""
         self._phase("distance")
         if self.coupling is not None:
-            self.coupling.compute_distance(t, s)
+            self.coupling.compute_distance(state_in, state_out)
 
-    def compute_fluid_density(self, t: State):
+    def compute_fluid_density(self, state_in: State, state_out: State):
         """Density with the walls' and the cloth's contributions (and the pressure solver's per-particle factors)."""
         self._phase("density")
-        self.fluid_solver.compute_density(t)
+        self.fluid_solver.compute_density(state_in, state_out)
 
-    def solve_fluid_divergence(self, t: State):
+    def solve_fluid_divergence(self, state_in: State, state_out: State):
         """The divergence-free solve on the last step's velocities (DFSPH); nothing for WCSPH."""
         self._phase("divergence")
-        self.fluid_solver.solve_divergence(t)
+        self.fluid_solver.solve_divergence(state_in, state_out)
 
-    def compute_collider_density(self, t: State):
+    def compute_collider_density(self, state_in: State, state_out: State):
         """Eq. 9 of the colliders' walls added to the density (pressure recomputed), their eq. 7-8 kept for later."""
         self._phase("colliders")
         if self.colliders is not None:
-            self.colliders.compute_density(t)
+            self.colliders.compute_density(state_in, state_out)
 
-    def eval_coupling_forces(self, t: State, s: State):
+    def eval_coupling_forces(self, state_in: State, state_out: State):
         """Eq. 7-9 on the fluid (into ``fluid_acceleration``), then eq. 10-11 on the cloth and the step's counters."""
         self._phase("coupling")
         if self.coupling is not None:
-            self.coupling.eval_forces(t, s)
+            self.coupling.eval_forces(state_in, state_out)
 
-    def zero_coupling_counters(self):
-        """Before a coupling's reaction scatter: the cloth's fluid force and the step's contact counters."""
-        self.cloth_fluid_force.zero_()
-        self.stat_near_count.zero_()
-        self.stat_force_on_cloth.zero_()
-
-    def eval_fluid_forces(self, t: State):
+    def eval_fluid_forces(self, state_in: State, state_out: State):
         """The SPH and box-wall forces (eq. 1-2, 7-9 at the walls), added to the coupling acceleration if any; for
         DFSPH the non-pressure forces and the constant-density solve."""
         self._phase("forces")
-        self.fluid_solver.eval_forces(t)
+        self.fluid_solver.eval_forces(state_in, state_out)
 
-    def integrate_cloth(self, s: State, t: State):
-        """Damped Verlet (eq. 3) of the cloth, ``s`` -> ``t``, with the springs (eq. 4), bending and the fluid's
-        reaction; for an XPBD cloth (no springs here) the prediction that its constraints then correct."""
+    def integrate_cloth(self, state_in: State, state_out: State):
+        """Damped Verlet (eq. 3) of the cloth, ``state_in`` -> ``state_out``, with the springs (eq. 4), bending and the
+        fluid's reaction; for an XPBD cloth (no springs here) the prediction that its constraints then correct."""
         self._phase("cloth")
         m, p = self.model, self.params
-        bending = self.cloth_solver.eval_bending_forces(s.cloth_x)
+        bending = self.cloth_solver.eval_bending_forces(state_in.cloth_x)
         extra = self.cloth_solver.cloth_bending_force if bending else self.cloth_no_force
         self.launcher.launch_rows(
             integrate_cloth,
             m.cloth_vertex_count,
             inputs=[
-                s.cloth_x,
-                s.cloth_v,
+                state_in.cloth_x,
+                state_in.cloth_v,
                 self.cloth_fluid_force,
                 extra,
                 self.cloth_solver.mass_spring(m, self.cloth_inv_mass),
@@ -425,44 +426,47 @@ class Simulator:
                 p.domain_upper,
                 self.dt,
             ],
-            outputs=[t.cloth_x, t.cloth_v],
+            outputs=[state_out.cloth_x, state_out.cloth_v],
         )
 
-    def solve_cloth_constraints(self, s: State, t: State):
-        """XPBD springs and bending, then strain limiting (``cloth.xpbd``), on the integrated cloth in ``t``."""
+    def solve_cloth_constraints(self, state_in: State, state_out: State):
+        """XPBD springs and bending, then strain limiting (``cloth.xpbd``), on the integrated cloth in ``state_out``."""
         self._phase("cloth_constraints")
         p = self.params
-        self.cloth_solver.solve_constraints(s, t, self.cloth_inv_mass, p.domain_lower, p.domain_upper, self.dt)
+        self.cloth_solver.solve_constraints(
+            state_in, state_out, self.cloth_inv_mass, p.domain_lower, p.domain_upper, self.dt
+        )
 
-    def solve_cloth_collisions(self, s: State, t: State):
-        """Cloth against itself and other cloth: the cloth moved from ``s`` to ``t`` keeps its thickness, uncrossed."""
+    def solve_cloth_collisions(self, state_in: State, state_out: State):
+        """Cloth against itself and other cloth: the cloth moved from ``state_in`` to ``state_out`` keeps its
+        thickness, uncrossed."""
         self._phase("self_collision")
         if self.cloth_collision is not None:
-            self.cloth_collision.solve(s, t)
+            self.cloth_collision.solve(state_in, state_out)
 
-    def integrate_fluid(self, t: State):
-        """Symplectic Euler for the fluid, in place in ``t``."""
+    def integrate_fluid(self, state_in: State, state_out: State):
+        """Symplectic Euler for the fluid, in place in ``state_out``."""
         self._phase("integrate")
-        self.fluid_solver.integrate(t)
+        self.fluid_solver.integrate(state_in, state_out)
 
-    def solve_colliders(self, t: State):
+    def solve_colliders(self, state_in: State, state_out: State):
         """Cloth vertices kept their thickness from the colliders (with friction); the colliders' forces on the fluid
         applied and no particle left inside one."""
         self._phase("colliders")
         if self.colliders is not None:
-            self.colliders.solve(t)
+            self.colliders.solve(state_in, state_out)
 
-    def solve_cloth_crossings(self, s: State, t: State):
+    def solve_cloth_crossings(self, state_in: State, state_out: State):
         """Continuous contact (exact coupling): no particle passes through the cloth within the step."""
         self._phase("crossings")
         if self.coupling is not None:
-            self.coupling.solve_crossings(s, t)
+            self.coupling.solve_crossings(state_in, state_out)
 
-    def solve_wetting(self, s: State, t: State):
+    def solve_wetting(self, state_in: State, state_out: State):
         """Wet cloth: the fluid in contact soaks in, the water wicks, drains and drips (``coupling.wetting``)."""
         self._phase("wetting")
         if self.wetting is not None:
-            self.wetting.solve(s, t)
+            self.wetting.solve(state_in, state_out)
 
     def close(self):
         self.launcher.close()

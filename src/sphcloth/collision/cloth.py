@@ -318,15 +318,15 @@ row_kernel(apply_cloth_collision_correction, min_split_rows=LIGHT_SPLIT_ROWS)
 
 
 class ClothCollision:
-    """The arrays and launches of cloth self- and cloth-cloth collision for a ``Simulator`` (``sim``).
+    """The arrays and launches of cloth self- and cloth-cloth collision from its ``StepContext``.
 
     One ``wp.Mesh`` per cloth and state over that state's cloth positions (no copy), refit when the candidates are
     found again (``collision.cloth_candidates``) from that state.
     """
 
-    def __init__(self, sim):
-        self.sim = sim
-        m, d = sim.model, sim.device
+    def __init__(self, ctx):
+        self.ctx = ctx
+        m, d = ctx.model, ctx.device
         edges, tri_edge = cloth_edges(m.cloth_tri_np)
         self.edge_count = len(edges)
         self.cloth_edge = wp.array(edges, dtype=wp.vec2i, device=d)
@@ -355,8 +355,7 @@ class ClothCollision:
             for a, b in zip(starts[:-1], starts[1:], strict=True)
         ]
         self.meshes = {
-            id(s): [wp.Mesh(points=s.cloth_x, indices=indices) for indices in self._indices]
-            for s in (sim.state_0, sim.state_1)
+            id(s): [wp.Mesh(points=s.cloth_x, indices=indices) for indices in self._indices] for s in ctx.states
         }
         self.mesh_ids = {
             key: wp.array(np.array([mesh.id for mesh in meshes], np.uint64), dtype=wp.uint64, device=d)
@@ -396,50 +395,52 @@ class ClothCollision:
         """The vertices and then the edges the sweeps visit (``rows``, ``row_count`` of each): on CPU those with
         candidates (set when the lists are found), on CUDA all of them (fixed work)."""
 
-    def solve(self, s, t):
-        """Move the cloth of ``t`` (predicted from ``s``) so that no pair ends within its thickness or crossed."""
+    def solve(self, state_in, state_out):
+        """Move the cloth of ``state_out`` (predicted from ``state_in``) so that no pair ends within its thickness or
+        crossed."""
         # pairs near each other move alike: a move common to all vertices (c) changes no distance, so the lists hold
         # while every vertex's move less c stays within half its skin; no pair has then closed by its whole skin
         if self.on_host:  # views of the arrays: no launch
             self._rebuild_host[0] = 0
-            moved = s.cloth_x.numpy() - self._build_x_host
+            moved = state_in.cloth_x.numpy() - self._build_x_host
             self._moved_host[0][0] = moved.min(axis=0)
             self._moved_host[1][0] = moved.max(axis=0)
         else:
             self.rebuild.zero_()
             self.moved_bounds[0].fill_(wp.vec3(1.0e30))
             self.moved_bounds[1].fill_(wp.vec3(-1.0e30))
-            self.sim.launcher.launch_whole(
-                compute_moved_bounds, self.sim.model.cloth_vertex_count, [s.cloth_x, self.lists], []
+            self.ctx.launcher.launch_whole(
+                compute_moved_bounds, self.ctx.model.cloth_vertex_count, [state_in.cloth_x, self.lists], []
             )
-        self._apply(s, t, self.half_skin)  # the step limit on the prediction itself; is a vertex past the skin?
+        # the step limit on the prediction itself; is a vertex past the skin?
+        self._apply(state_in, state_out, self.half_skin)
         if not self.on_host or self._rebuild_host[0] != 0:
-            self._find_candidates(s)
+            self._find_candidates(state_in)
         if self.row_count[0] == 0 and self.row_count[1] == 0:
             return
-        if self._sweeps_dt != self.sim.dt:  # recorded at another step (an adaptive solver's dt changed)
+        if self._sweeps_dt != self.ctx.dt:  # recorded at another step (an adaptive solver's dt changed)
             self._sweeps = {}
-        sweep = self._sweeps.get(id(s)) if self.on_host else None
+        sweep = self._sweeps.get(id(state_in)) if self.on_host else None
         if sweep is None:
             for _ in range(ITERATIONS):
                 for count_only in (1, 0):
-                    self.sim.launcher.launch_whole(
+                    self.ctx.launcher.launch_whole(
                         solve_cloth_contacts,
                         sum(self.row_count),
-                        inputs=self._contact_inputs(s, t, count_only),
+                        inputs=self._contact_inputs(state_in, state_out, count_only),
                         outputs=[],
                     )
-                self._apply(s, t, 0.0)
+                self._apply(state_in, state_out, 0.0)
             return
         for _ in range(ITERATIONS):
             for command in sweep:
                 command.launch()
 
     def _find_candidates(self, s):
-        m = self.sim.model
+        m = self.ctx.model
         for mesh in self.meshes[id(s)]:
             mesh.refit()
-        self.sim.launcher.launch_rows(
+        self.ctx.launcher.launch_rows(
             compute_cloth_candidates,
             m.cloth_vertex_count,
             inputs=[self.sheets[id(s)], self.skin, s.cloth_x, self.features],
@@ -452,35 +453,35 @@ class ClothCollision:
             self._sweeps = {}
             if any(self.row_count) and m.cloth_vertex_count < 2 * LIGHT_SPLIT_ROWS:  # the correction: one launch
                 self._sweeps = {key: self._record_sweep(s, t) for key, (s, t) in self._state_pairs().items()}
-                self._sweeps_dt = self.sim.dt
+                self._sweeps_dt = self.ctx.dt
 
     def _state_pairs(self):
-        a, b = self.sim.state_0, self.sim.state_1
+        a, b = self.ctx.states
         return {id(a): (a, b), id(b): (b, a)}
 
     def _record_sweep(self, s, t) -> list:
         launches = [(solve_cloth_contacts, self._contact_inputs(s, t, count_only)) for count_only in (1, 0)]
         # a row kernel's index_offset first
         launches.append((apply_cloth_collision_correction, [0, *self._apply_inputs(s, t, 0.0)]))
-        dims = [sum(self.row_count), sum(self.row_count), self.sim.model.cloth_vertex_count]
+        dims = [sum(self.row_count), sum(self.row_count), self.ctx.model.cloth_vertex_count]
         return [
-            wp.launch(kernel, dim=dim, inputs=inputs, record_cmd=True, device=self.sim.device)
+            wp.launch(kernel, dim=dim, inputs=inputs, record_cmd=True, device=self.ctx.device)
             for (kernel, inputs), dim in zip(launches, dims, strict=True)
         ]
 
     def _contact_inputs(self, s, t, count_only: int) -> list:
         """The inputs of one count or correction pass over the vertices' and edges' candidates."""
-        head = [self.rows, self.row_count[0], count_only, self.sim.dt, s.cloth_x, t.cloth_x, self.sim.cloth_inv_mass]
+        head = [self.rows, self.row_count[0], count_only, self.ctx.dt, s.cloth_x, t.cloth_x, self.ctx.cloth_inv_mass]
         return [*head, self.features, self.lists, self.sums]
 
     def _apply_inputs(self, s, t, half_skin: float) -> list:
         """The inputs of ``apply_cloth_collision_correction`` after its ``index_offset``, outputs included."""
-        p = self.sim.params
-        head = [self.sim.dt, p.domain_lower, p.domain_upper, half_skin, s.cloth_x, self.sim.cloth_inv_mass]
+        p = self.ctx.params
+        head = [self.ctx.dt, p.domain_lower, p.domain_upper, half_skin, s.cloth_x, self.ctx.cloth_inv_mass]
         return [*head, self.features, self.lists, self.sums, t.cloth_x, t.cloth_v]
 
     def _apply(self, s, t, half_skin: float):
         inputs = self._apply_inputs(s, t, half_skin)
-        self.sim.launcher.launch_rows(
-            apply_cloth_collision_correction, self.sim.model.cloth_vertex_count, inputs=inputs, outputs=[]
+        self.ctx.launcher.launch_rows(
+            apply_cloth_collision_correction, self.ctx.model.cloth_vertex_count, inputs=inputs, outputs=[]
         )

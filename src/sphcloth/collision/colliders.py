@@ -371,54 +371,54 @@ def collider_distance_at(colliders: wp.array, points: np.ndarray, time: float, r
 
 
 class Colliders:
-    """The colliders' arrays and launches for a ``Simulator`` (``sim``): the fluid's boundary and the cloth's contact.
+    """The colliders' arrays and launches from its ``StepContext``: the fluid's boundary and the cloth's contact.
 
     Built only for a model with colliders: a scene without any launches nothing.
     """
 
-    def __init__(self, sim):
-        self.sim = sim
-        m = sim.model
-        self.fluid_collider_acceleration = wp.zeros(m.fluid_particle_capacity, dtype=wp.vec3, device=sim.device)
+    def __init__(self, ctx):
+        self.ctx = ctx
+        m = ctx.model
+        self.fluid_collider_acceleration = wp.zeros(m.fluid_particle_capacity, dtype=wp.vec3, device=ctx.device)
         """The colliders' eq. 7-8 and wall pressure on each particle [m/s^2], shape (capacity,), vec3."""
         # one step counter, shared by the states
         self.colliders = fill_struct(
-            ColliderSet, m, "wall", params=m.collider_params, step_index=sim.state_0.step_index
+            ColliderSet, m, "wall", params=m.collider_params, step_index=ctx.states[0].step_index
         )
         self._views = {}
 
     def _fluid(self, t) -> ColliderFluid:
         """``t``'s fluid as a ``ColliderFluid`` (one a state, kept while its arrays are)."""
-        sim = self.sim
+        ctx = self.ctx
         key = ("fluid", t.fluid_x.ptr, t.fluid_v.ptr)
         if key not in self._views:
-            own = {"density": sim.fluid_density, "pressure": sim.fluid_pressure}
+            own = {"density": ctx.fluid_density, "pressure": ctx.fluid_pressure}
             own["collider_acceleration"] = self.fluid_collider_acceleration
             self._views[key] = fill_struct(ColliderFluid, t, "fluid", **own)
         return self._views[key]
 
     def _cloth(self, t) -> ColliderCloth:
         """``t``'s cloth as a ``ColliderCloth`` (one a state, kept while its arrays are)."""
-        sim = self.sim
-        key = ("cloth", t.cloth_x.ptr, t.cloth_v.ptr, sim.cloth_inv_mass.ptr)
+        ctx = self.ctx
+        key = ("cloth", t.cloth_x.ptr, t.cloth_v.ptr, ctx.cloth_inv_mass.ptr)
         if key not in self._views:
-            own = {"inv_mass": sim.cloth_inv_mass, "thickness": sim.model.cloth_thickness}
+            own = {"inv_mass": ctx.cloth_inv_mass, "thickness": ctx.model.cloth_thickness}
             self._views[key] = fill_struct(ColliderCloth, t, "cloth", **own)
         return self._views[key]
 
-    def compute_density(self, t):
-        sim = self.sim
-        if sim.fluid_solver.colliders_in_solve:
+    def compute_density(self, state_in, state_out):
+        ctx = self.ctx
+        if ctx.fluid_solver.colliders_in_solve:
             return  # the solver's boundary (``fluid.dfsph_boundary.compute_fluid_collider_boundary``)
-        inputs = [sim.params, self.colliders, self._fluid(t)]
-        sim.launcher.launch_rows(compute_collider_density, sim.model.fluid_particle_capacity, inputs, [])
+        inputs = [ctx.params, self.colliders, self._fluid(state_out)]
+        ctx.launcher.launch_rows(compute_collider_density, ctx.model.fluid_particle_capacity, inputs, [])
 
-    def solve(self, t):
-        sim, m = self.sim, self.sim.model
+    def solve(self, state_in, state_out):
+        ctx, m = self.ctx, self.ctx.model
         # an adaptive step's end from the host's clock (advanced after the step), else from the step counter
-        end = sim.time + sim.dt if sim.fluid_solver.adaptive else -1.0
+        end = ctx.time + ctx.dt if ctx.fluid_solver.adaptive else -1.0
         if m.cloth_vertex_count > 0:
-            inputs = [sim.dt, end, self.colliders, self._cloth(t)]
-            sim.launcher.launch_rows(solve_cloth_colliders, m.cloth_vertex_count, inputs, [])
-        inputs = [sim.params, FLUID_GAP * m.fluid_spacing, end, self.colliders, self._fluid(t)]
-        sim.launcher.launch_rows(solve_fluid_colliders, m.fluid_particle_capacity, inputs, [])
+            inputs = [ctx.dt, end, self.colliders, self._cloth(state_out)]
+            ctx.launcher.launch_rows(solve_cloth_colliders, m.cloth_vertex_count, inputs, [])
+        inputs = [ctx.params, FLUID_GAP * m.fluid_spacing, end, self.colliders, self._fluid(state_out)]
+        ctx.launcher.launch_rows(solve_fluid_colliders, m.fluid_particle_capacity, inputs, [])

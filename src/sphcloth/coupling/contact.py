@@ -226,21 +226,21 @@ def eval_cloth_reaction(
 
 
 class ContactArrays:
-    """Each state's ``FluidContact`` and ``ClothArrays`` for a ``Simulator`` (``sim``), built once: they hold the
+    """Each state's ``FluidContact`` and ``ClothArrays`` from its ``StepContext``, built once: they hold the
     state's arrays (no copies), and a launch that gets the same struct each step replays its recorded commands."""
 
-    def __init__(self, sim):
+    def __init__(self, ctx):
         self._fluid, self._cloth = {}, {}
-        for state in (sim.state_0, sim.state_1):
+        for state in ctx.states:
             fluid = FluidContact()
             fluid.active_count = state.fluid_active_count
             fluid.x = state.fluid_x
-            fluid.cloth_distance = sim.fluid_cloth_distance
+            fluid.cloth_distance = ctx.fluid_cloth_distance
             fluid.cloth_side = state.fluid_cloth_side
             cloth = ClothArrays()
             cloth.x = state.cloth_x
             cloth.v = state.cloth_v
-            cloth.tri = sim.model.cloth_tri
+            cloth.tri = ctx.model.cloth_tri
             self._fluid[id(state)], self._cloth[id(state)] = fluid, cloth
 
     def fluid(self, state) -> FluidContact:
@@ -250,41 +250,41 @@ class ContactArrays:
         return self._cloth[id(state)]
 
 
-def launch_contact_forces(sim, arrays: ContactArrays, exact: int, t, s):
-    """Eq. 7-9 on the fluid of ``t`` (into ``sim.fluid_acceleration``) against the cloth of ``s``, then eq. 10-11 on
-    the cloth and the step's counters, for the coupling that ``exact`` names (module notes)."""
-    m = sim.model
-    fluid, cloth = arrays.fluid(t), arrays.cloth(s)
-    sim.cloth_contact_count.zero_()
-    sim.launcher.launch_whole(
+def launch_contact_forces(ctx, arrays: ContactArrays, exact: int, state_in, state_out):
+    """Eq. 7-9 on the fluid of ``state_out`` (into ``ctx.fluid_acceleration``) against the cloth of ``state_in``, then
+    eq. 10-11 on the cloth and the step's counters, for the coupling that ``exact`` names (module notes)."""
+    m = ctx.model
+    fluid, cloth = arrays.fluid(state_out), arrays.cloth(state_in)
+    ctx.cloth_contact_count.zero_()
+    ctx.launcher.launch_whole(
         compute_cloth_contact_count,
         m.fluid_particle_capacity,
         inputs=[m.fluid_spacing, fluid, m.cloth_tri],
-        outputs=[sim.cloth_contact_count],
+        outputs=[ctx.cloth_contact_count],
     )
-    sim.launcher.launch_rows(
+    ctx.launcher.launch_rows(
         eval_fluid_cloth_forces,
         m.fluid_particle_capacity,
         inputs=[
             exact,
-            sim.params,
+            ctx.params,
             fluid,
-            t.fluid_v,
-            sim.masses(t),
-            sim.fluid_density,
-            sim.fluid_pressure,
+            state_out.fluid_v,
+            ctx.masses(state_out),
+            ctx.fluid_density,
+            ctx.fluid_pressure,
             cloth,
-            sim.cloth_inv_mass,
-            sim.cloth_contact_count,
+            ctx.cloth_inv_mass,
+            ctx.cloth_contact_count,
             m.wall_viscosity_table,
             m.wall_pressure_table,
         ],
-        outputs=[sim.fluid_acceleration],
+        outputs=[ctx.fluid_acceleration],
     )
-    sim.zero_coupling_counters()
-    sim.launcher.launch_whole(
+    ctx.zero_coupling_counters()
+    ctx.launcher.launch_whole(
         eval_cloth_reaction,
         m.fluid_particle_capacity,
-        inputs=[m.fluid_spacing, exact, sim.params, sim.masses(t), fluid, sim.fluid_acceleration, cloth],
-        outputs=[sim.cloth_fluid_force, sim.stat_near_count, sim.stat_leak_count, sim.stat_force_on_cloth],
+        inputs=[m.fluid_spacing, exact, ctx.params, ctx.masses(state_out), fluid, ctx.fluid_acceleration, cloth],
+        outputs=[ctx.cloth_fluid_force, ctx.stat_near_count, ctx.stat_leak_count, ctx.stat_force_on_cloth],
     )

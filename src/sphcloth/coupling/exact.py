@@ -241,87 +241,104 @@ def solve_fluid_cloth_crossing(
 
 
 class ExactCoupling:
-    """The exact coupling's arrays and launches for a ``Simulator`` (``sim``): the BVHs, distance, forces, crossings.
+    """The exact coupling's arrays and launches from its ``StepContext``: the BVHs, distance, forces, crossings.
 
     One ``wp.Mesh`` per state, over that state's cloth positions (no copy): each is refit when its positions are read.
     """
 
     name = "exact"
     kernel_modules = ("sphcloth.coupling.exact", "sphcloth.coupling.contact")
+    closest_point = True
+    """The distance is to the true closest point of the cloth surface, with its side (``contracts.Coupling``)."""
 
-    def __init__(self, sim):
-        self.sim = sim
-        m = sim.model
-        indices = wp.array(m.cloth_tri_np.reshape(-1).astype(np.int32), dtype=int, device=sim.device)
-        self.meshes = {id(s): wp.Mesh(points=s.cloth_x, indices=indices) for s in (sim.state_0, sim.state_1)}
+    def __init__(self, ctx):
+        self.ctx = ctx
+        m = ctx.model
+        indices = wp.array(m.cloth_tri_np.reshape(-1).astype(np.int32), dtype=int, device=ctx.device)
+        self.meshes = {id(s): wp.Mesh(points=s.cloth_x, indices=indices) for s in (ctx.states)}
         self._indices = indices
-        self.fluid_crossing_face = wp.zeros(m.fluid_particle_capacity, dtype=int, device=sim.device)
-        self.contact_arrays = ContactArrays(sim)
+        self.fluid_crossing_face = wp.zeros(m.fluid_particle_capacity, dtype=int, device=ctx.device)
+        self.contact_arrays = ContactArrays(ctx)
 
     def mesh(self, state) -> wp.Mesh:
         return self.meshes[id(state)]
 
-    def build(self, s):
-        """Refit the BVH of the cloth in ``s`` (after a restore or a viewer's reset it may have moved)."""
-        self.mesh(s).refit()
+    def build(self, state_in, state_out):
+        """Refit the BVH of the cloth in ``state_in`` (after a restore or a viewer's reset it may have moved)."""
+        self.mesh(state_in).refit()
 
-    def compute_distance(self, t, s):
-        sim, m = self.sim, self.sim.model
-        sim.launcher.launch_rows(
+    def compute_distance(self, state_in, state_out):
+        ctx, m = self.ctx, self.ctx.model
+        ctx.launcher.launch_rows(
             compute_closest_cloth_point,
             m.fluid_particle_capacity,
             inputs=[
                 m.fluid_smoothing_length,
-                self.mesh(s).id,
-                s.cloth_x,
+                self.mesh(state_in).id,
+                state_in.cloth_x,
                 m.cloth_tri,
                 m.cloth_tri_sheet,
                 m.cloth_tri_boundary,
-                t.fluid_active_count,
-                t.fluid_x,
-                t.fluid_cloth_side,
+                state_out.fluid_active_count,
+                state_out.fluid_x,
+                state_out.fluid_cloth_side,
             ],
-            outputs=[sim.fluid_cloth_distance],
+            outputs=[ctx.fluid_cloth_distance],
         )
 
-    def eval_forces(self, t, s):
+    def eval_forces(self, state_in, state_out):
         """Eq. 7-9 at the closest point on the fluid, then eq. 10-11 by its weights on the cloth (``contact``)."""
-        launch_contact_forces(self.sim, self.contact_arrays, 1, t, s)
+        launch_contact_forces(self.ctx, self.contact_arrays, 1, state_in, state_out)
 
-    def solve_crossings(self, s, t):
-        """After the fluid's integration: no particle of ``t`` passes through the cloth moved from ``s`` to ``t``."""
-        sim, m = self.sim, self.sim.model
-        mesh = self.mesh(t)
+    def solve_crossings(self, state_in, state_out):
+        """After the fluid's integration: no particle of ``state_out`` passes through the cloth moved from
+        ``state_in`` to ``state_out``."""
+        ctx, m = self.ctx, self.ctx.model
+        mesh = self.mesh(state_out)
         mesh.refit()
         # the ray casts split over threads, the impulses into shared vertices in one launch
-        sim.launcher.launch_rows(
+        ctx.launcher.launch_rows(
             compute_fluid_cloth_crossing,
             m.fluid_particle_capacity,
             inputs=[
-                sim.dt,
+                ctx.dt,
                 CROSSING_GAP * m.fluid_spacing,
                 mesh.id,
-                t.fluid_active_count,
-                t.fluid_cloth_side,
-                s.cloth_x,
-                t.cloth_x,
+                state_out.fluid_active_count,
+                state_out.fluid_cloth_side,
+                state_in.cloth_x,
+                state_out.cloth_x,
                 m.cloth_tri,
-                t.fluid_v,
+                state_out.fluid_v,
             ],
-            outputs=[t.fluid_x, self.fluid_crossing_face],
+            outputs=[state_out.fluid_x, self.fluid_crossing_face],
         )
-        sim.launcher.launch_whole(
+        ctx.launcher.launch_whole(
             solve_fluid_cloth_crossing,
             m.fluid_particle_capacity,
             inputs=[
-                sim.params,
-                sim.masses(t),
-                t.fluid_active_count,
+                ctx.params,
+                ctx.masses(state_out),
+                state_out.fluid_active_count,
                 self.fluid_crossing_face,
-                t.fluid_x,
-                t.cloth_x,
+                state_out.fluid_x,
+                state_out.cloth_x,
                 m.cloth_tri,
-                sim.cloth_inv_mass,
+                ctx.cloth_inv_mass,
             ],
-            outputs=[t.fluid_v, t.cloth_v, sim.stat_crossing_count],
+            outputs=[state_out.fluid_v, state_out.cloth_v, ctx.stat_crossing_count],
         )
+
+    def grids(self) -> tuple:
+        """The uniform grids kept here (their overflow is checked every frame)."""
+        return ()
+
+    # -- checkpoint (``contracts.Checkpointed``): everything here is rebuilt from the states each step --
+    def state_arrays(self) -> dict:
+        return {}
+
+    def state_values(self) -> dict:
+        return {}
+
+    def load_state(self, values: dict):
+        pass

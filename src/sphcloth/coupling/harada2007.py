@@ -285,16 +285,18 @@ def compute_closest_triangle(
 
 
 class Harada2007Coupling:
-    """The paper's coupling for a ``Simulator`` (``sim``): the centroid grid, eq. 5-11 launches, no crossing phase."""
+    """The paper's coupling from its ``StepContext``: the centroid grid, eq. 5-11 launches, no crossing phase."""
 
     name = "harada2007"
     kernel_modules = ("sphcloth.coupling.harada2007", "sphcloth.coupling.contact")
+    closest_point = False
+    """The distance is to the plane of the closest centroid's triangle, an approximation (``contracts.Coupling``)."""
 
-    def __init__(self, sim):
+    def __init__(self, ctx):
         from ..grid import UniformGrid
 
-        self.sim = sim
-        m, d = sim.model, sim.device
+        self.ctx = ctx
+        m, d = ctx.model, ctx.device
         nt = m.cloth_tri_count
         # a sheet is thin, so its centroid table wraps at 16 keys per triangle (a sheet sagging deeper than Pz cells
         # shares a few keys) rather than staying dense like the fluid's: 8,192 triangles over the pour box need
@@ -308,32 +310,32 @@ class Harada2007Coupling:
         boxes = 1 + max(m.cloth_sheet_count, 1)  # all the cloth, then each sheet (compute_cloth_bounds)
         self.cloth_bounds = wp.zeros(6 * boxes, dtype=float, device=d)
         self.cloth_bounds_reset = wp.array(([1e30] * 3 + [-1e30] * 3) * boxes, dtype=float, device=d)
-        self.contact_arrays = ContactArrays(sim)
+        self.contact_arrays = ContactArrays(ctx)
 
-    def build(self, s):
-        """The cloth grid over the triangle centroids of ``s`` (5.1) and the cloth's bounds."""
-        sim, m = self.sim, self.sim.model
-        sim.launcher.launch_rows(
+    def build(self, state_in, state_out):
+        """The cloth grid over the triangle centroids of ``state_in`` (5.1) and the cloth's bounds."""
+        ctx, m = self.ctx, self.ctx.model
+        ctx.launcher.launch_rows(
             compute_cloth_centroids,
             m.cloth_tri_count,
-            inputs=[s.cloth_x, m.cloth_tri],
+            inputs=[state_in.cloth_x, m.cloth_tri],
             outputs=[self.cloth_tri_centroid],
         )
         self.cloth_grid.build(
-            self.cloth_tri_centroid, self.cloth_tri_count_array, sim.launcher, self.cloth_tri_centroid_sorted
+            self.cloth_tri_centroid, self.cloth_tri_count_array, ctx.launcher, self.cloth_tri_centroid_sorted
         )
         wp.copy(self.cloth_bounds, self.cloth_bounds_reset)
-        sim.launcher.launch_whole(
+        ctx.launcher.launch_whole(
             compute_cloth_bounds,
             m.cloth_tri_count,
             inputs=[self.cloth_tri_centroid, m.cloth_tri_sheet, m.cloth_sheet_axes],
             outputs=[self.cloth_bounds],
         )
 
-    def compute_distance(self, t, s):
-        """Eq. 5-6 for the cell-ordered fluid in ``t`` against the cloth in ``s``."""
-        sim, m = self.sim, self.sim.model
-        sim.launcher.launch_rows(
+    def compute_distance(self, state_in, state_out):
+        """Eq. 5-6 for the cell-ordered fluid in ``state_out`` against the cloth in ``state_in``."""
+        ctx, m = self.ctx, self.ctx.model
+        ctx.launcher.launch_rows(
             compute_closest_triangle,
             m.fluid_particle_capacity,
             inputs=[
@@ -344,23 +346,37 @@ class Harada2007Coupling:
                 self.cloth_grid.sorted_index,
                 self.cloth_tri_centroid_sorted,
                 self.cloth_tri_centroid,
-                s.cloth_x,
+                state_in.cloth_x,
                 m.cloth_tri,
                 m.cloth_tri_sheet,
                 m.cloth_tri_boundary,
                 self.cloth_bounds,
                 m.cloth_sheet_axes,
                 m.cloth_sheet_boxes,
-                t.fluid_active_count,
-                t.fluid_x,
-                t.fluid_cloth_side,
+                state_out.fluid_active_count,
+                state_out.fluid_x,
+                state_out.fluid_cloth_side,
             ],
-            outputs=[sim.fluid_cloth_distance],
+            outputs=[ctx.fluid_cloth_distance],
         )
 
-    def eval_forces(self, t, s):
+    def eval_forces(self, state_in, state_out):
         """Eq. 7-9 on the fluid (into ``fluid_acceleration``), then eq. 10-11 on the cloth and the step's counters."""
-        launch_contact_forces(self.sim, self.contact_arrays, 0, t, s)
+        launch_contact_forces(self.ctx, self.contact_arrays, 0, state_in, state_out)
 
-    def solve_crossings(self, s, t):
+    def solve_crossings(self, state_in, state_out):
         """The paper has no such phase: its side keeping and penalty are all that stop a crossing."""
+
+    def grids(self) -> tuple:
+        """The uniform grids kept here (their overflow is checked every frame)."""
+        return (self.cloth_grid,)
+
+    # -- checkpoint (``contracts.Checkpointed``): everything here is rebuilt from the states each step --
+    def state_arrays(self) -> dict:
+        return {}
+
+    def state_values(self) -> dict:
+        return {}
+
+    def load_state(self, values: dict):
+        pass

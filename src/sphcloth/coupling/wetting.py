@@ -442,11 +442,11 @@ def apply_mass_order(
 
 
 class Wetting:
-    """The wet cloth's scratch arrays and launches for a ``Simulator`` (``sim``) whose model has a WetModel."""
+    """The wet cloth's scratch arrays and launches from its ``StepContext`` whose model has a WetModel."""
 
-    def __init__(self, sim):
-        self.sim = sim
-        m, d = sim.model, sim.device
+    def __init__(self, ctx):
+        self.ctx = ctx
+        m, d = ctx.model, ctx.device
         self.wm: WetModel = m.wet
         nv, n = m.cloth_vertex_count, m.fluid_particle_capacity
         self.fluid_absorb = wp.zeros(n, dtype=float, device=d)
@@ -463,7 +463,7 @@ class Wetting:
         self.down = wp.vec3(*(g / np.linalg.norm(g) if np.linalg.norm(g) > 0 else np.array([0.0, 0.0, -1.0])))
         self.inv_mass = wp.clone(m.cloth_inv_mass)
         """The cloth's inverse masses with the water it holds (the simulator's ``cloth_inv_mass``)."""
-        self.contact_arrays = ContactArrays(sim)
+        self.contact_arrays = ContactArrays(ctx)
         self.edges = WickingEdges()
         self.edges.vertex_capacity = self.wm.vertex_capacity
         self.edges.start = self.wm.edge_start
@@ -472,44 +472,58 @@ class Wetting:
         self.edges.drainage = self.wm.edge_drainage
 
     def update_inverse_mass(self, s):
-        m = self.sim.model
-        self.sim.launcher.launch_rows(
+        m = self.ctx.model
+        self.ctx.launcher.launch_rows(
             compute_wet_inverse_mass,
             m.cloth_vertex_count,
             inputs=[m.cloth_vertex_mass, m.cloth_inv_mass, s.cloth_water],
             outputs=[self.inv_mass],
         )
 
-    def order_masses(self, s, t):
-        """After the cell sort: the masses of ``s`` in the cell order of ``t``."""
-        sim, m = self.sim, self.sim.model
-        sim.launcher.launch_rows(
+    def order_masses(self, state_in, state_out):
+        """After the cell sort: the masses of ``state_in`` in the cell order of ``state_out``."""
+        ctx, m = self.ctx, self.ctx.model
+        ctx.launcher.launch_rows(
             apply_mass_order,
             m.fluid_particle_capacity,
-            inputs=[m.fluid_particle_mass, sim.fluid_grid.sorted_index, t.fluid_active_count, s.fluid_mass],
-            outputs=[t.fluid_mass, self.fluid_mass_share],
+            inputs=[
+                m.fluid_particle_mass,
+                ctx.fluid_grid.sorted_index,
+                state_out.fluid_active_count,
+                state_in.fluid_mass,
+            ],
+            outputs=[state_out.fluid_mass, self.fluid_mass_share],
         )
 
-    def solve(self, s, t):
-        """The step's absorption, wicking, drainage and drips on ``t`` (its cloth water starts from ``s``'s)."""
-        sim, m, wm = self.sim, self.sim.model, self.wm
-        lr, lw = sim.launcher.launch_rows, sim.launcher.launch_whole
-        wp.copy(t.cloth_water, s.cloth_water)
+    def solve(self, state_in, state_out):
+        """The step's absorption, wicking, drainage and drips on ``state_out`` (its cloth water starts from
+        ``state_in``'s)."""
+        ctx, m, wm = self.ctx, self.ctx.model, self.wm
+        lr, lw = ctx.launcher.launch_rows, ctx.launcher.launch_whole
+        wp.copy(state_out.cloth_water, state_in.cloth_water)
         for a in (self.vertex_demand, self.vertex_gain, self.vertex_momentum):
             a.zero_()
-        fluid, cloth = self.contact_arrays.fluid(t), self.contact_arrays.cloth(t)
+        fluid, cloth = self.contact_arrays.fluid(state_out), self.contact_arrays.cloth(state_out)
         n, nv = m.fluid_particle_capacity, m.cloth_vertex_count
         lw(
             compute_absorption_demand,
             n,
-            inputs=[sim.dt, m.fluid_particle_mass, m.fluid_spacing, fluid, t.fluid_mass, cloth, t.cloth_water]
+            inputs=[
+                ctx.dt,
+                m.fluid_particle_mass,
+                m.fluid_spacing,
+                fluid,
+                state_out.fluid_mass,
+                cloth,
+                state_out.cloth_water,
+            ]
             + [wm.vertex_capacity, wm.vertex_rate],
             outputs=[self.fluid_absorb, self.vertex_demand],
         )
         lr(
             compute_absorption_factor,
             nv,
-            inputs=[t.cloth_water, wm.vertex_capacity, self.vertex_demand],
+            inputs=[state_out.cloth_water, wm.vertex_capacity, self.vertex_demand],
             outputs=[self.vertex_factor],
         )
         lw(
@@ -519,42 +533,81 @@ class Wetting:
                 m.fluid_particle_mass,
                 m.fluid_spacing,
                 fluid,
-                t.fluid_v,
+                state_out.fluid_v,
                 self.fluid_absorb,
                 cloth,
                 self.vertex_factor,
             ],
-            outputs=[t.fluid_mass, t.cloth_water, self.vertex_gain, self.vertex_momentum, self.absorbed_count],
+            outputs=[
+                state_out.fluid_mass,
+                state_out.cloth_water,
+                self.vertex_gain,
+                self.vertex_momentum,
+                self.absorbed_count,
+            ],
         )
         lr(
             apply_absorbed_momentum,
             nv,
-            inputs=[m.cloth_vertex_mass, m.cloth_inv_mass, t.cloth_water, self.vertex_gain, self.vertex_momentum],
-            outputs=[t.cloth_v],
+            inputs=[
+                m.cloth_vertex_mass,
+                m.cloth_inv_mass,
+                state_out.cloth_water,
+                self.vertex_gain,
+                self.vertex_momentum,
+            ],
+            outputs=[state_out.cloth_v],
         )
-        dt_sub = sim.dt / wm.substeps  # the step's: an adaptive solver's is at most the model's
-        water, other = t.cloth_water, self.water_scratch
+        dt_sub = ctx.dt / wm.substeps  # the step's: an adaptive solver's is at most the model's
+        water, other = state_out.cloth_water, self.water_scratch
         for _ in range(wm.substeps):
             lr(
                 compute_wicking_limit,
                 nv,
-                inputs=[dt_sub, self.down, t.cloth_x, water, self.edges],
+                inputs=[dt_sub, self.down, state_out.cloth_x, water, self.edges],
                 outputs=[self.vertex_factor],
             )
             lr(
                 apply_wicking,
                 nv,
-                inputs=[dt_sub, self.down, t.cloth_x, water, self.edges, self.vertex_factor],
+                inputs=[dt_sub, self.down, state_out.cloth_x, water, self.edges, self.vertex_factor],
                 outputs=[other],
             )
             water, other = other, water
-        if water is not t.cloth_water:
-            wp.copy(t.cloth_water, water)
+        if water is not state_out.cloth_water:
+            wp.copy(state_out.cloth_water, water)
         lw(
             apply_drips,
             nv,
-            inputs=[m.fluid_particle_mass, m.fluid_spacing, self.down, n, wm.vertex_drip, t.cloth_x, t.cloth_v]
-            + [t.cloth_water],
-            outputs=[t.fluid_active_count, t.fluid_x, t.fluid_v, t.fluid_mass, t.fluid_cloth_side, self.drip_count],
+            inputs=[
+                m.fluid_particle_mass,
+                m.fluid_spacing,
+                self.down,
+                n,
+                wm.vertex_drip,
+                state_out.cloth_x,
+                state_out.cloth_v,
+            ]
+            + [state_out.cloth_water],
+            outputs=[
+                state_out.fluid_active_count,
+                state_out.fluid_x,
+                state_out.fluid_v,
+                state_out.fluid_mass,
+                state_out.fluid_cloth_side,
+                self.drip_count,
+            ],
         )
-        self.update_inverse_mass(t)
+        self.update_inverse_mass(state_out)
+
+    # -- checkpoint (``contracts.Checkpointed``) --
+    def state_arrays(self) -> dict:
+        """The counters of particles soaked up and dripped so far (the water itself is in the states)."""
+        return {"absorbed": self.absorbed_count, "dripped": self.drip_count}
+
+    def state_values(self) -> dict:
+        return {}
+
+    def load_state(self, values: dict):
+        """The inverse masses follow from the water each vertex holds in the restored state."""
+        self.update_inverse_mass(self.ctx.states[0])

@@ -94,7 +94,7 @@ PENALTY_DISTANCE = 0.5
 
 
 class DFSPHSolver:
-    """DFSPH for a ``Simulator`` (``sim``): the phases ``Simulator.step`` calls, the arrays they keep.
+    """DFSPH from its ``StepContext``: the phases ``Simulator.step`` calls, the arrays they keep.
 
     Per particle (capacity rows): alpha, the divergence and density solvers' stiffness and a spare of each for the cell
     sort, the iteration's increment and error, |v|^2, the box walls' gradient, and with cloth the boundary's normal,
@@ -110,17 +110,19 @@ class DFSPHSolver:
     """
 
     name = "dfsph"
+    penalty_distance = PENALTY_DISTANCE
+    """Eq. 7's rest distance in spacings: the boundaries' pressure holds the fluid at its rest distance, so the
+    penalty stays only as a guard much closer in (at one spacing it kicked the bottom layer, compressed under the
+    column by the solver's tolerance)."""
     kernel_modules = ("sphcloth.fluid.dfsph_kernels", "sphcloth.fluid.dfsph_boundary", "sphcloth.coupling.boundary")
     adaptive = True
     colliders_in_solve = True
     """The colliders are the pressure solvers' boundary here (``fluid.dfsph_boundary``), not ``collision.colliders``'s
     eq. 7-9 pass."""
-    checkpoint_arrays = ("divergence_stiffness", "density_stiffness")
-    """What a checkpoint keeps beyond the states (``checkpoint``): the warm starts, in the last step's cell order."""
 
-    def __init__(self, sim):
-        self.sim = sim
-        m, d = sim.model, sim.device
+    def __init__(self, ctx):
+        self.ctx = ctx
+        m, d = ctx.model, ctx.device
         n = m.fluid_particle_capacity
         self.fluid_alpha = wp.zeros(n, dtype=float, device=d)
         self.divergence_stiffness = wp.zeros(n, dtype=float, device=d)
@@ -159,13 +161,10 @@ class DFSPHSolver:
         self.fluid_collider_gradient = wp.zeros(rows, dtype=wp.vec3, device=d)
         self.fluid_collider_flux = wp.zeros(rows, dtype=float, device=d)
         self.fluid_collider_acceleration = wp.zeros(rows, dtype=wp.vec3, device=d)
-        self.grid = fluid_grid(sim.fluid_grid)
+        self.grid = fluid_grid(ctx.fluid_grid)
         self.fluid_boundary = self._boundary_struct()
         reach = float(np.linalg.norm(m.domain_upper - m.domain_lower))
         self.collider_speed = max((collider_surface_speed(c, reach) for c in m.colliders), default=0.0)
-        # the boundaries' pressure holds the fluid at its rest distance; eq. 7's penalty stays only as a guard much
-        # closer in (at eps = s it kicked the bottom layer, compressed under the column by the solver's tolerance)
-        sim.params.spacing = PENALTY_DISTANCE * m.fluid_spacing
         self.iterations = [0, 0]
         """Iterations of the last step: divergence, density."""
         self.errors = [0.0, 0.0]
@@ -177,10 +176,10 @@ class DFSPHSolver:
     def _boundary_struct(self) -> DFSPHBoundary:
         """The boundary arrays and tables the solver's kernels read, in one struct built once (its arrays are never
         reallocated, so the CPU launcher's recorded launches stay valid)."""
-        sim, m = self.sim, self.sim.model
+        ctx, m = self.ctx, self.ctx.model
         b = DFSPHBoundary()
         b.wall_gradient = self.fluid_wall_gradient
-        b.cloth_distance = sim.fluid_cloth_distance
+        b.cloth_distance = ctx.fluid_cloth_distance
         b.cloth_normal = self.fluid_cloth_normal
         b.cloth_inv_mass = self.fluid_cloth_inv_mass
         b.cloth_velocity = self.fluid_cloth_velocity_solved
@@ -202,7 +201,7 @@ class DFSPHSolver:
     def stable_dt(self) -> float:
         """dt = cfl spacing / max speed [s], capped by the model's dt (``simulation.dt``). The speed is the fluid's, an
         emitter's or a moving collider's surface (so that no surface passes more than cfl spacings in a step)."""
-        m = self.sim.model
+        m = self.ctx.model
         emitting = max((e.speed for e in m.emitters), default=0.0)
         speed = max(self.max_speed, emitting, self.collider_speed)
         if speed <= 0.0:
@@ -210,37 +209,36 @@ class DFSPHSolver:
         return min(m.dt, m.fluid_cfl * m.fluid_spacing / speed)
 
     # -- phases -------------------------------------------------------------------------------------------------
-    def compute_density(self, t):
+    def compute_density(self, state_in, state_out):
         """Stiffness into cell order, the cloth's boundary per particle, density and alpha, and the divergence
         solver's warm start."""
-        sim, m = self.sim, self.sim.model
+        ctx, m = self.ctx, self.ctx.model
         a, b = self._spare
-        sim.launcher.launch_rows(
+        ctx.launcher.launch_rows(
             apply_stiffness_order,
             m.fluid_particle_capacity,
-            inputs=[sim.fluid_grid.sorted_index, self.divergence_stiffness, self.density_stiffness],
+            inputs=[ctx.fluid_grid.sorted_index, self.divergence_stiffness, self.density_stiffness],
             outputs=[a, b],
         )
         # the density pass reads the last divergence stiffness from a (the spare now) and writes the warm start's over
         # the old array
         self._spare = (a, self.density_stiffness)
         self.density_stiffness = b
-        if sim.coupling is not None:
-            s = sim.state_0
-            sim.launcher.launch_rows(
+        if ctx.coupling is not None:
+            ctx.launcher.launch_rows(
                 compute_fluid_cloth_boundary,
-                sim.fluid_rows(),
+                ctx.fluid_rows(),
                 inputs=[
-                    int(m.coupling == "exact"),
+                    int(ctx.coupling.closest_point),
                     m.fluid_smoothing_length,
-                    t.fluid_active_count,
-                    t.fluid_x,
-                    sim.fluid_cloth_distance,
-                    t.fluid_cloth_side,
-                    s.cloth_x,
-                    s.cloth_v,
+                    state_out.fluid_active_count,
+                    state_out.fluid_x,
+                    ctx.fluid_cloth_distance,
+                    state_out.fluid_cloth_side,
+                    state_in.cloth_x,
+                    state_in.cloth_v,
                     m.cloth_tri,
-                    sim.cloth_inv_mass,
+                    ctx.cloth_inv_mass,
                 ],
                 outputs=[
                     self.fluid_cloth_normal,
@@ -252,50 +250,50 @@ class DFSPHSolver:
             self.cloth_velocity_change.zero_()
             wp.copy(self.fluid_cloth_velocity_solved, self.fluid_cloth_velocity)
         if m.collider_count > 0:
-            sim.launcher.launch_rows(
+            ctx.launcher.launch_rows(
                 compute_fluid_collider_boundary,
-                sim.fluid_rows(),
+                ctx.fluid_rows(),
                 inputs=[
-                    sim.params,
-                    sim.time,  # the step's start
+                    ctx.params,
+                    ctx.time,  # the step's start
                     m.collider_params,
-                    t.fluid_active_count,
-                    t.fluid_x,
-                    t.fluid_v,
+                    state_out.fluid_active_count,
+                    state_out.fluid_x,
+                    state_out.fluid_v,
                     self.fluid_boundary,  # its collider density, gradient and flux are written here
                 ],
                 outputs=[self.fluid_collider_acceleration],
             )
-        self._compute_density_alpha(t)
-        n = int(t.fluid_active_count.numpy()[0])
+        self._compute_density_alpha(state_out)
+        n = int(state_out.fluid_active_count.numpy()[0])
         most = int(self.fluid_neighbour_count.numpy()[:n].max(initial=0))
         if most > self.neighbour_capacity:
             # a particle with more neighbours than its slots: room for all, and the lists again
             self._allocate_neighbours(most + NEIGHBOUR_CAPACITY // 4)
-            self._compute_density_alpha(t)
-        rows = sim.fluid_rows()
-        wp.copy(t.fluid_v, self.fluid_warm_velocity, count=rows)
+            self._compute_density_alpha(state_out)
+        rows = ctx.fluid_rows()
+        wp.copy(state_out.fluid_v, self.fluid_warm_velocity, count=rows)
         if rows < m.fluid_particle_capacity:
             self.divergence_stiffness[rows:].zero_()  # rows that were active before the fluid lost particles
-        self._apply_cloth(t)
+        self._apply_cloth(state_out)
 
     def _allocate_neighbours(self, capacity: int):
-        n, d = self.sim.model.fluid_particle_capacity, self.sim.device
+        n, d = self.ctx.model.fluid_particle_capacity, self.ctx.device
         self.neighbour_capacity = capacity
         self.fluid_neighbour_index = wp.zeros(n * capacity, dtype=int, device=d)
         self.fluid_neighbour_scale = wp.zeros(n * capacity, dtype=float, device=d)
 
     def _compute_density_alpha(self, t):
-        sim = self.sim
-        sim.launcher.launch_rows(
+        ctx = self.ctx
+        ctx.launcher.launch_rows(
             compute_dfsph_density,
-            sim.fluid_rows(),
+            ctx.fluid_rows(),
             inputs=[
-                sim.params,
+                ctx.params,
                 self.grid,
                 t.fluid_active_count,
                 t.fluid_x,
-                sim.mass_shares(),
+                ctx.mass_shares(),
                 self.fluid_boundary,  # its box walls' gradient is written here
                 self.neighbour_capacity,
                 WARM_START,
@@ -303,9 +301,9 @@ class DFSPHSolver:
                 self._spare[0],  # the last divergence stiffness, in cell order (``compute_density``)
             ],
             outputs=[
-                sim.fluid_density,
+                ctx.fluid_density,
                 self.fluid_alpha,
-                sim.fluid_pressure,
+                ctx.fluid_pressure,
                 *self._neighbours()[1:],
                 self.fluid_warm_velocity,
                 self.divergence_stiffness,
@@ -313,115 +311,115 @@ class DFSPHSolver:
             ],
         )
 
-    def solve_divergence(self, t):
+    def solve_divergence(self, state_in, state_out):
         """The divergence solver on the velocities the last step left (TVCG 2017, algorithm 2)."""
-        m = self.sim.model
+        m = self.ctx.model
         self.iterations[0], self.errors[0] = self._solve(
-            t, DIVERGENCE, self.divergence_stiffness, m.fluid_max_divergence_error, MIN_DIVERGENCE_ITERATIONS
+            state_out, DIVERGENCE, self.divergence_stiffness, m.fluid_max_divergence_error, MIN_DIVERGENCE_ITERATIONS
         )
 
-    def eval_forces(self, t):
+    def eval_forces(self, state_in, state_out):
         """Non-pressure forces (viscosity, gravity, the walls' and the coupling's penalty and viscosity), v*, the
         constant-density solver (its warm start's pressure summed in the forces' pass), and the reaction of the
         cloth's pressure on the cloth."""
-        sim, m = self.sim, self.sim.model
-        sim.launcher.launch_rows(
+        ctx, m = self.ctx, self.ctx.model
+        ctx.launcher.launch_rows(
             eval_dfsph_forces,
-            sim.fluid_rows(),
+            ctx.fluid_rows(),
             inputs=[
-                sim.params,
-                t.fluid_active_count,
-                t.fluid_x,
-                t.fluid_v,
-                sim.mass_shares(),
-                sim.fluid_density,
-                int(sim.coupling is not None),
+                ctx.params,
+                state_out.fluid_active_count,
+                state_out.fluid_x,
+                state_out.fluid_v,
+                ctx.mass_shares(),
+                ctx.fluid_density,
+                int(ctx.coupling is not None),
                 self.fluid_boundary,
                 WARM_START,
                 self.density_stiffness,
                 *self._neighbours(),
             ],
-            outputs=[sim.fluid_acceleration, self.fluid_pressure_acceleration],
+            outputs=[ctx.fluid_acceleration, self.fluid_pressure_acceleration],
         )
-        sim.launcher.launch_rows(
+        ctx.launcher.launch_rows(
             integrate_dfsph_velocity,
             m.fluid_particle_capacity,
             inputs=[
-                t.fluid_active_count,
-                sim.dt,
+                state_out.fluid_active_count,
+                ctx.dt,
                 WARM_START,
-                sim.fluid_acceleration,
+                ctx.fluid_acceleration,
                 self.fluid_boundary.has_colliders,
                 self.fluid_collider_acceleration,
                 self.fluid_pressure_acceleration,
             ],
-            outputs=[t.fluid_v, self.density_stiffness, self.stiffness_increment],
+            outputs=[state_out.fluid_v, self.density_stiffness, self.stiffness_increment],
         )
-        self._apply_cloth(t)
+        self._apply_cloth(state_out)
         self.iterations[1], self.errors[1] = self._solve(
-            t, DENSITY, self.density_stiffness, m.fluid_max_density_error, MIN_DENSITY_ITERATIONS
+            state_out, DENSITY, self.density_stiffness, m.fluid_max_density_error, MIN_DENSITY_ITERATIONS
         )
-        if sim.coupling is not None:
-            sim.launcher.launch_whole(
+        if ctx.coupling is not None:
+            ctx.launcher.launch_whole(
                 eval_cloth_pressure_reaction,
-                sim.fluid_rows(),
+                ctx.fluid_rows(),
                 inputs=[
-                    *self._cloth_reaction(t),
+                    *self._cloth_reaction(state_out),
                     self.divergence_stiffness,
                     self.density_stiffness,
                     m.wall_gradient_table,
                     m.cloth_tri,
                 ],
-                outputs=[sim.cloth_fluid_force, sim.stat_force_on_cloth],
+                outputs=[ctx.cloth_fluid_force, ctx.stat_force_on_cloth],
             )
-        sim.launcher.launch_rows(
+        ctx.launcher.launch_rows(
             compute_dfsph_pressure,
             m.fluid_particle_capacity,
-            inputs=[t.fluid_active_count, sim.fluid_density, self.density_stiffness],
-            outputs=[sim.fluid_pressure],
+            inputs=[state_out.fluid_active_count, ctx.fluid_density, self.density_stiffness],
+            outputs=[ctx.fluid_pressure],
         )
 
-    def integrate(self, t):
+    def integrate(self, state_in, state_out):
         """XSPH smoothing (if ``xsph`` > 0), then x += dt v; the largest speed for the next step's dt."""
-        sim, m = self.sim, self.sim.model
+        ctx, m = self.ctx, self.ctx.model
         if self.fluid_v_smoothed is not None:
-            sim.launcher.launch_rows(
+            ctx.launcher.launch_rows(
                 compute_xsph_velocity,
-                sim.fluid_rows(),
+                ctx.fluid_rows(),
                 inputs=[
-                    sim.params,
-                    t.fluid_active_count,
+                    ctx.params,
+                    state_out.fluid_active_count,
                     m.fluid_xsph,
-                    t.fluid_x,
-                    t.fluid_v,
-                    sim.mass_shares(),
-                    sim.fluid_density,
+                    state_out.fluid_x,
+                    state_out.fluid_v,
+                    ctx.mass_shares(),
+                    ctx.fluid_density,
                     *self._neighbours()[:3],
                 ],
                 outputs=[self.fluid_v_smoothed],
             )
-            wp.copy(t.fluid_v, self.fluid_v_smoothed)
-        sim.launcher.launch_rows(
+            wp.copy(state_out.fluid_v, self.fluid_v_smoothed)
+        ctx.launcher.launch_rows(
             integrate_fluid_position,
             m.fluid_particle_capacity,
-            inputs=[t.fluid_active_count, t.fluid_v, sim.dt],
-            outputs=[t.fluid_x, self.fluid_speed2],
+            inputs=[state_out.fluid_active_count, state_out.fluid_v, ctx.dt],
+            outputs=[state_out.fluid_x, self.fluid_speed2],
         )
-        n = int(t.fluid_active_count.numpy()[0])
+        n = int(state_out.fluid_active_count.numpy()[0])
         self.max_speed = math.sqrt(float(self.fluid_speed2.numpy()[:n].max(initial=0.0)))
 
     # -- helpers ------------------------------------------------------------------------------------------------
     def _cloth_reaction(self, t, *dt) -> list:
         """The arguments the coupling's pressure reaction kernels begin with (``coupling.boundary``): constants,
         masses, the tables' step, ``dt`` where given, and the particles' contact with the cloth."""
-        sim = self.sim
+        ctx = self.ctx
         return [
-            sim.params,
-            sim.masses(t),
-            sim.model.wall_table_inv_step,
+            ctx.params,
+            ctx.masses(t),
+            ctx.model.wall_table_inv_step,
             *dt,
             t.fluid_active_count,
-            sim.fluid_cloth_distance,
+            ctx.fluid_cloth_distance,
             t.fluid_cloth_side,
             self.fluid_cloth_normal,
             self.fluid_cloth_weights,
@@ -439,7 +437,7 @@ class DFSPHSolver:
         """From the warm start (applied with the density or the forces pass), Jacobi iterations until the mean error
         is within ``tolerance`` (at least ``min_iterations``, at most the model's ``max_iterations``); returns
         (iterations, mean error)."""
-        m = self.sim.model
+        m = self.ctx.model
         n = max(int(t.fluid_active_count.numpy()[0]), 1)
         iterations = 0
         while True:
@@ -452,18 +450,18 @@ class DFSPHSolver:
 
     def _eval(self, t, mode: int, stiffness):
         """The density change at the velocities so far: the increment of each stiffness and each particle's error."""
-        sim = self.sim
-        sim.launcher.launch_rows(
+        ctx = self.ctx
+        ctx.launcher.launch_rows(
             eval_density_change,
-            sim.fluid_rows(),
+            ctx.fluid_rows(),
             inputs=[
-                sim.params,
+                ctx.params,
                 t.fluid_active_count,
                 mode,
                 t.fluid_x,
                 t.fluid_v,
-                sim.mass_shares(),
-                sim.fluid_density,
+                ctx.mass_shares(),
+                ctx.fluid_density,
                 self.fluid_alpha,
                 self.fluid_boundary,
                 stiffness,
@@ -474,15 +472,15 @@ class DFSPHSolver:
         )
 
     def _apply(self, t, stiffness):
-        sim = self.sim
-        sim.launcher.launch_rows(
+        ctx = self.ctx
+        ctx.launcher.launch_rows(
             apply_pressure_velocity,
-            sim.fluid_rows(),
+            ctx.fluid_rows(),
             inputs=[
-                sim.params,
+                ctx.params,
                 t.fluid_active_count,
                 t.fluid_x,
-                sim.mass_shares(),
+                ctx.mass_shares(),
                 self.fluid_boundary,
                 self.stiffness_increment,
                 *self._neighbours(),
@@ -494,26 +492,26 @@ class DFSPHSolver:
     def _apply_cloth(self, t):
         """The reaction of the fluid's pressure increment (``stiffness_increment``) moves the cloth, which the next
         iteration's prediction sees."""
-        sim, m = self.sim, self.sim.model
-        if sim.coupling is not None:
-            sim.launcher.launch_whole(
+        ctx, m = self.ctx, self.ctx.model
+        if ctx.coupling is not None:
+            ctx.launcher.launch_whole(
                 apply_cloth_pressure_impulse,
-                sim.fluid_rows(),
+                ctx.fluid_rows(),
                 inputs=[
-                    *self._cloth_reaction(t, sim.dt),
+                    *self._cloth_reaction(t, ctx.dt),
                     self.stiffness_increment,
                     m.wall_gradient_table,
                     m.cloth_tri,
-                    sim.cloth_inv_mass,
+                    ctx.cloth_inv_mass,
                 ],
                 outputs=[self.cloth_velocity_change],
             )
-            sim.launcher.launch_rows(
+            ctx.launcher.launch_rows(
                 compute_fluid_cloth_velocity,
-                sim.fluid_rows(),
+                ctx.fluid_rows(),
                 inputs=[
                     t.fluid_active_count,
-                    sim.fluid_cloth_distance,
+                    ctx.fluid_cloth_distance,
                     t.fluid_cloth_side,
                     self.fluid_cloth_velocity,
                     self.fluid_cloth_weights,
@@ -522,3 +520,15 @@ class DFSPHSolver:
                 ],
                 outputs=[self.fluid_cloth_velocity_solved],
             )
+
+    # -- checkpoint (``contracts.Checkpointed``) --
+    def state_arrays(self) -> dict:
+        """The warm starts, in the last step's cell order."""
+        return {"divergence_stiffness": self.divergence_stiffness, "density_stiffness": self.density_stiffness}
+
+    def state_values(self) -> dict:
+        """The largest speed [m/s] the next step's CFL limit is sized by."""
+        return {"max_speed": float(self.max_speed)}
+
+    def load_state(self, values: dict):
+        self.max_speed = float(values["max_speed"])

@@ -152,62 +152,79 @@ def apply_cell_order(
 
 
 class WCSPHSolver:
-    """WCSPH for a ``Simulator`` (``sim``): the phases ``Simulator.step`` calls (density with the Tait pressure,
+    """WCSPH from its ``StepContext``: the phases ``Simulator.step`` calls (density with the Tait pressure,
     forces, symplectic Euler) at the model's fixed time step. No divergence phase, no iterations."""
 
     name = "wcsph"
+    penalty_distance = 1.0
+    """Eq. 7's rest distance in spacings: the paper's eps = s."""
     kernel_modules = ("sphcloth.fluid.wcsph",)
     adaptive = False
     colliders_in_solve = False
     """The colliders enter through ``collision.colliders``'s eq. 7-9 pass (``Simulator.compute_collider_density``)."""
     iterations = (0, 0)
 
-    def __init__(self, sim):
-        self.sim = sim
-        self.grid = fluid_grid(sim.fluid_grid)
+    def __init__(self, ctx):
+        self.ctx = ctx
+        self.grid = fluid_grid(ctx.fluid_grid)
 
     def stable_dt(self) -> float:
-        return self.sim.model.dt
+        return self.ctx.model.dt
 
     def _neighbour_pass(self, t) -> list:
         """The arguments both neighbour passes begin with: constants, grid, active count, positions."""
-        return [self.sim.params, self.grid, t.fluid_active_count, t.fluid_x]
+        return [self.ctx.params, self.grid, t.fluid_active_count, t.fluid_x]
 
-    def compute_density(self, t):
-        sim, m = self.sim, self.sim.model
-        sim.launcher.launch_rows(
+    def compute_density(self, state_in, state_out):
+        ctx, m = self.ctx, self.ctx.model
+        ctx.launcher.launch_rows(
             compute_fluid_density,
-            sim.fluid_rows(),
-            inputs=[*self._neighbour_pass(t), sim.mass_shares(), sim.fluid_cloth_distance, m.wall_density_table],
-            outputs=[sim.fluid_density, sim.fluid_pressure],
+            ctx.fluid_rows(),
+            inputs=[
+                *self._neighbour_pass(state_out),
+                ctx.mass_shares(),
+                ctx.fluid_cloth_distance,
+                m.wall_density_table,
+            ],
+            outputs=[ctx.fluid_density, ctx.fluid_pressure],
         )
 
-    def solve_divergence(self, t):
+    def solve_divergence(self, state_in, state_out):
         """Weakly compressible: the Tait pressure of the next phase is all there is."""
 
-    def eval_forces(self, t):
-        sim, m = self.sim, self.sim.model
-        sim.launcher.launch_rows(
+    def eval_forces(self, state_in, state_out):
+        ctx, m = self.ctx, self.ctx.model
+        ctx.launcher.launch_rows(
             eval_fluid_forces,
-            sim.fluid_rows(),
+            ctx.fluid_rows(),
             inputs=[
-                *self._neighbour_pass(t),
-                t.fluid_v,
-                sim.mass_shares(),
-                sim.fluid_density,
-                sim.fluid_pressure,
+                *self._neighbour_pass(state_out),
+                state_out.fluid_v,
+                ctx.mass_shares(),
+                ctx.fluid_density,
+                ctx.fluid_pressure,
                 int(m.cloth_tri_count > 0),
                 m.wall_viscosity_table,
                 m.wall_pressure_table,
             ],
-            outputs=[sim.fluid_acceleration],
+            outputs=[ctx.fluid_acceleration],
         )
 
-    def integrate(self, t):
-        sim, m = self.sim, self.sim.model
-        sim.launcher.launch_rows(
+    def integrate(self, state_in, state_out):
+        ctx, m = self.ctx, self.ctx.model
+        ctx.launcher.launch_rows(
             integrate_fluid,
             m.fluid_particle_capacity,
-            inputs=[t.fluid_active_count, sim.fluid_acceleration, sim.dt],
-            outputs=[t.fluid_x, t.fluid_v],
+            inputs=[state_out.fluid_active_count, ctx.fluid_acceleration, ctx.dt],
+            outputs=[state_out.fluid_x, state_out.fluid_v],
         )
+
+    # -- checkpoint (``contracts.Checkpointed``): a weakly compressible step keeps nothing across steps --
+    def state_arrays(self) -> dict:
+        return {}
+
+    def state_values(self) -> dict:
+        return {}
+
+    def load_state(self, values: dict):
+        pass
