@@ -33,8 +33,26 @@ def require_offscreen_gl():
         pytest.skip(f"needs OpenGL: {problem}")
 
 
-SLOW = pytest.mark.skipif(not os.environ.get("SPHCLOTH_SLOW_TESTS"), reason="slow: set SPHCLOTH_SLOW_TESTS=1")
-"""Tests of hours on CPU, run with SPHCLOTH_SLOW_TESTS=1."""
+SLOW = pytest.mark.slow
+"""Tests of minutes to hours on CPU: deselected by ``pytest -q`` (pyproject's addopts), run by ``pytest -m slow``."""
+
+
+def under_ci() -> bool:
+    """``CI=true``: .ci/run installed every dependency, so a missing one fails a test instead of skipping it."""
+    return os.environ.get("CI", "").lower() == "true"
+
+
+def require_module(name: str, install: str):
+    """``import name``; else skip with the reason, or fail under CI, where .ci/run installs it."""
+    import importlib
+
+    try:
+        return importlib.import_module(name)
+    except ImportError as e:
+        message = f"needs {name} ({install}): {e}"
+        if under_ci():
+            pytest.fail(f"{message}: missing under CI=true, where .ci/run installs it")
+        pytest.skip(message, allow_module_level=True)
 
 
 def validate_in_subprocess(path, timeout: float = 120):

@@ -3,7 +3,7 @@
 - Deadlock by construction: no module is first imported on a thread other than the main one (an import audit hook
   over a real run with every recorder), and the export / surface commands finish, 10 times each, under a timeout.
 - The stall watchdog ends a stalled run with every thread's stack and a non-zero exit, in Python and with the GIL held.
-- Every listed bad input: exit 2, one line on stderr, within 2 s.
+- Every listed bad input: exit 2, one line on stderr, before any model, simulator or kernel (an audit).
 - A run killed with SIGKILL at random moments leaves only whole files; ``--resume`` ends with frames bit-identical to
   an uninterrupted run's (CPU); the temporaries a kill leaves between a write and its rename are removed by the
   next run on that folder.
@@ -106,7 +106,7 @@ def test_video_export_and_surface_runs_never_hang(tmp_path, command):
 def test_watchdog_ends_a_stalled_run_with_stacks(tmp_path, mode):
     # the 400th beat is past the second frame (152 steps a frame); the stall never returns
     out = tmp_path / "run"
-    started = time.monotonic()
+    # a stall the watchdog missed ends in the subprocess's timeout (TimeoutExpired), not in these asserts
     result = sphcloth(
         ["run", "pour", "--particles", "2048", "--device", "cpu", "--no-video", "--frames", "50"]
         + ["--stall-timeout", "2", "--out", out],
@@ -115,7 +115,6 @@ def test_watchdog_ends_a_stalled_run_with_stacks(tmp_path, mode):
         timeout=90,
     )
     assert result.returncode != 0
-    assert time.monotonic() - started < 60
     if mode:
         # the GIL is held: no Python thread runs, faulthandler's C timer dumps the stacks and exits
         assert "Timeout (" in result.stderr
@@ -193,28 +192,60 @@ def bad_inputs(folder: Path) -> dict[str, tuple[list, str]]:
     }
 
 
-def test_every_bad_input_is_one_line_exit_2_within_2_s(tmp_path):
-    # the refusal comes before any simulation work: within 2 s, or within 1 s of what starting the command line alone
-    # takes on a machine where importing Warp and sphcloth takes longer (2.0-2.9 s per refusal on the 2-core CI machine
-    # of 2026-12-18, where `--help` alone took most of it)
-    started = time.monotonic()
-    sphcloth(["--help"], cwd=tmp_path, timeout=30)
-    bound = max(2.0, time.monotonic() - started + 1.0)
+REFUSAL_AUDIT = """
+import json, sys
+from sphcloth.cli import main as cli
+from sphcloth.model import ModelBuilder
+from sphcloth.simulator import Simulator
+built = []
+def watch(cls, name):
+    original = getattr(cls, name)
+    def wrapper(*args, **kwargs):
+        built.append(cls.__name__ + "." + name)
+        return original(*args, **kwargs)
+    setattr(cls, name, wrapper)
+watch(ModelBuilder, "finalize")
+watch(Simulator, "__init__")
+try:
+    rc = cli(sys.argv[1:])
+except SystemExit as e:
+    rc = e.code
+print("AUDIT " + json.dumps(built), file=sys.stderr)
+sys.exit(rc)
+"""
+
+
+def test_every_bad_input_is_one_line_exit_2_before_any_work(tmp_path):
+    # the refusal comes before any simulation work, which is what makes it quick (the seconds it takes are timed in
+    # benchmarks/refusal_time.py, not here, where a loaded machine would fail it by chance): in the subprocess no
+    # model is finalized, no simulator is made, and no kernel is compiled or loaded (an empty Warp kernel cache stays
+    # without a module)
     failures = []
     for label, (argv, expected) in bad_inputs(tmp_path).items():
-        started = time.monotonic()
-        result = sphcloth(argv, cwd=tmp_path, timeout=30)
-        elapsed = time.monotonic() - started
+        cache = tmp_path / f"cache-{len(failures)}-{abs(hash(label))}"
+        result = subprocess.run(
+            [sys.executable, "-c", REFUSAL_AUDIT, *map(str, argv)],
+            cwd=tmp_path,
+            capture_output=True,
+            text=True,
+            timeout=60,
+            env={**os.environ, "WARP_CACHE_PATH": str(cache)},
+        )
         lines = result.stderr.strip().splitlines()
+        audit = json.loads(lines[-1].removeprefix("AUDIT ")) if lines and lines[-1].startswith("AUDIT ") else None
+        kernels = [p.name for p in cache.rglob("*") if p.is_file()] if cache.exists() else []
         ok = (
             result.returncode == 2
-            and len(lines) == 1
+            and len(lines) == 2
             and expected in lines[0]
-            and elapsed < bound
+            and audit == []
+            and not kernels
             and "Warp" not in result.stdout + result.stderr
         )
         if not ok:
-            failures.append(f"{label}: exit {result.returncode} after {elapsed:.2f} s, stderr {result.stderr!r}")
+            failures.append(
+                f"{label}: exit {result.returncode}, built {audit}, kernels {kernels[:3]}, stderr {result.stderr!r}"
+            )
     assert not failures, "\n".join(failures)
 
 

@@ -27,9 +27,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import require_offscreen_gl
+from helpers import require_module, require_offscreen_gl
 
-pytest.importorskip("ray")
+require_module("ray", "pip install -e .[sweep]")
 import pandas as pd  # noqa: E402
 
 from sphcloth.sweeps import SweepError, parse_vary, plan  # noqa: E402
