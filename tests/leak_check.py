@@ -142,10 +142,10 @@ def swept_crossings(x0, x1, y0, y1, tri, cell: float) -> np.ndarray:
             continue
         lo, hi, flo = lo[live], hi[live], flo[live]
         sub = np.flatnonzero(live)
-        c3, c2, c1, c0 = k3[sub], k2[sub], k1[sub], k0[sub]
+        m3, m2, m1, m0 = k3[sub], k2[sub], k1[sub], k0[sub]
         for _ in range(40):  # 2^-40 of the step
             mid = 0.5 * (lo + hi)
-            fm = ((c3 * mid + c2) * mid + c1) * mid + c0
+            fm = ((m3 * mid + m2) * mid + m1) * mid + m0
             left = flo * fm <= 0.0
             hi = np.where(left, mid, hi)
             lo, flo = np.where(left, lo, mid), np.where(left, flo, fm)

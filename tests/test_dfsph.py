@@ -60,17 +60,26 @@ def test_adaptive_step_lands_on_frame_times_and_keeps_the_fluid_incompressible()
     scene = parse_scene(dfsph_scene(viscosity=0.001))
     run = Run(scene, device="cpu")
     h = run.model.fluid_spacing
-    times = []
+    # each step's own dt and the fastest particle of the state it started from, seen after every step
+    steps, speed = [], [0.0]
+
+    def record():
+        steps.append((run.frames_done, run.sim.dt, speed[-1]))
+        v = run.sim.state.fluid_v.numpy()[: int(run.sim.state.fluid_active_count.numpy()[0])]
+        speed.append(float(np.sqrt((v.astype(np.float64) ** 2).sum(1).max())))
+
+    run.heartbeat = record
     for _ in range(3):
-        frame = run.advance_frame()
-        times.append(float(frame["time"]))
-    # frames on exact frame times (0.1 s apart) whatever the steps were
-    assert times == pytest.approx([0.1, 0.2, 0.3], abs=1e-12)
-    for f in run.stats["frames"]:
-        # every step within the cap (simulation.dt) and the CFL limit cfl spacing / max speed
-        assert f["dt"] <= 2e-3 * (1 + 1e-9)
-        assert f["dt_min"] <= 0.4 * h / max(f["max_speed"], 1e-9) * 1.5
-        assert f["steps"] * f["dt"] == pytest.approx(0.1, rel=1e-9)
+        run.advance_frame()
+    steps = np.array(steps)
+    for k, f in enumerate(run.stats["frames"]):
+        frame, dt, v = steps[steps[:, 0] == k].T
+        # the frame's steps add up to the frame's 0.1 s, whatever they were, and the frame time is their sum
+        assert dt.sum() == pytest.approx(0.1, rel=1e-9, abs=1e-12)
+        assert f["time"] == pytest.approx(steps[steps[:, 0] <= k, 1].sum(), abs=1e-12)
+        assert f["steps"] == len(dt)
+        # every step within the cap (simulation.dt) and the CFL limit 0.4 spacing / the fastest particle it began from
+        assert np.all(dt <= np.minimum(2e-3, 0.4 * h / np.maximum(v, 1e-9)) * (1 + 1e-9)), (dt, v)
         assert f["solver_iterations"] >= 3  # at least one divergence and two density iterations
         # the solver's tolerance, 0.1 % mean compression, against WCSPH's several per cent
         assert f["compression_mean"] < 0.002
@@ -302,12 +311,13 @@ def test_water_thrown_onto_a_light_free_sheet_conserves_momentum_and_does_not_sp
     assert m.cloth_vertex_mass_np.max() < m.fluid_particle_mass / 3
     n = sim.model.fluid_initial_count
 
-    def momentum():
-        p_fluid = m.fluid_particle_mass * sim.state.fluid_v.numpy()[:n].astype(np.float64).sum(0)
-        p_cloth = (m.cloth_vertex_mass_np[:, None] * sim.state.cloth_v.numpy().astype(np.float64)).sum(0)
-        return p_fluid + p_cloth
+    def cloth_momentum():
+        return (m.cloth_vertex_mass_np[:, None] * sim.state.cloth_v.numpy().astype(np.float64)).sum(0)
 
-    p0 = momentum()
+    def momentum():
+        return m.fluid_particle_mass * sim.state.fluid_v.numpy()[:n].astype(np.float64).sum(0) + cloth_momentum()
+
+    p0, pc0 = momentum(), cloth_momentum()
     mass = n * m.fluid_particle_mass + m.cloth_vertex_mass_np.sum()
     elapsed, fastest_fluid, fastest_cloth = 0.0, 0.0, 0.0
     for _ in range(steps):
@@ -320,6 +330,15 @@ def test_water_thrown_onto_a_light_free_sheet_conserves_momentum_and_does_not_sp
     p = momentum()
     assert abs((p[2] - p0[2]) / expected - 1.0) < 1e-3
     assert np.all(np.abs(p[:2]) < 1e-3 * abs(expected))
+    # and momentum was exchanged: the sheet's change beyond its own fall is the impulse of the water on it (free fall
+    # alone, no coupling, also gives P0 + M g t above, with none). A perfectly inelastic impact of the water on the
+    # sheet gives it the reduced mass times v0 (the two then move together); the sheet took the water's speed
+    # (measured 5.37 m/s against the water's 5.00), so at least half that is a loose floor, and zero is far below it
+    cloth_mass, water_mass = m.cloth_vertex_mass_np.sum(), n * m.fluid_particle_mass
+    exchanged = cloth_momentum() - pc0 - cloth_mass * np.array([0.0, 0.0, -G]) * elapsed
+    reduced = cloth_mass * water_mass / (cloth_mass + water_mass)
+    print(f"momentum exchanged with the cloth {exchanged} kg m/s; reduced mass x closing speed {reduced * v0:.4g}")
+    assert exchanged[2] < -0.5 * reduced * v0, (exchanged, reduced * v0)
     fall = v0 + G * elapsed
     assert fastest_fluid < fall + 0.5 and fastest_cloth < fall + 1.0, (fastest_fluid, fastest_cloth, fall)
 
