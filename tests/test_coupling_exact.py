@@ -174,13 +174,13 @@ def test_mid_air_collision_conserves_momentum():
         assert max(f["near_cloth_count"] for f in run.stats["frames"]) > 50, "the ball must hit the cloth"
         # and momentum was exchanged (no coupling at all also gives P0 + M g t): the cloth's change beyond its own fall
         # is the ball's impulse on it. A perfectly inelastic impact at the closing speed (1.5 m/s down) gives the cloth
-        # the reduced mass times that; a splash gives about as much, so a quarter of it is a loose floor (measured
-        # in the report: the value printed on failure), and zero, the uncoupled fall, is far below it
+        # the reduced mass times that (measured: 0.95 of it by the last frame), so half of it is a loose floor, and
+        # zero, the uncoupled fall, is far below it
         fluid_mass, cloth_mass = mass_f * m.fluid_initial_count, mass_c.sum()
         exchanged = cloth_momentum(frame) - pc0 - cloth_mass * g * elapsed
         reduced = fluid_mass * cloth_mass / (fluid_mass + cloth_mass)
         print(f"momentum exchanged with the cloth {exchanged} kg m/s; reduced mass x closing speed {reduced * 1.5:.4g}")
-        assert exchanged[2] < -0.25 * reduced * 1.5, (exchanged, reduced * 1.5)
+        assert exchanged[2] < -0.5 * reduced * 1.5, (exchanged, reduced * 1.5)
         assert frame["fluid_x"][:, 2].min() > 0.5 and frame["cloth_x"][:, 2].min() > 0.5, "far from the floor"
     finally:
         run.close()

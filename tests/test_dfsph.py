@@ -333,7 +333,7 @@ def test_water_thrown_onto_a_light_free_sheet_conserves_momentum_and_does_not_sp
     # and momentum was exchanged: the sheet's change beyond its own fall is the impulse of the water on it (free fall
     # alone, no coupling, also gives P0 + M g t above, with none). A perfectly inelastic impact of the water on the
     # sheet gives it the reduced mass times v0 (the two then move together); the sheet took the water's speed
-    # (measured 5.37 m/s against the water's 5.00), so at least half that is a loose floor, and zero is far below it
+    # (measured 5.37 m/s against the water's 5.00: 1.15 of it), so half of it is a loose floor
     cloth_mass, water_mass = m.cloth_vertex_mass_np.sum(), n * m.fluid_particle_mass
     exchanged = cloth_momentum() - pc0 - cloth_mass * np.array([0.0, 0.0, -G]) * elapsed
     reduced = cloth_mass * water_mass / (cloth_mass + water_mass)
