@@ -62,10 +62,17 @@ def box_pairs(lo_a, hi_a, lo_b, hi_b, cell: float) -> tuple[np.ndarray, np.ndarr
         key = (cells[:, 0] * 1_000_003 + cells[:, 1]) * 1_000_033 + cells[:, 2]
         return owner, key
 
+    empty = np.zeros(0, np.int64), np.zeros(0, np.int64)
     if len(lo_a) == 0 or len(lo_b) == 0:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    oa, ka = entries(lo_a, hi_a)
-    ob, kb = entries(lo_b, hi_b)
+        return empty
+    # only the boxes of each side that meet the other side's whole box enter the grid
+    sa = np.flatnonzero(np.all((lo_a <= hi_b.max(0)) & (hi_a >= lo_b.min(0)), axis=1))
+    sb = np.flatnonzero(np.all((lo_b <= hi_a.max(0)) & (hi_b >= lo_a.min(0)), axis=1))
+    if len(sa) == 0 or len(sb) == 0:
+        return empty
+    oa, ka = entries(lo_a[sa], hi_a[sa])
+    ob, kb = entries(lo_b[sb], hi_b[sb])
+    oa, ob = sa[oa], sb[ob]
     order = np.argsort(kb, kind="stable")
     ob, kb = ob[order], kb[order]
     first = np.searchsorted(kb, ka, "left")
@@ -77,6 +84,13 @@ def box_pairs(lo_a, hi_a, lo_b, hi_b, cell: float) -> tuple[np.ndarray, np.ndarr
     i, j = pair // len(lo_b), pair % len(lo_b)
     keep = np.all((lo_a[i] <= hi_b[j]) & (lo_b[j] <= hi_a[i]), axis=1)
     return i[keep], j[keep]
+
+
+def corner_bounds(corners: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each triangle's box from its (T, 3, 3) corners (elementwise over the three: a reduction over an axis of 3 is
+    several times slower)."""
+    a, b, c = corners[:, 0], corners[:, 1], corners[:, 2]
+    return np.minimum(np.minimum(a, b), c), np.maximum(np.maximum(a, b), c)
 
 
 def barycentric(p, a, b, c):
@@ -97,8 +111,8 @@ def swept_crossings(x0, x1, y0, y1, tri, cell: float) -> np.ndarray:
     ok = np.flatnonzero(np.all(np.isfinite(x0) & np.isfinite(x1), axis=1))
     p0, p1 = x0[ok], x1[ok]
     corners0, corners1 = y0[tri], y1[tri]
-    tlo = np.minimum(corners0.min(1), corners1.min(1))
-    thi = np.maximum(corners0.max(1), corners1.max(1))
+    (lo0, hi0), (lo1, hi1) = corner_bounds(corners0), corner_bounds(corners1)
+    tlo, thi = np.minimum(lo0, lo1), np.maximum(hi0, hi1)
     plo, phi = np.minimum(p0, p1), np.maximum(p0, p1)
     # only particles inside the cloth's swept box can meet it
     near = np.all((plo <= thi.max(0)) & (phi >= tlo.min(0)), axis=1)
@@ -205,10 +219,11 @@ def closest_faces(x, y, tri, reach: float, cell: float):
     ok = np.flatnonzero(np.all(np.isfinite(x), axis=1))
     p = x[ok]
     corners = y[tri]
-    tlo, thi = corners.min(1) - reach, corners.max(1) + reach
-    near = np.all((p <= thi.max(0)) & (p >= tlo.min(0)), axis=1)
+    tlo, thi = corner_bounds(corners)
+    near = np.all((p <= thi.max(0) + reach) & (p >= tlo.min(0) - reach), axis=1)
     ok, p = ok[near], p[near]
-    i, j = box_pairs(p, p, tlo, thi, cell)
+    # the reach on the particles' side: they are fewer than the triangles near the cloth, so fewer cells to enter
+    i, j = box_pairs(p - reach, p + reach, tlo, thi, cell)
     empty = np.zeros(0, np.int64)
     if len(i) == 0:
         return empty, empty, empty
@@ -252,15 +267,17 @@ class LeakCheck:
         model = run.model
         self.tri = np.asarray(model.cloth_tri_np)
         self.reach = float(model.fluid_smoothing_length if reach is None else reach)
-        edges = np.linalg.norm(model.cloth_x0[self.tri[:, 1]] - model.cloth_x0[self.tri[:, 0]], axis=1)
-        self.cell = float(max(np.median(edges), self.reach, model.fluid_spacing))
-        self.neighbours = triangle_neighbours(self.tri) if len(self.tri) else []
+        self.cell = float(max(self.reach, model.fluid_spacing))
+        if len(self.tri):
+            edges = np.linalg.norm(model.cloth_x0[self.tri[:, 1]] - model.cloth_x0[self.tri[:, 0]], axis=1)
+            self.cell = max(self.cell, float(np.median(edges)))
+        self.neighbours = triangle_neighbours(self.tri)
         self.swept = 0
         self.flipped = 0
         self.steps = 0
         self.events: list[str] = []
         self._previous = state_arrays(run.sim)
-        self._sides = self._faces(*self._previous)
+        self._sides = self._faces(*self._previous) if len(self.tri) else None
         self._chained = run.heartbeat
         run.heartbeat = self._beat
 

@@ -4,10 +4,12 @@ import numpy as np
 import pytest
 import warp as wp
 from helpers import SLOW
+from leak_check import LeakCheck
 
 from sphcloth import ClothSheet, ModelBuilder, Run, Simulator, load_scene
 from sphcloth.cloth.sheet import rotation_matrix
 from sphcloth.grid import UniformGrid
+from sphcloth.scene import shipped_scenes
 
 
 def point_triangle_distance(p, a, b, c):
@@ -277,74 +279,24 @@ def test_sheet_held_flat_carries_the_weight_of_the_fluid_on_it():
     assert np.all(np.abs(f[:2]) < 0.02 * weight)
 
 
-def vertex_border_margin(model):
-    """Per cloth vertex, how many edges it lies from its cloth's border (breadth-first over the triangles' edges; on
-    a grid sheet this is min(i, nx - 1 - i, j, ny - 1 - j), the quads to the border)."""
-    tri = model.cloth_tri_np
-    edges = np.sort(np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]]), axis=1)
-    unique, counts = np.unique(edges, axis=0, return_counts=True)
-    margin = np.full(model.cloth_vertex_count, -1)
-    frontier = np.unique(unique[counts == 1])
-    margin[frontier] = 0
-    both = np.concatenate([unique, unique[:, ::-1]])
-    step = 0
-    while len(frontier):
-        step += 1
-        reached = both[np.isin(both[:, 0], frontier), 1]
-        frontier = np.unique(reached[margin[reached] < 0])
-        margin[frontier] = step
-    return margin
-
-
-def nearest_points(x: np.ndarray, points: np.ndarray, chunk: int = 4096) -> np.ndarray:
-    """Index of the nearest of ``points`` to each row of x, over all of them: |x - p|^2 = |x|^2 - 2 x.p + |p|^2, whose
-    first term does not change the argmin, as a matrix product, in chunks of x."""
-    p2 = (points**2).sum(1)
-    parts = [np.argmin(p2[None] - 2.0 * x[i : i + chunk] @ points.T, axis=1) for i in range(0, len(x), chunk)]
-    return np.concatenate(parts) if parts else np.zeros(0, np.int64)
-
-
-def brute_force_sides(frame, model, margin):
-    """Side of the nearest point of every sheet for particles within h of a sheet and over a triangle at least two
-    quads inside its border, else 0."""
-    x = frame["fluid_x"].astype(np.float64)
-    cx = frame["cloth_x"].astype(np.float64)
-    tri = frame["cloth_tri"]
-    corners = cx[tri]
-    centroids = corners.mean(1)
-    k = nearest_points(x, centroids)
-    a, b, c = corners[k, 0], corners[k, 1], corners[k, 2]
-    n = np.cross(b - a, c - a)
-    n /= np.linalg.norm(n, axis=1, keepdims=True)
-    d = ((x - a) * n).sum(1)
-    inside = margin[tri[k]].min(1) >= 2
-    near = np.abs(d) < model.fluid_smoothing_length
-    return np.where(near & inside, np.sign(d) * (1 + model.cloth_tri_sheet.numpy()[k]), 0)
-
-
 LEAK_CASES = [
     # the paper's coupling at 4096 particles: the coarsest size at which a particle (1.5 cm) is still no wider than a
     # cloth quad (1.56 cm), its method's limit
-    ("pour", "harada2007", 4096, 36),
+    pytest.param("pour", "harada2007", 4096, 36, marks=SLOW),
+    # two-sheets through the stream's landing on the second sheet, and its whole 80 frames (README) in the slow tier
     ("two-sheets", "exact", 4096, 40),
+    pytest.param("two-sheets", "exact", 4096, 80, marks=SLOW),
     # the exact coupling: particles 2.4 cm wide on 1.56 cm quads (1,024), and the irregular tablecloth
     ("pour", "exact", 1024, 36),
-    ("pour", "exact", 4096, 36),
+    pytest.param("pour", "exact", 4096, 36, marks=SLOW),
     # the shipped sheets limit strain: drops rebounds (frames 15-17) and crumples near its border into flaps turned over
     # onto it, where a particle faces a flap's back without crossing anything (the side is observed anew)
-    ("drops", "exact", 4096, 24),
-    ("drape", "exact", 4096, 36),
+    pytest.param("drops", "exact", 4096, 24, marks=SLOW),
+    pytest.param("drape", "exact", 4096, 36, marks=SLOW),
     # 262,144 particles (3.8 mm) and 1,000,000 (2.4 mm, a tenth of the 1.56 cm quads) on the same sheet, to a frame or
-    # two after the jet lands: 100-340 s and 980 s on 2 cores, so only with SPHCLOTH_SLOW_TESTS=1
+    # two after the jet lands: 100-340 s and 980 s on 2 cores without the leak check
     *(
-        pytest.param(
-            "pour",
-            "exact",
-            particles,
-            frames,
-            None,
-            marks=SLOW,
-        )
+        pytest.param("pour", "exact", particles, frames, marks=SLOW)
         for particles, frames in ((262144, 9), (1000000, 11))
     ),
 ]
@@ -352,49 +304,39 @@ LEAK_CASES = [
 
 def leak_case_id(case) -> str:
     values = case if type(case) is tuple else case.values  # a pytest.param is a tuple too
-    return "-".join(map(str, values[:3])) + ("-paper-cloth" if len(values) > 4 and values[4] else "")
+    return "-".join(map(str, values[:3])) + ("" if values[3] in (36, 40, 24, 9, 11) else f"-{values[3]}-frames")
 
 
-@pytest.mark.parametrize(
-    "name,coupling,particles,frames,cloth",
-    [c if type(c) is not tuple or len(c) == 5 else (*c, None) for c in LEAK_CASES],
-    ids=[leak_case_id(c) for c in LEAK_CASES],
-)
-def test_no_fluid_leaks_through_the_cloth(name, coupling, particles, frames, cloth):
+@pytest.mark.parametrize("name,coupling,particles,frames", LEAK_CASES, ids=[leak_case_id(c) for c in LEAK_CASES])
+def test_no_fluid_leaks_through_the_cloth(name, coupling, particles, frames):
     scene = load_scene(name)
     scene = scene.model_copy(update={"simulation": scene.simulation.model_copy(update={"coupling": coupling})})
-    if cloth:
-        scene = scene.model_copy(update={"cloth": [c.model_copy(update=cloth) for c in scene.cloth]})
     run = Run(scene, device="cpu", particles=particles)
-    margin = vertex_border_margin(run.model)
-    previous = np.zeros(run.model.fluid_particle_capacity)
-    flips = 0
+    # independent of the coupling's code and its counter: every particle's motion in every step swept against the
+    # cloth's, and its side of the true closest face (tests/leak_check.py)
+    check = LeakCheck(run)
     for _ in range(frames):
         frame = run.advance_frame()
-        sides = np.zeros_like(previous)
-        sides[: len(frame["fluid_x"])] = brute_force_sides(frame, run.model, margin)
-        flips += int(np.sum((previous != 0) & (sides == -previous)))
-        previous = sides
     leaks = [f["leak_count"] for f in run.stats["frames"]]
     near = [f["near_cloth_count"] for f in run.stats["frames"]]
     assert max(near) > 0, "the fluid must reach the cloth"
-    assert sum(leaks) == 0
-    # independent of the kernel's counter: no particle seen within h of a sheet, over its inside, on one side in one
-    # frame is seen so on the other side in the next. A particle pushed through the sheet is still within h of it a
-    # frame later (falling from rest it drops 0.5 g t^2 = 5 mm < h in 1/30 s); one that goes round the border, as
-    # fluid may, takes longer or is seen over the border rows.
-    assert flips == 0
+    assert sum(leaks) == 0, leaks
+    check.assert_no_leak()
     # and the cloth visibly sags under the fluid (the runs of 262,144 and more stop as the jet lands)
     sag = 0.05 if particles <= 65536 else 0.002
     assert frame["cloth_x"][:, 2].min() < run.model.cloth_x0[:, 2].min() - sag
 
 
-@pytest.mark.parametrize("name", ["pour", "two-sheets", "drops", "fluid-only", "dam-break", "drape", "wet"])
+@pytest.mark.parametrize("name", sorted(shipped_scenes()))
 def test_every_shipped_scene_runs_a_few_frames(name):
+    # every scene the package ships, stepped at a small size, with the independent leak check watching each step
     run = Run(load_scene(name), device="cpu", particles=2048)
+    check = LeakCheck(run)
     for _ in range(2):
         frame = run.advance_frame()
     for key in ("fluid_x", "fluid_v", "fluid_rho", "cloth_x"):
         assert np.all(np.isfinite(frame[key])), key
-    assert len(frame["fluid_x"]) > 0
+    assert len(frame["fluid_x"]) > 0 or load_scene(name).fluid.emitters
+    assert sum(f["leak_count"] for f in run.stats["frames"]) == 0
+    check.assert_no_leak()
     wp.synchronize()
