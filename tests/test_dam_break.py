@@ -28,7 +28,22 @@ from sphcloth.scene import shipped_scenes
 MEASURED_T = [0.41, 0.84, 1.19, 1.43, 1.63, 1.83, 1.98, 2.20, 2.32, 2.51, 2.65, 2.83, 2.98, 3.11, 3.33]
 MEASURED_Z = [1.11, 1.22, 1.44, 1.67, 1.89, 2.11, 2.33, 2.56, 2.78, 3.00, 3.22, 3.44, 3.67, 3.89, 4.11]
 A = 0.2  # the scene's column width [m]; its height is 2 A
+NEIGHBOURS = 6  # of a particle in the body (a full lattice has 32 within 2 spacings; a surface one about half)
 G = 9.81
+
+
+def body_front(x: np.ndarray, spacing: float, neighbours: int = NEIGHBOURS) -> float:
+    """The surge front of the body of fluid: the largest x of a particle with at least ``neighbours`` others within 2
+    spacings (a droplet thrown ahead, or a thin sheet a particle thick, does not set it)."""
+    ahead = np.argsort(x[:, 0])[::-1]
+    for start in range(0, len(x), 256):
+        rows = ahead[start : start + 256]
+        d2 = ((x[rows, None, :] - x[None, :, :]) ** 2).sum(2)
+        count = (d2 < (2.0 * spacing) ** 2).sum(1) - 1
+        hit = np.flatnonzero(count >= neighbours)
+        if len(hit):
+            return float(x[rows[hit[0]], 0])
+    return float(x[:, 0].max())
 
 
 def test_dam_break_front_follows_martin_and_moyce():
@@ -48,10 +63,11 @@ def test_dam_break_front_follows_martin_and_moyce():
         n0 = n0 or len(x)
         assert len(x) == n0 and np.isfinite(x).all()
         t.append(float(frame["time"]) * scale)
-        z.append((x[:, 0].max() + half) / A)
+        z.append((body_front(x, run.model.fluid_spacing) + half) / A)
     simulated = np.interp(MEASURED_T, t, z)
     ratio = simulated / np.array(MEASURED_Z)
     table = ", ".join(f"T {tm}: {zs:.2f} / {zm}" for tm, zs, zm in zip(MEASURED_T, simulated, MEASURED_Z, strict=True))
+    print(table)
     assert np.all((ratio[1:] > 0.9) & (ratio[1:] < 1.2)), table
     k0, k1 = MEASURED_T.index(1.98), MEASURED_T.index(3.33)
     speed = (simulated[k1] - simulated[k0]) / (MEASURED_T[k1] - MEASURED_T[k0])

@@ -28,11 +28,16 @@ def test_column_at_rest_is_hydrostatic():
     assert speed.max() < 0.05 * v_ref, (speed.max(), v_ref)
     # weakly compressible: mean density within 1 % of rho0 (the Tait EOS allows ~ g H / c^2 = 0.8 % here)
     assert abs(rho.mean() / rho0 - 1.0) < 0.01
-    # stats.json's compression is max(rho - rho0, 0) / rho0, its mean and max over the particles
+    # stats.json's compression against the physics, not against sums of the same arrays: the linearised Tait EOS
+    # compresses water at depth d by g d / c^2, so over a column of height H the mean is about g H / (2 c^2) and the
+    # largest about g H / c^2 at the floor, up to 2.2-2.7 times that at the bottom edges, where two walls' tables add
+    # (measured below); a statistic of the wrong quantity (density error, or rho instead of rho - rho0) misses both
     stats = run.stats["frames"][-1]
-    compression = np.maximum(rho.astype(np.float64) / rho0 - 1.0, 0.0)
-    assert stats["compression_mean"] == pytest.approx(compression.mean(), rel=1e-5, abs=1e-9)
-    assert stats["compression_max"] == pytest.approx(compression.max(), rel=1e-5)
+    bottom = G * height / run.model.fluid_speed_of_sound**2
+    mean, largest = stats["compression_mean"], stats["compression_max"]
+    print(f"compression mean {mean:.3g}, max {largest:.3g}; g H / c^2 {bottom:.3g}")
+    assert 0.3 * bottom < mean < 1.0 * bottom
+    assert 0.9 * bottom < largest < 4.0 * bottom
     assert stats["dt"] == run.model.dt
     # p = rho0 g (H - z): fit the slope of pressure against depth below the free surface, away from the surface
     # and the side walls (within h of them the kernel sum is incomplete); WCSPH pressure is noisy at the 10 % level

@@ -368,3 +368,32 @@ def test_a_killed_writers_temporaries_are_removed_by_the_next_run(tmp_path):
     assert not [p for p in stale if p.exists()], "a dead writer's temporaries survived the resume"
     assert live.exists() and user_file.exists()
     assert remove_stale_temporaries(out) == []
+
+
+def test_an_unstable_run_exits_3_in_one_line_and_keeps_its_frames(tmp_path):
+    # drops under 8 times Earth's gravity on the paper's cloth (no bending, no strain limit): it validates (the fall
+    # across the box stays below c) but the impact throws particles past the speed of sound (test_sweep measures it)
+    import tomllib
+
+    import tomli_w
+
+    data = tomllib.loads((SCENES / "drops.toml").read_text())
+    data["fluid"]["gravity"] = [0.0, 0.0, -78.0]
+    data["cloth"][0].update(bend_stiffness=0.0, max_strain=1.0e9)
+    scene = tmp_path / "drops-78.toml"
+    scene.write_text(tomli_w.dumps(data))
+    out = tmp_path / "run"
+    result = sphcloth(
+        ["run", scene, "--particles", "1024", "--frames", "5", "--device", "cpu", "--no-video", "--no-progress"]
+        + ["--out", out],
+        cwd=tmp_path,
+        timeout=300,
+    )
+    lines = result.stderr.strip().splitlines()
+    assert result.returncode == 3, result.stderr[-2000:]
+    assert len(lines) == 1 and "simulation unstable" in lines[0] and "speed of sound" in lines[0], lines
+    assert "Traceback" not in result.stderr
+    stats = json.loads((out / "stats.json").read_text())
+    assert 0 < len(stats["frames"]) < 5
+    assert f"at step {stats['frames'][-1]['step'] + stats['substeps_per_frame']} " in lines[0], lines[0]
+    assert len(list((out / "frames").glob("frame_*.npz"))) == len(stats["frames"])

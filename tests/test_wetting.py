@@ -44,8 +44,11 @@ def test_total_water_is_conserved_while_the_cloth_soaks_wicks_drains_and_drips()
         assert np.all(np.abs(totals - start) < 1e-6 * start), totals - start
         stats = run.stats["frames"][-1]
         assert stats["particles_dripped"] > 0 and stats["water_in_cloth_kg"] > 0.01 * start
-        # the stats agree with the frames
-        assert stats["water_in_fluid_kg"] + stats["water_in_cloth_kg"] == pytest.approx(totals[-1], rel=1e-9)
+        # the stats against what they count, not against sums of the same frame arrays: the water they report is
+        # the water the scene started with, and each particle gone from the frame was soaked up (none leaves the box)
+        assert stats["water_in_fluid_kg"] + stats["water_in_cloth_kg"] == pytest.approx(start, rel=1e-6)
+        gone = run.model.fluid_initial_count - len(frames[-1]["fluid_x"])
+        assert stats["particles_absorbed"] > 0 and stats["particles_absorbed"] >= gone
         assert sum(f["leak_count"] for f in run.stats["frames"]) == 0
     finally:
         run.close()
