@@ -104,9 +104,15 @@ def test_bending_converges_to_beam_theory_under_refinement():
 def test_cantilever_tip_deflection_matches_beam_theory():
     # the strip simulated with the explicit bending force (the kernels), stiff springs, damped to rest, D set for
     # w / L = 5 % in beam theory: the tip lands on the discrete small-deflection solution above within 1 % (the
-    # geometric nonlinearity ~(w/L)^2 = 0.25 %, the springs' stretch), and so on beam theory within that solution's
-    # 12.7 % at this resolution
+    # geometric nonlinearity ~(w/L)^2 = 0.25 %, the springs' stretch). Against beam theory: the discrete solution's
+    # error is first order in dx (test above), so its part at this resolution, r(dx) - r(0) with r(0) Richardson's
+    # 2 r(dx / 2) - r(dx), is taken off the simulated tip's, which must then be within that 1 % plus twice the
+    # extrapolation's own uncertainty (its change from the pair (dx, dx / 2) to (dx / 2, dx / 4)): not a tolerance
+    # set to the error seen at one resolution
     nx, ny, rho = 21, 5, 20.0
+    r = [static_tip(a, b, rho, 1.0) / beam_tip(a, b, rho, 1.0) - 1.0 for a, b in ((21, 5), (41, 9), (81, 17))]
+    limit, limit_finer = 2.0 * r[1] - r[0], 2.0 * r[2] - r[1]
+    tolerance = 0.01 + 2.0 * abs(limit - limit_finer)
     D = beam_tip(nx, ny, rho, 1.0) / (0.05 * 0.2)
     sheet = strip(nx, ny, rho, D, stretch_stiffness=2.0e4, shear_stiffness=1.0e4, damping=30.0)
     # explicit bending's step limit (omega dt = sqrt(3), as scene validation uses it), here at omega dt = 1.56 < 2
@@ -115,7 +121,11 @@ def test_cantilever_tip_deflection_matches_beam_theory():
         sim.step()
     x = sim.state.cloth_x.numpy().reshape(nx, ny, 3)
     assert -x[-1, :, 2].mean() == pytest.approx(static_tip(nx, ny, rho, D), rel=0.01)
-    assert -x[-1, :, 2].mean() == pytest.approx(0.05 * 0.2, rel=0.13)
+    simulated = -x[-1, :, 2].mean() / (0.05 * 0.2) - 1.0
+    corrected = simulated - (r[0] - limit)
+    print(f"tip vs beam theory: {simulated:+.4f} at L / 20, {corrected:+.4f} corrected, tolerance {tolerance:.4f}")
+    assert abs(corrected) < tolerance, (simulated, r, corrected, tolerance)
+    assert tolerance < 0.03  # the convergence is first order as measured, or the extrapolation means nothing
 
 
 def test_strain_limiting_conserves_linear_momentum():

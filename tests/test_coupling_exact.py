@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import warp as wp
 from helpers import ball_scene, below_sheet
+from leak_check import LeakCheck
 from test_coupling import closest_triangles, point_triangle_distance
 
 from sphcloth import Run, Simulator, parse_scene
@@ -106,6 +107,7 @@ def test_fast_ball_onto_an_edge_pinned_sheet_does_not_leak():
     # 6 m/s, 7.5 mm a step: the paper's method lets fluid through here (leak counts in the hundreds at 16,384
     # particles and 8 m/s); with the closest point and the swept test no particle ends below the sheet
     run = Run(parse_scene(ball_scene(6.0)), device="cpu", threads=2)
+    check = LeakCheck(run)
     try:
         worst = 0
         for _ in range(12):
@@ -117,6 +119,7 @@ def test_fast_ball_onto_an_edge_pinned_sheet_does_not_leak():
         assert sum(f["crossings_stopped"] for f in stats) > 0
         assert worst == 0
         assert sum(f["leak_count"] for f in stats) == 0
+        check.assert_no_leak()
     finally:
         run.close()
 
@@ -201,6 +204,7 @@ def test_fluid_slides_off_a_tilted_sheet_without_leaking():
     scene["fluid"]["spheres"] = [{"center": [-0.05, 0.0, 0.5], "radius": 0.06, "velocity": [0.0, 0.0, -1.0]}]
     scene["cloth"][0].update(center=[0.0, 0.0, 0.35], rotation=[0.0, 35.0, 0.0])
     run = Run(parse_scene(scene), device="cpu", threads=2)
+    check = LeakCheck(run)
     R, center = rotation_matrix((0.0, 35.0, 0.0)), np.array([0.0, 0.0, 0.35])
     try:
         worst, off_edge = 0, 0
@@ -214,6 +218,7 @@ def test_fluid_slides_off_a_tilted_sheet_without_leaking():
         assert max(f["near_cloth_count"] for f in stats) > 100, "the ball must land on the sheet"
         assert (worst, off_edge > 100) == (0, True), f"{worst} below the sheet, {off_edge} off its low edge"
         assert sum(f["leak_count"] for f in stats) == 0
+        check.assert_no_leak()
     finally:
         run.close()
 
