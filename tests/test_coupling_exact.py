@@ -115,11 +115,11 @@ def test_fast_ball_onto_an_edge_pinned_sheet_does_not_leak():
             worst = max(worst, below_sheet(frame["fluid_x"], frame["cloth_x"], 41, 41, (0.6, 0.6), 0.002))
         stats = run.stats["frames"]
         assert max(f["near_cloth_count"] for f in stats) > 100, "the ball must hit the sheet"
+        check.assert_no_leak()
+        assert sum(f["leak_count"] for f in stats) == 0
+        assert worst == 0
         # the swept test did stop particles (at 6 m/s the forces alone do not hold all of them)
         assert sum(f["crossings_stopped"] for f in stats) > 0
-        assert worst == 0
-        assert sum(f["leak_count"] for f in stats) == 0
-        check.assert_no_leak()
     finally:
         run.close()
 

@@ -57,7 +57,7 @@ def vtk_points_and_arrays(path):
     cells = grid.GetCells()
     connectivity = vtk_to_numpy(cells.GetConnectivityArray()) if grid.GetNumberOfCells() else np.zeros(0)
     offsets = vtk_to_numpy(cells.GetOffsetsArray()) if grid.GetNumberOfCells() else np.zeros(1)
-    types = vtk_to_numpy(grid.GetCellTypesArray()) if grid.GetNumberOfCells() else np.zeros(0)
+    types = np.array([grid.GetCellType(k) for k in range(grid.GetNumberOfCells())])
     return points, arrays, connectivity, np.diff(offsets), types
 
 
