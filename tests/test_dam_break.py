@@ -7,13 +7,17 @@ n^2 = 2, a = 2.25 in values as the open-source Ocellaris code tabulates them ("T
 digitisation of their Figure 3 (examples/db_exp_data.py, a = 1.125 and 2.25 in) agrees with them within 3 % at
 these times, and its two column sizes differ from each other by at most 4.2 % up to T = 3.33.
 
-Tolerance: SPH fronts run ahead of dam-break experiments (Jonsson et al., "Modelling dam break evolution over a wet bed
-with SPH: a parameter study", Engineering 7 (2015) no. 5, saw it throughout theirs). SPlisHSPlasH 2.19's DFSPH on this
-geometry at water's viscosity (benchmarks/splishsplash_dam_break.py, 12,597 particles, at sphcloth's step) leads by 1-8
-% for T >= 0.84, sphcloth by 9-13 % at 8,000 particles and 8-17 % at 16,400. Between T = 1.98 and 3.33 the front moves
-at dZ / dT = 1.47 in SPlisHSPlasH, 1.45 and 1.49 in sphcloth (16,400 and 8,000), against the measured 1.32. The bounds:
-0.9-1.2 x the measured Z at every T from 0.84 (at T = 0.41 the front has barely moved and the sampling is half a
-spacing), and that speed within 15 % of the measured one.
+Front: the furthest particle of the body of fluid (at least 6 others within 2 spacings), plus half a spacing, not
+the single furthest particle, which one droplet thrown ahead would set.
+
+Tolerance, from outside this code: SPH fronts run ahead of dam-break experiments (Jonsson et al., "Modelling dam
+break evolution over a wet bed with SPH: a parameter study", Engineering 7 (2015) no. 5, saw it throughout theirs), and
+SPlisHSPlasH 2.19's DFSPH on this geometry at water's viscosity (benchmarks/splishsplash_dam_break.py, 12,597
+particles) leads Martin and Moyce by 1-8 % for T >= 0.84. The band at each T from 0.84 (at T = 0.41 the front has
+barely moved) is therefore the experiment's own spread (its two column sizes differ by up to 4.2 %) below, that plus
+the independent solver's largest lead (8 %) above, each widened by the front's resolution, one particle spacing
+(sampled at 8,000 particles: 6 % of A, so 6 % / Z of the front). The front's speed between T = 1.98 and 3.33: within
+15 % of the measured dZ / dT = 1.32 (SPlisHSPlasH: 1.47, 11 % above it, plus the experiment's spread).
 """
 
 import math
@@ -28,6 +32,8 @@ from sphcloth.scene import shipped_scenes
 MEASURED_T = [0.41, 0.84, 1.19, 1.43, 1.63, 1.83, 1.98, 2.20, 2.32, 2.51, 2.65, 2.83, 2.98, 3.11, 3.33]
 MEASURED_Z = [1.11, 1.22, 1.44, 1.67, 1.89, 2.11, 2.33, 2.56, 2.78, 3.00, 3.22, 3.44, 3.67, 3.89, 4.11]
 A = 0.2  # the scene's column width [m]; its height is 2 A
+SPREAD = 0.042  # Martin and Moyce's two column sizes against each other
+SOLVER_LEAD = 0.08  # SPlisHSPlasH's DFSPH ahead of the measurements
 NEIGHBOURS = 6  # of a particle in the body (a full lattice has 32 within 2 spacings; a surface one about half)
 G = 9.81
 
@@ -68,7 +74,9 @@ def test_dam_break_front_follows_martin_and_moyce():
     ratio = simulated / np.array(MEASURED_Z)
     table = ", ".join(f"T {tm}: {zs:.2f} / {zm}" for tm, zs, zm in zip(MEASURED_T, simulated, MEASURED_Z, strict=True))
     print(table)
-    assert np.all((ratio[1:] > 0.9) & (ratio[1:] < 1.2)), table
+    resolution = run.model.fluid_spacing / A / np.array(MEASURED_Z)
+    lower, upper = 1.0 - SPREAD - resolution, 1.0 + SPREAD + SOLVER_LEAD + resolution
+    assert np.all((ratio[1:] > lower[1:]) & (ratio[1:] < upper[1:])), table
     k0, k1 = MEASURED_T.index(1.98), MEASURED_T.index(3.33)
     speed = (simulated[k1] - simulated[k0]) / (MEASURED_T[k1] - MEASURED_T[k0])
     measured_speed = (MEASURED_Z[k1] - MEASURED_Z[k0]) / (MEASURED_T[k1] - MEASURED_T[k0])
