@@ -1,8 +1,8 @@
 """An independent leak check: every fluid particle's motion in every step swept against the cloth's, in float64.
 
 Written from the geometry alone, without sphcloth's coupling code (no kept side, no nearest-centroid rule, no
-reach): it reads the states a ``run.Run`` passes through, after every step (``Run.heartbeat``), and checks each pair
-of consecutive states two ways.
+reach): it reads the states a ``run.Run`` passes through, after every step (its simulator's ``step`` wrapped), and checks
+each pair of consecutive states two ways. ``run_cli_checked`` does the same inside ``sphcloth`` run as a command.
 
 - **Swept test** (continuous collision detection, Provot 1997): between two states each particle moves on the
   segment p0 -> p1 and each triangle's corners on a0 -> a1, b0 -> b1, c0 -> c1, all linearly in t in [0, 1]. The
@@ -256,8 +256,9 @@ def triangle_neighbours(tri: np.ndarray) -> list[set[int]]:
 
 
 class LeakCheck:
-    """Watches a ``run.Run`` step by step (through its heartbeat, called after every step on the CPU) and counts the
-    particles that cross the cloth: ``swept`` by the swept test, ``flipped`` by the side test, over every step so far.
+    """Watches a ``run.Run`` step by step (its simulator's ``step`` wrapped; on the CPU, where no CUDA graph replays
+    the steps unseen) and counts the particles that cross the cloth: ``swept`` by the swept test, ``flipped`` by the
+    side test, over every step so far.
 
     ``reach`` [m]: the distance from the cloth within which the side test looks (default: the smoothing length).
     """
@@ -278,8 +279,14 @@ class LeakCheck:
         self.events: list[str] = []
         self._previous = state_arrays(run.sim)
         self._sides = self._faces(*self._previous) if len(self.tri) else None
-        self._chained = run.heartbeat
-        run.heartbeat = self._beat
+        # after every step of the simulator itself, not through the run's heartbeat, which a watchdog takes over
+        step = run.sim.step
+
+        def checked_step():
+            step()
+            self.check_step()
+
+        run.sim.step = checked_step
 
     def _faces(self, x, y):
         i, j, side = closest_faces(x, y, self.tri, self.reach, self.cell)
@@ -287,11 +294,6 @@ class LeakCheck:
         sides = np.zeros(len(x), np.int64)
         face[i], sides[i] = j, side
         return face, sides
-
-    def _beat(self):
-        self.check_step()
-        if self._chained is not None:
-            self._chained()
 
     def check_step(self):
         """Compare the simulator's current state with the one before (called after every step)."""
@@ -319,8 +321,45 @@ class LeakCheck:
 
     def assert_no_leak(self):
         """Both counts zero over at least one step."""
-        assert self.steps > 0, "the leak check saw no step (a CUDA graph beats once a frame: run it on the CPU)"
+        assert self.steps > 0, "the leak check saw no step (a CUDA graph replays the steps unseen: run it on the CPU)"
         assert self.swept == 0 and self.flipped == 0, (
             f"independent leak check: {self.swept} particle-steps swept through the cloth, {self.flipped} flipped "
             f"side over {self.steps} steps; first: {self.events[:6]}"
         )
+
+
+CLI_CHECKED = """
+import json, sys
+sys.path.insert(0, sys.argv[1])
+from leak_check import LeakCheck
+import sphcloth.run
+checks = []
+built = sphcloth.run.Run.__init__
+def init(self, *args, **kwargs):
+    built(self, *args, **kwargs)
+    checks.append(LeakCheck(self))
+sphcloth.run.Run.__init__ = init
+from sphcloth.cli import main
+rc = main(sys.argv[3:])
+with open(sys.argv[2], "w") as f:
+    json.dump([{"swept": c.swept, "flipped": c.flipped, "steps": c.steps, "events": c.events} for c in checks], f)
+sys.exit(rc)
+"""
+
+
+def run_cli_checked(argv: list[str], out, timeout: float = 1800):
+    """``sphcloth ARGV --no-progress --out OUT`` in a subprocess as users run it, with a ``LeakCheck`` on its run: the
+    completed process and the check's counts (a dict: swept, flipped, steps, events)."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    out = Path(out)
+    report = out.with_name(out.name + "-leak-check.json")
+    tests = str(Path(__file__).resolve().parent)
+    command = [sys.executable, "-c", CLI_CHECKED, tests, str(report), *argv, "--no-progress", "--out", str(out)]
+    done = subprocess.run(command, capture_output=True, text=True, timeout=timeout)
+    checks = json.loads(report.read_text()) if report.exists() else []
+    assert len(checks) == 1, (checks, done.stderr[-2000:])
+    return done, checks[0]

@@ -6,7 +6,8 @@ import math
 import numpy as np
 import pytest
 import warp as wp
-from helpers import fluid_scene, run_cli, water_on_held_sheet
+from helpers import fluid_scene, water_on_held_sheet
+from leak_check import run_cli_checked
 
 from sphcloth import ClothSheet, ModelBuilder, Run, SceneError, Simulator, parse_scene
 from sphcloth.fluid.dfsph_boundary import box_density, box_gradient
@@ -352,11 +353,13 @@ def test_pour_water_from_the_command_line_leaks_nothing_and_does_not_splash(tmp_
 
     out = tmp_path / "pour-water"
     argv = ["run", "pour-water", "--particles", "4096", "--frames", "12", "--device", "cpu", "--no-video"]
-    done = run_cli(argv, out)
+    # with the independent leak check (tests/leak_check.py) on every step of the command's run
+    done, check = run_cli_checked(argv, out)
     assert done.returncode == 0, done.stderr[-2000:]
     frames = json.loads((out / "stats.json").read_text())["frames"]
     assert len(frames) == 12
     assert all(f["leak_count"] == 0 for f in frames)
+    assert check["steps"] == frames[-1]["step"] and check["swept"] == check["flipped"] == 0, check
     assert max(f["max_speed"] for f in frames) < 1.15 * math.sqrt(1.5**2 + 2 * G * 0.62)
     assert frames[-1]["fluid_active_count"] > 1000  # the stream has reached the sheet (frame 7 on)
 

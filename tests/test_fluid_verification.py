@@ -31,7 +31,7 @@ def test_column_at_rest_is_hydrostatic():
     # stats.json's compression against the physics, not against sums of the same arrays: the linearised Tait EOS
     # compresses water at depth d by g d / c^2, so over a column of height H the mean is about g H / (2 c^2) and the
     # largest about g H / c^2 at the floor, up to 2.2-2.7 times that at the bottom edges, where two walls' tables add
-    # (measured below); a statistic of the wrong quantity (density error, or rho instead of rho - rho0) misses both
+    # (measured: mean 0.68 and max 2.74 of g H / c^2); a statistic of the wrong quantity misses both
     stats = run.stats["frames"][-1]
     bottom = G * height / run.model.fluid_speed_of_sound**2
     mean, largest = stats["compression_mean"], stats["compression_max"]
