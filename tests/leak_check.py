@@ -1,8 +1,9 @@
 """An independent leak check: every fluid particle's motion in every step swept against the cloth's, in float64.
 
 Written from the geometry alone, without sphcloth's coupling code (no kept side, no nearest-centroid rule, no
-reach): it reads the states a ``run.Run`` passes through, after every step (its simulator's ``step`` wrapped), and checks
-each pair of consecutive states two ways. ``run_cli_checked`` does the same inside ``sphcloth`` run as a command.
+reach): it reads the states a ``run.Run`` passes through, after every step (its simulator's ``step`` wrapped), and
+checks each pair of consecutive states two ways. ``run_cli_checked`` does the same inside ``sphcloth`` run as a
+command.
 
 - **Swept test** (continuous collision detection, Provot 1997): between two states each particle moves on the
   segment p0 -> p1 and each triangle's corners on a0 -> a1, b0 -> b1, c0 -> c1, all linearly in t in [0, 1]. The
