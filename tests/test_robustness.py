@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import fluid_scene, merge, require_offscreen_gl, viscous_copy
+from helpers import SLOW, fluid_scene, merge, require_offscreen_gl, viscous_copy
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENES = ROOT / "src" / "sphcloth" / "scenes"
@@ -88,11 +88,13 @@ def test_no_module_is_first_imported_off_the_main_thread(tmp_path):
     assert (out / "sphcloth.usdc").exists() and (out / "preview.mp4").exists() and (out / "surface").is_dir()
 
 
+@pytest.mark.parametrize("runs", [3, pytest.param(10, marks=SLOW)])
 @pytest.mark.parametrize("command", [EXPORT_COMMAND, SURFACE_COMMAND], ids=["export", "surface"])
-def test_video_export_and_surface_runs_never_hang(tmp_path, command):
+def test_video_export_and_surface_runs_never_hang(tmp_path, command, runs):
     require_offscreen_gl()
-    # on d437340 the export command hung in 5 of 6 runs: ten in a row must all finish
-    for k in range(10):
+    # on d437340 the export command hung in 5 of 6 runs: three in a row all finish (a hang that likely is missed by
+    # all three with (1/6)^3 = 0.5 %), ten in the slow tier
+    for k in range(runs):
         out = tmp_path / f"run{k}"
         assert_ran(sphcloth([*command, "--out", out, "--no-progress"], cwd=tmp_path), out, 5)
         assert (out / "preview.mp4").stat().st_size > 0
@@ -249,9 +251,11 @@ def test_every_bad_input_is_one_line_exit_2_before_any_work(tmp_path):
     assert not failures, "\n".join(failures)
 
 
-def test_quiet_by_default_and_warp_lines_with_verbose(tmp_path):
-    # a fresh kernel cache so that Warp has modules to load, and would print their lines
-    env = {"WARP_CACHE_PATH": str(tmp_path / "cache")}
+@pytest.mark.parametrize("cache", ["shared", pytest.param("cold", marks=SLOW)])
+def test_quiet_by_default_and_warp_lines_with_verbose(tmp_path, cache):
+    # Warp prints a line for every module it loads, from its cache or compiled; the cold variant starts from an empty
+    # kernel cache, so that every module is compiled first (the compiler's own output included)
+    env = {"WARP_CACHE_PATH": str(tmp_path / "cache")} if cache == "cold" else {}
     scene = tmp_path / "tiny.toml"
     import tomli_w
 
