@@ -283,8 +283,7 @@ LEAK_CASES = [
     # the paper's coupling at 4096 particles: the coarsest size at which a particle (1.5 cm) is still no wider than a
     # cloth quad (1.56 cm), its method's limit
     pytest.param("pour", "harada2007", 4096, 36, marks=SLOW),
-    # two-sheets through the stream's landing on the second sheet, and its whole 80 frames (README) in the slow tier
-    ("two-sheets", "exact", 4096, 40),
+    # two-sheets: its whole 80 frames (the README's claim), through the stream's landing on the second sheet
     pytest.param("two-sheets", "exact", 4096, 80, marks=SLOW),
     # the exact coupling: particles 2.4 cm wide on 1.56 cm quads (1,024), and the irregular tablecloth
     ("pour", "exact", 1024, 36),
