@@ -208,11 +208,16 @@ def test_viewer_steps_a_dfsph_scene_at_its_cfl_step():
     viewer = LiveViewer("pour-water", port=free_port(), particles=2048, paused=True)
     try:
         run = viewer.run
+        started = time.perf_counter()
         viewer.advance()
+        around = time.perf_counter() - started
         frame = run.stats["frames"][-1]
         assert run.sim.time == pytest.approx(1.0 / 30.0, abs=1e-12)
         assert frame["steps"] == run.sim.step_count and frame["dt"] <= run.model.dt * (1 + 1e-9)
-        # the viewer's wall time holds the run's steps and a snapshot: its rate is the run's, a little lower
-        assert 0.8 < viewer.steps_per_second * frame["ms_per_step"] * 1e-3 <= 1.01
+        # the viewer's wall time holds the run's steps and a snapshot, and lies within the test's around it: its rate
+        # is at most the run's and at least the frame's steps over the test's time (bounds by containment, which a
+        # loaded machine cannot break, where a ratio of two timings could)
+        assert viewer.steps_per_second * frame["ms_per_step"] * 1e-3 <= 1.0 + 1e-9
+        assert viewer.steps_per_second >= frame["steps"] / around
     finally:
         viewer.close()
