@@ -88,9 +88,9 @@ def test_the_shipped_cloth_scenes_limit_strain():
 @SLOW
 @pytest.mark.parametrize("name", CLOTH_SCENES)
 def test_every_shipped_scene_through_its_impact_at_16384_limits_strain_and_leaks_nothing(name):
-    # through the impact: 6 frames (0.1-0.2 s) past the first frame with fluid within reach of the cloth; drops'
-    # largest strain of the run, 11.9 %, was in frame 10, two frames after its balls land
-    check_scene(name, 16384, 6)
+    # through the impact: 4 frames (0.07-0.13 s) past the first frame with fluid within reach of the cloth; drops'
+    # largest strain of its whole run, 11.5 % at 16,384, is in frame 10, three frames after its balls reach the sheet
+    check_scene(name, 16384, 4)
 
 
 @SLOW
