@@ -286,7 +286,7 @@ LEAK_CASES = [
     # two-sheets: its whole 80 frames (the README's claim), through the stream's landing on the second sheet
     pytest.param("two-sheets", "exact", 4096, 80, marks=SLOW),
     # the exact coupling: particles 2.4 cm wide on 1.56 cm quads (1,024), and the irregular tablecloth
-    ("pour", "exact", 1024, 36),
+    pytest.param("pour", "exact", 1024, 36, marks=SLOW),
     pytest.param("pour", "exact", 4096, 36, marks=SLOW),
     # the shipped sheets limit strain: drops rebounds (frames 15-17) and crumples near its border into flaps turned over
     # onto it, where a particle faces a flap's back without crossing anything (the side is observed anew)
