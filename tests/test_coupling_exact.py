@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import warp as wp
 from helpers import ball_scene, below_sheet
+from leak_check import LeakCheck
 from test_coupling import closest_triangles, point_triangle_distance
 
 from sphcloth import Run, Simulator, parse_scene
@@ -105,6 +106,7 @@ def test_fast_ball_onto_an_edge_pinned_sheet_does_not_leak():
     # 6 m/s, 7.5 mm a step: the paper's method lets fluid through here (leak counts in the hundreds at 16,384
     # particles and 8 m/s); with the closest point and the swept test no particle ends below the sheet
     run = Run(parse_scene(ball_scene(6.0)), device="cpu", threads=2)
+    check = LeakCheck(run)
     try:
         worst = 0
         for _ in range(12):
@@ -112,10 +114,11 @@ def test_fast_ball_onto_an_edge_pinned_sheet_does_not_leak():
             worst = max(worst, below_sheet(frame["fluid_x"], frame["cloth_x"], 41, 41, (0.6, 0.6), 0.002))
         stats = run.stats["frames"]
         assert max(f["near_cloth_count"] for f in stats) > 100, "the ball must hit the sheet"
+        check.assert_no_leak()
+        assert sum(f["leak_count"] for f in stats) == 0
+        assert worst == 0
         # the swept test did stop particles (at 6 m/s the forces alone do not hold all of them)
         assert sum(f["crossings_stopped"] for f in stats) > 0
-        assert worst == 0
-        assert sum(f["leak_count"] for f in stats) == 0
     finally:
         run.close()
 
@@ -160,14 +163,26 @@ def test_mid_air_collision_conserves_momentum():
                 mass_c[:, None] * frame["cloth_v"].astype(np.float64)
             ).sum(0)
 
+        def cloth_momentum(frame):
+            return (mass_c[:, None] * frame["cloth_v"].astype(np.float64)).sum(0)
+
         frame = run.advance_frame()
-        p0, t0 = momentum(frame), float(frame["time"])
+        p0, t0, pc0 = momentum(frame), float(frame["time"]), cloth_momentum(frame)
         for _ in range(5):
             frame = run.advance_frame()
             elapsed = float(frame["time"]) - t0
             error = momentum(frame) - (p0 + total * g * elapsed)
             assert np.linalg.norm(error) < 1e-4 * total * 9.81 * elapsed, (error, elapsed)
         assert max(f["near_cloth_count"] for f in run.stats["frames"]) > 50, "the ball must hit the cloth"
+        # and momentum was exchanged (no coupling at all also gives P0 + M g t): the cloth's change beyond its own fall
+        # is the ball's impulse on it. A perfectly inelastic impact at the closing speed (1.5 m/s down) gives the cloth
+        # the reduced mass times that (measured: 0.95 of it by the last frame), so half of it is a loose floor, and
+        # zero, the uncoupled fall, is far below it
+        fluid_mass, cloth_mass = mass_f * m.fluid_initial_count, mass_c.sum()
+        exchanged = cloth_momentum(frame) - pc0 - cloth_mass * g * elapsed
+        reduced = fluid_mass * cloth_mass / (fluid_mass + cloth_mass)
+        print(f"momentum exchanged with the cloth {exchanged} kg m/s; reduced mass x closing speed {reduced * 1.5:.4g}")
+        assert exchanged[2] < -0.5 * reduced * 1.5, (exchanged, reduced * 1.5)
         assert frame["fluid_x"][:, 2].min() > 0.5 and frame["cloth_x"][:, 2].min() > 0.5, "far from the floor"
     finally:
         run.close()
@@ -188,6 +203,7 @@ def test_fluid_slides_off_a_tilted_sheet_without_leaking():
     scene["fluid"]["spheres"] = [{"center": [-0.05, 0.0, 0.5], "radius": 0.06, "velocity": [0.0, 0.0, -1.0]}]
     scene["cloth"][0].update(center=[0.0, 0.0, 0.35], rotation=[0.0, 35.0, 0.0])
     run = Run(parse_scene(scene), device="cpu", threads=2)
+    check = LeakCheck(run)
     R, center = rotation_matrix((0.0, 35.0, 0.0)), np.array([0.0, 0.0, 0.35])
     try:
         worst, off_edge = 0, 0
@@ -201,6 +217,7 @@ def test_fluid_slides_off_a_tilted_sheet_without_leaking():
         assert max(f["near_cloth_count"] for f in stats) > 100, "the ball must land on the sheet"
         assert (worst, off_edge > 100) == (0, True), f"{worst} below the sheet, {off_edge} off its low edge"
         assert sum(f["leak_count"] for f in stats) == 0
+        check.assert_no_leak()
     finally:
         run.close()
 
