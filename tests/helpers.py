@@ -177,6 +177,8 @@ def water_on_held_sheet(coupling: str = "harada2007", **sheet):
         speed_of_sound=15.0,
         pressure="dfsph",
         coupling=coupling,
+        cloth_collision=False,
+        xsph=0.0,
     )
     b.add_fluid_block((0.0, 0.0, 0.06), (0.12, 0.12, 0.12))
     b.add_cloth_sheet(ClothSheet(resolution=(13, 13), size=(0.12, 0.12), center=(0.06, 0.06, 0.05), pin="all", **sheet))

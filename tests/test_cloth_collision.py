@@ -22,7 +22,16 @@ SHEET = dict(areal_density=0.5, stretch_stiffness=300.0, shear_stiffness=150.0)
 
 def cloth_only(sheets, dt=2e-4, gravity=(0.0, 0.0, -9.81), lower=(-0.3, -0.3, 0.0), upper=(0.3, 0.3, 0.6)):
     # no fluid: a coarse fluid grid keeps its empty pass cheap
-    b = ModelBuilder(domain_lower=lower, domain_upper=upper, spacing=0.05, dt=dt, gravity=gravity, cloth_collision=True)
+    b = ModelBuilder(
+        domain_lower=lower,
+        domain_upper=upper,
+        spacing=0.05,
+        dt=dt,
+        gravity=gravity,
+        cloth_collision=True,
+        coupling="harada2007",
+        viscosity=0.5,
+    )
     for sheet in sheets:
         b.add_cloth_sheet(sheet)
     return Simulator(b.finalize("cpu"), threads=1)
@@ -191,16 +200,32 @@ def test_bad_collision_keys_exit_2_with_one_line(tmp_path, field, value):
 
 def test_builder_refuses_bad_thickness():
     sheet = ClothSheet(resolution=(3, 3), size=(0.1, 0.1), thickness=-1.0)
-    b = ModelBuilder(domain_lower=(-1, -1, -1), domain_upper=(1, 1, 1), spacing=0.05, dt=1e-4, cloth_collision=True)
+    b = ModelBuilder(
+        domain_lower=(-1, -1, -1),
+        domain_upper=(1, 1, 1),
+        spacing=0.05,
+        dt=1e-4,
+        cloth_collision=True,
+        coupling="harada2007",
+        viscosity=0.5,
+    )
     b.add_cloth_sheet(sheet)
     with pytest.raises(ModelError, match="cloth.0.thickness"):
         b.finalize("cpu")
 
 
 def test_cloth_collision_off_runs_no_phase_even_for_two_cloths():
-    # ModelBuilder(cloth_collision=False), its default as the paper's, and a scene's [simulation] cloth_collision =
+    # ModelBuilder(cloth_collision=False), the paper's cloth, and a scene's [simulation] cloth_collision =
     # false: no pair is tested, whatever the cloths' self_collision
-    b = ModelBuilder(domain_lower=(-1, -1, -1), domain_upper=(1, 1, 1), spacing=0.05, dt=1e-4)
+    b = ModelBuilder(
+        domain_lower=(-1, -1, -1),
+        domain_upper=(1, 1, 1),
+        spacing=0.05,
+        dt=1e-4,
+        coupling="harada2007",
+        cloth_collision=False,
+        viscosity=0.5,
+    )
     for z in (0.0, 0.1):
         b.add_cloth_sheet(ClothSheet(resolution=(5, 5), size=(0.2, 0.2), center=(0.0, 0.0, z)))
     sim = Simulator(b.finalize("cpu"), threads=1)

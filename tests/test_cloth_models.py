@@ -22,6 +22,9 @@ def cloth_only(sheet: ClothSheet, dt: float, gravity=(0.0, 0.0, -9.81), half_siz
         spacing=0.1,  # no fluid: a coarse fluid grid keeps the empty grid pass cheap
         dt=dt,
         gravity=gravity,
+        coupling="harada2007",
+        cloth_collision=False,
+        viscosity=0.5,
     )
     b.add_cloth_sheet(sheet)
     return Simulator(b.finalize("cpu"), threads=1)

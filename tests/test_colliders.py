@@ -113,7 +113,16 @@ def test_kinematic_pose_moves_between_start_and_stop_only():
 
 def builder_with_a_drop(lower=(-0.5, -0.5, 0.0), upper=(0.5, 0.5, 1.0), spacing=0.02, dt=2e-4):
     """A box with a few fluid particles resting in one corner (a scene must have fluid), for cloth-collider tests."""
-    b = ModelBuilder(domain_lower=lower, domain_upper=upper, spacing=spacing, dt=dt, viscosity=2.0, speed_of_sound=15.0)
+    b = ModelBuilder(
+        domain_lower=lower,
+        domain_upper=upper,
+        spacing=spacing,
+        dt=dt,
+        viscosity=2.0,
+        speed_of_sound=15.0,
+        coupling="harada2007",
+        cloth_collision=False,
+    )
     b.add_fluid_block(lower, np.add(lower, [0.06, 0.06, 0.04]))
     return b
 

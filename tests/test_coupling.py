@@ -37,7 +37,15 @@ def point_triangle_distance(p, a, b, c):
 
 
 def sheet_model(points, sheet: ClothSheet, spacing=0.01, lower=(-0.5, -0.5, -0.5), upper=(0.5, 0.5, 0.5)):
-    b = ModelBuilder(domain_lower=lower, domain_upper=upper, spacing=spacing, dt=2e-4, viscosity=2.0)
+    b = ModelBuilder(
+        domain_lower=lower,
+        domain_upper=upper,
+        spacing=spacing,
+        dt=2e-4,
+        viscosity=2.0,
+        coupling="harada2007",
+        cloth_collision=False,
+    )
     b._add_points(np.asarray(points, float), (0.0, 0.0, 0.0))
     b.add_cloth_sheet(sheet)
     return Simulator(b.finalize("cpu"), threads=1)
@@ -120,7 +128,15 @@ def test_tilted_and_stacked_sheets_bound_the_search_without_losing_contacts():
     h = 0.02
     tilted = ClothSheet(resolution=(17, 17), size=(0.32, 0.32), center=(0.0, 0.0, 0.0), rotation=(25.0, 10.0, 0.0))
     flat = ClothSheet(resolution=(17, 17), size=(0.32, 0.32), center=(0.0, 0.0, 0.15))
-    b = ModelBuilder(domain_lower=(-0.5, -0.5, -0.5), domain_upper=(0.5, 0.5, 0.5), spacing=0.01, dt=2e-4)
+    b = ModelBuilder(
+        domain_lower=(-0.5, -0.5, -0.5),
+        domain_upper=(0.5, 0.5, 0.5),
+        spacing=0.01,
+        dt=2e-4,
+        coupling="harada2007",
+        cloth_collision=False,
+        viscosity=0.5,
+    )
     sheets = [tilted, flat]
     pts = []
     for sheet in sheets:
@@ -196,7 +212,14 @@ def test_side_kept_only_across_the_plane_it_was_kept_against():
 def falling_pair(pin="none", damping=0.0):
     """A block of fluid thrown down onto a free sheet just below it, far from every wall."""
     b = ModelBuilder(
-        domain_lower=(-1, -1, -1), domain_upper=(1, 1, 1), spacing=0.01, dt=2.5e-4, viscosity=2.0, speed_of_sound=15.0
+        domain_lower=(-1, -1, -1),
+        domain_upper=(1, 1, 1),
+        spacing=0.01,
+        dt=2.5e-4,
+        viscosity=2.0,
+        speed_of_sound=15.0,
+        coupling="harada2007",
+        cloth_collision=False,
     )
     b.add_fluid_block((-0.05, -0.05, 0.012), (0.05, 0.05, 0.08), velocity=(0.0, 0.0, -0.5))
     b.add_cloth_sheet(
@@ -262,6 +285,8 @@ def test_sheet_held_flat_carries_the_weight_of_the_fluid_on_it():
         dt=3e-4,
         viscosity=2.0,
         speed_of_sound=15.0,
+        coupling="harada2007",
+        cloth_collision=False,
     )
     b.add_fluid_block((0.0, 0.0, 0.06), (0.12, 0.12, 0.12))
     b.add_cloth_sheet(ClothSheet(resolution=(13, 13), size=(0.12, 0.12), center=(0.06, 0.06, 0.05), pin="all"))

@@ -50,7 +50,13 @@ def test_closest_point_weights_against_brute_force():
 
 def mesh_sim(points, fold: bool, h_ratio=2.0):
     b = ModelBuilder(
-        domain_lower=(-0.5, -0.5, -0.5), domain_upper=(0.5, 0.5, 0.5), spacing=0.01, dt=2e-4, coupling="exact"
+        domain_lower=(-0.5, -0.5, -0.5),
+        domain_upper=(0.5, 0.5, 0.5),
+        spacing=0.01,
+        dt=2e-4,
+        coupling="exact",
+        cloth_collision=False,
+        viscosity=0.5,
     )
     b._add_points(np.asarray(points, float), (0.0, 0.0, 0.0))
     b.add_cloth_sheet(ClothMesh(path=TABLECLOTH, pin_vertices=[0]))
@@ -230,7 +236,13 @@ def test_side_is_observed_anew_over_a_flap_folded_onto_the_sheet():
     sheet = ClothSheet(resolution=(17, 17), size=(0.32, 0.32), center=(0.0, 0.0, 0.0), pin="all")
     pts = np.array([[-0.005, 0.003, 0.009], [-0.005, 0.003, 0.009]])
     b = ModelBuilder(
-        domain_lower=(-0.5, -0.5, -0.5), domain_upper=(0.5, 0.5, 0.5), spacing=0.01, dt=2e-4, coupling="exact"
+        domain_lower=(-0.5, -0.5, -0.5),
+        domain_upper=(0.5, 0.5, 0.5),
+        spacing=0.01,
+        dt=2e-4,
+        coupling="exact",
+        cloth_collision=False,
+        viscosity=0.5,
     )
     b._add_points(pts, (0.0, 0.0, 0.0))
     b.add_cloth_sheet(sheet)
@@ -277,7 +289,13 @@ def test_a_kept_side_counts_a_leak_only_within_one_step_of_the_face():
     # 65,536 particles, 0.79 h) and it is observed anew, not counted and not pushed through the cloth.
     sheet = ClothSheet(resolution=(17, 17), size=(0.32, 0.32), center=(0.0, 0.0, 0.0), pin="all")
     b = ModelBuilder(
-        domain_lower=(-0.5, -0.5, -0.5), domain_upper=(0.5, 0.5, 0.5), spacing=0.01, dt=2e-4, coupling="exact"
+        domain_lower=(-0.5, -0.5, -0.5),
+        domain_upper=(0.5, 0.5, 0.5),
+        spacing=0.01,
+        dt=2e-4,
+        coupling="exact",
+        cloth_collision=False,
+        viscosity=0.5,
     )
     h = 2.0 * 0.01
     heights = [0.79 * h, 0.3 * h, 0.79 * h]

@@ -295,6 +295,8 @@ def test_water_thrown_onto_a_light_free_sheet_conserves_momentum_and_does_not_sp
         viscosity=0.001,
         pressure="dfsph",
         xsph=0.0,
+        coupling="harada2007",
+        cloth_collision=False,
     )
     b.add_fluid_block((-0.05, -0.05, 0.012), (0.05, 0.05, 0.08), velocity=(0.0, 0.0, -v0))
     sheet = ClothSheet(
@@ -397,8 +399,8 @@ def test_the_solvers_neighbour_lists_hold_every_neighbour_even_past_their_first_
 
     b = ModelBuilder(
         domain_lower=(0.0, 0.0, 0.0), domain_upper=(0.1, 0.1, 0.1), spacing=0.01, dt=1e-4, viscosity=0.001,
-        pressure="dfsph",
-    )  # fmt: skip
+        pressure="dfsph", coupling="harada2007", cloth_collision=False, xsph=0.0,
+)  # fmt: skip
     b.add_fluid_block((0.02, 0.02, 0.02), (0.07, 0.07, 0.07))
     b.add_fluid_block((0.025, 0.025, 0.025), (0.075, 0.075, 0.075))
     m = b.finalize("cpu")

@@ -27,6 +27,8 @@ def blob(scale: float = 1.0, gravity=(0.0, 0.0, 0.0), seed: int = 0) -> Simulato
         gravity=gravity,
         pressure="dfsph",
         xsph=0.0,
+        coupling="harada2007",
+        cloth_collision=False,
     )
     b.add_fluid_block((0.1, 0.1, 0.15), (0.2, 0.2, 0.25))
     b.add_cloth_sheet(

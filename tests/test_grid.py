@@ -94,7 +94,17 @@ def test_grid_neighbours_equal_all_pairs(threads, dense_limit):
 
 
 def test_neighbours_survive_cell_reordering():
-    b = ModelBuilder(domain_lower=(0, 0, 0), domain_upper=(0.2, 0.2, 0.2), spacing=0.02, dt=1e-4, jitter=0.3, seed=5)
+    b = ModelBuilder(
+        domain_lower=(0, 0, 0),
+        domain_upper=(0.2, 0.2, 0.2),
+        spacing=0.02,
+        dt=1e-4,
+        jitter=0.3,
+        seed=5,
+        coupling="harada2007",
+        cloth_collision=False,
+        viscosity=0.5,
+    )
     b.add_fluid_block((0.0, 0.0, 0.0), (0.2, 0.2, 0.12))
     model = b.finalize("cpu")
     sim = Simulator(model, threads=1)

@@ -80,7 +80,15 @@ def test_absorption_stops_at_saturation():
 
 
 def strip_model(wicking: float, resolution=(121, 3), size=(0.6, 0.01), **sheet) -> ModelBuilder:
-    b = ModelBuilder(domain_lower=(-0.5, -0.5, -0.5), domain_upper=(0.5, 0.5, 0.5), spacing=0.01, dt=1e-3)
+    b = ModelBuilder(
+        domain_lower=(-0.5, -0.5, -0.5),
+        domain_upper=(0.5, 0.5, 0.5),
+        spacing=0.01,
+        dt=1e-3,
+        coupling="harada2007",
+        cloth_collision=False,
+        viscosity=0.5,
+    )
     cloth = dict(resolution=resolution, size=size, pin="all", absorbency=1.0, wicking=wicking, drainage=0.0)
     b.add_cloth_sheet(ClothSheet(**{**cloth, **sheet}))
     return b
@@ -113,7 +121,15 @@ def test_drips_start_above_the_threshold_and_are_born_below_the_cloth():
     # a sheet held flat, its water set by hand: below the threshold nothing leaves it; above, each vertex with
     # DRIP_FRACTION of a particle's mass over the threshold releases a drip one spacing below it, outside the cloth
     # (no leak count), and the water in the cloth drops by what the drips carry
-    b = ModelBuilder(domain_lower=(-0.3, -0.3, 0.0), domain_upper=(0.3, 0.3, 0.6), spacing=0.01, dt=2e-4)
+    b = ModelBuilder(
+        domain_lower=(-0.3, -0.3, 0.0),
+        domain_upper=(0.3, 0.3, 0.6),
+        spacing=0.01,
+        dt=2e-4,
+        coupling="harada2007",
+        cloth_collision=False,
+        viscosity=0.5,
+    )
     b.add_fluid_block((-0.05, -0.05, 0.02), (0.05, 0.05, 0.06))  # some fluid on the floor, far from the sheet
     b.add_cloth_sheet(
         ClothSheet(resolution=(11, 11), size=(0.2, 0.2), center=(0.0, 0.0, 0.3), pin="all", absorbency=2.0)
@@ -158,7 +174,9 @@ def test_a_sheet_held_flat_carries_the_fluid_and_the_water_it_soaks_up():
     # at rest settles to within a few per cent, the tolerance of the dry test
     # (test_coupling.test_sheet_held_flat_carries_the_weight_of_the_fluid_on_it)
     box = dict(domain_lower=(0, 0, 0), domain_upper=(0.12, 0.12, 0.2))
-    b = ModelBuilder(**box, spacing=0.01, dt=3e-4, viscosity=2.0, speed_of_sound=15.0)
+    b = ModelBuilder(
+        **box, spacing=0.01, dt=3e-4, viscosity=2.0, speed_of_sound=15.0, coupling="harada2007", cloth_collision=False
+    )
     b.add_fluid_block((0.0, 0.0, 0.06), (0.12, 0.12, 0.12))
     sheet = ClothSheet(resolution=(13, 13), size=(0.12, 0.12), center=(0.06, 0.06, 0.05), pin="all", absorbency=20.0)
     b.add_cloth_sheet(sheet)
@@ -180,7 +198,15 @@ def test_a_wet_sheet_sags_more_than_a_dry_one():
     # so twice its dry mass), hangs lower than the same sheet dry. A pinned-corner membrane of linear springs sags as
     # a power of its load below 1, so doubling the mass gives a deeper sag by a good margin but less than double
     def sag(water: bool) -> float:
-        b = ModelBuilder(domain_lower=(-0.3, -0.3, -0.3), domain_upper=(0.3, 0.3, 0.3), spacing=0.01, dt=2e-4)
+        b = ModelBuilder(
+            domain_lower=(-0.3, -0.3, -0.3),
+            domain_upper=(0.3, 0.3, 0.3),
+            spacing=0.01,
+            dt=2e-4,
+            coupling="harada2007",
+            cloth_collision=False,
+            viscosity=0.5,
+        )
         sheet = ClothSheet(resolution=(11, 11), size=(0.2, 0.2), pin="corners", damping=20.0, absorbency=1.0)
         sheet.wicking = sheet.drainage = 0.0
         sheet.drip_threshold = 1.0
