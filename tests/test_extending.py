@@ -13,6 +13,7 @@ import pytest
 import warp as wp
 
 from sphcloth import registry
+from sphcloth.contracts import Stateless
 from sphcloth.run import run_scene
 from sphcloth.scene import parse_scene
 
@@ -38,7 +39,7 @@ def integrate_free_fall(
     fluid_x[i] = fluid_x[i] + v * dt
 
 
-class FreeFallSolver:
+class FreeFallSolver(Stateless):
     """A pressure solver with no pressure: every particle falls freely (the test's toy)."""
 
     name = "free-fall"
@@ -72,17 +73,8 @@ class FreeFallSolver:
             outputs=[state_out.fluid_x, state_out.fluid_v],
         )
 
-    def state_arrays(self):
-        return {}
 
-    def state_values(self):
-        return {}
-
-    def load_state(self, values):
-        pass
-
-
-class BlindCoupling:
+class BlindCoupling(Stateless):
     """A coupling that never finds the cloth: no distance, no force, no crossing test (the test's toy)."""
 
     name = "blind"
@@ -106,15 +98,6 @@ class BlindCoupling:
         return ()
 
     def solve_crossings(self, state_in, state_out):
-        pass
-
-    def state_arrays(self):
-        return {}
-
-    def state_values(self):
-        return {}
-
-    def load_state(self, values):
         pass
 
 

@@ -37,6 +37,20 @@ class Checkpointed(Protocol):
         ...
 
 
+class Stateless:
+    """The ``Checkpointed`` methods of a component that keeps nothing across steps (everything it holds is rebuilt
+    from the states each step): a base class, so such a component says so in one word."""
+
+    def state_arrays(self) -> dict:
+        return {}
+
+    def state_values(self) -> dict:
+        return {}
+
+    def load_state(self, values: dict) -> None:
+        pass
+
+
 @runtime_checkable
 class FluidSolver(Checkpointed, Protocol):
     """A pressure solver (``fluid/<name>.py``): the fluid's phases of a step.

@@ -39,6 +39,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
+from ..contracts import Stateless
 from ..core.fluid_params import FluidParams, fluid_particle_mass
 from ..core.surface import (
     FAR,
@@ -240,7 +241,7 @@ def solve_fluid_cloth_crossing(
             wp.atomic_sub(cloth_v, f[k], impulse * (w[k] * cloth_inv_mass[f[k]]))
 
 
-class ExactCoupling:
+class ExactCoupling(Stateless):
     """The exact coupling's arrays and launches from its ``StepContext``: the BVHs, distance, forces, crossings.
 
     One ``wp.Mesh`` per state, over that state's cloth positions (no copy): each is refit when its positions are read.
@@ -332,13 +333,3 @@ class ExactCoupling:
     def grids(self) -> tuple:
         """The uniform grids kept here (their overflow is checked every frame)."""
         return ()
-
-    # -- checkpoint (``contracts.Checkpointed``): everything here is rebuilt from the states each step --
-    def state_arrays(self) -> dict:
-        return {}
-
-    def state_values(self) -> dict:
-        return {}
-
-    def load_state(self, values: dict):
-        pass

@@ -42,6 +42,7 @@ past the edges of a sheet. The paper leaves this edge discontinuity alone.
 
 import warp as wp
 
+from ..contracts import Stateless
 from ..core.surface import (
     FAR,
     NO_SIDE,
@@ -284,7 +285,7 @@ def compute_closest_triangle(
     fluid_cloth_distance[i] = sign * d_signed
 
 
-class Harada2007Coupling:
+class Harada2007Coupling(Stateless):
     """The paper's coupling from its ``StepContext``: the centroid grid, eq. 5-11 launches, no crossing phase."""
 
     name = "harada2007"
@@ -370,13 +371,3 @@ class Harada2007Coupling:
     def grids(self) -> tuple:
         """The uniform grids kept here (their overflow is checked every frame)."""
         return (self.cloth_grid,)
-
-    # -- checkpoint (``contracts.Checkpointed``): everything here is rebuilt from the states each step --
-    def state_arrays(self) -> dict:
-        return {}
-
-    def state_values(self) -> dict:
-        return {}
-
-    def load_state(self, values: dict):
-        pass

@@ -20,6 +20,7 @@ The box walls use the paper's wall model, eq. 7-9 with the wall pressure that go
 
 import warp as wp
 
+from ..contracts import Stateless
 from ..core.fluid_params import FluidGrid, FluidParams, fluid_grid, fluid_neighbor_spans, neighbor_mass_share
 from ..core.walls import box_wall_acceleration, box_wall_density, tait_pressure
 from ..sph_kernels import poly6, spiky_gradient, viscosity_laplacian
@@ -151,7 +152,7 @@ def apply_cell_order(
     fluid_cloth_side_out[i] = fluid_cloth_side[j]
 
 
-class WCSPHSolver:
+class WCSPHSolver(Stateless):
     """WCSPH from its ``StepContext``: the phases ``Simulator.step`` calls (density with the Tait pressure,
     forces, symplectic Euler) at the model's fixed time step. No divergence phase, no iterations."""
 
@@ -218,13 +219,3 @@ class WCSPHSolver:
             inputs=[state_out.fluid_active_count, ctx.fluid_acceleration, ctx.dt],
             outputs=[state_out.fluid_x, state_out.fluid_v],
         )
-
-    # -- checkpoint (``contracts.Checkpointed``): a weakly compressible step keeps nothing across steps --
-    def state_arrays(self) -> dict:
-        return {}
-
-    def state_values(self) -> dict:
-        return {}
-
-    def load_state(self, values: dict):
-        pass
