@@ -209,16 +209,6 @@ class Simulator:
         """Each cloth vertex's inverse mass [1/kg] in the step's phases (``context.StepContext.cloth_inv_mass``)."""
         return self.ctx.cloth_inv_mass
 
-    def fluid_rows(self) -> int:
-        """Rows the neighbour passes launch over (``context.StepContext.fluid_rows``)."""
-        return self.ctx.fluid_rows()
-
-    def mass_shares(self) -> wp.array:
-        return self.ctx.mass_shares()
-
-    def masses(self, state: State) -> wp.array:
-        return self.ctx.masses(state)
-
     def checkpointed(self) -> dict:
         """The components that keep state across steps (``contracts.Checkpointed``), by their checkpoint prefix."""
         parts = {"solver": self.fluid_solver, "coupling": self.coupling, "wetting": self.wetting}

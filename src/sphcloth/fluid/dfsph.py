@@ -106,7 +106,7 @@ class DFSPHSolver:
     neighbours with their gradients instead of a search of 27 cells, 85 % of whose points lie outside the support. The
     non-pressure forces and XSPH read the list too (the positions do not move before the integration), in the grid
     search's order, so their sums are the same to the bit. The neighbour passes launch over the active rows
-    (``Simulator.fluid_rows``), so that a filling pour's empty rows do not leave a thread idle.
+    (``StepContext.fluid_rows``), so that a filling pour's empty rows do not leave a thread idle.
     """
 
     name = "dfsph"
