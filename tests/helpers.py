@@ -36,6 +36,17 @@ def require_offscreen_gl():
 SLOW = pytest.mark.slow
 """Tests of minutes to hours on CPU: deselected by ``pytest -q`` (pyproject's addopts), run by ``pytest -m slow``."""
 
+CI_TIER = (pytest.mark.slow, pytest.mark.ci)
+"""Slow tests that fit CI's budget: deselected by ``pytest -q``, run by ``.ci/run`` after it (``pytest -m ci``) and by
+``pytest -m slow``. Use as ``marks=CI_TIER`` on a parameter, or ``@in_ci_tier`` on a test."""
+
+
+def in_ci_tier(test):
+    """Mark ``test`` slow and part of CI's second tier (``CI_TIER``)."""
+    for mark in CI_TIER:
+        test = mark(test)
+    return test
+
 
 def under_ci() -> bool:
     """``CI=true``: .ci/run installed every dependency, so a missing one fails a test instead of skipping it."""

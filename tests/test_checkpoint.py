@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import in_ci_tier
 
 from sphcloth import cli
 from sphcloth.checkpoint import CheckpointError, latest_checkpoint, read_checkpoint
@@ -83,6 +84,7 @@ def resumed(tmp_path_factory, killed):
     return out, done
 
 
+@in_ci_tier
 def test_resume_after_kill_is_bit_identical(straight, resumed):
     out, done = resumed
     expected, got = frame_files(straight), frame_files(out)
@@ -107,6 +109,7 @@ def test_resume_after_kill_is_bit_identical(straight, resumed):
     ]
 
 
+@in_ci_tier
 def test_resumed_exports_cover_every_frame(straight, resumed):
     from pxr import Usd, UsdGeom
 

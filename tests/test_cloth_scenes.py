@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from helpers import SLOW
+from helpers import SLOW, in_ci_tier
 from leak_check import LeakCheck
 
 from sphcloth import Run, load_scene
@@ -85,7 +85,7 @@ def test_the_shipped_cloth_scenes_limit_strain():
             assert cloth.max_strain <= 0.1 and cloth.bend_stiffness > 0, name
 
 
-@SLOW
+@in_ci_tier
 @pytest.mark.parametrize("name", CLOTH_SCENES)
 def test_every_shipped_scene_through_its_impact_at_16384_limits_strain_and_leaks_nothing(name):
     # through the impact: 4 frames (0.07-0.13 s) past the first frame with fluid within reach of the cloth; drops'

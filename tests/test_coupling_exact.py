@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import warp as wp
-from helpers import ball_scene, below_sheet
+from helpers import ball_scene, below_sheet, in_ci_tier
 from leak_check import LeakCheck
 from test_coupling import closest_triangles, point_triangle_distance
 
@@ -108,6 +108,7 @@ def test_exact_distance_against_every_triangle(fold):
     np.testing.assert_allclose(own, brute[contact], atol=2e-6)
 
 
+@in_ci_tier
 def test_fast_ball_onto_an_edge_pinned_sheet_does_not_leak():
     # 6 m/s, 7.5 mm a step: the paper's method lets fluid through here (leak counts in the hundreds at 16,384
     # particles and 8 m/s); with the closest point and the swept test no particle ends below the sheet
@@ -194,6 +195,7 @@ def test_mid_air_collision_conserves_momentum():
         run.close()
 
 
+@in_ci_tier
 def test_fluid_slides_off_a_tilted_sheet_without_leaking():
     # a 0.6 m sheet tilted 35 degrees about y, pinned on its edges, with a ball of fluid dropped onto its upper half:
     # the fluid runs down the slope and off the low edge. Leaks are counted in the sheet's own frame (positions turned

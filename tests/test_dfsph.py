@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 import warp as wp
-from helpers import fluid_scene, water_on_held_sheet
+from helpers import fluid_scene, in_ci_tier, water_on_held_sheet
 from leak_check import run_cli_checked
 
 from sphcloth import ClothSheet, ModelBuilder, Run, SceneError, Simulator, parse_scene
@@ -186,6 +186,7 @@ def column_at_rest():
     return snapshots, m, height
 
 
+@in_ci_tier
 def test_column_at_water_viscosity_is_incompressible_and_hydrostatic(column_at_rest):
     # Reference: hydrostatics, dp/dz = -rho0 g, and the solver's tolerance, a mean compression max(rho - rho0, 0) /
     # rho0 of max_density_error (0.1 %); measured 0.100 % and slopes of 1.01-1.08 rho0 g per snapshot, 1.05 on the mean
@@ -205,6 +206,7 @@ def test_column_at_water_viscosity_is_incompressible_and_hydrostatic(column_at_r
     assert np.mean(slopes) == pytest.approx(-1000.0 * G, rel=0.05)
 
 
+@in_ci_tier
 def test_column_at_water_viscosity_is_at_rest(column_at_rest):
     snapshots, _, height = column_at_rest
     # "no boiling": every particle slower than 1 % of the speed of a fall from the column's height (17.7 mm/s; measured

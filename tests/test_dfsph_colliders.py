@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import fluid_scene, paddle_tank, run_cli
+from helpers import fluid_scene, in_ci_tier, paddle_tank, run_cli
 
 import sphcloth
 from sphcloth.collision.colliders import collider_distance_at
@@ -123,6 +123,7 @@ CUP_INNER, CUP_OUTER, CUP_HEIGHT, CUP_FLOOR = 0.08, 0.105, 0.16, 0.025
 SCENES = Path(sphcloth.__file__).resolve().parent / "scenes"
 
 
+@in_ci_tier
 def test_water_poured_into_the_cup_from_the_command_line_rests_in_it(tmp_path):
     # The cup in water: DFSPH at 0.001 Pa s, `sphcloth run` in a subprocess as users run it, 2,048 particles for 2 s
     # (the pour ends at 0.62 s). References: the cup's closed form (no particle inside its walls or base in any

@@ -8,8 +8,10 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "benchmarks"))
 from gpu_check import PARTS  # noqa: E402
+from helpers import in_ci_tier  # noqa: E402
 
 
+@in_ci_tier
 def test_dry_run_writes_every_part_with_a_status(tmp_path):
     out, work = tmp_path / "out", tmp_path / "work"
     command = [sys.executable, str(ROOT / "benchmarks" / "gpu_check.py"), "--device", "cpu", "--small"]

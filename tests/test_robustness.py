@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import SLOW, fluid_scene, merge, require_offscreen_gl, viscous_copy
+from helpers import CI_TIER, SLOW, fluid_scene, in_ci_tier, merge, require_offscreen_gl, viscous_copy
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENES = ROOT / "src" / "sphcloth" / "scenes"
@@ -88,7 +88,7 @@ def test_no_module_is_first_imported_off_the_main_thread(tmp_path):
     assert (out / "sphcloth.usdc").exists() and (out / "preview.mp4").exists() and (out / "surface").is_dir()
 
 
-@pytest.mark.parametrize("runs", [3, pytest.param(10, marks=SLOW)])
+@pytest.mark.parametrize("runs", [pytest.param(3, marks=CI_TIER), pytest.param(10, marks=SLOW)])
 @pytest.mark.parametrize("command", [EXPORT_COMMAND, SURFACE_COMMAND], ids=["export", "surface"])
 def test_video_export_and_surface_runs_never_hang(tmp_path, command, runs):
     require_offscreen_gl()
@@ -279,6 +279,7 @@ def frame_files(folder: Path) -> dict[int, dict]:
     return frames
 
 
+@in_ci_tier
 def test_killed_at_random_moments_then_resumed_matches_an_uninterrupted_run(tmp_path):
     from sphcloth.checkpoint import CheckpointError, read_checkpoint
 

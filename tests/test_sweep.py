@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import require_module, require_offscreen_gl
+from helpers import in_ci_tier, require_module, require_offscreen_gl
 
 require_module("ray", "pip install -e .[sweep]")
 import pandas as pd  # noqa: E402
@@ -66,6 +66,7 @@ def run_folder_files(folder: Path) -> dict[str, int]:
     return {str(p.relative_to(folder)): p.stat().st_mtime_ns for p in sorted(folder.rglob("*")) if p.is_file()}
 
 
+@in_ci_tier
 def test_ctrl_c_keeps_what_finished_and_a_rerun_runs_only_the_rest(tmp_path):
     out = tmp_path / "sweep"
     command = ["sweep", "drops", "--vary", "fluid.viscosity=1.5,2,3", "--frames", 2, "--workers", 2, "--out", out]
@@ -223,6 +224,7 @@ def test_a_four_variant_sweep_writes_four_run_folders_the_table_and_the_contact_
     assert pixels.std() > 10  # pictures, not a blank sheet
 
 
+@in_ci_tier
 def test_an_unstable_variant_is_recorded_with_its_step_and_the_others_complete(tmp_path, local_ray):
     import sphcloth
 
@@ -244,6 +246,7 @@ def test_an_unstable_variant_is_recorded_with_its_step_and_the_others_complete(t
     assert json.loads((tmp_path / bad["folder"] / "result.json").read_text())["row"]["status"] == "unstable"
 
 
+@in_ci_tier
 def test_a_worker_killed_mid_task_is_retried_and_one_that_always_dies_is_recorded_failed(
     tmp_path, local_ray, monkeypatch
 ):

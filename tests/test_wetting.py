@@ -9,7 +9,7 @@ import sys
 
 import numpy as np
 import pytest
-from helpers import assert_refused_in_one_line, ball_scene
+from helpers import assert_refused_in_one_line, ball_scene, in_ci_tier
 from test_scene_validation import write_scene
 
 from sphcloth import ClothSheet, ModelBuilder, Run, Simulator
@@ -256,6 +256,7 @@ def test_bad_wet_keys_exit_2_with_one_line(tmp_path, field, value):
     assert_refused_in_one_line(write_scene(tmp_path, scene), f"cloth.0.{field}")
 
 
+@in_ci_tier
 def test_a_wet_run_resumed_from_a_checkpoint_is_bit_identical(tmp_path):
     # the particles' masses, the water in the cloth and the wet counters are state: saved in the checkpoint and put
     # back, the resumed frames are the uninterrupted run's (CLI in subprocesses, as users run it)
