@@ -43,7 +43,7 @@ def test_bench_times_cloth_collision_when_asked(tmp_path, capsys):
     assert main([*args, "--coupling", "exact", "--cloth-collision", "--json", str(out)]) == 0
     (r,) = json.loads(out.read_text())["results"]
     assert r["cloth_collision"] and r["label"] == "two-sheets/exact+collision"
-    assert r["phases_ms"]["self_collision"] > 0 and 0 < r["collision_share"] < 1
+    assert r["phases_ms"]["cloth_contacts"] > 0 and 0 < r["collision_share"] < 1
     assert "collision" in capsys.readouterr().out
 
 

@@ -180,7 +180,7 @@ def test_off_for_one_cloth_costs_nothing_and_changes_nothing(monkeypatch):
         sim = crumpled(False)
         assert sim.cloth_collision is None  # no arrays, no launch
         if patch:
-            monkeypatch.setattr(sim, "solve_cloth_collisions", lambda s, t: None)
+            monkeypatch.setattr(sim, "solve_cloth_contacts", lambda s, t: None)
         for _ in range(30):
             sim.step()
         return sim.state.cloth_x.numpy(), sim.state.cloth_v.numpy()

@@ -227,7 +227,7 @@ class BenchCase:
             "phases_ms": phases,
             # the cloth's own phases (integration, bending, XPBD and strain limiting) in the synchronised pass
             "cloth_share": (phases["cloth"] + phases["cloth_constraints"]) / max(sum(phases.values()), 1e-12),
-            "collision_share": phases["self_collision"] / max(sum(phases.values()), 1e-12),
+            "collision_share": phases["cloth_contacts"] / max(sum(phases.values()), 1e-12),
             "near_cloth_count": near,
             "force_on_cloth_n": force,
             "coupled_particle_count": coupled,

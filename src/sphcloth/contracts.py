@@ -148,9 +148,10 @@ class ClothModel(Protocol):
 class ClothContact(Protocol):
     """Cloth against itself and other cloth (``collision.cloth``), after the cloth's integration."""
 
-    def solve(self, state_in, state_out) -> None:
+    def solve(self, state_in, state_out, colliders=None) -> None:
         """R state_in.cloth_x (the pairs' sides at the start); R/W state_out.cloth_x, cloth_v: every pair at its
-        thickness, uncrossed, with equal and opposite corrections."""
+        thickness, uncrossed, with equal and opposite corrections; the ``colliders``' cloth passes
+        (``ColliderPhases.solve_cloth``) in the same iterations, the cloth pairs last."""
         ...
 
 
@@ -163,8 +164,13 @@ class ColliderPhases(Protocol):
         ``colliders_in_solve``."""
         ...
 
-    def solve(self, state_in, state_out) -> None:
-        """W state_out.cloth_x, cloth_v (thickness and friction) and state_out fluid (no particle left inside)."""
+    def solve_cloth(self, state_in, state_out) -> None:
+        """W state_out.cloth_x, cloth_v: every free vertex at its thickness from the colliders, with friction; the
+        impulse given added to ``cloth_impulse`` [N s] per vertex. One pass of the cloth's contact solve."""
+        ...
+
+    def solve_fluid(self, state_in, state_out) -> None:
+        """W state_out fluid: the colliders' wall forces applied, no particle left inside."""
         ...
 
 

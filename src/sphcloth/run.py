@@ -254,8 +254,22 @@ class Run:
             # edge length / rest - 1 over every triangle edge (cloth.solver.edge_strain)
             "cloth_strain_max": float(strain.max()),
             "cloth_strain_mean": float(strain.mean()),
+            **self._contact_stats(),
             **self._water_stats(frame),
         }
+
+    def _contact_stats(self) -> dict:
+        """The cloth's contact solve over the frame: the failsafe's restores, and the colliders' impulse on the cloth
+        [N s] (float64 sum), each zeroed for the next frame."""
+        sim, out = self.sim, {}
+        if sim.cloth_collision is not None:
+            out["cloth_restores"] = int(sim.cloth_collision.restored.numpy().sum())
+            sim.cloth_collision.restored.zero_()
+        if sim.colliders is not None and self.model.cloth_vertex_count > 0:
+            impulse = sim.colliders.cloth_impulse.numpy().astype(np.float64).sum(axis=0)
+            out["collider_impulse_on_cloth"] = [float(c) for c in impulse]
+            sim.colliders.cloth_impulse.zero_()
+        return out
 
     def _water_stats(self, frame: dict) -> dict:
         """Wet cloth: the water in the particles and in the cloth [kg] (float64 sums), and the counts so far."""

@@ -25,7 +25,9 @@ from .cloth.xpbd import (
     solve_cloth_tethers,
 )
 from .collision.cloth import ClothCollision, needs_cloth_collision
-from .collision.colliders import Colliders, compute_collider_density, solve_cloth_colliders, solve_fluid_colliders
+from .collision.collider_edges import apply_cloth_collider_edges
+from .collision.collider_phases import Colliders
+from .collision.colliders import compute_collider_density, solve_cloth_colliders, solve_fluid_colliders
 from .context import StepContext
 from .core.fluid_params import FluidParams
 from .coupling.contact import eval_fluid_cloth_forces
@@ -65,6 +67,7 @@ for _kernel in (
     eval_cloth_bending_force,
     solve_cloth_tethers,
     solve_cloth_colliders,
+    apply_cloth_collider_edges,
     compute_wicking_limit,
     apply_wicking,
 ):
@@ -95,6 +98,7 @@ KERNEL_MODULES = (
     "sphcloth.cloth.xpbd",
     "sphcloth.collision.cloth",
     "sphcloth.collision.colliders",
+    "sphcloth.collision.collider_edges",
     "sphcloth.coupling.wetting",
 )
 """The modules whose kernels every step may launch; the fluid solver and the coupling name their own
@@ -110,7 +114,7 @@ PHASES = (
     "forces",
     "cloth",
     "cloth_constraints",
-    "self_collision",
+    "cloth_contacts",
     "integrate",
     "crossings",
     "colliders",
@@ -281,7 +285,7 @@ class Simulator:
         self.eval_fluid_forces(state_in, state_out)
         self.integrate_cloth(state_in, state_out)
         self.solve_cloth_constraints(state_in, state_out)
-        self.solve_cloth_collisions(state_in, state_out)
+        self.solve_cloth_contacts(state_in, state_out)
         self.integrate_fluid(state_in, state_out)
         self.solve_colliders(state_in, state_out)
         self.solve_cloth_crossings(state_in, state_out)
@@ -427,12 +431,14 @@ class Simulator:
             state_in, state_out, self.cloth_inv_mass, p.domain_lower, p.domain_upper, self.dt
         )
 
-    def solve_cloth_collisions(self, state_in: State, state_out: State):
-        """Cloth against itself and other cloth: the cloth moved from ``state_in`` to ``state_out`` keeps its
-        thickness, uncrossed."""
-        self._phase("self_collision")
+    def solve_cloth_contacts(self, state_in: State, state_out: State):
+        """One contact solve for the cloth against itself, other cloth and the colliders: the cloth moved from
+        ``state_in`` to ``state_out`` keeps its thickness from each, never crossing another cloth."""
+        self._phase("cloth_contacts")
         if self.cloth_collision is not None:
-            self.cloth_collision.solve(state_in, state_out)
+            self.cloth_collision.solve(state_in, state_out, self.colliders)
+        elif self.colliders is not None:
+            self.colliders.solve_cloth(state_in, state_out)
 
     def integrate_fluid(self, state_in: State, state_out: State):
         """Symplectic Euler for the fluid, in place in ``state_out``."""
@@ -440,11 +446,10 @@ class Simulator:
         self.fluid_solver.integrate(state_in, state_out)
 
     def solve_colliders(self, state_in: State, state_out: State):
-        """Cloth vertices kept their thickness from the colliders (with friction); the colliders' forces on the fluid
-        applied and no particle left inside one."""
+        """The colliders' forces on the fluid applied and no particle left inside one."""
         self._phase("colliders")
         if self.colliders is not None:
-            self.colliders.solve(state_in, state_out)
+            self.colliders.solve_fluid(state_in, state_out)
 
     def solve_cloth_crossings(self, state_in: State, state_out: State):
         """Continuous contact (exact coupling): no particle passes through the cloth within the step."""

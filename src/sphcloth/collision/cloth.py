@@ -42,7 +42,16 @@ contact and friction for cloth animation*, SIGGRAPH 2002, resolved in position-b
 6. Iteration. ``ITERATIONS`` Jacobi sweeps over the candidates at the current end positions (on CPU only over the
    vertices and edges that have any, and none while the lists are empty); a vertex in c contacts counts its inverse
    mass c times when lambda is computed (as the coupling does for shared vertices), which keeps
-   the sum of its corrections from overshooting and keeps every pair's exchange equal and opposite.
+   the sum of its corrections from overshooting and keeps every pair's exchange equal and opposite. With colliders,
+   each sweep follows a pass that puts the vertices out of them (``collision.colliders``): a sheet pressed onto a
+   collider by another is pushed out of it, and the pairs' sweep then parts the two sheets, so that the stack
+   settles at the sum of the thicknesses over the iterations (Gauss-Seidel between the two groups, the colliders
+   first, as in the stacking solve of Guendelman, Bridson and Fedkiw 2003); where it cannot in one step, the last
+   sweep leaves the lower sheet a little within its collider's thickness rather than through the other sheet.
+7. Failsafe. A pair that still ends crossed on its start side (a vertex through its triangle, two edges through
+   each other) has its vertices put back at their start positions, where it was not crossed, at rest: the last
+   resort of Bridson et al. 2002 in its simplest form. The restores can cross another pair, so the marking repeats
+   until none is crossed. The restores are counted (stats ``cloth_restores``) and change momentum.
 
 Thickness h [m] is per cloth (``[[cloth]] thickness``), by default half its mean edge length (below the 0.71 of an edge
 at which a grid's non-adjacent features lie in its plane); a pair of two cloths uses the mean of theirs.
@@ -73,6 +82,12 @@ from .cloth_candidates import (
 
 __all__ = ["REACH", "STEP_LIMIT", "ClothCollision", "cloth_edges", "default_thickness", "needs_cloth_collision"]
 ITERATIONS = 4
+CORRECT, COUNT, MARK = 0, 1, 2
+"""What a pass of ``solve_cloth_contacts`` does with each pair in contact."""
+CROSSED = -1
+"""``ClothContactSums.count`` of a vertex the failsafe is to put back at its start."""
+RESTORE_ROUNDS = 8
+"""The most mark-and-restore rounds a step (each can uncover pairs its restores crossed); 2 on CUDA, unsynchronised."""
 SEPARATION_SPEED = 0.2
 """The fastest a pair found closer than its thickness is parted [m/s]."""
 DEFAULT_FRICTION = 0.3
@@ -142,10 +157,23 @@ def shared_inv_mass(w: float, count: int):
 
 @wp.struct
 class ClothContactSums:
-    """The sweep's sums: each vertex's contact count (``count``) and its summed correction [m] (``correction``)."""
+    """The sweep's sums: each vertex's contact count (``count``; ``CROSSED`` where the failsafe is to put it back)
+    and its summed correction [m] (``correction``); ``crossed[0]`` is 1 where any pair ended crossed, and
+    ``restored`` counts each vertex's restores until the run reads and zeroes it."""
 
     count: wp.array(dtype=int)
     correction: wp.array(dtype=wp.vec3)
+    crossed: wp.array(dtype=int)
+    restored: wp.array(dtype=int)
+
+
+@wp.func
+def mark_crossed(idx: wp.vec4i, cloth_inv_mass: wp.array(dtype=float), sums: ClothContactSums):
+    """The free vertices of a pair that ended crossed, marked for the failsafe (every writer writes the same)."""
+    for k in range(4):
+        if cloth_inv_mass[idx[k]] > 0.0:
+            sums.count[idx[k]] = CROSSED
+    sums.crossed[0] = 1
 
 
 @wp.func
@@ -163,7 +191,7 @@ def apply_pair_contact(
 ):
     """One contact of the four vertices ``idx`` with signed weights ``w`` (the correction of vertex k is w_k w_k n
     lambda, so sum_k m_k dx_k = 0), ``depth`` [m] short of its target along ``n``: counted on each free vertex
-    (``count_only``), or its normal and friction correction (module notes, steps 4-5) added to ``sums``."""
+    (``count_only`` = COUNT), or its normal and friction correction (module notes, steps 4-5) added to ``sums``."""
     if count_only != 0:
         for k in range(4):
             if cloth_inv_mass[idx[k]] > 0.0:
@@ -196,9 +224,10 @@ def solve_cloth_contacts(
     lists: ClothCandidates,
     sums: ClothContactSums,
 ):
-    """One pass over the contacts at the end positions, on the start side, counted (``count_only``) or corrected:
-    the vertex-triangle contacts of the vertices ``rows[:vertex_rows]``, then the edge-edge contacts of the edges in
-    the rows after them. A scatter into shared vertices: never split."""
+    """One pass over the contacts at the end positions, on the start side, counted (``count_only`` = COUNT),
+    corrected (CORRECT) or, for the failsafe, the pairs that ended crossed marked (MARK): the vertex-triangle contacts
+    of the vertices ``rows[:vertex_rows]``, then the edge-edge contacts of the edges in the rows after them. A scatter
+    into shared vertices: never split."""
     r = wp.tid()
     if r < vertex_rows:
         i = rows[r]
@@ -227,10 +256,15 @@ def solve_cloth_contacts(
             depth = target - wp.dot(p1 - a1, n)
             if depth <= 0.0:
                 continue
+            idx = wp.vec4i(i, v[0], v[1], v[2])
+            if count_only == MARK:
+                # through the triangle: on the other side of its plane than at the start, over the triangle
+                if wp.dot(p1 - a1, n) < 0.0:
+                    mark_crossed(idx, cloth_inv_mass, sums)
+                continue
             w = wp.vec3(wp.max(w[0], 0.0), wp.max(w[1], 0.0), wp.max(w[2], 0.0))
             w = w / (w[0] + w[1] + w[2])
             # the vertex against its projection on the triangle: weight +1 on it, -b_k on the triangle's vertices
-            idx = wp.vec4i(i, v[0], v[1], v[2])
             signed = wp.vec4(1.0, -w[0], -w[1], -w[2])
             mu = 0.5 * (features.friction[i] + features.friction[v[0]])
             apply_pair_contact(count_only, idx, signed, depth, n, mu, cloth_x0, cloth_x1, cloth_inv_mass, sums)
@@ -249,6 +283,12 @@ def solve_cloth_contacts(
         r1 = wp.lerp(cloth_x1[idx[0]], cloth_x1[idx[1]], st[0]) - wp.lerp(cloth_x1[idx[2]], cloth_x1[idx[3]], st[1])
         n = r0 / d0
         d1 = wp.dot(r1, n)
+        if count_only == MARK:
+            # through each other: the closest points inside both edges, their order along n0 reversed
+            inside = st[0] > 0.0 and st[0] < 1.0 and st[1] > 0.0 and st[1] < 1.0
+            if d1 < 0.0 and inside:
+                mark_crossed(idx, cloth_inv_mass, sums)
+            continue
         if d1 > 0.0:
             n = wp.normalize(r1)
             d1 = wp.length(r1)
@@ -260,6 +300,25 @@ def solve_cloth_contacts(
         signed = wp.vec4(1.0 - st[0], st[0], -(1.0 - st[1]), -st[1])
         mu = 0.5 * (features.friction[idx[0]] + features.friction[idx[2]])
         apply_pair_contact(count_only, idx, signed, depth, n, mu, cloth_x0, cloth_x1, cloth_inv_mass, sums)
+
+
+@wp.kernel
+def apply_crossing_restore(
+    index_offset: int,
+    cloth_x0: wp.array(dtype=wp.vec3),
+    sums: ClothContactSums,
+    cloth_x1: wp.array(dtype=wp.vec3),
+    cloth_v1: wp.array(dtype=wp.vec3),
+):
+    """The failsafe: a vertex of a pair that ended crossed goes back to its start position, uncrossed, at rest
+    relative to it (v1 = 0), and is counted in ``sums.restored``."""
+    i = wp.tid() + index_offset
+    if sums.count[i] != CROSSED:
+        return
+    sums.count[i] = 0
+    cloth_x1[i] = cloth_x0[i]
+    cloth_v1[i] = wp.vec3(0.0)
+    sums.restored[i] = sums.restored[i] + 1
 
 
 @wp.kernel
@@ -315,6 +374,7 @@ def compute_moved_bounds(cloth_x0: wp.array(dtype=wp.vec3), lists: ClothCandidat
 
 # a few nanoseconds a row: a thread hand-off costs more than it saves below LIGHT_SPLIT_ROWS
 row_kernel(apply_cloth_collision_correction, min_split_rows=LIGHT_SPLIT_ROWS)
+row_kernel(apply_crossing_restore, min_split_rows=LIGHT_SPLIT_ROWS)
 
 
 class ClothCollision:
@@ -369,7 +429,10 @@ class ClothCollision:
         self.edge_candidate_edge = wp.zeros(self.edge_count * EDGE_SLOTS, dtype=int, device=d)
         self.contact_count = wp.zeros(nv, dtype=int, device=d)
         self.correction = wp.zeros(nv, dtype=wp.vec3, device=d)
-        self.sums = fill_struct(ClothContactSums, count=self.contact_count, correction=self.correction)
+        self.crossed = wp.zeros(1, dtype=int, device=d)
+        self.restored = wp.zeros(nv, dtype=int, device=d)
+        """Each vertex's restores by the failsafe since the run last zeroed them, shape (vertices,)."""
+        self.sums = fill_struct(ClothContactSums, self, count=self.contact_count)
         self.skin = SKIN
         self.half_skin = 0.5 * SKIN
         # two vertices far apart in different directions: the lists are found at the first step
@@ -385,6 +448,7 @@ class ClothCollision:
             self._rebuild_host = self.rebuild.numpy()
             self._build_x_host = self.build_x.numpy()
             self._moved_host = [bounds.numpy() for bounds in self.moved_bounds]
+            self._crossed_host = self.crossed.numpy()
         self._sweeps = {}
         self._sweeps_dt = None
         """Per start state, on CPU: one sweep's launches recorded (found again with the lists), replayed without the
@@ -395,9 +459,15 @@ class ClothCollision:
         """The vertices and then the edges the sweeps visit (``rows``, ``row_count`` of each): on CPU those with
         candidates (set when the lists are found), on CUDA all of them (fixed work)."""
 
-    def solve(self, state_in, state_out):
+    def solve(self, state_in, state_out, colliders=None):
         """Move the cloth of ``state_out`` (predicted from ``state_in``) so that no pair ends within its thickness or
-        crossed."""
+        crossed, and none within its thickness of a collider where that can be had without a crossing.
+
+        One contact solve (the module notes, step 6): each iteration puts the vertices out of the ``colliders``
+        (``ColliderPhases.solve_cloth``, hard, with friction), then sweeps the cloth pairs, whose corrections push a
+        sheet pressed onto a collider and the sheet on it apart; the pairs come last, so a pair that cannot reach
+        its thickness in the step leaves a vertex a little inside the collider's thickness, never a crossing. Last,
+        the failsafe (step 7) puts back at its start every vertex of a pair that still ended crossed."""
         # pairs near each other move alike: a move common to all vertices (c) changes no distance, so the lists hold
         # while every vertex's move less c stays within half its skin; no pair has then closed by its whole skin
         if self.on_host:  # views of the arrays: no launch
@@ -417,24 +487,42 @@ class ClothCollision:
         if not self.on_host or self._rebuild_host[0] != 0:
             self._find_candidates(state_in)
         if self.row_count[0] == 0 and self.row_count[1] == 0:
+            if colliders is not None:
+                colliders.solve_cloth(state_in, state_out)
             return
         if self._sweeps_dt != self.ctx.dt:  # recorded at another step (an adaptive solver's dt changed)
             self._sweeps = {}
         sweep = self._sweeps.get(id(state_in)) if self.on_host else None
-        if sweep is None:
-            for _ in range(ITERATIONS):
-                for count_only in (1, 0):
-                    self.ctx.launcher.launch_whole(
-                        solve_cloth_contacts,
-                        sum(self.row_count),
-                        inputs=self._contact_inputs(state_in, state_out, count_only),
-                        outputs=[],
-                    )
-                self._apply(state_in, state_out, 0.0)
-            return
         for _ in range(ITERATIONS):
-            for command in sweep:
-                command.launch()
+            if colliders is not None:
+                colliders.solve_cloth(state_in, state_out)
+            if sweep is None:
+                for mode in (COUNT, CORRECT):
+                    self._launch_pass(state_in, state_out, mode)
+                self._apply(state_in, state_out, 0.0)
+            else:
+                for command in sweep:
+                    command.launch()
+        self._restore_crossed(state_in, state_out)
+
+    def _launch_pass(self, s, t, mode: int):
+        self.ctx.launcher.launch_whole(
+            solve_cloth_contacts, sum(self.row_count), inputs=self._contact_inputs(s, t, mode), outputs=[]
+        )
+
+    def _restore_crossed(self, s, t):
+        """The failsafe: mark the pairs that ended crossed and put their vertices back at the start, until none is
+        (on CPU, at most ``RESTORE_ROUNDS``: a restored vertex can cross a pair that moved) or for two rounds (CUDA,
+        without a host read)."""
+        launcher, nv = self.ctx.launcher, self.ctx.model.cloth_vertex_count
+        for _ in range(RESTORE_ROUNDS if self.on_host else 2):
+            self.crossed.zero_()
+            self._launch_pass(s, t, MARK)
+            if self.on_host and self._crossed_host[0] == 0:
+                return
+            launcher.launch_rows(
+                apply_crossing_restore, nv, inputs=[s.cloth_x, self.sums, t.cloth_x, t.cloth_v], outputs=[]
+            )
 
     def _find_candidates(self, s):
         m = self.ctx.model
@@ -460,7 +548,7 @@ class ClothCollision:
         return {id(a): (a, b), id(b): (b, a)}
 
     def _record_sweep(self, s, t) -> list:
-        launches = [(solve_cloth_contacts, self._contact_inputs(s, t, count_only)) for count_only in (1, 0)]
+        launches = [(solve_cloth_contacts, self._contact_inputs(s, t, mode)) for mode in (COUNT, CORRECT)]
         # a row kernel's index_offset first
         launches.append((apply_cloth_collision_correction, [0, *self._apply_inputs(s, t, 0.0)]))
         dims = [sum(self.row_count), sum(self.row_count), self.ctx.model.cloth_vertex_count]
@@ -469,9 +557,9 @@ class ClothCollision:
             for (kernel, inputs), dim in zip(launches, dims, strict=True)
         ]
 
-    def _contact_inputs(self, s, t, count_only: int) -> list:
-        """The inputs of one count or correction pass over the vertices' and edges' candidates."""
-        head = [self.rows, self.row_count[0], count_only, self.ctx.dt, s.cloth_x, t.cloth_x, self.ctx.cloth_inv_mass]
+    def _contact_inputs(self, s, t, mode: int) -> list:
+        """The inputs of one count, correction or mark pass over the vertices' and edges' candidates."""
+        head = [self.rows, self.row_count[0], mode, self.ctx.dt, s.cloth_x, t.cloth_x, self.ctx.cloth_inv_mass]
         return [*head, self.features, self.lists, self.sums]
 
     def _apply_inputs(self, s, t, half_skin: float) -> list:

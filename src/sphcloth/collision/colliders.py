@@ -20,13 +20,14 @@ particle ends a step inside a collider. Under DFSPH the colliders are the pressu
 (``fluid.dfsph_boundary.compute_fluid_collider_boundary``) and only this projection stays; the poses then come from the
 host's clock (``host_time``), since the step varies.
 
-Cloth (``solve_cloth_colliders``, after the cloth's integration): a vertex closer than its thickness to a collider is
-put back at the thickness along n; if it was moving into the surface, that normal velocity (relative to the surface)
-is removed, and Coulomb friction removes up to mu times that change from the tangential relative velocity, stopping
-it when it is smaller (static friction) and undoing the tangential motion it stopped, so a sheet on a slope below the
-friction angle, tan(theta) < mu, does not creep. A moving collider pushes fluid and cloth through the relative
-velocities. Only vertices are tested: a collider edge or corner thinner than the cloth's triangles can pass between
-vertices.
+Cloth (``solve_cloth_colliders``, one pass of the cloth's contact solve, ``collision.cloth``, which alternates it with
+the cloth-cloth contacts so that stacked sheets are pushed apart against the collider): a vertex closer than its
+thickness to a collider is put back at the thickness along n; if it was moving into the surface, that normal velocity
+(relative to the surface) is removed, and Coulomb friction removes up to mu times that change from the tangential
+relative velocity, stopping it when it is smaller (static friction) and undoing the tangential motion it stopped, so a
+sheet on a slope below the friction angle, tan(theta) < mu, does not creep. A moving collider pushes fluid and cloth
+through the relative velocities. Only vertices are tested: a collider edge or corner thinner than the cloth's triangles
+can pass between vertices.
 """
 
 from __future__ import annotations
@@ -34,7 +35,6 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from ..cloth.solver import fill_struct
 from ..core.fluid_params import FluidParams
 from ..core.walls import tait_pressure, wall_penalty
 from ..wall_tables import lookup_wall_table
@@ -185,12 +185,13 @@ class ColliderFluid:
 @wp.struct
 class ColliderCloth:
     """One state's cloth as the colliders see it: inverse masses [1/kg], thickness [m], positions [m] and velocities
-    [m/s]."""
+    [m/s], and each vertex's impulse from the colliders [N s], summed until the run reads and zeroes it."""
 
     inv_mass: wp.array(dtype=float)
     thickness: wp.array(dtype=float)
     x: wp.array(dtype=wp.vec3)
     v: wp.array(dtype=wp.vec3)
+    impulse: wp.array(dtype=wp.vec3)
 
 
 @wp.func
@@ -281,6 +282,7 @@ def solve_cloth_colliders(index_offset: int, dt: float, host_time: float, collid
     time = step_end_time(host_time, colliders, dt)
     x = cloth.x[i]
     v = cloth.v[i]
+    v_in = v
     thickness = cloth.thickness[i]
     # a vertex moved |v| dt this step: a mesh surface it passed within that reach is still found
     reach = thickness + wp.length(v) * dt
@@ -302,6 +304,8 @@ def solve_cloth_colliders(index_offset: int, dt: float, host_time: float, collid
                 v = surface_v + kept * tangential
     cloth.x[i] = x
     cloth.v[i] = v
+    # the only external impulse of the contact solve (the cloth pairs' corrections are equal and opposite)
+    cloth.impulse[i] = cloth.impulse[i] + (v - v_in) / cloth.inv_mass[i]
 
 
 @wp.kernel
@@ -368,57 +372,3 @@ def collider_distance_at(colliders: wp.array, points: np.ndarray, time: float, r
         inputs = [colliders, x, float(time), float(reach)]
         wp.launch(compute_collider_distance_points, n, inputs=inputs, outputs=[distance, normal], device=device)
     return distance.numpy().copy(), normal.numpy().copy()
-
-
-class Colliders:
-    """The colliders' arrays and launches from its ``StepContext``: the fluid's boundary and the cloth's contact.
-
-    Built only for a model with colliders: a scene without any launches nothing.
-    """
-
-    def __init__(self, ctx):
-        self.ctx = ctx
-        m = ctx.model
-        self.fluid_collider_acceleration = wp.zeros(m.fluid_particle_capacity, dtype=wp.vec3, device=ctx.device)
-        """The colliders' eq. 7-8 and wall pressure on each particle [m/s^2], shape (capacity,), vec3."""
-        # one step counter, shared by the states
-        self.colliders = fill_struct(
-            ColliderSet, m, "wall", params=m.collider_params, step_index=ctx.states[0].step_index
-        )
-        self._views = {}
-
-    def _fluid(self, t) -> ColliderFluid:
-        """``t``'s fluid as a ``ColliderFluid`` (one a state, kept while its arrays are)."""
-        ctx = self.ctx
-        key = ("fluid", t.fluid_x.ptr, t.fluid_v.ptr)
-        if key not in self._views:
-            own = {"density": ctx.fluid_density, "pressure": ctx.fluid_pressure}
-            own["collider_acceleration"] = self.fluid_collider_acceleration
-            self._views[key] = fill_struct(ColliderFluid, t, "fluid", **own)
-        return self._views[key]
-
-    def _cloth(self, t) -> ColliderCloth:
-        """``t``'s cloth as a ``ColliderCloth`` (one a state, kept while its arrays are)."""
-        ctx = self.ctx
-        key = ("cloth", t.cloth_x.ptr, t.cloth_v.ptr, ctx.cloth_inv_mass.ptr)
-        if key not in self._views:
-            own = {"inv_mass": ctx.cloth_inv_mass, "thickness": ctx.model.cloth_thickness}
-            self._views[key] = fill_struct(ColliderCloth, t, "cloth", **own)
-        return self._views[key]
-
-    def compute_density(self, state_in, state_out):
-        ctx = self.ctx
-        if ctx.fluid_solver.colliders_in_solve:
-            return  # the solver's boundary (``fluid.dfsph_boundary.compute_fluid_collider_boundary``)
-        inputs = [ctx.params, self.colliders, self._fluid(state_out)]
-        ctx.launcher.launch_rows(compute_collider_density, ctx.model.fluid_particle_capacity, inputs, [])
-
-    def solve(self, state_in, state_out):
-        ctx, m = self.ctx, self.ctx.model
-        # an adaptive step's end from the host's clock (advanced after the step), else from the step counter
-        end = ctx.time + ctx.dt if ctx.fluid_solver.adaptive else -1.0
-        if m.cloth_vertex_count > 0:
-            inputs = [ctx.dt, end, self.colliders, self._cloth(state_out)]
-            ctx.launcher.launch_rows(solve_cloth_colliders, m.cloth_vertex_count, inputs, [])
-        inputs = [ctx.params, FLUID_GAP * m.fluid_spacing, end, self.colliders, self._fluid(state_out)]
-        ctx.launcher.launch_rows(solve_fluid_colliders, m.fluid_particle_capacity, inputs, [])

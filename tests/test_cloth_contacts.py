@@ -1,0 +1,110 @@
+"""One contact solve for cloth, cloth and colliders (issue 38): a thin collider edge does not pass through the cloth.
+
+The reference is independent of the solver: the box's own triangles and analytic distance in numpy, float64, and the
+cloth's edges tested against them by Möller-Trumbore (``cloth_intersections.segments_hit_triangles``).
+"""
+
+import numpy as np
+import pytest
+from cloth_intersections import segments_hit_triangles
+
+from sphcloth.collision.collider_edges import feature_edges
+from sphcloth.collision.shapes import box_mesh
+from sphcloth.run import Run
+from sphcloth.scene import parse_scene
+
+BLADE_LOWER, BLADE_UPPER = np.array([-0.001, -0.3, 0.0]), np.array([0.001, 0.3, 0.3])
+THICKNESS = 0.004
+
+
+def knife_scene() -> dict:
+    """A free 0.5 m sheet of 17 x 17 vertices (3.1 cm apart) falls across a blade 2 mm wide, its top edge between
+    two columns of vertices: farther than the cloth's thickness (4 mm) from both, so only the cloth's edges meet it."""
+    return {
+        "name": "knife-edge",
+        "simulation": {"dt": 2.0e-4, "frame_rate": 60.0, "frames": 16, "seed": 0},
+        "domain": {"lower": [-0.4, -0.4, 0.0], "upper": [0.4, 0.4, 0.8]},
+        "fluid": {
+            "particle_count": 64,
+            "spacing": 0.01,
+            "viscosity": 1.5,
+            # a stream far from the sheet that never starts: the cloth alone
+            "emitters": [
+                {"position": [0.3, 0.3, 0.7], "direction": [0, 0, -1], "radius": 0.01, "speed": 1.0, "start": 100.0}
+            ],
+        },
+        "cloth": [
+            {
+                "resolution": [17, 17],
+                "size": [0.5, 0.5],
+                "center": [0.0156, 0.0, 0.35],
+                "areal_density": 0.5,
+                "max_strain": 0.1,
+                "bend_stiffness": 1.0e-4,
+                "thickness": THICKNESS,
+                "pin": "none",
+                "damping": 0.0,  # a drag on every vertex: off, so that gravity and the blade are the only forces
+            }
+        ],
+        "colliders": [{"shape": "box", "lower": BLADE_LOWER.tolist(), "upper": BLADE_UPPER.tolist()}],
+    }
+
+
+def cloth_edges_through_box(x: np.ndarray, tri: np.ndarray) -> int:
+    """How many (cloth edge, box triangle) pairs intersect: the box's own surface, world frame, float64."""
+    half, centre = (BLADE_UPPER - BLADE_LOWER) / 2, (BLADE_UPPER + BLADE_LOWER) / 2
+    bv, bt = box_mesh(half)
+    bv = bv + centre
+    edges = np.unique(np.sort(np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]]), axis=1), axis=0)
+    p, q = x[edges[:, 0]], x[edges[:, 1]]
+    ones = np.ones((len(edges), 1))
+    return sum(int(segments_hit_triangles(p, q, ones * bv[a], ones * bv[b], ones * bv[c]).sum()) for a, b, c in bt)
+
+
+def inside_box_by(x: np.ndarray) -> float:
+    """The deepest any point of ``x`` lies inside the blade [m] (0 if none), from the box's analytic distance."""
+    half, centre = (BLADE_UPPER - BLADE_LOWER) / 2, (BLADE_UPPER + BLADE_LOWER) / 2
+    q = np.abs(x - centre) - half
+    inside = q.max(axis=1)
+    return float(max(-inside[inside < 0].min(), 0.0)) if np.any(inside < 0) else 0.0
+
+
+def test_a_box_has_its_twelve_edges_as_features_and_a_flat_face_none():
+    v, t = box_mesh(np.array([0.1, 0.2, 0.3]))
+    edges = feature_edges(v, t)
+    assert len(edges) == 12
+    lengths = sorted(np.round(np.linalg.norm(edges[:, 1] - edges[:, 0], axis=1), 9))
+    assert lengths == [0.2] * 4 + [0.4] * 4 + [0.6] * 4  # no face diagonal
+    # inward-wound (every edge concave): none
+    assert len(feature_edges(v, t[:, ::-1])) == 0
+
+
+@pytest.mark.parametrize("edges", [True, False], ids=["collider-edges", "control-vertices-only"])
+def test_a_sheet_falling_across_a_knife_edge_is_not_cut_by_it(edges):
+    run = Run(parse_scene(knife_scene()), device="cpu")
+    if not edges:  # the control: only the vertices tested against the collider, as before edge contacts
+        run.sim.colliders.cloth_edge = None
+    tri = run.model.cloth_tri_np
+    masses = 1.0 / run.model.cloth_inv_mass.numpy().astype(np.float64)
+    assert np.all(run.sim.state.cloth_v.numpy() == 0.0)
+    through, deepest, impulse = [], 0.0, []
+    for _ in range(16):
+        frame = run.advance_frame()
+        x = frame["cloth_x"].astype(np.float64)
+        through.append(cloth_edges_through_box(x, tri))
+        deepest = max(deepest, inside_box_by(x))
+        impulse.append(run.stats["frames"][-1]["collider_impulse_on_cloth"])
+    run.close()
+    if not edges:
+        assert max(through) > 0, "the control must be cut: the scene tests nothing otherwise"
+        return
+    assert through == [0] * 16
+    assert deepest == 0.0  # no vertex inside the blade at all
+    # the colliders' impulse is the only external one besides gravity: the cloth's momentum changes by M g T plus
+    # the impulse the stats report, to float32 round-off of the velocities (the pairs' corrections cancel)
+    assert all(f.get("cloth_restores", 0) == 0 for f in run.stats["frames"])
+    z = np.array(impulse)[:, 2]
+    assert np.all(z[:3] == 0.0) and z.sum() > 0.0  # nothing before the sheet lands (frame 4, 0.07 s)
+    p1 = (masses[:, None] * frame["cloth_v"].astype(np.float64)).sum(axis=0)
+    expected = masses.sum() * np.array([0.0, 0.0, -9.81]) * float(frame["time"]) + np.sum(impulse, axis=0)
+    assert np.allclose(p1, expected, atol=1e-3 * masses.sum() * 9.81 * float(frame["time"]))
