@@ -6,7 +6,8 @@ cloth's edges tested against them by Möller-Trumbore (``cloth_intersections.seg
 
 import numpy as np
 import pytest
-from cloth_intersections import segments_hit_triangles
+from cloth_intersections import intersecting_pairs, segments_hit_triangles
+from helpers import in_ci_tier
 
 from sphcloth.collision.collider_edges import feature_edges
 from sphcloth.collision.shapes import box_mesh
@@ -108,3 +109,111 @@ def test_a_sheet_falling_across_a_knife_edge_is_not_cut_by_it(edges):
     p1 = (masses[:, None] * frame["cloth_v"].astype(np.float64)).sum(axis=0)
     expected = masses.sum() * np.array([0.0, 0.0, -9.81]) * float(frame["time"]) + np.sum(impulse, axis=0)
     assert np.allclose(p1, expected, atol=1e-3 * masses.sum() * 9.81 * float(frame["time"]))
+
+
+SPHERE_CENTER, SPHERE_RADIUS = np.array([0.0, 0.0, 0.25]), 0.15
+BOX_LOWER, BOX_UPPER = np.array([-0.12, -0.12, 0.0]), np.array([0.12, 0.12, 0.3])
+
+
+def stack_scene(collider: str, model: str, sheets: int = 2, small: bool = True, collision: bool = True) -> dict:
+    """``sheets`` free sheets, each smaller and turned 35 degrees more than the one below, fall onto a sphere or a box;
+    a block of fluid lands on them at frame 11 (0.18 s) and presses them onto it. ``model``: the paper's springs
+    (``springs``), strain-limited springs (``strain``) or XPBD cotton (``xpbd``)."""
+    resolutions = (15, 13, 11) if small else (21, 17, 15)
+    cloth = []
+    for k in range(sheets):
+        sheet = {
+            "resolution": [resolutions[k]] * 2,
+            "size": [0.6 - 0.15 * k] * 2,
+            "center": [0.0, 0.0, 0.45 + 0.05 * k],
+            "rotation": [0.0, 0.0, 35.0 * k],
+            "pin": "none",
+        }
+        if model == "xpbd":
+            sheet.update(solver="xpbd", material="cotton")
+        else:
+            sheet.update(areal_density=0.3, stretch_stiffness=2000.0, shear_stiffness=1000.0, damping=0.5)
+            if model == "strain":
+                sheet.update(max_strain=0.1, bend_stiffness=1.0e-4)
+        cloth.append(sheet)
+    if collider == "sphere":
+        shape = {"shape": "sphere", "center": SPHERE_CENTER.tolist(), "radius": SPHERE_RADIUS, "friction": 0.5}
+    else:
+        shape = {"shape": "box", "lower": BOX_LOWER.tolist(), "upper": BOX_UPPER.tolist(), "friction": 0.5}
+    return {
+        "name": f"stack-{collider}-{model}",
+        "simulation": {"dt": 1.0e-4, "frame_rate": 60.0, "frames": 24, "seed": 0, "cloth_collision": collision},
+        "domain": {"lower": [-0.5, -0.5, 0.0], "upper": [0.5, 0.5, 1.0]},
+        "fluid": {
+            "particle_count": 2048 if small else 4096,
+            "spacing": 0.0126 if small else 0.01,
+            "viscosity": 1.5,
+            "blocks": [{"lower": [-0.08, -0.08, 0.6], "upper": [0.08, 0.08, 0.76]}],
+        },
+        "cloth": cloth,
+        "colliders": [shape],
+    }
+
+
+def collider_distance(collider: str, x: np.ndarray) -> np.ndarray:
+    """Signed distance [m] of each point to the sphere or the box (> 0 outside), analytic, float64."""
+    if collider == "sphere":
+        return np.linalg.norm(x - SPHERE_CENTER, axis=1) - SPHERE_RADIUS
+    half, centre = (BOX_UPPER - BOX_LOWER) / 2, (BOX_UPPER + BOX_LOWER) / 2
+    q = np.abs(x - centre) - half
+    return np.linalg.norm(np.maximum(q, 0.0), axis=1) + np.minimum(q.max(axis=1), 0.0)
+
+
+def run_stack(scene: dict, frames: int, collider: str):
+    """Per frame: the cloth's intersecting triangle pairs (brute force), the least distance of a cloth vertex to the
+    collider [m], and the frame's stats."""
+    run = Run(parse_scene(scene), device="cpu")
+    tri = run.model.cloth_tri_np
+    out = []
+    for _ in range(frames):
+        frame = run.advance_frame()
+        x = frame["cloth_x"].astype(np.float64)
+        out.append(
+            (len(intersecting_pairs(x, tri)), float(collider_distance(collider, x).min()), run.stats["frames"][-1])
+        )
+    run.close()
+    return out
+
+
+def assert_stacked_without_piercing(frames):
+    pierced = [k for k, (pairs, _, _) in enumerate(frames) if pairs]
+    assert not pierced, f"cloth pierces cloth in frames {pierced}: {[frames[k][0] for k in pierced]} pairs"
+    # no vertex inside the collider; the solve may leave one within its thickness, never through the surface
+    assert min(d for _, d, _ in frames) > 0.0
+    assert all(f["leak_count"] == 0 for _, _, f in frames)
+    # the sheets did land on the collider and on each other, and the fluid on them
+    assert min(d for _, d, _ in frames) < 0.05
+    assert frames[-1][2]["near_cloth_count"] > 0
+
+
+def test_two_sheets_pressed_onto_a_sphere_by_fluid_do_not_pierce_each_other():
+    # 3 frames past the fluid's landing (frame 11): the former collider-after-cloth order pierced here, 30-54 pairs
+    # a frame from frame 11 (benchmarks/RESULTS.md)
+    assert_stacked_without_piercing(run_stack(stack_scene("sphere", "springs"), 14, "sphere"))
+
+
+def test_the_control_without_cloth_collision_pierces():
+    frames = run_stack(stack_scene("sphere", "springs", collision=False), 8, "sphere")
+    assert max(pairs for pairs, _, _ in frames) > 0
+
+
+@in_ci_tier
+@pytest.mark.parametrize(
+    "collider,model,sheets",
+    [
+        ("sphere", "springs", 2),
+        ("sphere", "strain", 2),
+        ("sphere", "xpbd", 2),
+        ("box", "springs", 2),
+        ("box", "xpbd", 3),
+        ("box", "strain", 3),
+    ],
+)
+def test_stacked_sheets_on_a_collider_never_pierce_through_the_fluids_impact(collider, model, sheets):
+    frames = run_stack(stack_scene(collider, model, sheets, small=False), 24, collider)
+    assert_stacked_without_piercing(frames)
