@@ -11,6 +11,7 @@ import numpy as np
 import warp as wp
 
 from .cloth.solver import edge_strain
+from .collision.intersections import ClothIntersections
 from .collision.shapes import collider_ranges, collider_surfaces
 from .grid import MAX_ROW_POINTS
 from .model import Model
@@ -108,6 +109,12 @@ class Run:
         self._frame_steps = []
         """(dt [s], divergence iterations, density iterations) of each step of the frame in progress."""
         self._frame_graph = None
+        self.intersections = None
+        """Where the scene has cloth: the per-frame check of cloth through cloth (``collision.intersections``)."""
+        if self.model.cloth_tri_count:
+            self.intersections = ClothIntersections(
+                self.model.cloth_tri_np, self.model.cloth_vertex_count, self.model.device
+            )
         self.stats = {
             "scene": scene.name,
             "device": str(self.model.device),
@@ -254,8 +261,15 @@ class Run:
             # edge length / rest - 1 over every triangle edge (cloth.solver.edge_strain)
             "cloth_strain_max": float(strain.max()),
             "cloth_strain_mean": float(strain.mean()),
+            **self._intersection_stats(),
             **self._water_stats(frame),
         }
+
+    def _intersection_stats(self) -> dict:
+        """Cloth: the (edge, triangle) pairs of cloth through cloth at the frame (``collision.intersections``)."""
+        if self.intersections is None:
+            return {}
+        return {"cloth_intersections": self.intersections.count(self.sim.state.cloth_x)}
 
     def _water_stats(self, frame: dict) -> dict:
         """Wet cloth: the water in the particles and in the cloth [kg] (float64 sums), and the counts so far."""
@@ -380,10 +394,17 @@ def summarize(stats: dict) -> str:
     ms = sorted(x["ms_per_step"] for x in f)
     median = ms[len(ms) // 2]
     leaks = sum(x["leak_count"] for x in f)
-    return (
+    summary = (
         f"{stats['scene']} on {stats['device']}: {len(f)} frames, {f[-1]['step']} steps, "
         f"{f[-1]['fluid_active_count']} fluid particles, {stats['cloth_vertex_count']} cloth vertices; "
         f"median {median:.2f} ms/step ({1e3 / median if median > 0 else math.inf:.0f} steps/s); "
         f"max speed {max(x['max_speed'] for x in f):.3g} m/s; "
         f"max density error {100 * max(x['density_error_max'] for x in f):.2f} %; leaks {leaks}"
     )
+    crossed = [x["frame"] for x in f if x.get("cloth_intersections", 0)]
+    if crossed:
+        summary += (
+            f"\nwarning: cloth intersects itself or another cloth in {len(crossed)} frames (first: frame "
+            f"{crossed[0]}); see docs/limitations.md"
+        )
+    return summary
