@@ -217,3 +217,57 @@ def test_the_control_without_cloth_collision_pierces():
 def test_stacked_sheets_on_a_collider_never_pierce_through_the_fluids_impact(collider, model, sheets):
     frames = run_stack(stack_scene(collider, model, sheets, small=False), 24, collider)
     assert_stacked_without_piercing(frames)
+
+
+def interlocked_run(untangle: bool) -> tuple[Run, np.ndarray]:
+    """Two sheets 3 cm apart, pinned at their corners, without gravity; the upper one's middle (a dimple 0.2 m
+    across) placed 3 cm through the lower one at the start: 50 intersecting triangle pairs."""
+    sheet = {"size": [0.4, 0.4], "areal_density": 0.3, "damping": 0.5, "pin": "corners"}
+    scene = {
+        "name": "interlocked",
+        "simulation": {"dt": 1.0e-4, "frame_rate": 60.0, "frames": 4, "seed": 0},
+        "domain": {"lower": [-0.5, -0.5, 0.0], "upper": [0.5, 0.5, 1.0]},
+        "fluid": {
+            "particle_count": 64,
+            "spacing": 0.01,
+            "viscosity": 1.5,
+            "gravity": [0.0, 0.0, 0.0],
+            "emitters": [
+                {"position": [0.4, 0.4, 0.9], "direction": [0, 0, -1], "radius": 0.01, "speed": 1.0, "start": 100.0}
+            ],
+        },
+        "cloth": [
+            {**sheet, "resolution": [17, 17], "center": [0.0, 0.0, 0.5]},
+            {**sheet, "resolution": [15, 15], "center": [0.0, 0.0, 0.53]},
+        ],
+    }
+    run = Run(parse_scene(scene), device="cpu")
+    if not untangle:
+        run.sim.cloth_collision.untangle = None
+    x = run.model.cloth_x0.copy()
+    r = np.hypot(x[:, 0], x[:, 1])
+    dimple = (run.model.cloth_vertex_sheet.numpy() == 1) & (r < 0.1)
+    x[dimple, 2] = 0.53 - 0.06 * (1 + np.cos(np.pi * r[dimple] / 0.1)) / 2
+    for state in (run.sim.state_0, run.sim.state_1):
+        state.cloth_x.assign(x.astype(np.float32))
+    return run, x
+
+
+@pytest.mark.parametrize("untangle", [True, False], ids=["untangled", "control-kept-crossed"])
+def test_two_sheets_interlocked_at_the_start_are_untangled_within_ten_steps(untangle):
+    run, x = interlocked_run(untangle)
+    tri = run.model.cloth_tri_np
+    assert len(intersecting_pairs(x, tri)) == 50
+    for _ in range(10):
+        run.sim.step()
+    crossed = len(intersecting_pairs(run.sim.state.cloth_x.numpy().astype(np.float64), tri))
+    frame = run.advance_frame()
+    stats = run.stats["frames"][-1]
+    run.close()
+    if not untangle:  # the contact solve alone holds the crossing where it is
+        assert crossed > 0 and stats["cloth_intersections"] > 0
+        return
+    assert crossed == 0
+    # and stays so: the frame's brute force, its stat, and no failsafe restore in it
+    assert len(intersecting_pairs(frame["cloth_x"].astype(np.float64), tri)) == 0
+    assert stats["cloth_intersections"] == 0 and stats["cloth_restores"] == 0

@@ -168,6 +168,8 @@ class Run:
             self._step_frame_adaptive(beat)
             return
         if self._frame_graph is not None:
+            if sim.cloth_collision is not None and sim.cloth_collision.untangle is not None:
+                sim.cloth_collision.untangle.update(sim.state_0)  # the step's own phase is not in the graph
             wp.capture_launch(self._frame_graph)
             sim.step_count += self.substeps
             if beat is not None:

@@ -28,6 +28,7 @@ from .collision.cloth import ClothCollision, needs_cloth_collision
 from .collision.collider_edges import apply_cloth_collider_edges
 from .collision.collider_phases import Colliders
 from .collision.colliders import compute_collider_density, solve_cloth_colliders, solve_fluid_colliders
+from .collision.untangle import UNTANGLE_EVERY
 from .context import StepContext
 from .core.fluid_params import FluidParams
 from .coupling.contact import eval_fluid_cloth_forces
@@ -99,6 +100,7 @@ KERNEL_MODULES = (
     "sphcloth.collision.cloth",
     "sphcloth.collision.colliders",
     "sphcloth.collision.collider_edges",
+    "sphcloth.collision.untangle",
     "sphcloth.coupling.wetting",
 )
 """The modules whose kernels every step may launch; the fluid solver and the coupling name their own
@@ -275,6 +277,7 @@ class Simulator:
         Every phase takes the step's start ``state_in`` and its result ``state_out`` (``contracts``), then the two
         swap."""
         state_in, state_out = self.state_0, self.state_1
+        self.untangle_cloth(state_in, state_out)
         self.emit_fluid(state_in, state_out)
         self.build_grids(state_in, state_out)
         self.compute_cloth_distance(state_in, state_out)
@@ -298,6 +301,15 @@ class Simulator:
     def _phase(self, name: str):
         if self.phase_hook is not None:
             self.phase_hook(name)
+
+    def untangle_cloth(self, state_in: State, state_out: State):
+        """Every ``UNTANGLE_EVERY`` steps, where cloths cross: which of their vertices are on the wrong side, for the
+        contact solve to bring back (``collision.untangle``; host work, so not under a CUDA graph's capture, where
+        ``Run`` calls it between frames)."""
+        untangle = self.cloth_collision.untangle if self.cloth_collision is not None else None
+        if untangle is None or self.step_count % UNTANGLE_EVERY != 0 or wp.get_device(self.model.device).is_capturing:
+            return
+        untangle.update(state_in)
 
     def emit_fluid(self, state_in: State, state_out: State):
         """Emitters' discs due this step: decided on the device from the step counter at a fixed step, or from the

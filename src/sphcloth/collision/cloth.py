@@ -79,6 +79,7 @@ from .cloth_candidates import (
     compute_cloth_candidates,
     segment_closest_params,
 )
+from .untangle import ClothSides, ClothUntangle
 
 __all__ = ["REACH", "STEP_LIMIT", "ClothCollision", "cloth_edges", "default_thickness", "needs_cloth_collision"]
 ITERATIONS = 4
@@ -177,6 +178,26 @@ def mark_crossed(idx: wp.vec4i, cloth_inv_mass: wp.array(dtype=float), sums: Clo
 
 
 @wp.func
+def caught_against(v: wp.vec3i, sheet: int, sides: ClothSides):
+    """Whether a vertex of triangle v is caught on the wrong side of cloth ``sheet`` (``collision.untangle``)."""
+    return sides.sheet[v[0]] == sheet or sides.sheet[v[1]] == sheet or sides.sheet[v[2]] == sheet
+
+
+@wp.func
+def edge_caught(idx: wp.vec4i, vertex_sheet: wp.array(dtype=int), sides: ClothSides):
+    """Whether a vertex of edge idx[0:2] is caught against the other edge's cloth, or one of idx[2:4] against the
+    first's: their side is being changed, so the pair's start side is not kept."""
+    first = vertex_sheet[idx[0]]
+    second = vertex_sheet[idx[2]]
+    return (
+        sides.sheet[idx[0]] == second
+        or sides.sheet[idx[1]] == second
+        or sides.sheet[idx[2]] == first
+        or sides.sheet[idx[3]] == first
+    )
+
+
+@wp.func
 def apply_pair_contact(
     count_only: int,
     idx: wp.vec4i,
@@ -222,12 +243,15 @@ def solve_cloth_contacts(
     cloth_inv_mass: wp.array(dtype=float),
     features: ClothFeatures,
     lists: ClothCandidates,
+    sides: ClothSides,
     sums: ClothContactSums,
 ):
     """One pass over the contacts at the end positions, on the start side, counted (``count_only`` = COUNT),
     corrected (CORRECT) or, for the failsafe, the pairs that ended crossed marked (MARK): the vertex-triangle contacts
-    of the vertices ``rows[:vertex_rows]``, then the edge-edge contacts of the edges in the rows after them. A scatter
-    into shared vertices: never split."""
+    of the vertices ``rows[:vertex_rows]``, then the edge-edge contacts of the edges in the rows after them. A vertex
+    caught on the wrong side of a cloth (``sides``, ``collision.untangle``) is pushed to its side of that cloth's
+    triangles instead, and its other pairs with that cloth are left alone. A scatter into shared vertices: never
+    split."""
     r = wp.tid()
     if r < vertex_rows:
         i = rows[r]
@@ -245,21 +269,30 @@ def solve_cloth_contacts(
                 continue
             n0 = wp.normalize(n0)
             start = wp.dot(p0 - a0, n0)
-            n = wp.normalize(n1)
+            side = float(1.0)
             if start < 0.0:
-                n = -n
+                side = -1.0
+            untangling = sides.sheet[i] == features.vertex_sheet[v[0]]
+            if untangling:
+                side = sides.side[i]
+            elif caught_against(v, features.vertex_sheet[i], sides):
+                continue
+            n = wp.normalize(n1) * side
             w = projection_weights(p1, a1, b1, c1)
             if wp.min(w[0], wp.min(w[1], w[2])) < -BARY_MARGIN:
                 continue
             h = 0.5 * (features.thickness[i] + features.thickness[v[0]])
             target = wp.min(h, wp.abs(start) + SEPARATION_SPEED * dt)
+            if untangling:
+                target = h
             depth = target - wp.dot(p1 - a1, n)
             if depth <= 0.0:
                 continue
             idx = wp.vec4i(i, v[0], v[1], v[2])
             if count_only == MARK:
-                # through the triangle: on the other side of its plane than at the start, over the triangle
-                if wp.dot(p1 - a1, n) < 0.0:
+                # through the triangle: on the other side of its plane than at the start, over the triangle (for a
+                # caught vertex: from its side to the other)
+                if wp.dot(p1 - a1, n) < 0.0 and start * side > 0.0:
                     mark_crossed(idx, cloth_inv_mass, sums)
                 continue
             w = wp.vec3(wp.max(w[0], 0.0), wp.max(w[1], 0.0), wp.max(w[2], 0.0))
@@ -274,6 +307,8 @@ def solve_cloth_contacts(
     for slot in range(wp.min(lists.edge_candidate_count[e], EDGE_SLOTS)):
         fv = features.edge[lists.edge_candidate_edge[e * EDGE_SLOTS + slot]]
         idx = wp.vec4i(ev[0], ev[1], fv[0], fv[1])
+        if edge_caught(idx, features.vertex_sheet, sides):
+            continue
         st0 = segment_closest_params(cloth_x0[idx[0]], cloth_x0[idx[1]], cloth_x0[idx[2]], cloth_x0[idx[3]])
         r0 = wp.lerp(cloth_x0[idx[0]], cloth_x0[idx[1]], st0[0]) - wp.lerp(cloth_x0[idx[2]], cloth_x0[idx[3]], st0[1])
         d0 = wp.length(r0)
@@ -389,6 +424,14 @@ class ClothCollision:
         m, d = ctx.model, ctx.device
         edges, tri_edge = cloth_edges(m.cloth_tri_np)
         self.edge_count = len(edges)
+        self.untangle = ClothUntangle(ctx, edges) if m.cloth_sheet_count > 1 else None
+        """The analysis of crossed cloths (``collision.untangle``), where two cloths or more collide."""
+        if self.untangle is not None:
+            self.sides = self.untangle.sides
+        else:  # one cloth: never caught
+            self.sides = ClothSides()
+            self.sides.sheet = wp.full(m.cloth_vertex_count, -1, dtype=int, device=d)
+            self.sides.side = wp.zeros(m.cloth_vertex_count, dtype=float, device=d)
         self.cloth_edge = wp.array(edges, dtype=wp.vec2i, device=d)
         self.cloth_tri_edge = wp.array(tri_edge, dtype=wp.vec3i, device=d)
         # edges run from their lower vertex, in its order: vertex i owns rows vertex_edge_start[i] to [i + 1]
@@ -560,7 +603,7 @@ class ClothCollision:
     def _contact_inputs(self, s, t, mode: int) -> list:
         """The inputs of one count, correction or mark pass over the vertices' and edges' candidates."""
         head = [self.rows, self.row_count[0], mode, self.ctx.dt, s.cloth_x, t.cloth_x, self.ctx.cloth_inv_mass]
-        return [*head, self.features, self.lists, self.sums]
+        return [*head, self.features, self.lists, self.sides, self.sums]
 
     def _apply_inputs(self, s, t, half_skin: float) -> list:
         """The inputs of ``apply_cloth_collision_correction`` after its ``index_offset``, outputs included."""
