@@ -50,7 +50,7 @@ __all__ = [
 CHECKPOINT_FOLDER = "checkpoints"
 # 6: components' arrays and values by their contract; 5: the clock and an adaptive solver's warm starts; 4: cloth_v
 # for cloth_x_prev; 3: fluid_cloth_side = 4 t + 2 c + side (2: 2 t + side)
-FORMAT_VERSION = 6
+FORMAT_VERSION = 7
 STATE_ARRAYS = ("fluid_x", "fluid_v", "fluid_id", "fluid_cloth_side", "cloth_x", "cloth_v")
 SHARED_ARRAYS = ("fluid_active_count", "step_index")
 WET_ARRAYS = ("fluid_mass", "cloth_water")

@@ -217,7 +217,8 @@ class Simulator:
 
     def checkpointed(self) -> dict:
         """The components that keep state across steps (``contracts.Checkpointed``), by their checkpoint prefix."""
-        parts = {"solver": self.fluid_solver, "coupling": self.coupling, "wetting": self.wetting}
+        untangle = self.cloth_collision.untangle if self.cloth_collision is not None else None
+        parts = {"solver": self.fluid_solver, "coupling": self.coupling, "wetting": self.wetting, "untangle": untangle}
         return {prefix: c for prefix, c in parts.items() if c is not None}
 
     def _new_state(self, active, step_index, initial: bool) -> State:

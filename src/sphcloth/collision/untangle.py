@@ -146,6 +146,16 @@ class ClothUntangle:
         self.caught = 0
         """Vertices caught on the wrong side at the last analysis."""
 
+    def state_arrays(self) -> dict:
+        """The verdict, kept until the next analysis: a resumed run goes on with it (``contracts.Checkpointed``)."""
+        return {"sheet": self.sides.sheet, "side": self.sides.side}
+
+    def state_values(self) -> dict:
+        return {"caught": self.caught}
+
+    def load_state(self, values: dict) -> None:
+        self.caught = int(values["caught"])
+
     def update(self, state_in):
         """Steps 1-3 of the module notes at ``state_in``'s cloth positions (host work; not under a CUDA capture)."""
         wp.copy(self.x, state_in.cloth_x)
