@@ -273,8 +273,12 @@ class Run:
         [N s] (float64 sum), each zeroed for the next frame."""
         sim, out = self.sim, {}
         if sim.cloth_collision is not None:
-            out["cloth_restores"] = int(sim.cloth_collision.restored.numpy().sum())
-            sim.cloth_collision.restored.zero_()
+            cc = sim.cloth_collision
+            out["cloth_restores"] = int(cc.restored.numpy().sum())
+            cc.restored.zero_()
+            # the vertices and edges whose candidate lists overflowed at the frame's end (their extra pairs untested)
+            over = [int((c.numpy() > slots).sum()) for c, slots in cc.candidate_slots()]
+            out["cloth_candidates_dropped"] = sum(over)
         if sim.colliders is not None and self.model.cloth_vertex_count > 0:
             impulse = sim.colliders.cloth_impulse.numpy().astype(np.float64).sum(axis=0)
             out["collider_impulse_on_cloth"] = [float(c) for c in impulse]

@@ -101,6 +101,8 @@ KERNEL_MODULES = (
     "sphcloth.collision.colliders",
     "sphcloth.collision.collider_edges",
     "sphcloth.collision.untangle",
+    "sphcloth.collision.cloth_failsafe",
+    "sphcloth.collision.intersections",
     "sphcloth.coupling.wetting",
 )
 """The modules whose kernels every step may launch; the fluid solver and the coupling name their own

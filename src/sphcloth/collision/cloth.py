@@ -48,10 +48,8 @@ contact and friction for cloth animation*, SIGGRAPH 2002, resolved in position-b
    settles at the sum of the thicknesses over the iterations (Gauss-Seidel between the two groups, the colliders
    first, as in the stacking solve of Guendelman, Bridson and Fedkiw 2003); where it cannot in one step, the last
    sweep leaves the lower sheet a little within its collider's thickness rather than through the other sheet.
-7. Failsafe. A pair that still ends crossed on its start side (a vertex through its triangle, two edges through
-   each other) has its vertices put back at their start positions, where it was not crossed, at rest: the last
-   resort of Bridson et al. 2002 in its simplest form. The restores can cross another pair, so the marking repeats
-   until none is crossed. The restores are counted (stats ``cloth_restores``) and change momentum.
+7. Failsafe (``collision.cloth_failsafe``). An edge that ends the step through a triangle it was not through at the
+   start has its and the triangle's vertices put back at their start positions, at rest, until none has.
 
 Thickness h [m] is per cloth (``[[cloth]] thickness``), by default half its mean edge length (below the 0.71 of an edge
 at which a grid's non-adjacent features lie in its plane); a pair of two cloths uses the mean of theirs.
@@ -79,16 +77,19 @@ from .cloth_candidates import (
     compute_cloth_candidates,
     segment_closest_params,
 )
+from .cloth_failsafe import (
+    DEVICE_ROUNDS,
+    RESTORE_ROUNDS,
+    ClothRestore,
+    apply_crossing_restore,
+    compute_new_crossings,
+)
 from .untangle import ClothSides, ClothUntangle
 
 __all__ = ["REACH", "STEP_LIMIT", "ClothCollision", "cloth_edges", "default_thickness", "needs_cloth_collision"]
 ITERATIONS = 4
-CORRECT, COUNT, MARK = 0, 1, 2
+CORRECT, COUNT = 0, 1
 """What a pass of ``solve_cloth_contacts`` does with each pair in contact."""
-CROSSED = -1
-"""``ClothContactSums.count`` of a vertex the failsafe is to put back at its start."""
-RESTORE_ROUNDS = 8
-"""The most mark-and-restore rounds a step (each can uncover pairs its restores crossed); 2 on CUDA, unsynchronised."""
 SEPARATION_SPEED = 0.2
 """The fastest a pair found closer than its thickness is parted [m/s]."""
 DEFAULT_FRICTION = 0.3
@@ -158,23 +159,10 @@ def shared_inv_mass(w: float, count: int):
 
 @wp.struct
 class ClothContactSums:
-    """The sweep's sums: each vertex's contact count (``count``; ``CROSSED`` where the failsafe is to put it back)
-    and its summed correction [m] (``correction``); ``crossed[0]`` is 1 where any pair ended crossed, and
-    ``restored`` counts each vertex's restores until the run reads and zeroes it."""
+    """The sweep's sums: each vertex's contact count (``count``) and its summed correction [m] (``correction``)."""
 
     count: wp.array(dtype=int)
     correction: wp.array(dtype=wp.vec3)
-    crossed: wp.array(dtype=int)
-    restored: wp.array(dtype=int)
-
-
-@wp.func
-def mark_crossed(idx: wp.vec4i, cloth_inv_mass: wp.array(dtype=float), sums: ClothContactSums):
-    """The free vertices of a pair that ended crossed, marked for the failsafe (every writer writes the same)."""
-    for k in range(4):
-        if cloth_inv_mass[idx[k]] > 0.0:
-            sums.count[idx[k]] = CROSSED
-    sums.crossed[0] = 1
 
 
 @wp.func
@@ -246,9 +234,9 @@ def solve_cloth_contacts(
     sides: ClothSides,
     sums: ClothContactSums,
 ):
-    """One pass over the contacts at the end positions, on the start side, counted (``count_only`` = COUNT),
-    corrected (CORRECT) or, for the failsafe, the pairs that ended crossed marked (MARK): the vertex-triangle contacts
-    of the vertices ``rows[:vertex_rows]``, then the edge-edge contacts of the edges in the rows after them. A vertex
+    """One pass over the contacts at the end positions, on the start side, counted (``count_only`` = COUNT) or
+    corrected (CORRECT): the vertex-triangle contacts of the vertices ``rows[:vertex_rows]``, then the edge-edge
+    contacts of the edges in the rows after them. A vertex
     caught on the wrong side of a cloth (``sides``, ``collision.untangle``) is pushed to its side of that cloth's
     triangles instead, and its other pairs with that cloth are left alone. A scatter into shared vertices: never
     split."""
@@ -289,12 +277,6 @@ def solve_cloth_contacts(
             if depth <= 0.0:
                 continue
             idx = wp.vec4i(i, v[0], v[1], v[2])
-            if count_only == MARK:
-                # through the triangle: on the other side of its plane than at the start, over the triangle (for a
-                # caught vertex: from its side to the other)
-                if wp.dot(p1 - a1, n) < 0.0 and start * side > 0.0:
-                    mark_crossed(idx, cloth_inv_mass, sums)
-                continue
             w = wp.vec3(wp.max(w[0], 0.0), wp.max(w[1], 0.0), wp.max(w[2], 0.0))
             w = w / (w[0] + w[1] + w[2])
             # the vertex against its projection on the triangle: weight +1 on it, -b_k on the triangle's vertices
@@ -318,12 +300,6 @@ def solve_cloth_contacts(
         r1 = wp.lerp(cloth_x1[idx[0]], cloth_x1[idx[1]], st[0]) - wp.lerp(cloth_x1[idx[2]], cloth_x1[idx[3]], st[1])
         n = r0 / d0
         d1 = wp.dot(r1, n)
-        if count_only == MARK:
-            # through each other: the closest points inside both edges, their order along n0 reversed
-            inside = st[0] > 0.0 and st[0] < 1.0 and st[1] > 0.0 and st[1] < 1.0
-            if d1 < 0.0 and inside:
-                mark_crossed(idx, cloth_inv_mass, sums)
-            continue
         if d1 > 0.0:
             n = wp.normalize(r1)
             d1 = wp.length(r1)
@@ -335,25 +311,6 @@ def solve_cloth_contacts(
         signed = wp.vec4(1.0 - st[0], st[0], -(1.0 - st[1]), -st[1])
         mu = 0.5 * (features.friction[idx[0]] + features.friction[idx[2]])
         apply_pair_contact(count_only, idx, signed, depth, n, mu, cloth_x0, cloth_x1, cloth_inv_mass, sums)
-
-
-@wp.kernel
-def apply_crossing_restore(
-    index_offset: int,
-    cloth_x0: wp.array(dtype=wp.vec3),
-    sums: ClothContactSums,
-    cloth_x1: wp.array(dtype=wp.vec3),
-    cloth_v1: wp.array(dtype=wp.vec3),
-):
-    """The failsafe: a vertex of a pair that ended crossed goes back to its start position, uncrossed, at rest
-    relative to it (v1 = 0), and is counted in ``sums.restored``."""
-    i = wp.tid() + index_offset
-    if sums.count[i] != CROSSED:
-        return
-    sums.count[i] = 0
-    cloth_x1[i] = cloth_x0[i]
-    cloth_v1[i] = wp.vec3(0.0)
-    sums.restored[i] = sums.restored[i] + 1
 
 
 @wp.kernel
@@ -410,6 +367,7 @@ def compute_moved_bounds(cloth_x0: wp.array(dtype=wp.vec3), lists: ClothCandidat
 # a few nanoseconds a row: a thread hand-off costs more than it saves below LIGHT_SPLIT_ROWS
 row_kernel(apply_cloth_collision_correction, min_split_rows=LIGHT_SPLIT_ROWS)
 row_kernel(apply_crossing_restore, min_split_rows=LIGHT_SPLIT_ROWS)
+row_kernel(compute_new_crossings, min_split_rows=LIGHT_SPLIT_ROWS)
 
 
 class ClothCollision:
@@ -472,10 +430,11 @@ class ClothCollision:
         self.edge_candidate_edge = wp.zeros(self.edge_count * EDGE_SLOTS, dtype=int, device=d)
         self.contact_count = wp.zeros(nv, dtype=int, device=d)
         self.correction = wp.zeros(nv, dtype=wp.vec3, device=d)
+        self.sums = fill_struct(ClothContactSums, count=self.contact_count, correction=self.correction)
         self.crossed = wp.zeros(1, dtype=int, device=d)
         self.restored = wp.zeros(nv, dtype=int, device=d)
         """Each vertex's restores by the failsafe since the run last zeroed them, shape (vertices,)."""
-        self.sums = fill_struct(ClothContactSums, self, count=self.contact_count)
+        self.restore = fill_struct(ClothRestore, self, mark=wp.zeros(nv, dtype=int, device=d))
         self.skin = SKIN
         self.half_skin = 0.5 * SKIN
         # two vertices far apart in different directions: the lists are found at the first step
@@ -510,7 +469,7 @@ class ClothCollision:
         (``ColliderPhases.solve_cloth``, hard, with friction), then sweeps the cloth pairs, whose corrections push a
         sheet pressed onto a collider and the sheet on it apart; the pairs come last, so a pair that cannot reach
         its thickness in the step leaves a vertex a little inside the collider's thickness, never a crossing. Last,
-        the failsafe (step 7) puts back at its start every vertex of a pair that still ended crossed."""
+        the failsafe (step 7) puts back at its start every vertex of an edge and a triangle newly through each other."""
         # pairs near each other move alike: a move common to all vertices (c) changes no distance, so the lists hold
         # while every vertex's move less c stays within half its skin; no pair has then closed by its whole skin
         if self.on_host:  # views of the arrays: no launch
@@ -548,23 +507,27 @@ class ClothCollision:
                     command.launch()
         self._restore_crossed(state_in, state_out)
 
+    def candidate_slots(self) -> list:
+        """(candidate counts, slots) of the vertices' and the edges' lists: a count above its slots dropped pairs."""
+        return [(self.vertex_candidate_count, VERTEX_SLOTS), (self.edge_candidate_count, EDGE_SLOTS)]
+
     def _launch_pass(self, s, t, mode: int):
         self.ctx.launcher.launch_whole(
             solve_cloth_contacts, sum(self.row_count), inputs=self._contact_inputs(s, t, mode), outputs=[]
         )
 
     def _restore_crossed(self, s, t):
-        """The failsafe: mark the pairs that ended crossed and put their vertices back at the start, until none is
-        (on CPU, at most ``RESTORE_ROUNDS``: a restored vertex can cross a pair that moved) or for two rounds (CUDA,
-        without a host read)."""
+        """The failsafe (``collision.cloth_failsafe``): put back the vertices of every edge newly through a triangle,
+        until none is (on CPU, at most ``RESTORE_ROUNDS``) or for ``DEVICE_ROUNDS`` (CUDA, without a host read)."""
         launcher, nv = self.ctx.launcher, self.ctx.model.cloth_vertex_count
-        for _ in range(RESTORE_ROUNDS if self.on_host else 2):
+        inputs = [s.cloth_x, t.cloth_x, self.ctx.cloth_inv_mass, self.features, self.lists, self.sides, self.restore]
+        for _ in range(RESTORE_ROUNDS if self.on_host else DEVICE_ROUNDS):
             self.crossed.zero_()
-            self._launch_pass(s, t, MARK)
+            launcher.launch_rows(compute_new_crossings, self.edge_count, inputs=inputs, outputs=[])
             if self.on_host and self._crossed_host[0] == 0:
                 return
             launcher.launch_rows(
-                apply_crossing_restore, nv, inputs=[s.cloth_x, self.sums, t.cloth_x, t.cloth_v], outputs=[]
+                apply_crossing_restore, nv, inputs=[s.cloth_x, self.restore, t.cloth_x, t.cloth_v], outputs=[]
             )
 
     def _find_candidates(self, s):

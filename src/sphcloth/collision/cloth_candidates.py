@@ -28,10 +28,12 @@ REACH = 1.0 + 2.0 * STEP_LIMIT
 SKIN = 0.5
 """The skin of the candidate lists, as a fraction of the pair's thickness: they are found again after a vertex has moved
 half of its own. A wider skin searches less often but fills more slots (tests/test_cloth_candidates.py)."""
-VERTEX_SLOTS = 24
-"""Candidate triangles kept per vertex."""
-EDGE_SLOTS = 32
-"""Candidate edges kept per edge."""
+VERTEX_SLOTS = 64
+"""Candidate triangles kept per vertex: three sheets pressed together within their thickness give a vertex up to about
+40 triangles within reach, each sheet a dozen or more; a pair that finds no slot is not tested (counted at each
+frame's end in stats as ``cloth_candidates_dropped``)."""
+EDGE_SLOTS = 128
+"""Candidate edges kept per edge (up to about 90 between three sheets pressed together)."""
 
 
 @wp.func
