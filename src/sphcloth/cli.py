@@ -184,7 +184,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument(
         "--cloth-collision",
         action="store_true",
-        help="cloth against itself and other cloth on in every scene (the self_collision phase; off otherwise, as in "
+        help="cloth against itself and other cloth on in every scene (in the cloth_contacts phase; off otherwise, as in "
         "Table 1, though the scenes' default is on)",
     )
     bench.add_argument(
