@@ -67,9 +67,9 @@ def test_lists_kept_over_steps_hold_every_due_pair():
     find = col._find_candidates
     col._find_candidates = lambda s: (builds.append(1), find(s))
 
-    def checked_full(s, t):
+    def checked_full(s, t, colliders=None):
         builds_before = len(builds)
-        solve(s, t)
+        solve(s, t, colliders)
         seen["steps"] += 1
         if seen["steps"] < 600 or seen["steps"] % 5:
             return  # every fifth step once the layers near (brute force costs more than the step)
