@@ -11,7 +11,7 @@ from leak_check import run_cli_checked
 
 from sphcloth import ClothSheet, ModelBuilder, Run, SceneError, Simulator, parse_scene
 from sphcloth.core.fluid_params import FluidParams
-from sphcloth.fluid.dfsph_boundary import box_density, box_gradient
+from sphcloth.fluid.dfsph_boundary import DFSPHBoundary, box_density, box_gradient
 from sphcloth.fluid.emitter import emitter_previous_time, emitter_releases, emitter_time
 from sphcloth.sph_kernels import cubic_spline_gradient_np, cubic_spline_np
 from sphcloth.wall_tables import (
@@ -92,19 +92,14 @@ def test_adaptive_step_lands_on_frame_times_and_keeps_the_fluid_incompressible()
 @wp.kernel
 def eval_box_boundary(
     p: FluidParams,
+    boundary: DFSPHBoundary,
     x: wp.array(dtype=wp.vec3),
-    density_table: wp.array(dtype=float),
-    gradient_table: wp.array(dtype=float),
-    edge_density_table: wp.array2d(dtype=float),
-    edge_gradient_table: wp.array2d(dtype=float),
-    corner_table: wp.array4d(dtype=float),
-    corner_inv_step: float,
     rho: wp.array(dtype=float),
     gradient: wp.array(dtype=wp.vec3),
 ):
     i = wp.tid()
-    rho[i] = box_density(p, x[i], density_table, edge_density_table, corner_table, corner_inv_step)
-    gradient[i] = box_gradient(p, x[i], gradient_table, edge_gradient_table, corner_table, corner_inv_step)
+    rho[i] = box_density(p, boundary, x[i])
+    gradient[i] = box_gradient(p, boundary, x[i])
 
 
 def test_box_boundary_sums_match_the_virtual_lattice():
@@ -115,17 +110,15 @@ def test_box_boundary_sums_match_the_virtual_lattice():
     # the wall's gradient at contact; the bounds leave a margin over those.
     run = Run(parse_scene(dfsph_scene(viscosity=0.001)), device="cpu")
     m, sim = run.model, run.sim
-    b = sim.fluid_solver.boundary
     s, h, mass = m.fluid_spacing, m.fluid_smoothing_length, m.fluid_particle_mass
     n = int(sim.state_0.fluid_active_count.numpy()[0])
     x = sim.state_0.fluid_x.numpy()[:n].astype(np.float64)
     x = x[x[:, 2] < 0.1][::3]
     rho, grad = (wp.zeros(len(x), dtype=t, device="cpu") for t in (float, wp.vec3))
-    tables = [m.wall_density_table, m.wall_gradient_table, m.wall_edge_density_table, m.wall_edge_gradient_table]
     wp.launch(
         eval_box_boundary,
         len(x),
-        inputs=[sim.params, wp.array(x, dtype=wp.vec3, device="cpu"), *tables, b.corner, b.corner_inv_step],
+        inputs=[sim.params, sim.fluid_solver.fluid_boundary, wp.array(x, dtype=wp.vec3, device="cpu")],
         outputs=[rho, grad],
         device="cpu",
     )

@@ -1,4 +1,4 @@
-"""Wet cloth under DFSPH (fluid/dfsph.py with coupling/wetting.py): particles of masses of their own in the density,
+"""Wet cloth under DFSPH (fluid/dfsph.py with coupling/wetting/): particles of masses of their own in the density,
 the DFSPH factor and the pressure, the cloth's reaction by each particle's mass, and the wetting phase at the adaptive
 step, from the command line as users run it."""
 

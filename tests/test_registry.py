@@ -43,13 +43,25 @@ def minimal_scene(**overrides) -> dict:
     return data
 
 
+BUILT_FROM = {
+    "cloth_solver",
+    "cloth_sheets",
+    "wet",
+    "colliders",
+    "collider_meshes",
+    "emitter_disc_offsets",
+    "wall_tables",
+}
+"""Attributes compared by their type alone: objects and structs built from arrays that are compared on their own."""
+
+
 def model_values(m: Model) -> dict:
     """Every declared attribute of ``m`` as something ``==`` can compare: arrays as numpy, objects by their fields."""
     out = {}
     for key, value in vars(m).items():
         if isinstance(value, wp.array):
             value = value.numpy()
-        elif key in ("cloth_solver", "cloth_sheets", "wet", "colliders", "collider_meshes", "emitter_disc_offsets"):
+        elif key in BUILT_FROM:
             value = type(value).__name__ if value is not None else None  # built from the compared arrays
         out[key] = value
     return out

@@ -1,4 +1,4 @@
-"""Wet cloth (``coupling/wetting.py``): water conserved, saturation, wicking against the diffusion equation, the load
+"""Wet cloth (``coupling/wetting/``): water conserved, saturation, wicking against the diffusion equation, the load
 a wet sheet carries, drips born outside the cloth, and a waterproof cloth unchanged."""
 
 import json

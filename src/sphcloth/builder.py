@@ -19,6 +19,8 @@ from .cloth.sheet import BuiltSheet, ClothSheet, build_sheet
 from .cloth.solver import ClothSolverModel, spec_of
 from .collision.cloth import default_thickness
 from .collision.shapes import Collider, build_collider
+from .core.structs import fill_struct
+from .core.walls import WallTables
 from .coupling.wetting import build_wet_model
 from .model import Emitter, Model, ModelError
 from .scene_schema import FluidConfig, SimulationConfig
@@ -248,6 +250,7 @@ class ModelBuilder:
         m.wall_gradient_table = wp.array(grad_wall, dtype=float, device=device)
         m.wall_edge_density_table = wp.array(rho_edge, dtype=float, device=device)
         m.wall_edge_gradient_table = wp.array(grad_edge, dtype=float, device=device)
+        m.wall_tables = fill_struct(WallTables, m, "wall")
 
         rng = np.random.default_rng(self.seed)
         initial = np.concatenate(self.fluid_points) if self.fluid_points else np.zeros((0, 3))

@@ -135,6 +135,8 @@ class Model:
         """DFSPH: density near an edge of two walls [kg/m^3], shape (TABLE_SIZE, TABLE_SIZE), float32."""
         self.wall_edge_gradient_table: wp.array | None = None
         """DFSPH: density gradient near an edge of two walls [kg/m^4], shape (TABLE_SIZE, TABLE_SIZE), float32."""
+        self.wall_tables = None
+        """The six tables above as kernels take them (``core.walls.WallTables``)."""
 
         # -- colliders (``collision``) --
         self.collider_count: int = 0

@@ -31,15 +31,8 @@ from .core.fluid_params import FluidParams
 from .coupling.contact import eval_fluid_cloth_forces
 from .coupling.exact import compute_closest_cloth_point, compute_fluid_cloth_crossing
 from .coupling.harada2007 import compute_closest_triangle, compute_cloth_centroids
-from .coupling.wetting import (
-    Wetting,
-    apply_absorbed_momentum,
-    apply_mass_order,
-    apply_wicking,
-    compute_absorption_factor,
-    compute_wet_inverse_mass,
-    compute_wicking_limit,
-)
+from .coupling.wetting import KERNEL_MODULES as WETTING_KERNEL_MODULES
+from .coupling.wetting import Wetting
 from .fluid.emitter import apply_emitter, apply_emitter_count, apply_step_count
 from .fluid.wcsph import (
     apply_cell_order,
@@ -65,8 +58,6 @@ for _kernel in (
     eval_cloth_bending_force,
     solve_cloth_tethers,
     solve_cloth_colliders,
-    compute_wicking_limit,
-    apply_wicking,
 ):
     row_kernel(_kernel)
 # a cloth colour holds a few hundred to a few thousand constraints: split only when large
@@ -79,10 +70,6 @@ for _kernel in (
     compute_cloth_centroids,
     compute_cloth_displacement,
     apply_cloth_displacement,
-    apply_mass_order,
-    compute_absorption_factor,
-    apply_absorbed_momentum,
-    compute_wet_inverse_mass,
 ):
     row_kernel(_kernel, min_split_rows=LIGHT_SPLIT_ROWS)
 
@@ -95,7 +82,7 @@ KERNEL_MODULES = (
     "sphcloth.cloth.xpbd",
     "sphcloth.collision.cloth",
     "sphcloth.collision.colliders",
-    "sphcloth.coupling.wetting",
+    *WETTING_KERNEL_MODULES,
 )
 """The modules whose kernels every step may launch; the fluid solver and the coupling name their own
 (``kernel_modules`` of their contracts)."""

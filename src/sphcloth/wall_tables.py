@@ -36,9 +36,10 @@ def lattice_kernel_sum(spacing: float, h: float, kernel=poly6_np) -> float:
     return float(kernel(np.sqrt(gx**2 + gy**2 + gz**2), h).sum())
 
 
-def compute_wall_tables(spacing: float, h: float, particle_mass: float, rest_density: float, kernel=poly6_np):
-    """Return (distances [m], rho_wall [kg/m^3], visc_wall [1/m^2], press_wall [kg/m^4]), each (TABLE_SIZE,); the
-    density with ``kernel`` (poly6 unless a numpy kernel of (r, h) is given)."""
+def wall_lattice(spacing: float, h: float):
+    """What every plane table sums over: the ``TABLE_SIZE`` distances [m] in [0, h] it is sampled at, the virtual
+    particles [m] of a wall at z = 0 (layers at depths 0, s, 2s, ... behind it, reaching h laterally), shape (n, 3),
+    and the lateral offsets [m] of the fluid particle against that lattice that the table averages over."""
     distances = np.linspace(0.0, h, TABLE_SIZE)
     k = int(np.ceil(h / spacing)) + 1
     lateral = np.arange(-k, k + 1) * spacing
@@ -46,6 +47,13 @@ def compute_wall_tables(spacing: float, h: float, particle_mass: float, rest_den
     gx, gy, gz = np.meshgrid(lateral, lateral, depth, indexing="ij")
     wall = np.stack([gx.ravel(), gy.ravel(), gz.ravel()], axis=1)
     offsets = (np.arange(4) + 0.5) / 4.0 * spacing
+    return distances, wall, offsets
+
+
+def compute_wall_tables(spacing: float, h: float, particle_mass: float, rest_density: float, kernel=poly6_np):
+    """Return (distances [m], rho_wall [kg/m^3], visc_wall [1/m^2], press_wall [kg/m^4]), each (TABLE_SIZE,); the
+    density with ``kernel`` (poly6 unless a numpy kernel of (r, h) is given)."""
+    distances, wall, offsets = wall_lattice(spacing, h)
     density = np.zeros(TABLE_SIZE)
     viscosity = np.zeros(TABLE_SIZE)
     for ox in offsets:
@@ -72,13 +80,7 @@ def compute_wall_gradient_table(
     the fluid), so the wall pushes back along n. Consistent with that solver's fluid-fluid gradient, where
     ``press_wall`` is the derivative of the poly6 density.
     """
-    distances = np.linspace(0.0, h, TABLE_SIZE)
-    k = int(np.ceil(h / spacing)) + 1
-    lateral = np.arange(-k, k + 1) * spacing
-    depth = -np.arange(0, k + 1) * spacing
-    gx, gy, gz = np.meshgrid(lateral, lateral, depth, indexing="ij")
-    wall = np.stack([gx.ravel(), gy.ravel(), gz.ravel()], axis=1)
-    offsets = (np.arange(4) + 0.5) / 4.0 * spacing
+    distances, wall, offsets = wall_lattice(spacing, h)
     table = np.zeros(TABLE_SIZE)
     for ox in offsets:
         for oy in offsets:

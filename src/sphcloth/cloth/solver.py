@@ -18,6 +18,7 @@ import numpy as np
 import warp as wp
 
 from .. import registry
+from ..core.structs import fill_struct
 from .bending import (
     ROWS_PER_ELEMENT,
     BendingConstraints,
@@ -198,16 +199,6 @@ class ClothSolverModel:
             and self.iterations > 0
             or (self.strain_count > 0 and self.strain_iterations > 0)
         )
-
-
-def fill_struct(cls, source=None, prefix: str = "", **fields):
-    """A ``cls`` (a ``wp.struct``) whose fields are ``fields`` and otherwise ``source``'s attributes
-    ``<prefix>_<field>`` (``<field>`` without a prefix)."""
-    out = cls()
-    for name in cls.vars:
-        attribute = f"{prefix}_{name}" if prefix else name
-        setattr(out, name, fields[name] if name in fields else getattr(source, attribute))
-    return out
 
 
 class ClothSolver:

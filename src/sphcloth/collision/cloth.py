@@ -56,7 +56,8 @@ import numpy as np
 import warp as wp
 
 from ..cloth.mass_spring import clamp_to_box
-from ..cloth.solver import fill_struct, triangle_edges
+from ..cloth.solver import triangle_edges
+from ..core.structs import fill_struct
 from ..parallel import LIGHT_SPLIT_ROWS, row_kernel
 from .cloth_candidates import (
     EDGE_SLOTS,

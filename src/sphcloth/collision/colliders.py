@@ -34,9 +34,9 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from ..cloth.solver import fill_struct
 from ..core.fluid_params import FluidParams
-from ..core.walls import tait_pressure, wall_penalty
+from ..core.structs import fill_struct
+from ..core.walls import WallTables, tait_pressure, wall_penalty
 from ..wall_tables import lookup_wall_table
 from .shapes import BuiltCollider
 
@@ -160,13 +160,11 @@ def eval_collider_distance(c: ColliderParams, time: float, x: wp.vec3, reach: fl
 @wp.struct
 class ColliderSet:
     """The colliders (``params``), the step counter their poses follow (``step_index``) and the wall tables by
-    distance through which the fluid sees them (eq. 7-9, ``wall_tables``): density, viscosity and pressure."""
+    distance through which the fluid sees them (eq. 7-9: density, viscosity and pressure)."""
 
     params: wp.array(dtype=ColliderParams)
     step_index: wp.array(dtype=int)
-    density_table: wp.array(dtype=float)
-    viscosity_table: wp.array(dtype=float)
-    pressure_table: wp.array(dtype=float)
+    walls: WallTables
 
 
 @wp.struct
@@ -234,10 +232,10 @@ def compute_collider_density(index_offset: int, p: FluidParams, colliders: Colli
         if d < p.h:
             near = 1
             relative_v = collider_surface_velocity(c, time, x) - v
-            rho += lookup_wall_table(colliders.density_table, d, p.wall_table_inv_step)
+            rho += lookup_wall_table(colliders.walls.density_table, d, p.wall_table_inv_step)
             penalty += wall_penalty(p, d, n, wp.dot(relative_v, n))
-            viscous += lookup_wall_table(colliders.viscosity_table, d, p.wall_table_inv_step) * relative_v
-            pressure_direction += lookup_wall_table(colliders.pressure_table, d, p.wall_table_inv_step) * n
+            viscous += lookup_wall_table(colliders.walls.viscosity_table, d, p.wall_table_inv_step) * relative_v
+            pressure_direction += lookup_wall_table(colliders.walls.pressure_table, d, p.wall_table_inv_step) * n
     if near == 0:
         return
     pressure = tait_pressure(p, rho)
@@ -383,7 +381,7 @@ class Colliders:
         """The colliders' eq. 7-8 and wall pressure on each particle [m/s^2], shape (capacity,), vec3."""
         # one step counter, shared by the states
         self.colliders = fill_struct(
-            ColliderSet, m, "wall", params=m.collider_params, step_index=ctx.states[0].step_index
+            ColliderSet, params=m.collider_params, step_index=ctx.states[0].step_index, walls=m.wall_tables
         )
         self._views = {}
 

@@ -13,6 +13,22 @@ import warp as wp
 from ..wall_tables import lookup_wall_table
 from .fluid_params import FluidParams
 
+
+@wp.struct
+class WallTables:
+    """The model's wall tables by distance (``wall_tables``, ``Model.wall_*_table``), read at
+    ``FluidParams.wall_table_inv_step`` entries per metre: a plane's eq. 9 density [kg/m^3], eq. 8 viscosity weight
+    [1/m^2], pressure-gradient weight [1/m] and (DFSPH; placeholders else) density gradient [kg/m^4], and where two
+    planes meet their overlap's density and gradient, by the two distances."""
+
+    density_table: wp.array(dtype=float)
+    viscosity_table: wp.array(dtype=float)
+    pressure_table: wp.array(dtype=float)
+    gradient_table: wp.array(dtype=float)
+    edge_density_table: wp.array2d(dtype=float)
+    edge_gradient_table: wp.array2d(dtype=float)
+
+
 BOUNDARY_PRESSURE = wp.constant(1.0)
 """How many times the particle's own stiffness the boundary's virtual particles act with under DFSPH: a_i gets -k_i
 sum_b Psi_b grad W_ib once (Akinci et al. 2012's pressure mirroring in DFSPH's symmetric form, as SPlisHSPlasH applies
@@ -30,12 +46,12 @@ def tait_pressure(p: FluidParams, rho: float):
 
 
 @wp.func
-def box_wall_density(p: FluidParams, x: wp.vec3, table: wp.array(dtype=float)):
+def box_wall_density(p: FluidParams, walls: WallTables, x: wp.vec3):
     """Eq. 9 summed over the six box walls [kg/m^3] at x [m]."""
     rho = float(0.0)
     for k in range(3):
-        rho += lookup_wall_table(table, x[k] - p.domain_lower[k], p.wall_table_inv_step)
-        rho += lookup_wall_table(table, p.domain_upper[k] - x[k], p.wall_table_inv_step)
+        rho += lookup_wall_table(walls.density_table, x[k] - p.domain_lower[k], p.wall_table_inv_step)
+        rho += lookup_wall_table(walls.density_table, p.domain_upper[k] - x[k], p.wall_table_inv_step)
     return rho
 
 
@@ -74,6 +90,7 @@ def wall_pressure(
 @wp.func
 def eval_wall_contact_acceleration(
     p: FluidParams,
+    walls: WallTables,
     d: float,
     n: wp.vec3,
     relative_v: wp.vec3,
@@ -81,8 +98,6 @@ def eval_wall_contact_acceleration(
     particle_mass: float,
     rho: float,
     pressure: float,
-    visc_table: wp.array(dtype=float),
-    press_table: wp.array(dtype=float),
 ):
     """A particle's acceleration [m/s^2] from a moving wall (a cloth's contact point) at distance d [m] along the unit
     normal n: eq. 7's penalty with the pair's ``reduced_mass`` [kg] on the particle of ``particle_mass`` [kg], eq. 8
@@ -90,21 +105,13 @@ def eval_wall_contact_acceleration(
     spacing the particle is in contact, which eq. 7 resolves: the wall pressure is read at the spacing, as the sheet's
     wall density is (``fluid.wcsph.compute_fluid_density``)."""
     f = reduced_mass * wall_penalty(p, d, n, wp.dot(relative_v, n))
-    a = wall_viscosity(p, d, relative_v, rho, visc_table)
-    a += wall_pressure(p, wp.max(d, p.spacing), n, rho, pressure, press_table)
+    a = wall_viscosity(p, d, relative_v, rho, walls.viscosity_table)
+    a += wall_pressure(p, wp.max(d, p.spacing), n, rho, pressure, walls.pressure_table)
     return f / particle_mass + a
 
 
 @wp.func
-def box_wall_acceleration(
-    p: FluidParams,
-    x: wp.vec3,
-    v: wp.vec3,
-    rho: float,
-    pressure: float,
-    visc_table: wp.array(dtype=float),
-    press_table: wp.array(dtype=float),
-):
+def box_wall_acceleration(p: FluidParams, walls: WallTables, x: wp.vec3, v: wp.vec3, rho: float, pressure: float):
     """The six box walls' eq. 7 penalty, eq. 8 viscosity and wall pressure on a particle at x [m] moving at v [m/s]
     with density rho [kg/m^3] and pressure [Pa], per unit mass [m/s^2]."""
     a = wp.vec3(0.0)
@@ -113,10 +120,10 @@ def box_wall_acceleration(
         n[k] = 1.0
         d_lo = x[k] - p.domain_lower[k]
         if d_lo < p.h:
-            a += wall_penalty(p, d_lo, n, -v[k]) + wall_viscosity(p, d_lo, -v, rho, visc_table)
-            a += wall_pressure(p, d_lo, n, rho, pressure, press_table)
+            a += wall_penalty(p, d_lo, n, -v[k]) + wall_viscosity(p, d_lo, -v, rho, walls.viscosity_table)
+            a += wall_pressure(p, d_lo, n, rho, pressure, walls.pressure_table)
         d_hi = p.domain_upper[k] - x[k]
         if d_hi < p.h:
-            a += wall_penalty(p, d_hi, -n, v[k]) + wall_viscosity(p, d_hi, -v, rho, visc_table)
-            a += wall_pressure(p, d_hi, -n, rho, pressure, press_table)
+            a += wall_penalty(p, d_hi, -n, v[k]) + wall_viscosity(p, d_hi, -v, rho, walls.viscosity_table)
+            a += wall_pressure(p, d_hi, -n, rho, pressure, walls.pressure_table)
     return a

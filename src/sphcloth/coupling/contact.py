@@ -36,7 +36,7 @@ from ..core.surface import (
     triangle_points,
     weighted,
 )
-from ..core.walls import eval_wall_contact_acceleration
+from ..core.walls import WallTables, eval_wall_contact_acceleration
 
 
 @wp.func
@@ -168,8 +168,7 @@ def eval_fluid_cloth_forces(
     cloth: ClothArrays,
     cloth_inv_mass: wp.array(dtype=float),
     cloth_contact_count: wp.array(dtype=int),
-    wall_viscosity_table: wp.array(dtype=float),
-    wall_pressure_table: wp.array(dtype=float),
+    walls: WallTables,
     fluid_acceleration: wp.array(dtype=wp.vec3),
 ):
     """Eq. 7-9 at the contact, written as the particle's acceleration [m/s^2] (the fluid forces add to it)."""
@@ -183,6 +182,7 @@ def eval_fluid_cloth_forces(
     reduced_mass = contact_reduced_mass(exact, mass, w, v, cloth_inv_mass, cloth_contact_count)
     fluid_acceleration[i] = eval_wall_contact_acceleration(
         p,
+        walls,
         fluid.cloth_distance[i],
         n,
         contact_point_velocity(exact, w, v, cloth.v) - fluid_v[i],
@@ -190,8 +190,6 @@ def eval_fluid_cloth_forces(
         mass,
         fluid_density[i],
         fluid_pressure[i],
-        wall_viscosity_table,
-        wall_pressure_table,
     )
 
 
@@ -276,8 +274,7 @@ def launch_contact_forces(ctx, arrays: ContactArrays, exact: int, state_in, stat
             cloth,
             ctx.cloth_inv_mass,
             ctx.cloth_contact_count,
-            m.wall_viscosity_table,
-            m.wall_pressure_table,
+            m.wall_tables,
         ],
         outputs=[ctx.fluid_acceleration],
     )

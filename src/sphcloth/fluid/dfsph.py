@@ -187,12 +187,7 @@ class DFSPHSolver:
         b.collider_density = self.fluid_collider_density
         b.collider_gradient = self.fluid_collider_gradient
         b.collider_flux = self.fluid_collider_flux
-        b.density_table = m.wall_density_table
-        b.gradient_table = m.wall_gradient_table
-        b.viscosity_table = m.wall_viscosity_table
-        b.pressure_table = m.wall_pressure_table
-        b.edge_density_table = m.wall_edge_density_table
-        b.edge_gradient_table = m.wall_edge_gradient_table
+        b.walls = m.wall_tables
         b.corner_table = self.boundary.corner
         b.corner_inv_step = self.boundary.corner_inv_step
         return b

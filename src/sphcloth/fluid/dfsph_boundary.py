@@ -30,7 +30,7 @@ from ..collision.colliders import (
 )
 from ..core.fluid_params import FluidParams
 from ..core.surface import FAR
-from ..core.walls import box_wall_density, wall_penalty
+from ..core.walls import WallTables, box_wall_density, wall_penalty
 from ..wall_tables import lookup_edge_table, lookup_wall_table
 
 CORNER_TABLE_SIZE = 24
@@ -61,14 +61,8 @@ class DFSPHBoundary:
     """The colliders' sum_b Psi_b grad W_ib [kg/m^4]."""
     collider_flux: wp.array(dtype=float)
     """The colliders' B . v_b [kg/(m^3 s)], with each one's surface velocity."""
-    density_table: wp.array(dtype=float)
-    gradient_table: wp.array(dtype=float)
-    viscosity_table: wp.array(dtype=float)
-    pressure_table: wp.array(dtype=float)
-    """A plane wall's density, gradient, viscosity and pressure tables by distance (``wall_tables``)."""
-    edge_density_table: wp.array2d(dtype=float)
-    edge_gradient_table: wp.array2d(dtype=float)
-    """An edge's overlap of its two planes (``wall_tables.compute_edge_tables``)."""
+    walls: WallTables
+    """A plane wall's tables by distance, and an edge's overlap of its two planes (``wall_tables``)."""
     corner_table: wp.array4d(dtype=float)
     corner_inv_step: float
     """A corner's octant (``compute_corner_tables``) and its samples per metre [1/m]."""
@@ -150,49 +144,37 @@ def corner_distances(p: FluidParams, x: wp.vec3):
 
 
 @wp.func
-def box_density(
-    p: FluidParams,
-    x: wp.vec3,
-    density_table: wp.array(dtype=float),
-    edge_density_table: wp.array2d(dtype=float),
-    corner_table: wp.array4d(dtype=float),
-    corner_inv_step: float,
-):
+def box_density(p: FluidParams, boundary: DFSPHBoundary, x: wp.vec3):
     """The box walls' density [kg/m^3]: the six planes (eq. 9), less each edge's overlap, plus the corner's octant."""
-    rho = box_wall_density(p, x, density_table)
+    rho = box_wall_density(p, boundary.walls, x)
     d, s = corner_distances(p, x)
     for a in range(3):
         for b in range(a + 1, 3):
-            rho -= lookup_edge_table(edge_density_table, d[a], d[b], p.wall_table_inv_step)
-    rho += lookup_corner_table(corner_table, 0, d[0], d[1], d[2], corner_inv_step)
+            rho -= lookup_edge_table(boundary.walls.edge_density_table, d[a], d[b], p.wall_table_inv_step)
+    rho += lookup_corner_table(boundary.corner_table, 0, d[0], d[1], d[2], boundary.corner_inv_step)
     return rho
 
 
 @wp.func
-def box_gradient(
-    p: FluidParams,
-    x: wp.vec3,
-    gradient_table: wp.array(dtype=float),
-    edge_gradient_table: wp.array2d(dtype=float),
-    corner_table: wp.array4d(dtype=float),
-    corner_inv_step: float,
-):
+def box_gradient(p: FluidParams, boundary: DFSPHBoundary, x: wp.vec3):
     """sum_b Psi_b grad W_ib over the box walls [kg/m^4]: -grad_wall(d) n per wall, n towards x, each edge's overlap
     taken back once (``wall_tables.compute_edge_tables``) and each corner's octant added. The positions do not move
     within a step's solves, so ``fluid.dfsph`` sums it once a step (``compute_dfsph_density``)."""
+    walls = boundary.walls
     g = wp.vec3(0.0)
     for k in range(3):
-        g[k] = lookup_wall_table(gradient_table, p.domain_upper[k] - x[k], p.wall_table_inv_step) - lookup_wall_table(
-            gradient_table, x[k] - p.domain_lower[k], p.wall_table_inv_step
-        )
+        g[k] = lookup_wall_table(
+            walls.gradient_table, p.domain_upper[k] - x[k], p.wall_table_inv_step
+        ) - lookup_wall_table(walls.gradient_table, x[k] - p.domain_lower[k], p.wall_table_inv_step)
     d, s = corner_distances(p, x)
     for a in range(3):
         for b in range(a + 1, 3):
-            g[a] = g[a] + s[a] * lookup_edge_table(edge_gradient_table, d[a], d[b], p.wall_table_inv_step)
-            g[b] = g[b] + s[b] * lookup_edge_table(edge_gradient_table, d[b], d[a], p.wall_table_inv_step)
-    g[0] = g[0] - s[0] * lookup_corner_table(corner_table, 1, d[0], d[1], d[2], corner_inv_step)
-    g[1] = g[1] - s[1] * lookup_corner_table(corner_table, 1, d[1], d[0], d[2], corner_inv_step)
-    g[2] = g[2] - s[2] * lookup_corner_table(corner_table, 1, d[2], d[0], d[1], corner_inv_step)
+            g[a] = g[a] + s[a] * lookup_edge_table(walls.edge_gradient_table, d[a], d[b], p.wall_table_inv_step)
+            g[b] = g[b] + s[b] * lookup_edge_table(walls.edge_gradient_table, d[b], d[a], p.wall_table_inv_step)
+    corner, corner_inv_step = boundary.corner_table, boundary.corner_inv_step
+    g[0] = g[0] - s[0] * lookup_corner_table(corner, 1, d[0], d[1], d[2], corner_inv_step)
+    g[1] = g[1] - s[1] * lookup_corner_table(corner, 1, d[1], d[0], d[2], corner_inv_step)
+    g[2] = g[2] - s[2] * lookup_corner_table(corner, 1, d[2], d[0], d[1], corner_inv_step)
     return g
 
 
@@ -202,7 +184,7 @@ def add_cloth_gradient(p: FluidParams, b: DFSPHBoundary, i: int, g: wp.vec3):
     particle), where the cloth is within reach (the cloth's arrays may else be stubs)."""
     d = b.cloth_distance[i]
     if d < FAR:
-        return g - lookup_wall_table(b.gradient_table, d, p.wall_table_inv_step) * b.cloth_normal[i]
+        return g - lookup_wall_table(b.walls.gradient_table, d, p.wall_table_inv_step) * b.cloth_normal[i]
     return g
 
 
@@ -215,7 +197,7 @@ def add_boundary_density_change(p: FluidParams, b: DFSPHBoundary, i: int, v: wp.
     total = change + wp.dot(v, b.wall_gradient[i])
     d = b.cloth_distance[i]
     if d < FAR:
-        cloth = -lookup_wall_table(b.gradient_table, d, p.wall_table_inv_step) * b.cloth_normal[i]
+        cloth = -lookup_wall_table(b.walls.gradient_table, d, p.wall_table_inv_step) * b.cloth_normal[i]
         total += wp.dot(v - b.cloth_velocity[i], cloth)
     if b.has_colliders != 0:
         total += wp.dot(v, b.collider_gradient[i]) - b.collider_flux[i]
@@ -253,13 +235,13 @@ def compute_fluid_collider_boundary(
             d, n = eval_collider_distance(c, time, x, p.h)
             if d < p.h:
                 surface_v = collider_surface_velocity(c, time, x)
-                g = -lookup_wall_table(boundary.gradient_table, d, p.wall_table_inv_step) * n
-                rho += lookup_wall_table(boundary.density_table, d, p.wall_table_inv_step)
+                g = -lookup_wall_table(boundary.walls.gradient_table, d, p.wall_table_inv_step) * n
+                rho += lookup_wall_table(boundary.walls.density_table, d, p.wall_table_inv_step)
                 gradient += g
                 flux += wp.dot(surface_v, g)
                 relative_v = surface_v - v
                 acceleration += wall_penalty(p, d, n, wp.dot(relative_v, n))
-                viscous = lookup_wall_table(boundary.viscosity_table, d, p.wall_table_inv_step)
+                viscous = lookup_wall_table(boundary.walls.viscosity_table, d, p.wall_table_inv_step)
                 acceleration += (p.viscosity / p.rest_density * viscous) * relative_v
     boundary.collider_density[i] = rho
     boundary.collider_gradient[i] = gradient

@@ -138,13 +138,9 @@ def compute_dfsph_density(
                 count += 1
     fluid_neighbour_count[i] = count
     d_cloth = boundary.cloth_distance[i]
-    rho = p.particle_mass * kernel_sum + box_density(
-        p, xi, boundary.density_table, boundary.edge_density_table, boundary.corner_table, boundary.corner_inv_step
-    )
-    rho += lookup_wall_table(boundary.density_table, d_cloth, p.wall_table_inv_step)
-    walls = box_gradient(
-        p, xi, boundary.gradient_table, boundary.edge_gradient_table, boundary.corner_table, boundary.corner_inv_step
-    )
+    rho = p.particle_mass * kernel_sum + box_density(p, boundary, xi)
+    rho += lookup_wall_table(boundary.walls.density_table, d_cloth, p.wall_table_inv_step)
+    walls = box_gradient(p, boundary, xi)
     boundary.wall_gradient[i] = walls
     b_i = add_cloth_gradient(p, boundary, i, walls)
     a -= boundary_pressure_acceleration(k_i, b_i, boundary, i)
@@ -158,7 +154,7 @@ def compute_dfsph_density(
     mirrored = wp.dot(gradient_sum + BOUNDARY_PRESSURE * b_i, gradient_sum + b_i)
     denominator = wp.max(mirrored, 0.0) + gradient_square_sum
     if d_cloth < FAR:
-        cloth = lookup_wall_table(boundary.gradient_table, d_cloth, p.wall_table_inv_step)
+        cloth = lookup_wall_table(boundary.walls.gradient_table, d_cloth, p.wall_table_inv_step)
         denominator += share_i * p.particle_mass * BOUNDARY_PRESSURE * boundary.cloth_inv_mass[i] * cloth * cloth
     alpha = float(0.0)
     if denominator > 0.0:
@@ -392,7 +388,7 @@ def eval_dfsph_forces(
         )
         a_pressure -= (k_i + warm * fluid_stiffness[j]) * mass_gradient(p, share, fluid_neighbour_scale[base + s], r)
     a = p.particle_mass * ((p.viscosity / rho_i) * a_viscous) + p.gravity
-    a += box_wall_acceleration(p, xi, vi, rho_i, 0.0, boundary.viscosity_table, boundary.pressure_table)
+    a += box_wall_acceleration(p, boundary.walls, xi, vi, rho_i, 0.0)
     if add_coupling != 0:
         a += fluid_acceleration[i]
     fluid_acceleration[i] = a

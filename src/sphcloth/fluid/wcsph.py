@@ -22,7 +22,7 @@ import warp as wp
 
 from ..contracts import Stateless
 from ..core.fluid_params import FluidGrid, FluidParams, fluid_grid, fluid_neighbor_spans, neighbor_mass_share
-from ..core.walls import box_wall_acceleration, box_wall_density, tait_pressure
+from ..core.walls import WallTables, box_wall_acceleration, box_wall_density, tait_pressure
 from ..sph_kernels import poly6, spiky_gradient, viscosity_laplacian
 from ..wall_tables import lookup_wall_table
 
@@ -36,7 +36,7 @@ def compute_fluid_density(
     fluid_x: wp.array(dtype=wp.vec3),
     fluid_mass_share: wp.array(dtype=float),
     fluid_cloth_distance: wp.array(dtype=float),
-    wall_density_table: wp.array(dtype=float),
+    walls: WallTables,
     fluid_density: wp.array(dtype=float),
     fluid_pressure: wp.array(dtype=float),
 ):
@@ -51,7 +51,7 @@ def compute_fluid_density(
         for j in range(begin[k], end[k]):
             r = xi - fluid_x[j]
             kernel_sum += neighbor_mass_share(p, fluid_mass_share, j) * poly6(wp.dot(r, r), h2, p.poly6_coefficient)
-    rho = p.particle_mass * kernel_sum + box_wall_density(p, xi, wall_density_table)
+    rho = p.particle_mass * kernel_sum + box_wall_density(p, walls, xi)
     d_cloth = fluid_cloth_distance[i]
     # the sheet's wall table stands for the fluid beyond it, seen from the particle's kept side; one that has leaked
     # (d < 0) is in that fluid, whose particles it already sums, so the table is not read for it (it would double a
@@ -60,7 +60,7 @@ def compute_fluid_density(
     # layer's overlap would raise a particle a moving sheet presses close far above rho0, and Tait's pressure would
     # throw it off.
     if d_cloth >= 0.0:
-        rho += lookup_wall_table(wall_density_table, wp.max(d_cloth, p.spacing), p.wall_table_inv_step)
+        rho += lookup_wall_table(walls.density_table, wp.max(d_cloth, p.spacing), p.wall_table_inv_step)
     fluid_density[i] = rho
     fluid_pressure[i] = tait_pressure(p, rho)
 
@@ -77,8 +77,7 @@ def eval_fluid_forces(
     fluid_density: wp.array(dtype=float),
     fluid_pressure: wp.array(dtype=float),
     add_coupling: int,
-    wall_viscosity_table: wp.array(dtype=float),
-    wall_pressure_table: wp.array(dtype=float),
+    walls: WallTables,
     fluid_acceleration: wp.array(dtype=wp.vec3),
 ):
     """Writes each particle's acceleration [m/s^2]; with ``add_coupling`` it adds to the coupling's, already there.
@@ -108,7 +107,7 @@ def eval_fluid_forces(
             )
             a_viscous += (share * viscosity_laplacian(d, p.h, p.viscosity_coefficient) / rho_j) * (fluid_v[j] - vi)
     a = p.particle_mass * (a_pressure + (p.viscosity / rho_i) * a_viscous) + p.gravity
-    a += box_wall_acceleration(p, xi, vi, rho_i, fluid_pressure[i], wall_viscosity_table, wall_pressure_table)
+    a += box_wall_acceleration(p, walls, xi, vi, rho_i, fluid_pressure[i])
     if add_coupling != 0:
         a += fluid_acceleration[i]
     fluid_acceleration[i] = a
@@ -185,7 +184,7 @@ class WCSPHSolver(Stateless):
                 *self._neighbour_pass(state_out),
                 ctx.mass_shares(),
                 ctx.fluid_cloth_distance,
-                m.wall_density_table,
+                m.wall_tables,
             ],
             outputs=[ctx.fluid_density, ctx.fluid_pressure],
         )
@@ -205,8 +204,7 @@ class WCSPHSolver(Stateless):
                 ctx.fluid_density,
                 ctx.fluid_pressure,
                 int(m.cloth_tri_count > 0),
-                m.wall_viscosity_table,
-                m.wall_pressure_table,
+                m.wall_tables,
             ],
             outputs=[ctx.fluid_acceleration],
         )
