@@ -120,6 +120,22 @@ def triangle_normal(a: wp.vec3, b: wp.vec3, c: wp.vec3):
     return n / wp.length(n)
 
 
+DEGENERATE_NORMAL = wp.constant(1.0e-20)
+"""Length of (b - a) x (c - a) below which a triangle has no normal (``triangle_unit_normal``)."""
+
+
+@wp.func
+def triangle_unit_normal(a: wp.vec3, b: wp.vec3, c: wp.vec3):
+    """``triangle_normal``'s two steps, split to catch a degenerate triangle before the division (the same bits): the
+    unit normal of triangle abc and |(b - a) x (c - a)|; below ``DEGENERATE_NORMAL`` the normal is left undivided and
+    the caller skips the triangle."""
+    n = wp.cross(b - a, c - a)
+    n_len = wp.length(n)
+    if n_len < DEGENERATE_NORMAL:
+        return n, n_len
+    return n / n_len, n_len
+
+
 @wp.func
 def outside_border(a: wp.vec3, b: wp.vec3, c: wp.vec3, n: wp.vec3, p: wp.vec3, border: int):
     """True when p (in the triangle's plane) lies beyond one of the triangle's border edges (bit k of ``border``: the

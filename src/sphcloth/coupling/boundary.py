@@ -14,10 +14,26 @@ prediction uses (``fluid.dfsph``).
 import warp as wp
 
 from ..core.fluid_params import FluidParams, fluid_particle_mass
-from ..core.surface import in_cloth_contact, side_triangle, weighted
-from ..core.walls import BOUNDARY_PRESSURE
+from ..core.surface import ClothArrays, FluidContact, in_cloth_contact, side_triangle, weighted
+from ..core.walls import BOUNDARY_PRESSURE, WallTables
 from ..wall_tables import lookup_wall_table
 from .contact import add_triangle_force, contact_frame
+
+
+@wp.struct
+class ClothBoundary:
+    """One state's particles as the pressure reaction kernels read their contact with the cloth: the contact
+    (``FluidContact``), the particles' own masses where they have them (else a placeholder, ``FluidParams``'s
+    ``variable_mass``), the cloth's triangles, and per particle what ``compute_fluid_cloth_boundary`` left: the unit
+    normal towards the kept side, the cloth's velocity [m/s] at the contact at the step's start and the weights by
+    which the contact acts on the triangle's vertices."""
+
+    fluid: FluidContact
+    mass: wp.array(dtype=float)
+    tri: wp.array(dtype=wp.vec3i)
+    normal: wp.array(dtype=wp.vec3)
+    velocity: wp.array(dtype=wp.vec3)
+    weights: wp.array(dtype=wp.vec3)
 
 
 @wp.kernel
@@ -25,13 +41,8 @@ def compute_fluid_cloth_boundary(
     index_offset: int,
     exact: int,
     h: float,
-    active_count: wp.array(dtype=int),
-    fluid_x: wp.array(dtype=wp.vec3),
-    fluid_cloth_distance: wp.array(dtype=float),
-    fluid_cloth_side: wp.array(dtype=int),
-    cloth_x: wp.array(dtype=wp.vec3),
-    cloth_v: wp.array(dtype=wp.vec3),
-    cloth_tri: wp.array(dtype=wp.vec3i),
+    fluid: FluidContact,
+    cloth: ClothArrays,
     cloth_inv_mass: wp.array(dtype=float),
     fluid_cloth_normal: wp.array(dtype=wp.vec3),
     fluid_cloth_velocity: wp.array(dtype=wp.vec3),
@@ -46,11 +57,11 @@ def compute_fluid_cloth_boundary(
     fluid_cloth_velocity[i] = wp.vec3(0.0)
     fluid_cloth_weights[i] = wp.vec3(0.0)
     fluid_cloth_inv_mass[i] = 0.0
-    if not in_cloth_contact(i, active_count, fluid_cloth_distance):
+    if not in_cloth_contact(i, fluid.active_count, fluid.cloth_distance):
         return
-    v, w, n = contact_frame(exact, i, h, fluid_x, fluid_cloth_distance, fluid_cloth_side, cloth_x, cloth_tri)
+    v, w, n = contact_frame(exact, i, h, fluid, cloth)
     fluid_cloth_normal[i] = n
-    fluid_cloth_velocity[i] = weighted(w, cloth_v[v[0]], cloth_v[v[1]], cloth_v[v[2]])
+    fluid_cloth_velocity[i] = weighted(w, cloth.v[v[0]], cloth.v[v[1]], cloth.v[v[2]])
     fluid_cloth_weights[i] = w
     fluid_cloth_inv_mass[i] = (
         w[0] * w[0] * cloth_inv_mass[v[0]] + w[1] * w[1] * cloth_inv_mass[v[1]] + w[2] * w[2] * cloth_inv_mass[v[2]]
@@ -58,44 +69,37 @@ def compute_fluid_cloth_boundary(
 
 
 @wp.func
-def cloth_pressure_force(
-    particle_mass: float, k: float, d: float, n: wp.vec3, wall_gradient_table: wp.array(dtype=float), inv_step: float
-):
-    """The force [N] on the cloth from stiffness k acting through its virtual particles at distance d, normal n: minus
-    m BOUNDARY_PRESSURE k grad_wall(d) n, the reaction of what the solvers apply to the particle."""
-    return (-particle_mass * BOUNDARY_PRESSURE * k * lookup_wall_table(wall_gradient_table, d, inv_step)) * n
+def cloth_pressure_force(p: FluidParams, walls: WallTables, boundary: ClothBoundary, i: int, k: float):
+    """The force [N] on the cloth from particle i's stiffness k acting through its virtual particles at its distance
+    d, along its normal n: minus m_i BOUNDARY_PRESSURE k grad_wall(d) n, the reaction of what the solvers apply to the
+    particle."""
+    m_i = fluid_particle_mass(p, boundary.mass, i)
+    d = boundary.fluid.cloth_distance[i]
+    grad_wall = lookup_wall_table(walls.gradient_table, d, p.wall_table_inv_step)
+    return (-m_i * BOUNDARY_PRESSURE * k * grad_wall) * boundary.normal[i]
 
 
 @wp.kernel
 def apply_cloth_pressure_impulse(
     p: FluidParams,
-    fluid_mass: wp.array(dtype=float),
-    table_inv_step: float,
+    walls: WallTables,
     dt: float,
-    active_count: wp.array(dtype=int),
-    fluid_cloth_distance: wp.array(dtype=float),
-    fluid_cloth_side: wp.array(dtype=int),
-    fluid_cloth_normal: wp.array(dtype=wp.vec3),
-    fluid_cloth_weights: wp.array(dtype=wp.vec3),
+    boundary: ClothBoundary,
     stiffness_increment: wp.array(dtype=float),
-    wall_gradient_table: wp.array(dtype=float),
-    cloth_tri: wp.array(dtype=wp.vec3i),
     cloth_inv_mass: wp.array(dtype=float),
     cloth_velocity_change: wp.array(dtype=wp.vec3),
 ):
     """The velocity change [m/s] the pressure a solver iteration added (``stiffness_increment``) gives the cloth's
     vertices: dt f w_c / m_c for the reaction f of ``eval_cloth_pressure_reaction``. A scatter: never split."""
     i = wp.tid()
-    if not in_cloth_contact(i, active_count, fluid_cloth_distance):
+    if not in_cloth_contact(i, boundary.fluid.active_count, boundary.fluid.cloth_distance):
         return
     dk = stiffness_increment[i]
     if dk == 0.0:
         return
-    m_i = fluid_particle_mass(p, fluid_mass, i)
-    d = fluid_cloth_distance[i]
-    f = cloth_pressure_force(m_i, dk, d, fluid_cloth_normal[i], wall_gradient_table, table_inv_step)
-    v = cloth_tri[side_triangle(fluid_cloth_side[i])]
-    w = fluid_cloth_weights[i]
+    f = cloth_pressure_force(p, walls, boundary, i, dk)
+    v = boundary.tri[side_triangle(boundary.fluid.cloth_side[i])]
+    w = boundary.weights[i]
     for c in range(3):
         wp.atomic_add(cloth_velocity_change, v[c], (dt * w[c] * cloth_inv_mass[v[c]]) * f)
 
@@ -103,51 +107,36 @@ def apply_cloth_pressure_impulse(
 @wp.kernel
 def compute_fluid_cloth_velocity(
     index_offset: int,
-    active_count: wp.array(dtype=int),
-    fluid_cloth_distance: wp.array(dtype=float),
-    fluid_cloth_side: wp.array(dtype=int),
-    fluid_cloth_velocity: wp.array(dtype=wp.vec3),
-    fluid_cloth_weights: wp.array(dtype=wp.vec3),
-    cloth_tri: wp.array(dtype=wp.vec3i),
+    boundary: ClothBoundary,
     cloth_velocity_change: wp.array(dtype=wp.vec3),
     fluid_cloth_velocity_solved: wp.array(dtype=wp.vec3),
 ):
     """The cloth's velocity at each particle in contact with what the solvers' pressure has given it so far [m/s]."""
     i = wp.tid() + index_offset
     fluid_cloth_velocity_solved[i] = wp.vec3(0.0)
-    if not in_cloth_contact(i, active_count, fluid_cloth_distance):
+    if not in_cloth_contact(i, boundary.fluid.active_count, boundary.fluid.cloth_distance):
         return
-    v = cloth_tri[side_triangle(fluid_cloth_side[i])]
-    fluid_cloth_velocity_solved[i] = fluid_cloth_velocity[i] + weighted(
-        fluid_cloth_weights[i], cloth_velocity_change[v[0]], cloth_velocity_change[v[1]], cloth_velocity_change[v[2]]
+    v = boundary.tri[side_triangle(boundary.fluid.cloth_side[i])]
+    fluid_cloth_velocity_solved[i] = boundary.velocity[i] + weighted(
+        boundary.weights[i], cloth_velocity_change[v[0]], cloth_velocity_change[v[1]], cloth_velocity_change[v[2]]
     )
 
 
 @wp.kernel
 def eval_cloth_pressure_reaction(
     p: FluidParams,
-    fluid_mass: wp.array(dtype=float),
-    table_inv_step: float,
-    active_count: wp.array(dtype=int),
-    fluid_cloth_distance: wp.array(dtype=float),
-    fluid_cloth_side: wp.array(dtype=int),
-    fluid_cloth_normal: wp.array(dtype=wp.vec3),
-    fluid_cloth_weights: wp.array(dtype=wp.vec3),
+    walls: WallTables,
+    boundary: ClothBoundary,
     divergence_stiffness: wp.array(dtype=float),
     density_stiffness: wp.array(dtype=float),
-    wall_gradient_table: wp.array(dtype=float),
-    cloth_tri: wp.array(dtype=wp.vec3i),
     cloth_fluid_force: wp.array(dtype=wp.vec3),
     force_on_cloth: wp.array(dtype=wp.vec3),
 ):
     """The cloth's share of the step's pressure [N]: ``cloth_pressure_force`` of k_div + k_density, to the vertices by
     the weights ``compute_fluid_cloth_boundary`` left. A scatter: never split."""
     i = wp.tid()
-    if not in_cloth_contact(i, active_count, fluid_cloth_distance):
+    if not in_cloth_contact(i, boundary.fluid.active_count, boundary.fluid.cloth_distance):
         return
-    d = fluid_cloth_distance[i]
-    k = divergence_stiffness[i] + density_stiffness[i]
-    m_i = fluid_particle_mass(p, fluid_mass, i)
-    f = cloth_pressure_force(m_i, k, d, fluid_cloth_normal[i], wall_gradient_table, table_inv_step)
-    v = cloth_tri[side_triangle(fluid_cloth_side[i])]
-    add_triangle_force(cloth_fluid_force, force_on_cloth, v, fluid_cloth_weights[i], f)
+    f = cloth_pressure_force(p, walls, boundary, i, divergence_stiffness[i] + density_stiffness[i])
+    v = boundary.tri[side_triangle(boundary.fluid.cloth_side[i])]
+    add_triangle_force(cloth_fluid_force, force_on_cloth, v, boundary.weights[i], f)

@@ -22,6 +22,7 @@ the force on the fluid and its reaction stay equal and opposite.
 
 import warp as wp
 
+from ..contracts import Stateless
 from ..core.fluid_params import FluidParams, fluid_particle_mass
 from ..core.surface import (
     ClothArrays,
@@ -73,24 +74,15 @@ def contact_side_normal(
 
 
 @wp.func
-def contact_frame(
-    exact: int,
-    i: int,
-    h: float,
-    fluid_x: wp.array(dtype=wp.vec3),
-    fluid_cloth_distance: wp.array(dtype=float),
-    fluid_cloth_side: wp.array(dtype=int),
-    cloth_x: wp.array(dtype=wp.vec3),
-    cloth_tri: wp.array(dtype=wp.vec3i),
-):
+def contact_frame(exact: int, i: int, h: float, fluid: FluidContact, cloth: ClothArrays):
     """Where particle i in contact touches the cloth: its triangle's vertices v, the weights w by which the contact acts
     on them, and the contact's unit normal towards the kept side."""
-    code = fluid_cloth_side[i]
-    v = cloth_tri[side_triangle(code)]
-    a, b, c = triangle_points(cloth_x, v)
-    x = fluid_x[i]
+    code = fluid.cloth_side[i]
+    v = cloth.tri[side_triangle(code)]
+    a, b, c = triangle_points(cloth.x, v)
+    x = fluid.x[i]
     w = contact_point_weights(exact, a, b, c, x)
-    return v, w, contact_side_normal(exact, x, fluid_cloth_distance[i], code, w, a, b, c, cloth_x, v, h)
+    return v, w, contact_side_normal(exact, x, fluid.cloth_distance[i], code, w, a, b, c, cloth.x, v, h)
 
 
 @wp.func
@@ -177,7 +169,7 @@ def eval_fluid_cloth_forces(
     if not in_cloth_contact(i, fluid.active_count, fluid.cloth_distance):
         return
     # the normal recomputed rather than stored (12 B per particle)
-    v, w, n = contact_frame(exact, i, p.h, fluid.x, fluid.cloth_distance, fluid.cloth_side, cloth.x, cloth.tri)
+    v, w, n = contact_frame(exact, i, p.h, fluid, cloth)
     mass = fluid_particle_mass(p, fluid_mass, i)
     reduced_mass = contact_reduced_mass(exact, mass, w, v, cloth_inv_mass, cloth_contact_count)
     fluid_acceleration[i] = eval_wall_contact_acceleration(
@@ -248,40 +240,65 @@ class ContactArrays:
         return self._cloth[id(state)]
 
 
-def launch_contact_forces(ctx, arrays: ContactArrays, exact: int, state_in, state_out):
-    """Eq. 7-9 on the fluid of ``state_out`` (into ``ctx.fluid_acceleration``) against the cloth of ``state_in``, then
-    eq. 10-11 on the cloth and the step's counters, for the coupling that ``exact`` names (module notes)."""
-    m = ctx.model
-    fluid, cloth = arrays.fluid(state_out), arrays.cloth(state_in)
-    ctx.cloth_contact_count.zero_()
-    ctx.launcher.launch_whole(
-        compute_cloth_contact_count,
-        m.fluid_particle_capacity,
-        inputs=[m.fluid_spacing, fluid, m.cloth_tri],
-        outputs=[ctx.cloth_contact_count],
-    )
-    ctx.launcher.launch_rows(
-        eval_fluid_cloth_forces,
-        m.fluid_particle_capacity,
-        inputs=[
-            exact,
-            ctx.params,
-            fluid,
-            state_out.fluid_v,
-            ctx.masses(state_out),
-            ctx.fluid_density,
-            ctx.fluid_pressure,
-            cloth,
-            ctx.cloth_inv_mass,
-            ctx.cloth_contact_count,
-            m.wall_tables,
-        ],
-        outputs=[ctx.fluid_acceleration],
-    )
-    ctx.zero_coupling_counters()
-    ctx.launcher.launch_whole(
-        eval_cloth_reaction,
-        m.fluid_particle_capacity,
-        inputs=[m.fluid_spacing, exact, ctx.params, ctx.masses(state_out), fluid, ctx.fluid_acceleration, cloth],
-        outputs=[ctx.cloth_fluid_force, ctx.stat_near_count, ctx.stat_leak_count, ctx.stat_force_on_cloth],
-    )
+class ContactCoupling(Stateless):
+    """A coupling whose contact is this module's, at the closest point by its weights (``closest_point``, ``exact``)
+    or at the triangle's plane, a third to each vertex: each state's contact arrays, eq. 7-11 (``eval_forces``) and
+    the launch of the coupling's own distance kernel (``launch_distance``)."""
+
+    closest_point = False
+
+    def __init__(self, ctx):
+        self.ctx = ctx
+        self.contact_arrays = ContactArrays(ctx)
+
+    def launch_distance(self, kernel, cloth_inputs: list, state_out):
+        """The coupling's distance ``kernel`` over the cell-ordered fluid of ``state_out``: its inputs h, then
+        ``cloth_inputs``, then the fluid's active count, positions and side codes (which it updates), and its output
+        ``fluid_cloth_distance``."""
+        ctx, m = self.ctx, self.ctx.model
+        fluid = [state_out.fluid_active_count, state_out.fluid_x, state_out.fluid_cloth_side]
+        ctx.launcher.launch_rows(
+            kernel,
+            m.fluid_particle_capacity,
+            inputs=[m.fluid_smoothing_length, *cloth_inputs, *fluid],
+            outputs=[ctx.fluid_cloth_distance],
+        )
+
+    def eval_forces(self, state_in, state_out):
+        """Eq. 7-9 on the fluid of ``state_out`` (into ``ctx.fluid_acceleration``) against the cloth of ``state_in``,
+        then eq. 10-11 on the cloth and the step's counters (module notes)."""
+        ctx, m = self.ctx, self.ctx.model
+        exact = int(self.closest_point)
+        fluid, cloth = self.contact_arrays.fluid(state_out), self.contact_arrays.cloth(state_in)
+        ctx.cloth_contact_count.zero_()
+        ctx.launcher.launch_whole(
+            compute_cloth_contact_count,
+            m.fluid_particle_capacity,
+            inputs=[m.fluid_spacing, fluid, m.cloth_tri],
+            outputs=[ctx.cloth_contact_count],
+        )
+        ctx.launcher.launch_rows(
+            eval_fluid_cloth_forces,
+            m.fluid_particle_capacity,
+            inputs=[
+                exact,
+                ctx.params,
+                fluid,
+                state_out.fluid_v,
+                ctx.masses(state_out),
+                ctx.fluid_density,
+                ctx.fluid_pressure,
+                cloth,
+                ctx.cloth_inv_mass,
+                ctx.cloth_contact_count,
+                m.wall_tables,
+            ],
+            outputs=[ctx.fluid_acceleration],
+        )
+        ctx.zero_coupling_counters()
+        ctx.launcher.launch_whole(
+            eval_cloth_reaction,
+            m.fluid_particle_capacity,
+            inputs=[m.fluid_spacing, exact, ctx.params, ctx.masses(state_out), fluid, ctx.fluid_acceleration, cloth],
+            outputs=[ctx.cloth_fluid_force, ctx.stat_near_count, ctx.stat_leak_count, ctx.stat_force_on_cloth],
+        )

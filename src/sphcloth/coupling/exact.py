@@ -39,9 +39,9 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from ..contracts import Stateless
 from ..core.fluid_params import FluidParams, fluid_particle_mass
 from ..core.surface import (
+    DEGENERATE_NORMAL,
     FAR,
     NO_SIDE,
     closest_point_weights,
@@ -52,9 +52,10 @@ from ..core.surface import (
     side_normal,
     side_triangle,
     triangle_points,
+    triangle_unit_normal,
     weighted,
 )
-from .contact import ContactArrays, launch_contact_forces
+from .contact import ContactCoupling
 
 CROSSING_GAP = 0.05
 """How far short of the surface a particle stopped at the cloth is left, as a fraction of the spacing."""
@@ -94,11 +95,9 @@ def compute_closest_cloth_point(
         return
     t = query.face
     a, b, c = triangle_points(cloth_x, cloth_tri[t])
-    n = wp.cross(b - a, c - a)
-    n_len = wp.length(n)
-    if n_len < 1.0e-20:
+    n, n_len = triangle_unit_normal(a, b, c)
+    if n_len < DEGENERATE_NORMAL:
         return
-    n = n / n_len
     wq = closest_point_weights(a, b, c, x)
     q = weighted(wq, a, b, c)
     r = x - q
@@ -241,7 +240,7 @@ def solve_fluid_cloth_crossing(
             wp.atomic_sub(cloth_v, f[k], impulse * (w[k] * cloth_inv_mass[f[k]]))
 
 
-class ExactCoupling(Stateless):
+class ExactCoupling(ContactCoupling):
     """The exact coupling's arrays and launches from its ``StepContext``: the BVHs, distance, forces, crossings.
 
     One ``wp.Mesh`` per state, over that state's cloth positions (no copy): each is refit when its positions are read.
@@ -253,13 +252,12 @@ class ExactCoupling(Stateless):
     """The distance is to the true closest point of the cloth surface, with its side (``contracts.Coupling``)."""
 
     def __init__(self, ctx):
-        self.ctx = ctx
+        super().__init__(ctx)
         m = ctx.model
         indices = wp.array(m.cloth_tri_np.reshape(-1).astype(np.int32), dtype=int, device=ctx.device)
         self.meshes = {id(s): wp.Mesh(points=s.cloth_x, indices=indices) for s in (ctx.states)}
         self._indices = indices
         self.fluid_crossing_face = wp.zeros(m.fluid_particle_capacity, dtype=int, device=ctx.device)
-        self.contact_arrays = ContactArrays(ctx)
 
     def mesh(self, state) -> wp.Mesh:
         return self.meshes[id(state)]
@@ -269,27 +267,11 @@ class ExactCoupling(Stateless):
         self.mesh(state_in).refit()
 
     def compute_distance(self, state_in, state_out):
-        ctx, m = self.ctx, self.ctx.model
-        ctx.launcher.launch_rows(
-            compute_closest_cloth_point,
-            m.fluid_particle_capacity,
-            inputs=[
-                m.fluid_smoothing_length,
-                self.mesh(state_in).id,
-                state_in.cloth_x,
-                m.cloth_tri,
-                m.cloth_tri_sheet,
-                m.cloth_tri_boundary,
-                state_out.fluid_active_count,
-                state_out.fluid_x,
-                state_out.fluid_cloth_side,
-            ],
-            outputs=[ctx.fluid_cloth_distance],
-        )
-
-    def eval_forces(self, state_in, state_out):
-        """Eq. 7-9 at the closest point on the fluid, then eq. 10-11 by its weights on the cloth (``contact``)."""
-        launch_contact_forces(self.ctx, self.contact_arrays, 1, state_in, state_out)
+        """The closest point of the cloth in ``state_in`` (its BVH) to each particle of the cell-ordered fluid in
+        ``state_out``: distance and side."""
+        m = self.ctx.model
+        cloth = [self.mesh(state_in).id, state_in.cloth_x, m.cloth_tri, m.cloth_tri_sheet, m.cloth_tri_boundary]
+        self.launch_distance(compute_closest_cloth_point, cloth, state_out)
 
     def solve_crossings(self, state_in, state_out):
         """After the fluid's integration: no particle of ``state_out`` passes through the cloth moved from

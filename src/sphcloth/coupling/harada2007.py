@@ -42,8 +42,8 @@ past the edges of a sheet. The paper leaves this edge discontinuity alone.
 
 import warp as wp
 
-from ..contracts import Stateless
 from ..core.surface import (
+    DEGENERATE_NORMAL,
     FAR,
     NO_SIDE,
     outside_border,
@@ -52,9 +52,10 @@ from ..core.surface import (
     side_in_contact,
     side_triangle,
     triangle_points,
+    triangle_unit_normal,
 )
 from ..grid import GridParams, grid_cell_coord, grid_row_span
-from .contact import ContactArrays, launch_contact_forces
+from .contact import ContactCoupling
 
 
 @wp.kernel
@@ -261,12 +262,9 @@ def compute_closest_triangle(
         fluid_cloth_side[i] = NO_SIDE
         return
     a, b, c = triangle_points(cloth_x, cloth_tri[t])
-    # triangle_normal's two steps, split to catch a degenerate triangle before the division: the same bits
-    n = wp.cross(b - a, c - a)
-    n_len = wp.length(n)
-    if n_len < 1.0e-20:
+    n, n_len = triangle_unit_normal(a, b, c)
+    if n_len < DEGENERATE_NORMAL:
         return
-    n = n / n_len
     d_signed = wp.dot(n, x - a)  # eq. 6 with a unit normal
     observed = int(0)
     if d_signed >= 0.0:
@@ -285,7 +283,7 @@ def compute_closest_triangle(
     fluid_cloth_distance[i] = sign * d_signed
 
 
-class Harada2007Coupling(Stateless):
+class Harada2007Coupling(ContactCoupling):
     """The paper's coupling from its ``StepContext``: the centroid grid, eq. 5-11 launches, no crossing phase."""
 
     name = "harada2007"
@@ -296,7 +294,7 @@ class Harada2007Coupling(Stateless):
     def __init__(self, ctx):
         from ..grid import UniformGrid
 
-        self.ctx = ctx
+        super().__init__(ctx)
         m, d = ctx.model, ctx.device
         nt = m.cloth_tri_count
         # a sheet is thin, so its centroid table wraps at 16 keys per triangle (a sheet sagging deeper than Pz cells
@@ -311,7 +309,6 @@ class Harada2007Coupling(Stateless):
         boxes = 1 + max(m.cloth_sheet_count, 1)  # all the cloth, then each sheet (compute_cloth_bounds)
         self.cloth_bounds = wp.zeros(6 * boxes, dtype=float, device=d)
         self.cloth_bounds_reset = wp.array(([1e30] * 3 + [-1e30] * 3) * boxes, dtype=float, device=d)
-        self.contact_arrays = ContactArrays(ctx)
 
     def build(self, state_in, state_out):
         """The cloth grid over the triangle centroids of ``state_in`` (5.1) and the cloth's bounds."""
@@ -335,35 +332,11 @@ class Harada2007Coupling(Stateless):
 
     def compute_distance(self, state_in, state_out):
         """Eq. 5-6 for the cell-ordered fluid in ``state_out`` against the cloth in ``state_in``."""
-        ctx, m = self.ctx, self.ctx.model
-        ctx.launcher.launch_rows(
-            compute_closest_triangle,
-            m.fluid_particle_capacity,
-            inputs=[
-                m.fluid_smoothing_length,
-                self.cloth_grid.params,
-                self.cloth_grid.row_start,
-                self.cloth_grid.cell_offset,
-                self.cloth_grid.sorted_index,
-                self.cloth_tri_centroid_sorted,
-                self.cloth_tri_centroid,
-                state_in.cloth_x,
-                m.cloth_tri,
-                m.cloth_tri_sheet,
-                m.cloth_tri_boundary,
-                self.cloth_bounds,
-                m.cloth_sheet_axes,
-                m.cloth_sheet_boxes,
-                state_out.fluid_active_count,
-                state_out.fluid_x,
-                state_out.fluid_cloth_side,
-            ],
-            outputs=[ctx.fluid_cloth_distance],
-        )
-
-    def eval_forces(self, state_in, state_out):
-        """Eq. 7-9 on the fluid (into ``fluid_acceleration``), then eq. 10-11 on the cloth and the step's counters."""
-        launch_contact_forces(self.ctx, self.contact_arrays, 0, state_in, state_out)
+        m, grid = self.ctx.model, self.cloth_grid
+        centroids = [grid.params, grid.row_start, grid.cell_offset, grid.sorted_index, self.cloth_tri_centroid_sorted]
+        triangles = [self.cloth_tri_centroid, state_in.cloth_x, m.cloth_tri, m.cloth_tri_sheet, m.cloth_tri_boundary]
+        bounds = [self.cloth_bounds, m.cloth_sheet_axes, m.cloth_sheet_boxes]
+        self.launch_distance(compute_closest_triangle, [*centroids, *triangles, *bounds], state_out)
 
     def solve_crossings(self, state_in, state_out):
         """The paper has no such phase: its side keeping and penalty are all that stop a crossing."""

@@ -61,16 +61,21 @@ import warp as wp
 
 from ..collision.shapes import collider_surface_speed
 from ..core.fluid_params import fluid_grid
+from ..core.structs import fill_struct
 from ..coupling.boundary import (
+    ClothBoundary,
     apply_cloth_pressure_impulse,
     compute_fluid_cloth_boundary,
     compute_fluid_cloth_velocity,
     eval_cloth_pressure_reaction,
 )
+from ..coupling.contact import ContactArrays
 from ..sph_kernels import cubic_spline_gradient_np, cubic_spline_np
 from .dfsph_boundary import BoundaryTables, DFSPHBoundary, compute_fluid_collider_boundary
 from .dfsph_kernels import (
     NEIGHBOUR_CAPACITY,
+    DFSPHFluid,
+    DFSPHNeighbours,
     apply_pressure_velocity,
     apply_stiffness_order,
     compute_dfsph_density,
@@ -138,6 +143,7 @@ class DFSPHSolver:
         # the step's neighbour lists (``compute_dfsph_density``), read by every solver iteration
         self.fluid_neighbour_count = wp.zeros(n, dtype=int, device=d)
         self._allocate_neighbours(NEIGHBOUR_CAPACITY)
+        self._fluid, self._cloth = {}, {}
         self.fluid_v_smoothed = wp.zeros(n, dtype=wp.vec3, device=d) if m.fluid_xsph > 0.0 else None
         self.boundary = BoundaryTables(
             m.fluid_spacing,
@@ -156,6 +162,7 @@ class DFSPHSolver:
         self.fluid_cloth_velocity_solved = wp.zeros(rows, dtype=wp.vec3, device=d)
         # what the solvers' pressure has given each cloth vertex this step [m/s] (the cloth yields as it is pushed)
         self.cloth_velocity_change = wp.zeros(max(m.cloth_vertex_count, 1), dtype=wp.vec3, device=d)
+        self.contact_arrays = ContactArrays(ctx)
         rows = n if m.collider_count > 0 else 1
         self.fluid_collider_density = wp.zeros(rows, dtype=float, device=d)
         self.fluid_collider_gradient = wp.zeros(rows, dtype=wp.vec3, device=d)
@@ -220,19 +227,15 @@ class DFSPHSolver:
         self._spare = (a, self.density_stiffness)
         self.density_stiffness = b
         if ctx.coupling is not None:
+            contact = self.contact_arrays
             ctx.launcher.launch_rows(
                 compute_fluid_cloth_boundary,
                 ctx.fluid_rows(),
                 inputs=[
                     int(ctx.coupling.closest_point),
                     m.fluid_smoothing_length,
-                    state_out.fluid_active_count,
-                    state_out.fluid_x,
-                    ctx.fluid_cloth_distance,
-                    state_out.fluid_cloth_side,
-                    state_in.cloth_x,
-                    state_in.cloth_v,
-                    m.cloth_tri,
+                    contact.fluid(state_out),
+                    contact.cloth(state_in),
                     ctx.cloth_inv_mass,
                 ],
                 outputs=[
@@ -277,6 +280,29 @@ class DFSPHSolver:
         self.neighbour_capacity = capacity
         self.fluid_neighbour_index = wp.zeros(n * capacity, dtype=int, device=d)
         self.fluid_neighbour_scale = wp.zeros(n * capacity, dtype=float, device=d)
+        self.neighbours = fill_struct(
+            DFSPHNeighbours,
+            capacity=capacity,
+            count=self.fluid_neighbour_count,
+            index=self.fluid_neighbour_index,
+            scale=self.fluid_neighbour_scale,
+        )
+        """The lists as the passes take them (``dfsph_kernels.DFSPHNeighbours``), rebuilt with the arrays."""
+
+    def fluid_rows(self, t) -> DFSPHFluid:
+        """``t``'s fluid as the passes take it (``dfsph_kernels.DFSPHFluid``), built once a state."""
+        key = id(t)
+        if key not in self._fluid:
+            ctx = self.ctx
+            self._fluid[key] = fill_struct(
+                DFSPHFluid,
+                t,
+                "fluid",
+                mass_share=ctx.mass_shares(),
+                density=ctx.fluid_density,
+                alpha=self.fluid_alpha,
+            )
+        return self._fluid[key]
 
     def _compute_density_alpha(self, t):
         ctx = self.ctx
@@ -286,20 +312,16 @@ class DFSPHSolver:
             inputs=[
                 ctx.params,
                 self.grid,
-                t.fluid_active_count,
-                t.fluid_x,
-                ctx.mass_shares(),
+                self.fluid_rows(t),
                 self.fluid_boundary,  # its box walls' gradient is written here
-                self.neighbour_capacity,
                 WARM_START,
-                t.fluid_v,
                 self._spare[0],  # the last divergence stiffness, in cell order (``compute_density``)
             ],
             outputs=[
                 ctx.fluid_density,
                 self.fluid_alpha,
                 ctx.fluid_pressure,
-                *self._neighbours()[1:],
+                self.neighbours,
                 self.fluid_warm_velocity,
                 self.divergence_stiffness,
                 self.stiffness_increment,
@@ -323,16 +345,12 @@ class DFSPHSolver:
             ctx.fluid_rows(),
             inputs=[
                 ctx.params,
-                state_out.fluid_active_count,
-                state_out.fluid_x,
-                state_out.fluid_v,
-                ctx.mass_shares(),
-                ctx.fluid_density,
-                int(ctx.coupling is not None),
+                self.fluid_rows(state_out),
                 self.fluid_boundary,
+                self.neighbours,
+                int(ctx.coupling is not None),
                 WARM_START,
                 self.density_stiffness,
-                *self._neighbours(),
             ],
             outputs=[ctx.fluid_acceleration, self.fluid_pressure_acceleration],
         )
@@ -359,11 +377,11 @@ class DFSPHSolver:
                 eval_cloth_pressure_reaction,
                 ctx.fluid_rows(),
                 inputs=[
-                    *self._cloth_reaction(state_out),
+                    ctx.params,
+                    m.wall_tables,
+                    self.cloth_boundary(state_out),
                     self.divergence_stiffness,
                     self.density_stiffness,
-                    m.wall_gradient_table,
-                    m.cloth_tri,
                 ],
                 outputs=[ctx.cloth_fluid_force, ctx.stat_force_on_cloth],
             )
@@ -381,16 +399,7 @@ class DFSPHSolver:
             ctx.launcher.launch_rows(
                 compute_xsph_velocity,
                 ctx.fluid_rows(),
-                inputs=[
-                    ctx.params,
-                    state_out.fluid_active_count,
-                    m.fluid_xsph,
-                    state_out.fluid_x,
-                    state_out.fluid_v,
-                    ctx.mass_shares(),
-                    ctx.fluid_density,
-                    *self._neighbours()[:3],
-                ],
+                inputs=[ctx.params, self.fluid_rows(state_out), self.neighbours, m.fluid_xsph],
                 outputs=[self.fluid_v_smoothed],
             )
             wp.copy(state_out.fluid_v, self.fluid_v_smoothed)
@@ -404,29 +413,22 @@ class DFSPHSolver:
         self.max_speed = math.sqrt(float(self.fluid_speed2.numpy()[:n].max(initial=0.0)))
 
     # -- helpers ------------------------------------------------------------------------------------------------
-    def _cloth_reaction(self, t, *dt) -> list:
-        """The arguments the coupling's pressure reaction kernels begin with (``coupling.boundary``): constants,
-        masses, the tables' step, ``dt`` where given, and the particles' contact with the cloth."""
-        ctx = self.ctx
-        return [
-            ctx.params,
-            ctx.masses(t),
-            ctx.model.wall_table_inv_step,
-            *dt,
-            t.fluid_active_count,
-            ctx.fluid_cloth_distance,
-            t.fluid_cloth_side,
-            self.fluid_cloth_normal,
-            self.fluid_cloth_weights,
-        ]
-
-    def _neighbours(self):
-        return [
-            self.neighbour_capacity,
-            self.fluid_neighbour_count,
-            self.fluid_neighbour_index,
-            self.fluid_neighbour_scale,
-        ]
+    def cloth_boundary(self, t) -> ClothBoundary:
+        """``t``'s contact with the cloth as the pressure reaction kernels take it (``coupling.boundary``), built once
+        a state."""
+        key = id(t)
+        if key not in self._cloth:
+            ctx = self.ctx
+            self._cloth[key] = fill_struct(
+                ClothBoundary,
+                fluid=self.contact_arrays.fluid(t),
+                mass=ctx.masses(t),
+                tri=ctx.model.cloth_tri,
+                normal=self.fluid_cloth_normal,
+                velocity=self.fluid_cloth_velocity,
+                weights=self.fluid_cloth_weights,
+            )
+        return self._cloth[key]
 
     def _solve(self, t, mode: int, stiffness, tolerance: float, min_iterations: int):
         """From the warm start (applied with the density or the forces pass), Jacobi iterations until the mean error
@@ -449,20 +451,7 @@ class DFSPHSolver:
         ctx.launcher.launch_rows(
             eval_density_change,
             ctx.fluid_rows(),
-            inputs=[
-                ctx.params,
-                t.fluid_active_count,
-                mode,
-                t.fluid_x,
-                t.fluid_v,
-                ctx.mass_shares(),
-                ctx.fluid_density,
-                self.fluid_alpha,
-                self.fluid_boundary,
-                stiffness,
-                RELAXATION,
-                *self._neighbours(),
-            ],
+            inputs=[ctx.params, self.fluid_rows(t), self.fluid_boundary, self.neighbours, mode, RELAXATION, stiffness],
             outputs=[self.stiffness_increment, self.fluid_error],
         )
 
@@ -471,15 +460,7 @@ class DFSPHSolver:
         ctx.launcher.launch_rows(
             apply_pressure_velocity,
             ctx.fluid_rows(),
-            inputs=[
-                ctx.params,
-                t.fluid_active_count,
-                t.fluid_x,
-                ctx.mass_shares(),
-                self.fluid_boundary,
-                self.stiffness_increment,
-                *self._neighbours(),
-            ],
+            inputs=[ctx.params, self.fluid_rows(t), self.fluid_boundary, self.neighbours, self.stiffness_increment],
             outputs=[t.fluid_v, stiffness],
         )
         self._apply_cloth(t)
@@ -489,30 +470,17 @@ class DFSPHSolver:
         iteration's prediction sees."""
         ctx, m = self.ctx, self.ctx.model
         if ctx.coupling is not None:
+            boundary = self.cloth_boundary(t)
             ctx.launcher.launch_whole(
                 apply_cloth_pressure_impulse,
                 ctx.fluid_rows(),
-                inputs=[
-                    *self._cloth_reaction(t, ctx.dt),
-                    self.stiffness_increment,
-                    m.wall_gradient_table,
-                    m.cloth_tri,
-                    ctx.cloth_inv_mass,
-                ],
+                inputs=[ctx.params, m.wall_tables, ctx.dt, boundary, self.stiffness_increment, ctx.cloth_inv_mass],
                 outputs=[self.cloth_velocity_change],
             )
             ctx.launcher.launch_rows(
                 compute_fluid_cloth_velocity,
                 ctx.fluid_rows(),
-                inputs=[
-                    t.fluid_active_count,
-                    ctx.fluid_cloth_distance,
-                    t.fluid_cloth_side,
-                    self.fluid_cloth_velocity,
-                    self.fluid_cloth_weights,
-                    m.cloth_tri,
-                    self.cloth_velocity_change,
-                ],
+                inputs=[boundary, self.cloth_velocity_change],
                 outputs=[self.fluid_cloth_velocity_solved],
             )
 

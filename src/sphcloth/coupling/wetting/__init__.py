@@ -80,6 +80,8 @@ class Wetting:
             WetVertices, self.wm, "vertex", dry_mass=m.cloth_vertex_mass, pinned_inv_mass=m.cloth_inv_mass
         )
         self.edges = fill_struct(WickingEdges, self.wm, "edge")
+        self.fluxes = {}
+        """Each state's ``wicking.WickingFlux`` for each water buffer, built once."""
 
     def update_inverse_mass(self, s):
         self.ctx.launcher.launch_rows(

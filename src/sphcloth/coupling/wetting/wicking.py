@@ -4,50 +4,49 @@ rest shape, the flux from i to j is F_ij = rho_cap kappa_ij (D (S_i - S_j) + u [
 
 import warp as wp
 
+from ...core.structs import fill_struct
 from ...parallel import row_kernel
 from .model import WetVertices, WickingEdges, saturation
 
 
+@wp.struct
+class WickingFlux:
+    """What a sub-step's fluxes read: the unit vector along gravity, the cloth's positions [m], the water each vertex
+    holds [kg] (one of the two buffers the sub-steps alternate between), the vertices' capacities and the edges."""
+
+    down: wp.vec3
+    cloth_x: wp.array(dtype=wp.vec3)
+    water: wp.array(dtype=float)
+    vertices: WetVertices
+    edges: WickingEdges
+
+
 @wp.func
-def wicking_flux(
-    i: int,
-    e: int,
-    down: wp.vec3,
-    cloth_x: wp.array(dtype=wp.vec3),
-    water: wp.array(dtype=float),
-    vertices: WetVertices,
-    edges: WickingEdges,
-):
+def wicking_flux(flux: WickingFlux, i: int, e: int):
     """F_ij [kg/s] along edge e, from i to its other end j (see the module notes); F_ji = -F_ij exactly."""
-    j = edges.neighbor[e]
-    capacity = vertices.capacity
+    j = flux.edges.neighbor[e]
+    water = flux.water
+    capacity = flux.vertices.capacity
     s_i = saturation(water[i], capacity[i])
     s_j = saturation(water[j], capacity[j])
     if capacity[i] <= 0.0 or capacity[j] <= 0.0:
         return 0.0
-    dh = wp.dot(down, cloth_x[j] - cloth_x[i])  # h_i - h_j: how far i lies above j
+    dh = wp.dot(flux.down, flux.cloth_x[j] - flux.cloth_x[i])  # h_i - h_j: how far i lies above j
+    edges = flux.edges
     return edges.diffusion[e] * (s_i - s_j) + edges.drainage[e] * (wp.max(dh, 0.0) * s_i - wp.max(-dh, 0.0) * s_j)
 
 
 @wp.kernel
-def compute_wicking_limit(
-    index_offset: int,
-    dt: float,
-    down: wp.vec3,
-    cloth_x: wp.array(dtype=wp.vec3),
-    water: wp.array(dtype=float),
-    vertices: WetVertices,
-    edges: WickingEdges,
-    vertex_factor: wp.array(dtype=float),
-):
+def compute_wicking_limit(index_offset: int, dt: float, flux: WickingFlux, vertex_factor: wp.array(dtype=float)):
     """The share of its outflows each vertex can send in the sub-step without going below zero."""
     i = wp.tid() + index_offset
     out = float(0.0)
-    for e in range(edges.start[i], edges.start[i + 1]):
-        out += wp.max(wicking_flux(i, e, down, cloth_x, water, vertices, edges), 0.0)
+    for e in range(flux.edges.start[i], flux.edges.start[i + 1]):
+        out += wp.max(wicking_flux(flux, i, e), 0.0)
+    water = flux.water[i]
     share = float(1.0)
-    if out * dt > water[i]:
-        share = water[i] / (out * dt)
+    if out * dt > water:
+        share = water / (out * dt)
     vertex_factor[i] = share
 
 
@@ -55,24 +54,20 @@ def compute_wicking_limit(
 def apply_wicking(
     index_offset: int,
     dt: float,
-    down: wp.vec3,
-    cloth_x: wp.array(dtype=wp.vec3),
-    water: wp.array(dtype=float),
-    vertices: WetVertices,
-    edges: WickingEdges,
+    flux: WickingFlux,
     vertex_factor: wp.array(dtype=float),
     water_out: wp.array(dtype=float),
 ):
     """One explicit sub-step of the limited fluxes, gathered per vertex (each edge's flux scaled by its donor's)."""
     i = wp.tid() + index_offset
     change = float(0.0)
-    for e in range(edges.start[i], edges.start[i + 1]):
-        f = wicking_flux(i, e, down, cloth_x, water, vertices, edges)
+    for e in range(flux.edges.start[i], flux.edges.start[i + 1]):
+        f = wicking_flux(flux, i, e)
         if f > 0.0:
             change -= f * vertex_factor[i]
         else:
-            change -= f * vertex_factor[edges.neighbor[e]]
-    water_out[i] = water[i] + dt * change
+            change -= f * vertex_factor[flux.edges.neighbor[e]]
+    water_out[i] = flux.water[i] + dt * change
 
 
 row_kernel(compute_wicking_limit)
@@ -87,9 +82,21 @@ def wick(wet, state_out):
     dt_sub = ctx.dt / wet.wm.substeps  # the step's: an adaptive solver's is at most the model's
     water, other = state_out.cloth_water, wet.water_scratch
     for _ in range(wet.wm.substeps):
-        flux = [dt_sub, wet.down, state_out.cloth_x, water, wet.vertices, wet.edges]
-        ctx.launcher.launch_rows(compute_wicking_limit, nv, inputs=flux, outputs=[wet.vertex_factor])
-        ctx.launcher.launch_rows(apply_wicking, nv, inputs=[*flux, wet.vertex_factor], outputs=[other])
+        flux = wicking_flux_of(wet, state_out, water)
+        ctx.launcher.launch_rows(compute_wicking_limit, nv, inputs=[dt_sub, flux], outputs=[wet.vertex_factor])
+        ctx.launcher.launch_rows(apply_wicking, nv, inputs=[dt_sub, flux, wet.vertex_factor], outputs=[other])
         water, other = other, water
     if water is not state_out.cloth_water:
         wp.copy(state_out.cloth_water, water)
+
+
+def wicking_flux_of(wet, state, water) -> WickingFlux:
+    """The ``WickingFlux`` of ``state``'s cloth reading ``water``, built once for each and kept in ``wet.fluxes`` (a
+    launch that gets the same struct each step replays its recorded commands)."""
+    key = (id(state), water.ptr)
+    flux = wet.fluxes.get(key)
+    if flux is None:
+        flux = wet.fluxes[key] = fill_struct(
+            WickingFlux, down=wet.down, cloth_x=state.cloth_x, water=water, vertices=wet.vertices, edges=wet.edges
+        )
+    return flux
