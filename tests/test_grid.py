@@ -5,16 +5,14 @@ import pytest
 import warp as wp
 
 from sphcloth.builder import ModelBuilder
-from sphcloth.grid import GridParams, UniformGrid, grid_cell_coord, grid_neighbor_spans
+from sphcloth.grid import GridTable, UniformGrid, grid_cell_coord, grid_neighbor_spans
 from sphcloth.parallel import StepLauncher
 from sphcloth.simulator import Simulator
 
 
 @wp.kernel
 def compute_neighbour_signature(
-    grid: GridParams,
-    row_start: wp.array(dtype=int),
-    cell_offset: wp.array(dtype=wp.uint16),
+    grid: GridTable,
     active_count: wp.array(dtype=int),
     x: wp.array(dtype=wp.vec3),
     ids: wp.array(dtype=int),
@@ -26,11 +24,11 @@ def compute_neighbour_signature(
     i = wp.tid()
     if i >= active_count[0]:
         return
-    c = grid_cell_coord(grid, x[i])
+    c = grid_cell_coord(grid.params, x[i])
     n = int(0)
     s = wp.int64(0)
     s2 = wp.int64(0)
-    begin, end = grid_neighbor_spans(grid, row_start, cell_offset, c)
+    begin, end = grid_neighbor_spans(grid, c)
     for k in range(9):
         for j in range(begin[k], end[k]):
             r = x[i] - x[j]
@@ -60,7 +58,7 @@ def signature(grid, pts, n, h, threads):
     wp.launch(
         compute_neighbour_signature,
         len(pts),
-        inputs=[grid.params, grid.row_start, grid.cell_offset, active, x_sorted, ids_sorted, h],
+        inputs=[grid.table, active, x_sorted, ids_sorted, h],
         outputs=out,
     )
     order = np.argsort(perm[:n])
@@ -125,15 +123,7 @@ def test_neighbours_survive_cell_reordering():
     wp.launch(
         compute_neighbour_signature,
         model.fluid_particle_capacity,
-        inputs=[
-            sim.fluid_grid.params,
-            sim.fluid_grid.row_start,
-            sim.fluid_grid.cell_offset,
-            t.fluid_active_count,
-            t.fluid_x,
-            t.fluid_id,
-            h,
-        ],
+        inputs=[sim.fluid_grid.table, t.fluid_active_count, t.fluid_x, t.fluid_id, h],
         outputs=got,
     )
     order = np.argsort(ids_sorted)

@@ -47,6 +47,16 @@ class GridParams:
     unshared_distance2: float
 
 
+@wp.struct
+class GridTable:
+    """A ``UniformGrid`` as a search reads it: its geometry and, after each build's sort, each row's first point and
+    each cell's offset in its row (the grid's own arrays, so a recorded CPU launch sees each build)."""
+
+    params: GridParams
+    row_start: wp.array(dtype=int)
+    cell_offset: wp.array(dtype=wp.uint16)
+
+
 @wp.func
 def grid_cell_coord(grid: GridParams, x: wp.vec3):
     """Integer cell coordinate of point ``x``, clamped into the grid."""
@@ -66,50 +76,33 @@ def grid_row_index(grid: GridParams, y: int, z: int):
 
 
 @wp.func
-def grid_row_span(
-    grid: GridParams,
-    row_start: wp.array(dtype=int),
-    cell_offset: wp.array(dtype=wp.uint16),
-    c: wp.vec3i,
-    lo: int,
-    hi: int,
-    dy: int,
-    dz: int,
-):
+def grid_row_span(table: GridTable, c: wp.vec3i, lo: int, hi: int, dy: int, dz: int):
     """Sorted positions [begin, end) of the points keyed like cells (c.x + lo .. c.x + hi, c.y + dy, c.z + dz)."""
+    grid = table.params
     y = c[1] + dy
     z = c[2] + dz
     if y < 0 or y >= grid.dims[1] or z < 0 or z >= grid.dims[2]:
         return wp.vec2i(0, 0)
     r = grid_row_index(grid, y, z)
-    base = row_start[r]
+    base = table.row_start[r]
     o = r * (grid.dims[0] + 1)
     return wp.vec2i(
-        base + int(cell_offset[o + wp.max(c[0] + lo, 0)]),
-        base + int(cell_offset[o + wp.min(c[0] + hi, grid.dims[0] - 1) + 1]),
+        base + int(table.cell_offset[o + wp.max(c[0] + lo, 0)]),
+        base + int(table.cell_offset[o + wp.min(c[0] + hi, grid.dims[0] - 1) + 1]),
     )
 
 
 @wp.func
-def grid_row_range(
-    grid: GridParams,
-    row_start: wp.array(dtype=int),
-    cell_offset: wp.array(dtype=wp.uint16),
-    c: wp.vec3i,
-    dy: int,
-    dz: int,
-):
+def grid_row_range(table: GridTable, c: wp.vec3i, dy: int, dz: int):
     """Sorted positions [begin, end) of the points keyed like cells (c.x - 1 .. c.x + 1, c.y + dy, c.z + dz)."""
-    return grid_row_span(grid, row_start, cell_offset, c, -1, 1, dy, dz)
+    return grid_row_span(table, c, -1, 1, dy, dz)
 
 
 vec9i = wp.types.vector(length=9, dtype=int)
 
 
 @wp.func
-def grid_neighbor_spans(
-    grid: GridParams, row_start: wp.array(dtype=int), cell_offset: wp.array(dtype=wp.uint16), c: wp.vec3i
-):
+def grid_neighbor_spans(table: GridTable, c: wp.vec3i):
     """The nine ``grid_row_range`` spans around cell c, as begin and end vectors (row k: dy = k % 3 - 1, dz = k / 3
     - 1).
 
@@ -119,7 +112,7 @@ def grid_neighbor_spans(
     begin = vec9i()
     end = vec9i()
     for k in range(9):
-        span = grid_row_range(grid, row_start, cell_offset, c, k % 3 - 1, k / 3 - 1)
+        span = grid_row_range(table, c, k % 3 - 1, k / 3 - 1)
         begin[k] = span[0]
         end[k] = span[1]
     return begin, end
@@ -276,7 +269,7 @@ class UniformGrid:
         dense_limit: the most cells a dense table may have (default ``32 * capacity``); above it keys wrap.
 
     Attributes:
-        params: grid geometry passed to kernels.
+        params: grid geometry passed to kernels (``table``: with the cell table, as searches read it).
         key_count: number of cell keys, ``row_count * nx``.
         row_start: first sorted position of each row of the table, shape (row_count + 1,), int32 (the last: the active
             count).
@@ -328,6 +321,9 @@ class UniformGrid:
         self.row_start = wp.zeros(self.row_count + 1, dtype=int, device=device)
         self.cell_offset = wp.zeros(self.row_count * (nx + 1), dtype=wp.uint16, device=device)
         self.row_overflow = wp.zeros(1, dtype=int, device=device)
+        self.table = GridTable()
+        """The grid as a search reads it (``GridTable``): its params and the arrays above, never reallocated."""
+        self.table.params, self.table.row_start, self.table.cell_offset = self.params, self.row_start, self.cell_offset
 
     def build(
         self,

@@ -23,7 +23,7 @@ from .builder import ModelBuilder
 from .cloth.bending import explicit_bending_stable_dt
 from .cloth.mesh import ClothMesh, build_mesh, max_stable_dt_mesh
 from .cloth.sheet import BuiltSheet, ClothSheet, build_sheet, max_stable_dt, pinned_mask, sheet_corners
-from .cloth.spec import spec_keys
+from .cloth.spec import PlacedClothSpec, spec_keys
 from .collision.config import check_colliders, resolve_paths, to_collider
 from .scene_schema import (  # noqa: F401 (the schema is part of this module's interface)
     BASE_BYTES,
@@ -422,27 +422,15 @@ def cloth_of(c: ClothConfig) -> ClothSheet | ClothMesh:
         return ClothMesh(
             path=c.mesh,
             scale=c.scale if isinstance(c.scale, float) else tuple(c.scale),
-            center=c.center,
-            rotation=c.rotation,
-            areal_density=c.areal_density,
-            stretch_stiffness=c.stretch_stiffness,
-            shear_stiffness=c.shear_stiffness,
-            damping=c.damping,
             pin_vertices=list(c.pin_vertices),
             pin_box=box,
-            **spec_keys(c),
+            **spec_keys(c, PlacedClothSpec),
         )
     return ClothSheet(
         resolution=c.resolution,
         size=c.size,
-        center=c.center,
-        rotation=c.rotation,
-        areal_density=c.areal_density,
-        stretch_stiffness=c.stretch_stiffness,
-        shear_stiffness=c.shear_stiffness,
-        damping=c.damping,
         pin=c.pin if isinstance(c.pin, str) else [list(p) for p in c.pin],
-        **spec_keys(c),
+        **spec_keys(c, PlacedClothSpec),
     )
 
 

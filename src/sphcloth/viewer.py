@@ -160,6 +160,7 @@ class LiveViewer:
 
         self.scene = load_scene(scene) if isinstance(scene, str) else scene
         self.particles, self.device, self.threads = particles, device, threads
+        self.host = host
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.recorder = ViserRecorder(self.server)
         self.run = None
@@ -333,23 +334,15 @@ class LiveViewer:
         self.server.stop()
 
 
-def serve(
-    scene: str,
-    *,
-    host: str = "127.0.0.1",
-    port: int = 8080,
-    particles: int | None = None,
-    device: str = "auto",
-    threads: int | None = None,
-    paused: bool = False,
-) -> int:
-    """``sphcloth view``: run the live viewer until Ctrl-C."""
-    viewer = LiveViewer(scene, host=host, port=port, particles=particles, device=device, threads=threads, paused=paused)
+def serve(scene: str, **options) -> int:
+    """``sphcloth view``: run the live viewer, ``LiveViewer(scene, **options)``, until Ctrl-C."""
+    viewer = LiveViewer(scene, **options)
     import signal
 
     signal.signal(signal.SIGTERM, lambda *_: viewer.stop())
     print(
-        f"sphcloth view: {viewer.scene.name} at http://{host}:{viewer.server.get_port()} (Ctrl-C to stop)", flush=True
+        f"sphcloth view: {viewer.scene.name} at http://{viewer.host}:{viewer.server.get_port()} (Ctrl-C to stop)",
+        flush=True,
     )
     try:
         viewer.loop()

@@ -53,6 +53,7 @@ class PlacedClothSpec(ClothSpec):
     damping: float = 1.0
 
 
-def spec_keys(source) -> dict:
-    """Every ClothSpec field of ``source`` (a scene's cloth table, or any object with those attributes)."""
-    return {f.name: getattr(source, f.name) for f in dataclasses.fields(ClothSpec)}
+def spec_keys(source, spec=ClothSpec) -> dict:
+    """Every field of ``spec`` (``ClothSpec``, or ``PlacedClothSpec`` with the placement and material) that
+    ``source`` has (a scene's cloth table, or any object with those attributes)."""
+    return {f.name: getattr(source, f.name) for f in dataclasses.fields(spec)}

@@ -1,10 +1,10 @@
-"""The fluid step's constants, the grid its neighbour sums search and the per-particle mass helpers every package with
-SPH sums shares (the pressure solvers in ``fluid``, the cloth couplings in ``coupling``, the colliders in
-``collision``)."""
+"""The fluid step's constants, the search of the grid its neighbour sums run over and the per-particle mass helpers
+every package with SPH sums shares (the pressure solvers in ``fluid``, the cloth couplings in ``coupling``, the
+colliders in ``collision``)."""
 
 import warp as wp
 
-from ..grid import GridParams, grid_cell_coord, grid_neighbor_spans
+from ..grid import GridTable, grid_cell_coord, grid_neighbor_spans
 
 
 @wp.struct
@@ -49,29 +49,9 @@ def fluid_particle_mass(p: FluidParams, fluid_mass: wp.array(dtype=float), i: in
     return p.particle_mass
 
 
-@wp.struct
-class FluidGrid:
-    """The fluid's uniform grid (``grid.UniformGrid``) as the neighbour sums read it: its geometry, and after the
-    step's sort each row's first point and each cell's offset in its row. Built once from the grid (``fluid_grid``):
-    the arrays are the grid's own, so a recorded CPU launch sees each step's sort."""
-
-    params: GridParams
-    row_start: wp.array(dtype=int)
-    cell_offset: wp.array(dtype=wp.uint16)
-
-
-def fluid_grid(grid) -> FluidGrid:
-    """The ``FluidGrid`` of a ``grid.UniformGrid``."""
-    g = FluidGrid()
-    g.params = grid.params
-    g.row_start = grid.row_start
-    g.cell_offset = grid.cell_offset
-    return g
-
-
 @wp.func
-def fluid_neighbor_spans(grid: FluidGrid, x: wp.vec3):
+def fluid_neighbor_spans(grid: GridTable, x: wp.vec3):
     """The nine row spans of grid points around x [m] (``grid.grid_neighbor_spans``)."""
     c = grid_cell_coord(grid.params, x)
-    begin, end = grid_neighbor_spans(grid.params, grid.row_start, grid.cell_offset, c)
+    begin, end = grid_neighbor_spans(grid, c)
     return begin, end

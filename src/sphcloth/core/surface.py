@@ -28,11 +28,13 @@ class FluidContact:
 @wp.struct
 class ClothArrays:
     """One state's cloth as the contact kernels read it: vertex positions [m] and velocities [m/s], and the triangles'
-    vertex indices."""
+    vertex indices, sheets and border edges (``Model.cloth_tri_sheet``, ``cloth_tri_boundary``)."""
 
     x: wp.array(dtype=wp.vec3)
     v: wp.array(dtype=wp.vec3)
     tri: wp.array(dtype=wp.vec3i)
+    tri_sheet: wp.array(dtype=int)
+    tri_boundary: wp.array(dtype=int)
 
 
 @wp.func
@@ -62,6 +64,14 @@ def in_cloth_contact(i: int, active_count: wp.array(dtype=int), fluid_cloth_dist
     if i >= active_count[0]:
         return False
     return not fluid_cloth_distance[i] >= FAR
+
+
+@wp.func
+def start_cloth_distance(fluid: FluidContact, i: int):
+    """What a coupling's distance kernel starts row i with: its distance reset to ``FAR`` (no contact until the kernel
+    finds one), then whether the row is active, its position [m] and the side code it kept from the last step."""
+    fluid.cloth_distance[i] = FAR
+    return i < fluid.active_count[0], fluid.x[i], fluid.cloth_side[i]
 
 
 @wp.func

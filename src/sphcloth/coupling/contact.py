@@ -24,6 +24,7 @@ import warp as wp
 
 from ..contracts import Stateless
 from ..core.fluid_params import FluidParams, fluid_particle_mass
+from ..core.structs import fill_struct
 from ..core.surface import (
     ClothArrays,
     FluidContact,
@@ -129,22 +130,17 @@ def add_triangle_force(
 
 
 @wp.kernel
-def compute_cloth_contact_count(
-    eps: float,
-    fluid: FluidContact,
-    cloth_tri: wp.array(dtype=wp.vec3i),
-    cloth_contact_count: wp.array(dtype=int),
-):
-    """Penalty contacts per vertex this step; a scatter into shared vertices, so never split."""
+def compute_cloth_contact_count(eps: float, fluid: FluidContact, cloth: ClothArrays, contacts: wp.array(dtype=int)):
+    """Penalty contacts per cloth vertex this step (``contacts``); a scatter into shared vertices, so never split."""
     i = wp.tid()
     if i >= fluid.active_count[0]:
         return
     if fluid.cloth_distance[i] >= eps:
         return
-    v = cloth_tri[side_triangle(fluid.cloth_side[i])]
-    wp.atomic_add(cloth_contact_count, v[0], 1)
-    wp.atomic_add(cloth_contact_count, v[1], 1)
-    wp.atomic_add(cloth_contact_count, v[2], 1)
+    v = cloth.tri[side_triangle(fluid.cloth_side[i])]
+    wp.atomic_add(contacts, v[0], 1)
+    wp.atomic_add(contacts, v[1], 1)
+    wp.atomic_add(contacts, v[2], 1)
 
 
 @wp.kernel
@@ -222,15 +218,8 @@ class ContactArrays:
     def __init__(self, ctx):
         self._fluid, self._cloth = {}, {}
         for state in ctx.states:
-            fluid = FluidContact()
-            fluid.active_count = state.fluid_active_count
-            fluid.x = state.fluid_x
-            fluid.cloth_distance = ctx.fluid_cloth_distance
-            fluid.cloth_side = state.fluid_cloth_side
-            cloth = ClothArrays()
-            cloth.x = state.cloth_x
-            cloth.v = state.cloth_v
-            cloth.tri = ctx.model.cloth_tri
+            fluid = fill_struct(FluidContact, state, "fluid", cloth_distance=ctx.fluid_cloth_distance)
+            cloth = fill_struct(ClothArrays, ctx.model, "cloth", x=state.cloth_x, v=state.cloth_v)
             self._fluid[id(state)], self._cloth[id(state)] = fluid, cloth
 
     def fluid(self, state) -> FluidContact:
@@ -252,16 +241,15 @@ class ContactCoupling(Stateless):
         self.contact_arrays = ContactArrays(ctx)
 
     def launch_distance(self, kernel, cloth_inputs: list, state_out):
-        """The coupling's distance ``kernel`` over the cell-ordered fluid of ``state_out``: its inputs h, then
-        ``cloth_inputs``, then the fluid's active count, positions and side codes (which it updates), and its output
-        ``fluid_cloth_distance``."""
+        """The coupling's distance ``kernel`` over the cell-ordered fluid of ``state_out``: its inputs h and
+        ``cloth_inputs``, its output the fluid's contact (``FluidContact``: each particle's distance and side code,
+        from its position and the side it kept)."""
         ctx, m = self.ctx, self.ctx.model
-        fluid = [state_out.fluid_active_count, state_out.fluid_x, state_out.fluid_cloth_side]
         ctx.launcher.launch_rows(
             kernel,
             m.fluid_particle_capacity,
-            inputs=[m.fluid_smoothing_length, *cloth_inputs, *fluid],
-            outputs=[ctx.fluid_cloth_distance],
+            inputs=[m.fluid_smoothing_length, *cloth_inputs],
+            outputs=[self.contact_arrays.fluid(state_out)],
         )
 
     def eval_forces(self, state_in, state_out):
@@ -274,7 +262,7 @@ class ContactCoupling(Stateless):
         ctx.launcher.launch_whole(
             compute_cloth_contact_count,
             m.fluid_particle_capacity,
-            inputs=[m.fluid_spacing, fluid, m.cloth_tri],
+            inputs=[m.fluid_spacing, fluid, cloth],
             outputs=[ctx.cloth_contact_count],
         )
         ctx.launcher.launch_rows(

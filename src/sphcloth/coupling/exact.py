@@ -42,8 +42,9 @@ import warp as wp
 from ..core.fluid_params import FluidParams, fluid_particle_mass
 from ..core.surface import (
     DEGENERATE_NORMAL,
-    FAR,
     NO_SIDE,
+    ClothArrays,
+    FluidContact,
     closest_point_weights,
     outside_border,
     side_bit,
@@ -51,6 +52,7 @@ from ..core.surface import (
     side_in_contact,
     side_normal,
     side_triangle,
+    start_cloth_distance,
     triangle_points,
     triangle_unit_normal,
     weighted,
@@ -67,34 +69,21 @@ was not what it faces (see ``compute_closest_cloth_point``) and it is observed a
 
 
 @wp.kernel
-def compute_closest_cloth_point(
-    index_offset: int,
-    h: float,
-    mesh: wp.uint64,
-    cloth_x: wp.array(dtype=wp.vec3),
-    cloth_tri: wp.array(dtype=wp.vec3i),
-    cloth_tri_sheet: wp.array(dtype=int),
-    cloth_tri_boundary: wp.array(dtype=int),
-    active_count: wp.array(dtype=int),
-    fluid_x: wp.array(dtype=wp.vec3),
-    fluid_cloth_side: wp.array(dtype=int),
-    fluid_cloth_distance: wp.array(dtype=float),
-):
-    """Closest cloth triangle within h, the exact distance [m] signed towards the kept side, and the side code."""
+def compute_closest_cloth_point(index_offset: int, h: float, mesh: wp.uint64, cloth: ClothArrays, fluid: FluidContact):
+    """Closest cloth triangle within h, the exact distance [m] signed towards the kept side, and the side code (into
+    ``fluid``)."""
     i = wp.tid() + index_offset
-    fluid_cloth_distance[i] = FAR
-    if i >= active_count[0]:
+    active, x, kept = start_cloth_distance(fluid, i)
+    if not active:
         return
-    x = fluid_x[i]
-    kept = fluid_cloth_side[i]
     # the side from the angle-weighted pseudo-normal at the closest point (Baerentzen and Aanaes 2005): right at edges
     # and vertices too, where one face's normal can disagree with the other side of a fold
     query = wp.mesh_query_point_sign_normal(mesh, x, h)
     if not query.result:
-        fluid_cloth_side[i] = NO_SIDE
+        fluid.cloth_side[i] = NO_SIDE
         return
     t = query.face
-    a, b, c = triangle_points(cloth_x, cloth_tri[t])
+    a, b, c = triangle_points(cloth.x, cloth.tri[t])
     n, n_len = triangle_unit_normal(a, b, c)
     if n_len < DEGENERATE_NORMAL:
         return
@@ -104,8 +93,8 @@ def compute_closest_cloth_point(
     observed = int(0)
     if query.sign >= 0.0:
         observed = 1
-    if wp.length(r) >= h or outside_border(a, b, c, n, x - wp.dot(n, x - a) * n, cloth_tri_boundary[t]):
-        fluid_cloth_side[i] = side_code(t, 0, observed)
+    if wp.length(r) >= h or outside_border(a, b, c, n, x - wp.dot(n, x - a) * n, cloth.tri_boundary[t]):
+        fluid.cloth_side[i] = side_code(t, 0, observed)
         return
     # While the particle stays in contact it keeps its side (the swept test stops it crossing), and a particle observed
     # on the other side has leaked; but only where it could have crossed. When the closest triangle changes, the side
@@ -120,25 +109,25 @@ def compute_closest_cloth_point(
     # adopted at an edge of a fold, where the pseudo-normal averages faces of opposite orientation, can disagree with
     # the face that the particle then faces, with no crossing.
     side = observed
-    if kept >= 0 and side_in_contact(kept) == 1 and cloth_tri_sheet[side_triangle(kept)] == cloth_tri_sheet[t]:
+    if kept >= 0 and side_in_contact(kept) == 1 and cloth.tri_sheet[side_triangle(kept)] == cloth.tri_sheet[t]:
         kt = side_triangle(kept)
         if kt == t:
             if wp.min(wq[0], wp.min(wq[1], wq[2])) > 0.0 or side_bit(kept) == observed:
                 side = side_bit(kept)
         else:
-            kv = cloth_tri[kt]
-            ka = cloth_x[kv[0]]
-            kn = wp.cross(cloth_x[kv[1]] - ka, cloth_x[kv[2]] - ka)
+            kv = cloth.tri[kt]
+            ka = cloth.x[kv[0]]
+            kn = wp.cross(cloth.x[kv[1]] - ka, cloth.x[kv[2]] - ka)
             past_kept = (wp.dot(kn, x - ka) >= 0.0) != (side_bit(kept) == 1)
             if past_kept and wp.dot(kn, n) > 0.0:
                 side = side_bit(kept)
     d = wp.length(r)
     if side != observed and d >= LEAK_REACH * h:
         side = observed
-    fluid_cloth_side[i] = side_code(t, 1, side)
+    fluid.cloth_side[i] = side_code(t, 1, side)
     if side != observed:
         d = -d  # on the far side from the kept one: a leak
-    fluid_cloth_distance[i] = d
+    fluid.cloth_distance[i] = d
 
 
 @wp.kernel
@@ -198,8 +187,7 @@ def solve_fluid_cloth_crossing(
     active_count: wp.array(dtype=int),
     fluid_crossing_face: wp.array(dtype=int),
     fluid_x: wp.array(dtype=wp.vec3),
-    cloth_x: wp.array(dtype=wp.vec3),
-    cloth_tri: wp.array(dtype=wp.vec3i),
+    cloth: ClothArrays,
     cloth_inv_mass: wp.array(dtype=float),
     fluid_v: wp.array(dtype=wp.vec3),
     cloth_v: wp.array(dtype=wp.vec3),
@@ -215,8 +203,8 @@ def solve_fluid_cloth_crossing(
     if face < 0:
         return
     wp.atomic_add(crossing_count, 0, 1)
-    f = cloth_tri[face]
-    p0, p1, p2 = triangle_points(cloth_x, f)
+    f = cloth.tri[face]
+    p0, p1, p2 = triangle_points(cloth.x, f)
     x = fluid_x[i]
     # the particle was left on the face's normal through the hit point: the closest point gives back its weights
     w = closest_point_weights(p0, p1, p2, x)
@@ -269,8 +257,7 @@ class ExactCoupling(ContactCoupling):
     def compute_distance(self, state_in, state_out):
         """The closest point of the cloth in ``state_in`` (its BVH) to each particle of the cell-ordered fluid in
         ``state_out``: distance and side."""
-        m = self.ctx.model
-        cloth = [self.mesh(state_in).id, state_in.cloth_x, m.cloth_tri, m.cloth_tri_sheet, m.cloth_tri_boundary]
+        cloth = [self.mesh(state_in).id, self.contact_arrays.cloth(state_in)]
         self.launch_distance(compute_closest_cloth_point, cloth, state_out)
 
     def solve_crossings(self, state_in, state_out):
@@ -279,6 +266,7 @@ class ExactCoupling(ContactCoupling):
         ctx, m = self.ctx, self.ctx.model
         mesh = self.mesh(state_out)
         mesh.refit()
+        cloth_new = self.contact_arrays.cloth(state_out)
         # the ray casts split over threads, the impulses into shared vertices in one launch
         ctx.launcher.launch_rows(
             compute_fluid_cloth_crossing,
@@ -296,19 +284,11 @@ class ExactCoupling(ContactCoupling):
             ],
             outputs=[state_out.fluid_x, self.fluid_crossing_face],
         )
+        fluid = [state_out.fluid_active_count, self.fluid_crossing_face, state_out.fluid_x]
         ctx.launcher.launch_whole(
             solve_fluid_cloth_crossing,
             m.fluid_particle_capacity,
-            inputs=[
-                ctx.params,
-                ctx.masses(state_out),
-                state_out.fluid_active_count,
-                self.fluid_crossing_face,
-                state_out.fluid_x,
-                state_out.cloth_x,
-                m.cloth_tri,
-                ctx.cloth_inv_mass,
-            ],
+            inputs=[ctx.params, ctx.masses(state_out), *fluid, cloth_new, ctx.cloth_inv_mass],
             outputs=[state_out.fluid_v, state_out.cloth_v, ctx.stat_crossing_count],
         )
 

@@ -44,30 +44,27 @@ import warp as wp
 
 from ..core.surface import (
     DEGENERATE_NORMAL,
-    FAR,
     NO_SIDE,
+    ClothArrays,
+    FluidContact,
     outside_border,
     side_bit,
     side_code,
     side_in_contact,
     side_triangle,
+    start_cloth_distance,
     triangle_points,
     triangle_unit_normal,
 )
-from ..grid import GridParams, grid_cell_coord, grid_row_span
+from ..grid import GridTable, grid_cell_coord, grid_row_span
 from .contact import ContactCoupling
 
 
 @wp.kernel
-def compute_cloth_centroids(
-    index_offset: int,
-    cloth_x: wp.array(dtype=wp.vec3),
-    cloth_tri: wp.array(dtype=wp.vec3i),
-    cloth_tri_centroid: wp.array(dtype=wp.vec3),
-):
+def compute_cloth_centroids(index_offset: int, cloth: ClothArrays, cloth_tri_centroid: wp.array(dtype=wp.vec3)):
     t = wp.tid() + index_offset
-    v = cloth_tri[t]
-    cloth_tri_centroid[t] = (cloth_x[v[0]] + cloth_x[v[1]] + cloth_x[v[2]]) / 3.0
+    v = cloth.tri[t]
+    cloth_tri_centroid[t] = (cloth.x[v[0]] + cloth.x[v[1]] + cloth.x[v[2]]) / 3.0
 
 
 @wp.kernel
@@ -91,21 +88,32 @@ def compute_cloth_bounds(
         wp.atomic_max(cloth_bounds, 6 * (s + 1) + 3 + k, u[k])
 
 
+@wp.struct
+class CentroidGrid:
+    """The cloth grid as eq. 5's search reads it: the grid over the triangle centroids (``grid.GridTable``), in its
+    sorted order each point's triangle and centroid [m], each triangle's centroid [m], and the centroids' bounds
+    (``compute_cloth_bounds``) with each sheet's axes; ``sheet_boxes`` 0 where only the box of all is tested."""
+
+    table: GridTable
+    sorted_tri: wp.array(dtype=int)
+    sorted_centroid: wp.array(dtype=wp.vec3)
+    centroid: wp.array(dtype=wp.vec3)
+    bounds: wp.array(dtype=float)
+    sheet_axes: wp.array(dtype=wp.mat33)
+    sheet_boxes: int
+
+
 @wp.func
-def near_cloth_bounds(
-    cloth_bounds: wp.array(dtype=float),
-    cloth_sheet_axes: wp.array(dtype=wp.mat33),
-    sheet_boxes: int,
-    x: wp.vec3,
-    margin: float,
-):
+def near_cloth_bounds(grid: CentroidGrid, x: wp.vec3, margin: float):
     """True when x lies within ``margin`` [m] of the cloth's bounds and, with ``sheet_boxes``, of some sheet's
     (``compute_cloth_bounds``)."""
+    cloth_bounds = grid.bounds
+    cloth_sheet_axes = grid.sheet_axes
     # the axis-aligned box of all first: six comparisons turn most of the fluid away
     for k in range(3):
         if x[k] < cloth_bounds[k] - margin or x[k] > cloth_bounds[3 + k] + margin:
             return False
-    if sheet_boxes == 0:
+    if grid.sheet_boxes == 0:
         return True
     for s in range(cloth_sheet_axes.shape[0]):
         a = cloth_sheet_axes[s]
@@ -132,17 +140,7 @@ def cell_gap(f: float, d: int):
 
 
 @wp.func
-def find_closest_triangle(
-    grid: GridParams,
-    row_start: wp.array(dtype=int),
-    cell_offset: wp.array(dtype=wp.uint16),
-    sorted_tri: wp.array(dtype=int),
-    sorted_centroid: wp.array(dtype=wp.vec3),
-    centroid: wp.array(dtype=wp.vec3),
-    hint: int,
-    x: wp.vec3,
-    reach2: float,
-):
+def find_closest_triangle(centroids: CentroidGrid, hint: int, x: wp.vec3, reach2: float):
     """Eq. 5: the triangle whose centroid is closest to x among the 27 voxels around it and nearer than
     ``sqrt(reach2)`` [m], or -1.
 
@@ -151,6 +149,8 @@ def find_closest_triangle(
     cell of a row, that lies farther from x than the best centroid so far cannot hold a closer one and is skipped. The
     answer does not depend on the hint, except for exact ties.
     """
+    grid = centroids.table.params
+    centroid = centroids.centroid
     c = grid_cell_coord(grid, x)
     f = (x - grid.origin) * grid.inv_cell_size - wp.vec3(float(c[0]), float(c[1]), float(c[2]))
     cell2 = 1.0 / (grid.inv_cell_size * grid.inv_cell_size)
@@ -184,34 +184,26 @@ def find_closest_triangle(
             hi = int(1)
             if row_d2 + gx_hi * gx_hi * cell2 >= best_d2:
                 hi = 0
-            span = grid_row_span(grid, row_start, cell_offset, c, lo, hi, dy, dz)
+            span = grid_row_span(centroids.table, c, lo, hi, dy, dz)
             for s in range(span[0], span[1]):
-                r = x - sorted_centroid[s]
+                r = x - centroids.sorted_centroid[s]
                 d2 = wp.dot(r, r)
                 if d2 < best_d2:
                     best_d2 = d2
-                    best = sorted_tri[s]
+                    best = centroids.sorted_tri[s]
     return best
 
 
 @wp.func
-def kept_side(
-    cloth_x: wp.array(dtype=wp.vec3),
-    cloth_tri: wp.array(dtype=wp.vec3i),
-    kept_tri: int,
-    kept_bit: int,
-    t: int,
-    observed: int,
-    x: wp.vec3,
-):
+def kept_side(cloth: ClothArrays, kept_tri: int, kept_bit: int, t: int, observed: int, x: wp.vec3):
     """The side of triangle t a particle in contact with ``kept_tri`` last step is on (see the module notes)."""
     if kept_tri == t:
         return kept_bit
     # the nearest triangle changed: the particle has crossed the cloth only if it is past the kept triangle's plane
     # too; if not, the planes disagree (a fold, a sharp bend) and the side is observed anew
-    v = cloth_tri[kept_tri]
-    a = cloth_x[v[0]]
-    n = wp.cross(cloth_x[v[1]] - a, cloth_x[v[2]] - a)
+    v = cloth.tri[kept_tri]
+    a = cloth.x[v[0]]
+    n = wp.cross(cloth.x[v[1]] - a, cloth.x[v[2]] - a)
     d = wp.dot(n, x - a)
     if (d >= 0.0 and kept_bit == 1) or (d < 0.0 and kept_bit == 0):
         return observed
@@ -219,49 +211,27 @@ def kept_side(
 
 
 @wp.kernel
-def compute_closest_triangle(
-    index_offset: int,
-    h: float,
-    grid: GridParams,
-    row_start: wp.array(dtype=int),
-    cell_offset: wp.array(dtype=wp.uint16),
-    sorted_tri: wp.array(dtype=int),
-    sorted_centroid: wp.array(dtype=wp.vec3),
-    cloth_tri_centroid: wp.array(dtype=wp.vec3),
-    cloth_x: wp.array(dtype=wp.vec3),
-    cloth_tri: wp.array(dtype=wp.vec3i),
-    cloth_tri_sheet: wp.array(dtype=int),
-    cloth_tri_boundary: wp.array(dtype=int),
-    cloth_bounds: wp.array(dtype=float),
-    cloth_sheet_axes: wp.array(dtype=wp.mat33),
-    sheet_boxes: int,
-    active_count: wp.array(dtype=int),
-    fluid_x: wp.array(dtype=wp.vec3),
-    fluid_cloth_side: wp.array(dtype=int),
-    fluid_cloth_distance: wp.array(dtype=float),
-):
+def compute_closest_triangle(index_offset: int, h: float, grid: CentroidGrid, cloth: ClothArrays, fluid: FluidContact):
+    """Eq. 5-6: the triangle of the closest centroid, the distance [m] to its plane signed towards the kept side, and
+    the side code (into ``fluid``)."""
     i = wp.tid() + index_offset
-    fluid_cloth_distance[i] = FAR
-    if i >= active_count[0]:
+    active, x, kept = start_cloth_distance(fluid, i)  # kept: see side_code, or NO_SIDE
+    if not active:
         return
-    x = fluid_x[i]
-    kept = fluid_cloth_side[i]  # see side_code, or NO_SIDE
     t = int(-1)
     # a particle within h of the sheet has its closest centroid within one voxel (model: cloth_grid_cell_size), so
     # no farther one can put it in contact: the search reaches that far only, and not at all from beyond the bounds
-    reach = 1.0 / grid.inv_cell_size
-    if near_cloth_bounds(cloth_bounds, cloth_sheet_axes, sheet_boxes, x, reach):
+    reach = 1.0 / grid.table.params.inv_cell_size
+    if near_cloth_bounds(grid, x, reach):
         hint = int(-1)
         if kept >= 0:
             hint = side_triangle(kept)
         reach2 = reach * reach
-        t = find_closest_triangle(
-            grid, row_start, cell_offset, sorted_tri, sorted_centroid, cloth_tri_centroid, hint, x, reach2
-        )
+        t = find_closest_triangle(grid, hint, x, reach2)
     if t < 0:
-        fluid_cloth_side[i] = NO_SIDE
+        fluid.cloth_side[i] = NO_SIDE
         return
-    a, b, c = triangle_points(cloth_x, cloth_tri[t])
+    a, b, c = triangle_points(cloth.x, cloth.tri[t])
     n, n_len = triangle_unit_normal(a, b, c)
     if n_len < DEGENERATE_NORMAL:
         return
@@ -269,18 +239,18 @@ def compute_closest_triangle(
     observed = int(0)
     if d_signed >= 0.0:
         observed = 1
-    if wp.abs(d_signed) >= h or outside_border(a, b, c, n, x - d_signed * n, cloth_tri_boundary[t]):
-        fluid_cloth_side[i] = side_code(t, 0, observed)
+    if wp.abs(d_signed) >= h or outside_border(a, b, c, n, x - d_signed * n, cloth.tri_boundary[t]):
+        fluid.cloth_side[i] = side_code(t, 0, observed)
         return
     side = observed
-    if kept >= 0 and side_in_contact(kept) == 1 and cloth_tri_sheet[side_triangle(kept)] == cloth_tri_sheet[t]:
-        side = kept_side(cloth_x, cloth_tri, side_triangle(kept), side_bit(kept), t, observed, x)
-    fluid_cloth_side[i] = side_code(t, 1, side)
+    if kept >= 0 and side_in_contact(kept) == 1 and cloth.tri_sheet[side_triangle(kept)] == cloth.tri_sheet[t]:
+        side = kept_side(cloth, side_triangle(kept), side_bit(kept), t, observed, x)
+    fluid.cloth_side[i] = side_code(t, 1, side)
     sign = float(-1.0)
     if side == 1:
         sign = 1.0
     # negative on the far side of the plane from the kept side: a leak (see the module notes)
-    fluid_cloth_distance[i] = sign * d_signed
+    fluid.cloth_distance[i] = sign * d_signed
 
 
 class Harada2007Coupling(ContactCoupling):
@@ -309,6 +279,7 @@ class Harada2007Coupling(ContactCoupling):
         boxes = 1 + max(m.cloth_sheet_count, 1)  # all the cloth, then each sheet (compute_cloth_bounds)
         self.cloth_bounds = wp.zeros(6 * boxes, dtype=float, device=d)
         self.cloth_bounds_reset = wp.array(([1e30] * 3 + [-1e30] * 3) * boxes, dtype=float, device=d)
+        self._centroids = (None, None)
 
     def build(self, state_in, state_out):
         """The cloth grid over the triangle centroids of ``state_in`` (5.1) and the cloth's bounds."""
@@ -316,7 +287,7 @@ class Harada2007Coupling(ContactCoupling):
         ctx.launcher.launch_rows(
             compute_cloth_centroids,
             m.cloth_tri_count,
-            inputs=[state_in.cloth_x, m.cloth_tri],
+            inputs=[self.contact_arrays.cloth(state_in)],
             outputs=[self.cloth_tri_centroid],
         )
         self.cloth_grid.build(
@@ -330,13 +301,21 @@ class Harada2007Coupling(ContactCoupling):
             outputs=[self.cloth_bounds],
         )
 
+    def centroid_grid(self) -> CentroidGrid:
+        """The grid and bounds ``compute_closest_triangle`` searches, built once for each ``cloth_grid``."""
+        grid, c = self._centroids
+        if grid is not self.cloth_grid:
+            m, c = self.ctx.model, CentroidGrid()
+            c.table, c.sorted_tri = self.cloth_grid.table, self.cloth_grid.sorted_index
+            c.sorted_centroid, c.centroid = self.cloth_tri_centroid_sorted, self.cloth_tri_centroid
+            c.bounds, c.sheet_axes, c.sheet_boxes = self.cloth_bounds, m.cloth_sheet_axes, m.cloth_sheet_boxes
+            self._centroids = (self.cloth_grid, c)
+        return c
+
     def compute_distance(self, state_in, state_out):
         """Eq. 5-6 for the cell-ordered fluid in ``state_out`` against the cloth in ``state_in``."""
-        m, grid = self.ctx.model, self.cloth_grid
-        centroids = [grid.params, grid.row_start, grid.cell_offset, grid.sorted_index, self.cloth_tri_centroid_sorted]
-        triangles = [self.cloth_tri_centroid, state_in.cloth_x, m.cloth_tri, m.cloth_tri_sheet, m.cloth_tri_boundary]
-        bounds = [self.cloth_bounds, m.cloth_sheet_axes, m.cloth_sheet_boxes]
-        self.launch_distance(compute_closest_triangle, [*centroids, *triangles, *bounds], state_out)
+        cloth = [self.centroid_grid(), self.contact_arrays.cloth(state_in)]
+        self.launch_distance(compute_closest_triangle, cloth, state_out)
 
     def solve_crossings(self, state_in, state_out):
         """The paper has no such phase: its side keeping and penalty are all that stop a crossing."""

@@ -60,7 +60,6 @@ import numpy as np
 import warp as wp
 
 from ..collision.shapes import collider_surface_speed
-from ..core.fluid_params import fluid_grid
 from ..core.structs import fill_struct
 from ..coupling.boundary import (
     ClothBoundary,
@@ -168,7 +167,7 @@ class DFSPHSolver:
         self.fluid_collider_gradient = wp.zeros(rows, dtype=wp.vec3, device=d)
         self.fluid_collider_flux = wp.zeros(rows, dtype=float, device=d)
         self.fluid_collider_acceleration = wp.zeros(rows, dtype=wp.vec3, device=d)
-        self.grid = fluid_grid(ctx.fluid_grid)
+        self.grid = ctx.fluid_grid.table
         self.fluid_boundary = self._boundary_struct()
         reach = float(np.linalg.norm(m.domain_upper - m.domain_lower))
         self.collider_speed = max((collider_surface_speed(c, reach) for c in m.colliders), default=0.0)

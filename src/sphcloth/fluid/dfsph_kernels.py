@@ -4,10 +4,11 @@ integration. Gather kernels writing their own row only, so all but the cloth rea
 
 import warp as wp
 
-from ..core.fluid_params import FluidGrid, FluidParams, fluid_neighbor_spans, neighbor_mass_share
+from ..core.fluid_params import FluidParams, fluid_neighbor_spans, neighbor_mass_share
 from ..core.surface import FAR
 from ..core.walls import BOUNDARY_PRESSURE, box_wall_acceleration
 from ..coupling.boundary import compute_fluid_cloth_boundary, compute_fluid_cloth_velocity
+from ..grid import GridTable
 from ..parallel import LIGHT_SPLIT_ROWS, row_kernel
 from ..sph_kernels import cubic_spline, cubic_spline_gradient_scale, viscosity_laplacian
 from ..wall_tables import lookup_wall_table
@@ -83,7 +84,7 @@ def stored_boundary_pressure_acceleration(p: FluidParams, boundary: DFSPHBoundar
 def compute_dfsph_density(
     index_offset: int,
     p: FluidParams,
-    grid: FluidGrid,
+    grid: GridTable,
     fluid: DFSPHFluid,
     boundary: DFSPHBoundary,
     warm: float,

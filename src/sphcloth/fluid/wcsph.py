@@ -21,8 +21,9 @@ The box walls use the paper's wall model, eq. 7-9 with the wall pressure that go
 import warp as wp
 
 from ..contracts import Stateless
-from ..core.fluid_params import FluidGrid, FluidParams, fluid_grid, fluid_neighbor_spans, neighbor_mass_share
+from ..core.fluid_params import FluidParams, fluid_neighbor_spans, neighbor_mass_share
 from ..core.walls import WallTables, box_wall_acceleration, box_wall_density, tait_pressure
+from ..grid import GridTable
 from ..sph_kernels import poly6, spiky_gradient, viscosity_laplacian
 from ..wall_tables import lookup_wall_table
 
@@ -31,7 +32,7 @@ from ..wall_tables import lookup_wall_table
 def compute_fluid_density(
     index_offset: int,
     p: FluidParams,
-    grid: FluidGrid,
+    grid: GridTable,
     active_count: wp.array(dtype=int),
     fluid_x: wp.array(dtype=wp.vec3),
     fluid_mass_share: wp.array(dtype=float),
@@ -69,7 +70,7 @@ def compute_fluid_density(
 def eval_fluid_forces(
     index_offset: int,
     p: FluidParams,
-    grid: FluidGrid,
+    grid: GridTable,
     active_count: wp.array(dtype=int),
     fluid_x: wp.array(dtype=wp.vec3),
     fluid_v: wp.array(dtype=wp.vec3),
@@ -166,7 +167,7 @@ class WCSPHSolver(Stateless):
 
     def __init__(self, ctx):
         self.ctx = ctx
-        self.grid = fluid_grid(ctx.fluid_grid)
+        self.grid = ctx.fluid_grid.table
 
     def stable_dt(self) -> float:
         return self.ctx.model.dt
