@@ -28,12 +28,13 @@ from .collision.cloth import ClothCollision, needs_cloth_collision
 from .collision.colliders import Colliders, compute_collider_density, solve_cloth_colliders, solve_fluid_colliders
 from .context import StepContext
 from .core.fluid_params import FluidParams
+from .core.structs import fill_struct
 from .coupling.contact import eval_fluid_cloth_forces
 from .coupling.exact import compute_closest_cloth_point, compute_fluid_cloth_crossing
 from .coupling.harada2007 import compute_closest_triangle, compute_cloth_centroids
 from .coupling.wetting import KERNEL_MODULES as WETTING_KERNEL_MODULES
 from .coupling.wetting import Wetting
-from .fluid.emitter import apply_emitter, apply_emitter_count, apply_step_count
+from .fluid.emitter import EmitterClock, Nozzle, apply_emitter, apply_emitter_count, apply_step_count
 from .fluid.wcsph import (
     apply_cell_order,
     compute_fluid_density,
@@ -153,6 +154,13 @@ class Simulator:
         self.cloth_no_force = wp.zeros(nv, dtype=wp.vec3, device=d)
         self.cloth_solver = ClothSolver(model.cloth_solver, self.launcher, d)
         self.emitter_emitted = [wp.zeros(1, dtype=int, device=d) for _ in model.emitters]
+        self.emitter_clock = fill_struct(
+            EmitterClock, step_index=step_index, dt=model.dt, host_time=-1.0, host_previous_time=-1.0
+        )
+        """The step's time as the emitters read it (``fluid.emitter.EmitterClock``); an adaptive step sets its host
+        times."""
+        self.nozzles = [self._nozzle(k) for k in range(len(model.emitters))]
+        """Each emitter as its kernels read it (``fluid.emitter.Nozzle``)."""
         self.step_count = 0
         self.phase_hook = None
         self.previous_time = -1.0
@@ -190,6 +198,22 @@ class Simulator:
         p.variable_mass = int(m.wet is not None)
         p.cubic_coefficient, p.cubic_gradient_coefficient = m.cubic_coefficients
         return p
+
+    def _nozzle(self, k: int) -> Nozzle:
+        """The model's emitter ``k`` (``model.Emitter``) as its kernels read it, counting in ``emitter_emitted[k]``."""
+        m = self.model
+        e = m.emitters[k]
+        return fill_struct(
+            Nozzle,
+            e,  # speed, start, stop
+            position=wp.vec3(*e.position),
+            direction=wp.vec3(*e.direction),
+            interval=e.layer_spacing / e.speed,
+            disc_offsets=m.emitter_disc_offsets[k],
+            budget=e.capacity,
+            emitted=self.emitter_emitted[k],
+            particle_capacity=m.fluid_particle_capacity,
+        )
 
     @property
     def cloth_inv_mass(self) -> wp.array:
@@ -285,32 +309,18 @@ class Simulator:
     def emit_fluid(self, state_in: State, state_out: State):
         """Emitters' discs due this step: decided on the device from the step counter at a fixed step, or from the
         host's times where an adaptive solver varies it."""
-        m = self.model
-        clock = [self.ctx.time, self.previous_time] if self.fluid_solver.adaptive else [-1.0, -1.0]
-        for e, offsets, emitted in zip(m.emitters, m.emitter_disc_offsets, self.emitter_emitted, strict=True):
-            common = [state_in.step_index, m.dt, *clock]
-            timing = [e.start, e.stop, e.layer_spacing / e.speed, e.capacity, m.fluid_particle_capacity]
+        clock = self.emitter_clock
+        if self.fluid_solver.adaptive:
+            clock.host_time, clock.host_previous_time = self.ctx.time, self.previous_time
+        active = state_in.fluid_active_count
+        for nozzle in self.nozzles:
             self.launcher.launch_whole(
                 apply_emitter,
-                len(e.disc_offsets),
-                inputs=[
-                    *common,
-                    wp.vec3(*e.position),
-                    wp.vec3(*e.direction),
-                    e.speed,
-                    *timing,
-                    offsets,
-                    emitted,
-                    state_in.fluid_active_count,
-                ],
+                nozzle.disc_offsets.shape[0],
+                inputs=[clock, nozzle, active],
                 outputs=[state_in.fluid_x, state_in.fluid_v, state_in.fluid_cloth_side],
             )
-            self.launcher.launch_whole(
-                apply_emitter_count,
-                1,
-                inputs=[*common, *timing, len(e.disc_offsets)],
-                outputs=[emitted, state_in.fluid_active_count],
-            )
+            self.launcher.launch_whole(apply_emitter_count, 1, inputs=[clock, nozzle], outputs=[active])
         self.launcher.launch_whole(apply_step_count, 1, inputs=[], outputs=[state_in.step_index])
 
     def build_grids(self, state_in: State, state_out: State):

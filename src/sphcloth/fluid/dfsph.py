@@ -226,23 +226,12 @@ class DFSPHSolver:
         self._spare = (a, self.density_stiffness)
         self.density_stiffness = b
         if ctx.coupling is not None:
-            contact = self.contact_arrays
+            exact, cloth = int(ctx.coupling.closest_point), self.contact_arrays.cloth(state_in)
             ctx.launcher.launch_rows(
                 compute_fluid_cloth_boundary,
                 ctx.fluid_rows(),
-                inputs=[
-                    int(ctx.coupling.closest_point),
-                    m.fluid_smoothing_length,
-                    contact.fluid(state_out),
-                    contact.cloth(state_in),
-                    ctx.cloth_inv_mass,
-                ],
-                outputs=[
-                    self.fluid_cloth_normal,
-                    self.fluid_cloth_velocity,
-                    self.fluid_cloth_weights,
-                    self.fluid_cloth_inv_mass,
-                ],
+                inputs=[exact, m.fluid_smoothing_length, cloth],
+                outputs=[self.cloth_boundary(state_out)],  # its normal, velocity, weights and inverse mass
             )
             self.cloth_velocity_change.zero_()
             wp.copy(self.fluid_cloth_velocity_solved, self.fluid_cloth_velocity)
@@ -375,13 +364,7 @@ class DFSPHSolver:
             ctx.launcher.launch_whole(
                 eval_cloth_pressure_reaction,
                 ctx.fluid_rows(),
-                inputs=[
-                    ctx.params,
-                    m.wall_tables,
-                    self.cloth_boundary(state_out),
-                    self.divergence_stiffness,
-                    self.density_stiffness,
-                ],
+                inputs=[ctx.params, self.cloth_boundary(state_out), self.divergence_stiffness, self.density_stiffness],
                 outputs=[ctx.cloth_fluid_force, ctx.stat_force_on_cloth],
             )
         ctx.launcher.launch_rows(
@@ -417,15 +400,17 @@ class DFSPHSolver:
         a state."""
         key = id(t)
         if key not in self._cloth:
-            ctx = self.ctx
+            ctx, m = self.ctx, self.ctx.model
             self._cloth[key] = fill_struct(
                 ClothBoundary,
+                self,
+                "fluid_cloth",  # normal, velocity, weights, inv_mass and velocity_solved: the arrays kept here
                 fluid=self.contact_arrays.fluid(t),
                 mass=ctx.masses(t),
-                tri=ctx.model.cloth_tri,
-                normal=self.fluid_cloth_normal,
-                velocity=self.fluid_cloth_velocity,
-                weights=self.fluid_cloth_weights,
+                tri=m.cloth_tri,
+                cloth_inv_mass=ctx.cloth_inv_mass,
+                walls=m.wall_tables,
+                velocity_change=self.cloth_velocity_change,
             )
         return self._cloth[key]
 
@@ -467,21 +452,17 @@ class DFSPHSolver:
     def _apply_cloth(self, t):
         """The reaction of the fluid's pressure increment (``stiffness_increment``) moves the cloth, which the next
         iteration's prediction sees."""
-        ctx, m = self.ctx, self.ctx.model
+        ctx = self.ctx
         if ctx.coupling is not None:
             boundary = self.cloth_boundary(t)
             ctx.launcher.launch_whole(
                 apply_cloth_pressure_impulse,
                 ctx.fluid_rows(),
-                inputs=[ctx.params, m.wall_tables, ctx.dt, boundary, self.stiffness_increment, ctx.cloth_inv_mass],
-                outputs=[self.cloth_velocity_change],
+                inputs=[ctx.params, ctx.dt, self.stiffness_increment],
+                outputs=[boundary],  # its vertices' velocity change
             )
-            ctx.launcher.launch_rows(
-                compute_fluid_cloth_velocity,
-                ctx.fluid_rows(),
-                inputs=[boundary, self.cloth_velocity_change],
-                outputs=[self.fluid_cloth_velocity_solved],
-            )
+            # the velocity solved so far at each contact
+            ctx.launcher.launch_rows(compute_fluid_cloth_velocity, ctx.fluid_rows(), inputs=[], outputs=[boundary])
 
     # -- checkpoint (``contracts.Checkpointed``) --
     def state_arrays(self) -> dict:

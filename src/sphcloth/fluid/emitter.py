@@ -49,22 +49,49 @@ def emitter_previous_time(step: int, dt: float, host_time: float, host_previous_
     return -1.0
 
 
+@wp.struct
+class EmitterClock:
+    """The step's time as the emitters read it: the step counter (the emitter phase advances it), the model's time
+    step [s], and the host's time at this step's start and the last's [s] where an adaptive solver varies the step
+    (-1: both from the counter)."""
+
+    step_index: wp.array(dtype=int)
+    dt: float
+    host_time: float
+    host_previous_time: float
+
+
+@wp.struct
+class Nozzle:
+    """One emitter as its kernels read it: its position [m], unit direction and speed [m/s], the window its discs
+    leave in, ``start`` to ``stop`` [s], one every ``interval`` [s], its disc of offsets [m], the most particles it may
+    emit (``budget``) and how many it has (``emitted``), and the fluid's particle capacity."""
+
+    position: wp.vec3
+    direction: wp.vec3
+    speed: float
+    start: float
+    stop: float
+    interval: float
+    disc_offsets: wp.array(dtype=wp.vec3)
+    budget: int
+    emitted: wp.array(dtype=int)
+    particle_capacity: int
+
+
+@wp.func
+def disc_due(clock: EmitterClock, nozzle: Nozzle):
+    """Whether the nozzle releases a disc this step, and the step's time [s]."""
+    step = clock.step_index[0]
+    t = emitter_time(step, clock.dt, clock.host_time)
+    previous = emitter_previous_time(step, clock.dt, clock.host_time, clock.host_previous_time)
+    return emitter_releases(t, previous, nozzle.start, nozzle.stop, nozzle.interval), t
+
+
 @wp.kernel
 def apply_emitter(
-    step_index: wp.array(dtype=int),
-    dt: float,
-    host_time: float,
-    host_previous_time: float,
-    position: wp.vec3,
-    direction: wp.vec3,
-    speed: float,
-    start: float,
-    stop: float,
-    interval: float,
-    budget: int,
-    capacity: int,
-    disc_offsets: wp.array(dtype=wp.vec3),
-    emitted: wp.array(dtype=int),
+    clock: EmitterClock,
+    nozzle: Nozzle,
     active_count: wp.array(dtype=int),
     fluid_x: wp.array(dtype=wp.vec3),
     fluid_v: wp.array(dtype=wp.vec3),
@@ -72,41 +99,30 @@ def apply_emitter(
 ):
     """The discs due this step into the first inactive slots (``host_time`` -1: the step counter's time)."""
     k = wp.tid()
-    step = step_index[0]
-    t = emitter_time(step, dt, host_time)
-    if not emitter_releases(t, emitter_previous_time(step, dt, host_time, host_previous_time), start, stop, interval):
+    due, t = disc_due(clock, nozzle)
+    if not due:
         return
-    if k >= budget - emitted[0]:
+    if k >= nozzle.budget - nozzle.emitted[0]:
         return
     slot = active_count[0] + k
-    if slot >= capacity:
+    if slot >= nozzle.particle_capacity:
         return
-    elapsed = t - (start + float(emitter_layer(t, start, stop, interval)) * interval)
-    fluid_x[slot] = position + disc_offsets[k] + direction * (speed * elapsed)
-    fluid_v[slot] = direction * speed
+    start, interval = nozzle.start, nozzle.interval
+    elapsed = t - (start + float(emitter_layer(t, start, nozzle.stop, interval)) * interval)
+    fluid_x[slot] = nozzle.position + nozzle.disc_offsets[k] + nozzle.direction * (nozzle.speed * elapsed)
+    fluid_v[slot] = nozzle.direction * nozzle.speed
     fluid_cloth_side[slot] = -1
 
 
 @wp.kernel
-def apply_emitter_count(
-    step_index: wp.array(dtype=int),
-    dt: float,
-    host_time: float,
-    host_previous_time: float,
-    start: float,
-    stop: float,
-    interval: float,
-    budget: int,
-    capacity: int,
-    disc_count: int,
-    emitted: wp.array(dtype=int),
-    active_count: wp.array(dtype=int),
-):
-    step = step_index[0]
-    t = emitter_time(step, dt, host_time)
-    if not emitter_releases(t, emitter_previous_time(step, dt, host_time, host_previous_time), start, stop, interval):
+def apply_emitter_count(clock: EmitterClock, nozzle: Nozzle, active_count: wp.array(dtype=int)):
+    """The discs due this step counted in the nozzle's ``emitted`` and in the active count."""
+    due, t = disc_due(clock, nozzle)
+    if not due:
         return
-    n = wp.min(disc_count, wp.min(budget - emitted[0], capacity - active_count[0]))
+    emitted = nozzle.emitted
+    disc_count = nozzle.disc_offsets.shape[0]
+    n = wp.min(disc_count, wp.min(nozzle.budget - emitted[0], nozzle.particle_capacity - active_count[0]))
     if n > 0:
         emitted[0] = emitted[0] + n
         active_count[0] = active_count[0] + n

@@ -41,10 +41,10 @@ import warp as wp
 
 from ...core.structs import fill_struct
 from ..contact import ContactArrays
-from .absorption import REMOVE_FRACTION, absorb
-from .drips import DRIP_FRACTION, drip
+from .absorption import REMOVE_FRACTION, Absorption, absorb
+from .drips import drip
 from .mass import apply_mass_order, compute_wet_inverse_mass
-from .model import WetModel, WetVertices, WickingEdges, build_wet_model
+from .model import DRIP_FRACTION, WetCloth, WetModel, WetState, WickingEdges, build_wet_model
 from .wicking import wick
 
 __all__ = ["DRIP_FRACTION", "REMOVE_FRACTION", "WetModel", "Wetting", "build_wet_model"]
@@ -61,33 +61,46 @@ class Wetting:
         m, d = ctx.model, ctx.device
         self.wm: WetModel = m.wet
         nv, n = m.cloth_vertex_count, m.fluid_particle_capacity
-        self.fluid_absorb = wp.zeros(n, dtype=float, device=d)
         self.fluid_mass_share = wp.ones(n, dtype=float, device=d)
         """m / m0 of each row after the step's cell sort, for the density and force sums."""
-        self.vertex_demand = wp.zeros(nv, dtype=float, device=d)
-        self.vertex_factor = wp.zeros(nv, dtype=float, device=d)
-        self.vertex_gain = wp.zeros(nv, dtype=float, device=d)
-        self.vertex_momentum = wp.zeros(nv, dtype=wp.vec3, device=d)
+        zeros = lambda count, dtype=float: wp.zeros(count, dtype=dtype, device=d)  # noqa: E731
+        self.absorption = fill_struct(
+            Absorption, absorb=zeros(n), demand=zeros(nv), factor=zeros(nv), gain=zeros(nv), momentum=zeros(nv, wp.vec3)
+        )
+        """The absorption's scratch (``absorption.Absorption``); its per-vertex factor serves the wicking too."""
         self.water_scratch = wp.zeros(nv, dtype=float, device=d)
         self.absorbed_count = wp.zeros(1, dtype=int, device=d)
         self.drip_count = wp.zeros(1, dtype=int, device=d)
         g = np.asarray(m.gravity, float)
-        self.down = wp.vec3(*(g / np.linalg.norm(g) if np.linalg.norm(g) > 0 else np.array([0.0, 0.0, -1.0])))
+        down = wp.vec3(*(g / np.linalg.norm(g) if np.linalg.norm(g) > 0 else np.array([0.0, 0.0, -1.0])))
         self.inv_mass = wp.clone(m.cloth_inv_mass)
         """The cloth's inverse masses with the water it holds (the simulator's ``cloth_inv_mass``)."""
-        self.contact_arrays = ContactArrays(ctx)
-        self.vertices = fill_struct(
-            WetVertices, self.wm, "vertex", dry_mass=m.cloth_vertex_mass, pinned_inv_mass=m.cloth_inv_mass
+        self.wet = fill_struct(
+            WetCloth,
+            self.wm,
+            "vertex",
+            nominal_mass=m.fluid_particle_mass,
+            spacing=m.fluid_spacing,
+            down=down,
+            particle_capacity=n,
+            dry_mass=m.cloth_vertex_mass,
+            pinned_inv_mass=m.cloth_inv_mass,
         )
+        """The wet cloth as the kernels read it (``model.WetCloth``)."""
         self.edges = fill_struct(WickingEdges, self.wm, "edge")
         self.fluxes = {}
         """Each state's ``wicking.WickingFlux`` for each water buffer, built once."""
+        contact = ContactArrays(ctx)
+        self.states = {
+            id(s): fill_struct(WetState, s, fluid=contact.fluid(s), cloth=contact.cloth(s)) for s in ctx.states
+        }
+        """Each state's ``model.WetState``."""
 
     def update_inverse_mass(self, s):
         self.ctx.launcher.launch_rows(
             compute_wet_inverse_mass,
             self.ctx.model.cloth_vertex_count,
-            inputs=[self.vertices, s.cloth_water],
+            inputs=[self.wet, self.states[id(s)]],
             outputs=[self.inv_mass],
         )
 
@@ -106,10 +119,10 @@ class Wetting:
         """The step's absorption, wicking, drainage and drips on ``state_out`` (its cloth water starts from
         ``state_in``'s), then the cloth's inverse masses with the water it holds."""
         wp.copy(state_out.cloth_water, state_in.cloth_water)
-        cloth = self.contact_arrays.cloth(state_out)
-        absorb(self, state_out, self.contact_arrays.fluid(state_out), cloth)
+        state = self.states[id(state_out)]
+        absorb(self, state)
         wick(self, state_out)
-        drip(self, state_out, cloth)
+        drip(self, state)
         self.update_inverse_mass(state_out)
 
     # -- checkpoint (``contracts.Checkpointed``) --

@@ -4,22 +4,18 @@ phase and in the coupling; the fluid's particles carry masses of their own, whic
 import warp as wp
 
 from ...parallel import LIGHT_SPLIT_ROWS, row_kernel
-from .model import WetVertices
+from .model import WetCloth, WetState
 
 
 @wp.kernel
-def compute_wet_inverse_mass(
-    index_offset: int,
-    vertices: WetVertices,
-    cloth_water: wp.array(dtype=float),
-    cloth_inv_mass: wp.array(dtype=float),
-):
+def compute_wet_inverse_mass(index_offset: int, wet: WetCloth, state: WetState, cloth_inv_mass: wp.array(dtype=float)):
     """1 / (dry mass + water) [1/kg]; a dry vertex keeps the model's value (so a cloth that stays dry steps as a
     waterproof one does, bit for bit), a pinned one 0."""
     k = wp.tid() + index_offset
-    inv = vertices.pinned_inv_mass[k]
-    if inv > 0.0 and cloth_water[k] > 0.0:
-        inv = 1.0 / (vertices.dry_mass[k] + cloth_water[k])
+    inv = wet.pinned_inv_mass[k]
+    water = state.cloth_water[k]
+    if inv > 0.0 and water > 0.0:
+        inv = 1.0 / (wet.dry_mass[k] + water)
     cloth_inv_mass[k] = inv
 
 

@@ -1,5 +1,5 @@
-"""The wet cloth's static arrays (``WetModel``), built once from the cloths' specs, and the vertices and edges as the
-wetting kernels read them (``WetVertices``, ``WickingEdges``)."""
+"""The wet cloth's static arrays (``WetModel``), built once from the cloths' specs; the wet cloth, its edges and a
+state as the wetting kernels read them (``WetCloth``, ``WickingEdges``, ``WetState``)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,12 @@ import math
 import numpy as np
 import warp as wp
 
-from .drips import DRIP_FRACTION
+from ...core.surface import ClothArrays, FluidContact
+
+DRIP_FRACTION = 0.5
+"""A vertex drips once its water above the threshold makes at least this share of a nominal particle: drips are
+half a particle to a whole one (a cloth whose vertices hold less than that above the threshold drips only where
+drainage gathers water past saturation)."""
 
 MAX_SUBSTEPS = 64
 
@@ -36,15 +41,34 @@ class WetModel:
 
 
 @wp.struct
-class WetVertices:
-    """The wet cloth's vertices as the kernels read them: capacity C_k [kg], absorption rate [1/s] and drip threshold
-    [kg] (``WetModel``), the dry mass [kg] and the model's inverse mass [1/kg] (0 where pinned)."""
+class WetCloth:
+    """The wet cloth as its kernels read it: the nominal particle mass m0 [kg], the rest spacing [m] (a particle
+    nearer the cloth touches it; a drip is released this far below its vertex), the unit vector along gravity and the
+    fluid's particle capacity (the drips' last slot); per vertex (``WetModel``) its capacity C_k [kg], absorption rate
+    [1/s] and drip threshold [kg], and the dry mass [kg] and the model's inverse mass [1/kg] (0 where pinned)."""
 
+    nominal_mass: float
+    spacing: float
+    down: wp.vec3
+    particle_capacity: int
     capacity: wp.array(dtype=float)
     rate: wp.array(dtype=float)
     drip: wp.array(dtype=float)
     dry_mass: wp.array(dtype=float)
     pinned_inv_mass: wp.array(dtype=float)
+
+
+@wp.struct
+class WetState:
+    """One state's fluid and cloth as the wet cloth moves water between them: the fluid's contact with the cloth
+    (``FluidContact``), its velocities [m/s] and masses [kg], the cloth (``ClothArrays``) and the water its vertices
+    hold [kg]."""
+
+    fluid: FluidContact
+    fluid_v: wp.array(dtype=wp.vec3)
+    fluid_mass: wp.array(dtype=float)
+    cloth: ClothArrays
+    cloth_water: wp.array(dtype=float)
 
 
 @wp.struct

@@ -6,19 +6,19 @@ import warp as wp
 
 from ...core.structs import fill_struct
 from ...parallel import row_kernel
-from .model import WetVertices, WickingEdges, saturation
+from .model import WetCloth, WickingEdges, saturation
 
 
 @wp.struct
 class WickingFlux:
-    """What a sub-step's fluxes read: the unit vector along gravity, the cloth's positions [m], the water each vertex
-    holds [kg] (one of the two buffers the sub-steps alternate between), the vertices' capacities and the edges."""
+    """What a sub-step's fluxes read: the wet cloth (its vertices' capacities, the direction of gravity), its edges,
+    the cloth's positions [m] and the water each vertex holds [kg] (one of the two buffers the sub-steps alternate
+    between)."""
 
-    down: wp.vec3
+    wet: WetCloth
+    edges: WickingEdges
     cloth_x: wp.array(dtype=wp.vec3)
     water: wp.array(dtype=float)
-    vertices: WetVertices
-    edges: WickingEdges
 
 
 @wp.func
@@ -26,12 +26,12 @@ def wicking_flux(flux: WickingFlux, i: int, e: int):
     """F_ij [kg/s] along edge e, from i to its other end j (see the module notes); F_ji = -F_ij exactly."""
     j = flux.edges.neighbor[e]
     water = flux.water
-    capacity = flux.vertices.capacity
+    capacity = flux.wet.capacity
     s_i = saturation(water[i], capacity[i])
     s_j = saturation(water[j], capacity[j])
     if capacity[i] <= 0.0 or capacity[j] <= 0.0:
         return 0.0
-    dh = wp.dot(flux.down, flux.cloth_x[j] - flux.cloth_x[i])  # h_i - h_j: how far i lies above j
+    dh = wp.dot(flux.wet.down, flux.cloth_x[j] - flux.cloth_x[i])  # h_i - h_j: how far i lies above j
     edges = flux.edges
     return edges.diffusion[e] * (s_i - s_j) + edges.drainage[e] * (wp.max(dh, 0.0) * s_i - wp.max(-dh, 0.0) * s_j)
 
@@ -74,29 +74,30 @@ row_kernel(compute_wicking_limit)
 row_kernel(apply_wicking)
 
 
-def wick(wet, state_out):
+def wick(wetting, state_out):
     """The step's wicking and drainage of ``state_out``'s cloth water, in ``WetModel.substeps`` sub-steps, with the
-    scratch arrays of ``wet`` (``coupling.wetting.Wetting``)."""
-    ctx = wet.ctx
+    scratch arrays of ``wetting`` (``coupling.wetting.Wetting``)."""
+    ctx = wetting.ctx
     nv = ctx.model.cloth_vertex_count
-    dt_sub = ctx.dt / wet.wm.substeps  # the step's: an adaptive solver's is at most the model's
-    water, other = state_out.cloth_water, wet.water_scratch
-    for _ in range(wet.wm.substeps):
-        flux = wicking_flux_of(wet, state_out, water)
-        ctx.launcher.launch_rows(compute_wicking_limit, nv, inputs=[dt_sub, flux], outputs=[wet.vertex_factor])
-        ctx.launcher.launch_rows(apply_wicking, nv, inputs=[dt_sub, flux, wet.vertex_factor], outputs=[other])
+    dt_sub = ctx.dt / wetting.wm.substeps  # the step's: an adaptive solver's is at most the model's
+    water, other = state_out.cloth_water, wetting.water_scratch
+    factor = wetting.absorption.factor  # the absorption's scratch, free again
+    for _ in range(wetting.wm.substeps):
+        flux = wicking_flux_of(wetting, state_out, water)
+        ctx.launcher.launch_rows(compute_wicking_limit, nv, inputs=[dt_sub, flux], outputs=[factor])
+        ctx.launcher.launch_rows(apply_wicking, nv, inputs=[dt_sub, flux, factor], outputs=[other])
         water, other = other, water
     if water is not state_out.cloth_water:
         wp.copy(state_out.cloth_water, water)
 
 
-def wicking_flux_of(wet, state, water) -> WickingFlux:
-    """The ``WickingFlux`` of ``state``'s cloth reading ``water``, built once for each and kept in ``wet.fluxes`` (a
-    launch that gets the same struct each step replays its recorded commands)."""
+def wicking_flux_of(wetting, state, water) -> WickingFlux:
+    """The ``WickingFlux`` of ``state``'s cloth reading ``water``, built once for each and kept in ``wetting.fluxes``
+    (a launch that gets the same struct each step replays its recorded commands)."""
     key = (id(state), water.ptr)
-    flux = wet.fluxes.get(key)
+    flux = wetting.fluxes.get(key)
     if flux is None:
-        flux = wet.fluxes[key] = fill_struct(
-            WickingFlux, down=wet.down, cloth_x=state.cloth_x, water=water, vertices=wet.vertices, edges=wet.edges
+        flux = wetting.fluxes[key] = fill_struct(
+            WickingFlux, wet=wetting.wet, edges=wetting.edges, cloth_x=state.cloth_x, water=water
         )
     return flux
