@@ -104,14 +104,10 @@ def sweep(
     if dataset is not None:
         options = dataset_options(variants, frames, dataset, split, split_seed)
     require_ray()
-    from .driver import run_sweep
+    from .driver import SweepOptions, run_sweep
 
     out = Path(out) if out is not None else Path("sweeps") / variants[0].scene.name
-    return run_sweep(
-        variants,
-        keys,
-        out=out,
-        frames=frames,
+    how = SweepOptions(
         particles=particles,
         device=device,
         address=address,
@@ -121,5 +117,5 @@ def sweep(
         retries=retries,
         stall_timeout=stall_timeout,
         progress=progress,
-        dataset=options,
     )
+    return run_sweep(variants, keys, out=out, frames=frames, options=how, dataset=options)

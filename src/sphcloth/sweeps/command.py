@@ -57,7 +57,7 @@ def cmd_sweep(args) -> int:
     except (SweepError, SceneError, UsageError) as e:
         print(f"sphcloth sweep: {e}", file=sys.stderr)
         return 2
-    from .driver import run_sweep
+    from .driver import SweepOptions, run_sweep
 
     skipped = []
     try:
@@ -66,15 +66,7 @@ def cmd_sweep(args) -> int:
             keys,
             out=out,
             frames=frames,
-            particles=args.particles,
-            device=args.device,
-            address=args.address,
-            workers=args.workers,
-            cpus_per_variant=args.cpus_per_variant,
-            gpus_per_variant=args.gpus_per_variant,
-            retries=args.retries,
-            stall_timeout=args.stall_timeout,
-            progress=not args.no_progress,
+            options=SweepOptions.from_args(args),
             verbose=args.verbose,
             on_skip=skipped.append,
             dataset=dataset,

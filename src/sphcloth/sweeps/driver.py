@@ -15,6 +15,7 @@ others ``not run``).
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import logging
 import math
@@ -27,6 +28,32 @@ from pathlib import Path
 from .table import build_table, contact_sheet, write_tables
 from .variants import SweepError, Variant
 from .worker import TEST_DIE_ENV, read_result, run_variant, write_result
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepOptions:
+    """How a sweep runs its variants: at ``particles`` fluid particles (None: each scene's count) on ``device``
+    (``auto``: CUDA if the cluster has GPUs, ``cpu`` or ``cuda``), on the Ray cluster at ``address`` (None: a local
+    one with ``workers`` tasks at once), each task with ``cpus_per_variant`` CPUs (and Warp threads), or one CPU and
+    ``gpus_per_variant`` GPUs on CUDA, rerun ``retries`` times at most if its worker dies, stopped after
+    ``stall_timeout`` [s] without a frame; ``progress``: a progress bar."""
+
+    particles: int | None = None
+    device: str = "auto"
+    address: str | None = None
+    workers: int | None = None
+    cpus_per_variant: float = 1
+    gpus_per_variant: float = 1
+    retries: int = 2
+    stall_timeout: float = 60.0
+    progress: bool = False
+
+    @classmethod
+    def from_args(cls, args) -> SweepOptions:
+        """The options ``sphcloth sweep``'s flags give (their names are the fields'; ``--no-progress`` turns the bar
+        off)."""
+        names = [f.name for f in dataclasses.fields(cls) if f.name != "progress"]
+        return cls(**{name: getattr(args, name) for name in names}, progress=not args.no_progress)
 
 
 def _test_die_hooks() -> dict[int, list]:
@@ -129,21 +156,14 @@ def run_sweep(
     *,
     out,
     frames: int,
-    particles: int | None = None,
-    device: str = "auto",
-    address: str | None = None,
-    workers: int | None = None,
-    cpus_per_variant: float = 1,
-    gpus_per_variant: float = 1,
-    retries: int = 2,
-    stall_timeout: float = 60.0,
-    progress: bool = False,
+    options: SweepOptions | None = None,
     verbose: bool = False,
     on_skip=None,
     dataset: dict | None = None,
 ):
     """Run the variants not yet finished under ``out/runs/``, then write ``out/sweep.parquet``, ``sweep.csv`` and
-    ``sweep.png``; return the table (a pandas DataFrame). ``on_skip(count)`` is told how many were already done.
+    ``sweep.png``; return the table (a pandas DataFrame). ``options``: how they run (``SweepOptions``, its defaults if
+    None). ``on_skip(count)`` is told how many were already done.
 
     ``dataset``: ``{"format": "lagrangebench" | "gns", "split": (train, valid, test) shares, "split_seed": int}``: each
     task also writes its trajectory file, and once every variant has run the split files and ``metadata.json`` are
@@ -161,24 +181,19 @@ def run_sweep(
             todo.append(v)
     if on_skip is not None:
         on_skip(len(variants) - len(todo))
-    picked = device
+    o = options or SweepOptions()
+    picked = o.device
     if todo:
-        cluster = RayCluster(address=address, workers=workers, cpus_per_variant=cpus_per_variant, verbose=verbose)
+        cluster = RayCluster(address=o.address, workers=o.workers, cpus_per_variant=o.cpus_per_variant, verbose=verbose)
         try:
-            picked = pick_device(device, cluster.resources())
+            picked = pick_device(o.device, cluster.resources())
             _run_on_ray(
                 cluster,
                 todo,
                 rows,
                 out=out,
                 frames=frames,
-                particles=particles,
-                device=picked,
-                cpus=cpus_per_variant,
-                gpus=gpus_per_variant,
-                retries=retries,
-                stall_timeout=stall_timeout,
-                progress=progress,
+                options=dataclasses.replace(o, device=picked),
                 done=len(variants) - len(todo),
                 total=len(variants),
                 dataset=dataset is not None,
@@ -218,19 +233,14 @@ def _run_on_ray(
     *,
     out,
     frames,
-    particles,
-    device,
-    cpus,
-    gpus,
-    retries,
-    stall_timeout,
-    progress,
+    options: SweepOptions,
     done,
     total,
     dataset=False,
 ):
     ray = cluster.ray
     resources = cluster.resources()
+    device, cpus, gpus, retries = options.device, options.cpus_per_variant, options.gpus_per_variant, options.retries
     on_gpu = device.startswith("cuda")
     need = {"CPU": 1 if on_gpu else cpus, **({"GPU": gpus} if on_gpu else {})}
     for name, amount in need.items():
@@ -239,15 +249,15 @@ def _run_on_ray(
                 f"a variant needs {name} {amount:g} but the Ray cluster has {_resources(resources)}: no task could "
                 "start"
             )
-    options = {
+    task_options = {
         "num_cpus": need["CPU"],
         "num_gpus": need.get("GPU", 0),
         "max_retries": retries,
         "retry_exceptions": False,
     }
     if on_gpu:
-        options["max_calls"] = 1  # a fresh process per GPU task: Warp sees the device Ray assigns it
-    task = ray.remote(**options)(run_variant)
+        task_options["max_calls"] = 1  # a fresh process per GPU task: Warp sees the device Ray assigns it
+    task = ray.remote(**task_options)(run_variant)
     hooks = _test_die_hooks()
     refs = {}
     for v in todo:
@@ -258,17 +268,17 @@ def _run_on_ray(
             "scene": v.data,
             "folder": str(out / "runs" / v.id),
             "frames": frames,
-            "particles": particles,
+            "particles": options.particles,
             "device": device,
             "threads": None if on_gpu else max(1, int(cpus)),
-            "stall_timeout": stall_timeout,
+            "stall_timeout": options.stall_timeout,
             "dataset": dataset,
         }
         if v.index in hooks:
             spec["test_die"] = hooks[v.index]
         refs[task.remote(spec)] = (v, spec)
     bar = None
-    if progress:
+    if options.progress:
         from tqdm import tqdm
 
         bar = tqdm(total=total, initial=done, unit="variant", desc="sweep", dynamic_ncols=True)
