@@ -73,8 +73,6 @@ from ..sph_kernels import cubic_spline_gradient_np, cubic_spline_np
 from .dfsph_boundary import BoundaryTables, DFSPHBoundary, compute_fluid_collider_boundary
 from .dfsph_kernels import (
     NEIGHBOUR_CAPACITY,
-    DFSPHFluid,
-    DFSPHNeighbours,
     apply_pressure_velocity,
     apply_stiffness_order,
     compute_dfsph_density,
@@ -142,7 +140,7 @@ class DFSPHSolver:
         # the step's neighbour lists (``compute_dfsph_density``), read by every solver iteration
         self.fluid_neighbour_count = wp.zeros(n, dtype=int, device=d)
         self._allocate_neighbours(NEIGHBOUR_CAPACITY)
-        self._fluid, self._cloth = {}, {}
+        self._cloth = {}
         self.fluid_v_smoothed = wp.zeros(n, dtype=wp.vec3, device=d) if m.fluid_xsph > 0.0 else None
         self.boundary = BoundaryTables(
             m.fluid_spacing,
@@ -268,29 +266,6 @@ class DFSPHSolver:
         self.neighbour_capacity = capacity
         self.fluid_neighbour_index = wp.zeros(n * capacity, dtype=int, device=d)
         self.fluid_neighbour_scale = wp.zeros(n * capacity, dtype=float, device=d)
-        self.neighbours = fill_struct(
-            DFSPHNeighbours,
-            capacity=capacity,
-            count=self.fluid_neighbour_count,
-            index=self.fluid_neighbour_index,
-            scale=self.fluid_neighbour_scale,
-        )
-        """The lists as the passes take them (``dfsph_kernels.DFSPHNeighbours``), rebuilt with the arrays."""
-
-    def fluid_rows(self, t) -> DFSPHFluid:
-        """``t``'s fluid as the passes take it (``dfsph_kernels.DFSPHFluid``), built once a state."""
-        key = id(t)
-        if key not in self._fluid:
-            ctx = self.ctx
-            self._fluid[key] = fill_struct(
-                DFSPHFluid,
-                t,
-                "fluid",
-                mass_share=ctx.mass_shares(),
-                density=ctx.fluid_density,
-                alpha=self.fluid_alpha,
-            )
-        return self._fluid[key]
 
     def _compute_density_alpha(self, t):
         ctx = self.ctx
@@ -300,16 +275,20 @@ class DFSPHSolver:
             inputs=[
                 ctx.params,
                 self.grid,
-                self.fluid_rows(t),
+                t.fluid_active_count,
+                t.fluid_x,
+                ctx.mass_shares(),
                 self.fluid_boundary,  # its box walls' gradient is written here
+                self.neighbour_capacity,
                 WARM_START,
+                t.fluid_v,
                 self._spare[0],  # the last divergence stiffness, in cell order (``compute_density``)
             ],
             outputs=[
                 ctx.fluid_density,
                 self.fluid_alpha,
                 ctx.fluid_pressure,
-                self.neighbours,
+                *self._neighbours()[1:],
                 self.fluid_warm_velocity,
                 self.divergence_stiffness,
                 self.stiffness_increment,
@@ -333,12 +312,16 @@ class DFSPHSolver:
             ctx.fluid_rows(),
             inputs=[
                 ctx.params,
-                self.fluid_rows(state_out),
-                self.fluid_boundary,
-                self.neighbours,
+                state_out.fluid_active_count,
+                state_out.fluid_x,
+                state_out.fluid_v,
+                ctx.mass_shares(),
+                ctx.fluid_density,
                 int(ctx.coupling is not None),
+                self.fluid_boundary,
                 WARM_START,
                 self.density_stiffness,
+                *self._neighbours(),
             ],
             outputs=[ctx.fluid_acceleration, self.fluid_pressure_acceleration],
         )
@@ -381,7 +364,16 @@ class DFSPHSolver:
             ctx.launcher.launch_rows(
                 compute_xsph_velocity,
                 ctx.fluid_rows(),
-                inputs=[ctx.params, self.fluid_rows(state_out), self.neighbours, m.fluid_xsph],
+                inputs=[
+                    ctx.params,
+                    state_out.fluid_active_count,
+                    m.fluid_xsph,
+                    state_out.fluid_x,
+                    state_out.fluid_v,
+                    ctx.mass_shares(),
+                    ctx.fluid_density,
+                    *self._neighbours()[:3],
+                ],
                 outputs=[self.fluid_v_smoothed],
             )
             wp.copy(state_out.fluid_v, self.fluid_v_smoothed)
@@ -414,6 +406,17 @@ class DFSPHSolver:
             )
         return self._cloth[key]
 
+    def _neighbours(self) -> list:
+        """The step's neighbour lists as the passes take them: the slots a row has, and the count, index and
+        gradient scale arrays. Direct kernel arguments rather than a struct: every pass reads them once a neighbour,
+        and a launch's own arrays are indexed with their strides known when contiguous (benchmarks/RESULTS.md)."""
+        return [
+            self.neighbour_capacity,
+            self.fluid_neighbour_count,
+            self.fluid_neighbour_index,
+            self.fluid_neighbour_scale,
+        ]
+
     def _solve(self, t, mode: int, stiffness, tolerance: float, min_iterations: int):
         """From the warm start (applied with the density or the forces pass), Jacobi iterations until the mean error
         is within ``tolerance`` (at least ``min_iterations``, at most the model's ``max_iterations``); returns
@@ -435,7 +438,20 @@ class DFSPHSolver:
         ctx.launcher.launch_rows(
             eval_density_change,
             ctx.fluid_rows(),
-            inputs=[ctx.params, self.fluid_rows(t), self.fluid_boundary, self.neighbours, mode, RELAXATION, stiffness],
+            inputs=[
+                ctx.params,
+                t.fluid_active_count,
+                mode,
+                t.fluid_x,
+                t.fluid_v,
+                ctx.mass_shares(),
+                ctx.fluid_density,
+                self.fluid_alpha,
+                self.fluid_boundary,
+                stiffness,
+                RELAXATION,
+                *self._neighbours(),
+            ],
             outputs=[self.stiffness_increment, self.fluid_error],
         )
 
@@ -444,7 +460,15 @@ class DFSPHSolver:
         ctx.launcher.launch_rows(
             apply_pressure_velocity,
             ctx.fluid_rows(),
-            inputs=[ctx.params, self.fluid_rows(t), self.fluid_boundary, self.neighbours, self.stiffness_increment],
+            inputs=[
+                ctx.params,
+                t.fluid_active_count,
+                t.fluid_x,
+                ctx.mass_shares(),
+                self.fluid_boundary,
+                self.stiffness_increment,
+                *self._neighbours(),
+            ],
             outputs=[t.fluid_v, stiffness],
         )
         self._apply_cloth(t)

@@ -31,32 +31,6 @@ DIVERGENCE_MIN_DENSITY = wp.constant(0.95)
 not corrected, as SPlisHSPlasH skips particles with too few neighbours."""
 
 
-@wp.struct
-class DFSPHFluid:
-    """One state's fluid as the DFSPH passes read it (``DFSPHSolver.fluid_rows``): the active count, positions [m],
-    velocities [m/s], mass shares m_j / m0 (``core.fluid_params.neighbor_mass_share``), and the step's density
-    [kg/m^3] and DFSPH factor alpha [m^8/kg^2]."""
-
-    active_count: wp.array(dtype=int)
-    x: wp.array(dtype=wp.vec3)
-    v: wp.array(dtype=wp.vec3)
-    mass_share: wp.array(dtype=float)
-    density: wp.array(dtype=float)
-    alpha: wp.array(dtype=float)
-
-
-@wp.struct
-class DFSPHNeighbours:
-    """The step's neighbour lists (``compute_dfsph_density`` fills them): row i's neighbours j != i in slots i
-    ``capacity`` onwards, up to ``capacity`` of them, their count (all of them, so that the caller sees a list that
-    overflowed), and the scale s_ij of each one's grad W_ij = s_ij (x_i - x_j) [1/m^5]."""
-
-    capacity: int
-    count: wp.array(dtype=int)
-    index: wp.array(dtype=int)
-    scale: wp.array(dtype=float)
-
-
 @wp.func
 def mass_gradient(p: FluidParams, share_j: float, scale: float, r: wp.vec3):
     """m_j grad W_ij [kg/m^4] from the mass share m_j / m0, the gradient's scale and r = x_i - x_j [m]: the one
@@ -85,14 +59,20 @@ def compute_dfsph_density(
     index_offset: int,
     p: FluidParams,
     grid: GridTable,
-    fluid: DFSPHFluid,
+    active_count: wp.array(dtype=int),
+    fluid_x: wp.array(dtype=wp.vec3),
+    fluid_mass_share: wp.array(dtype=float),
     boundary: DFSPHBoundary,
+    neighbour_capacity: int,
     warm: float,
+    fluid_v: wp.array(dtype=wp.vec3),
     fluid_stiffness: wp.array(dtype=float),
     fluid_density: wp.array(dtype=float),
     fluid_alpha: wp.array(dtype=float),
     fluid_pressure: wp.array(dtype=float),
-    lists: DFSPHNeighbours,
+    fluid_neighbour_count: wp.array(dtype=int),
+    fluid_neighbour_index: wp.array(dtype=int),
+    fluid_neighbour_scale: wp.array(dtype=float),
     fluid_v_out: wp.array(dtype=wp.vec3),
     fluid_stiffness_out: wp.array(dtype=float),
     stiffness_increment: wp.array(dtype=float),
@@ -101,14 +81,15 @@ def compute_dfsph_density(
     the coupling applies at the cloth is zero (the solvers apply it). The cloth yields to the pressure on it: the factor
     counts the density change of the cloth's own motion, m |B_cloth|^2 / m_cloth (``boundary.cloth_inv_mass``).
 
-    Particles of masses of their own (wet cloth, ``fluid.mass_share`` m_j / m0): rho_i = sum_j m_j W_ij, and the
+    Particles of masses of their own (wet cloth, ``fluid_mass_share`` m_j / m0): rho_i = sum_j m_j W_ij, and the
     factor's sum_j |m_j grad W_ij|^2 becomes m_i sum_j m_j |grad W_ij|^2 (the density change of i's own stiffness,
     which moves each j by m_i / m_j of what it moves i).
 
-    With them, each particle's neighbours j != i with the scale s_ij of grad W_ij (``lists``), and the box walls'
-    gradient sum_b Psi_b grad W_ib [kg/m^4] into ``boundary.wall_gradient``: the positions do not change until the
-    step's integration, so the solvers' iterations read these instead of searching the grid and the wall tables
-    again. The passes form m_j grad W_ij from s_ij and the positions
+    With them, each particle's neighbours j != i and the scale s_ij of grad W_ij = s_ij (x_i - x_j) [1/m^5], up to
+    ``neighbour_capacity`` in row i's slots, and their count (all of them, so the caller sees a list that
+    overflowed), and the box walls' gradient sum_b Psi_b grad W_ib [kg/m^4] into ``boundary.wall_gradient``: the
+    positions do not change until the step's integration, so the solvers' iterations read these instead of searching
+    the grid and the wall tables again. The passes form m_j grad W_ij from s_ij and the positions
     (``neighbour_gradient``) with the same operations as here, so their sums are the same to the bit as with the vector
     stored, in half the list's bytes.
 
@@ -119,32 +100,32 @@ def compute_dfsph_density(
     same order, as a warm start of its own and ``apply_pressure_velocity`` would do, one neighbour pass fewer."""
     i = wp.tid() + index_offset
     fluid_pressure[i] = 0.0
-    lists.count[i] = 0
-    if i >= fluid.active_count[0]:
+    fluid_neighbour_count[i] = 0
+    if i >= active_count[0]:
         fluid_alpha[i] = 0.0
-        fluid_v_out[i] = fluid.v[i]
+        fluid_v_out[i] = fluid_v[i]
         fluid_stiffness_out[i] = 0.0
         stiffness_increment[i] = 0.0
         return
-    xi = fluid.x[i]
+    xi = fluid_x[i]
     h2 = p.h * p.h
     kernel_sum = float(0.0)
     gradient_sum = wp.vec3(0.0)
     gradient_square_sum = float(0.0)
     count = int(0)
-    base = i * lists.capacity
-    share_i = neighbor_mass_share(p, fluid.mass_share, i)
+    base = i * neighbour_capacity
+    share_i = neighbor_mass_share(p, fluid_mass_share, i)
     k_i = warm * fluid_stiffness[i]
     a = wp.vec3(0.0)
     begin, end = fluid_neighbor_spans(grid, xi)
     for k in range(9):
         for j in range(begin[k], end[k]):
-            r = xi - fluid.x[j]
+            r = xi - fluid_x[j]
             r2 = wp.dot(r, r)
             if r2 >= h2:
                 continue
             d = wp.sqrt(r2)
-            share_j = neighbor_mass_share(p, fluid.mass_share, j)
+            share_j = neighbor_mass_share(p, fluid_mass_share, j)
             kernel_sum += share_j * cubic_spline(d, p.h, p.cubic_coefficient)
             if j != i:
                 scale = cubic_spline_gradient_scale(d, p.h, p.cubic_gradient_coefficient)
@@ -152,11 +133,11 @@ def compute_dfsph_density(
                 gradient_sum += g
                 gradient_square_sum += (share_i / share_j) * wp.dot(g, g)
                 a -= (k_i + warm * fluid_stiffness[j]) * g
-                if count < lists.capacity:
-                    lists.index[base + count] = j
-                    lists.scale[base + count] = scale
+                if count < neighbour_capacity:
+                    fluid_neighbour_index[base + count] = j
+                    fluid_neighbour_scale[base + count] = scale
                 count += 1
-    lists.count[i] = count
+    fluid_neighbour_count[i] = count
     d_cloth = boundary.cloth_distance[i]
     rho = p.particle_mass * kernel_sum + box_density(p, boundary, xi)
     rho += lookup_wall_table(boundary.walls.density_table, d_cloth, p.wall_table_inv_step)
@@ -164,7 +145,7 @@ def compute_dfsph_density(
     boundary.wall_gradient[i] = walls
     b_i = add_cloth_gradient(p, boundary, i, walls)
     a -= boundary_pressure_acceleration(k_i, b_i, boundary, i)
-    fluid_v_out[i] = fluid.v[i] + p.dt * a
+    fluid_v_out[i] = fluid_v[i] + p.dt * a
     fluid_stiffness_out[i] = 0.0 + k_i
     stiffness_increment[i] = k_i
     if boundary.has_colliders != 0:
@@ -184,21 +165,36 @@ def compute_dfsph_density(
 
 
 @wp.func
-def neighbour_gradient(p: FluidParams, fluid: DFSPHFluid, xi: wp.vec3, j: int, scale: float):
+def neighbour_gradient(
+    p: FluidParams,
+    fluid_x: wp.array(dtype=wp.vec3),
+    fluid_mass_share: wp.array(dtype=float),
+    xi: wp.vec3,
+    j: int,
+    scale: float,
+):
     """m_j grad W_ij [kg/m^4] of a listed neighbour j from its scale (``compute_dfsph_density``)."""
-    return mass_gradient(p, neighbor_mass_share(p, fluid.mass_share, j), scale, xi - fluid.x[j])
+    return mass_gradient(p, neighbor_mass_share(p, fluid_mass_share, j), scale, xi - fluid_x[j])
 
 
 @wp.kernel
 def eval_density_change(
     index_offset: int,
     p: FluidParams,
-    fluid: DFSPHFluid,
-    boundary: DFSPHBoundary,
-    lists: DFSPHNeighbours,
+    active_count: wp.array(dtype=int),
     mode: int,
-    relaxation: float,
+    fluid_x: wp.array(dtype=wp.vec3),
+    fluid_v: wp.array(dtype=wp.vec3),
+    fluid_mass_share: wp.array(dtype=float),
+    fluid_density: wp.array(dtype=float),
+    fluid_alpha: wp.array(dtype=float),
+    boundary: DFSPHBoundary,
     fluid_stiffness: wp.array(dtype=float),
+    relaxation: float,
+    neighbour_capacity: int,
+    fluid_neighbour_count: wp.array(dtype=int),
+    fluid_neighbour_index: wp.array(dtype=int),
+    fluid_neighbour_scale: wp.array(dtype=float),
     stiffness_increment: wp.array(dtype=float),
     fluid_error: wp.array(dtype=float),
 ):
@@ -208,28 +204,28 @@ def eval_density_change(
     i = wp.tid() + index_offset
     stiffness_increment[i] = 0.0
     fluid_error[i] = 0.0
-    if i >= fluid.active_count[0]:
+    if i >= active_count[0]:
         return
-    xi = fluid.x[i]
-    vi = fluid.v[i]
+    xi = fluid_x[i]
+    vi = fluid_v[i]
     change = float(0.0)
-    base = i * lists.capacity
-    for s in range(lists.count[i]):
-        j = lists.index[base + s]
-        g = neighbour_gradient(p, fluid, xi, j, lists.scale[base + s])
-        change += wp.dot(vi - fluid.v[j], g)
+    base = i * neighbour_capacity
+    for s in range(fluid_neighbour_count[i]):
+        j = fluid_neighbour_index[base + s]
+        g = neighbour_gradient(p, fluid_x, fluid_mass_share, xi, j, fluid_neighbour_scale[base + s])
+        change += wp.dot(vi - fluid_v[j], g)
     change = add_boundary_density_change(p, boundary, i, vi, change)
-    rho = fluid.density[i]
+    rho = fluid_density[i]
     k_i = fluid_stiffness[i]
     if mode == 0:
         residual = change
         if rho < DIVERGENCE_MIN_DENSITY * p.rest_density:
             residual = 0.0
-        stiffness_increment[i] = wp.max(k_i + relaxation * residual * fluid.alpha[i] / p.dt, 0.0) - k_i
+        stiffness_increment[i] = wp.max(k_i + relaxation * residual * fluid_alpha[i] / p.dt, 0.0) - k_i
         fluid_error[i] = wp.max(residual, 0.0) * p.dt / p.rest_density
     else:
         residual = rho + p.dt * change - p.rest_density
-        stiffness_increment[i] = wp.max(k_i + relaxation * residual * fluid.alpha[i] / (p.dt * p.dt), 0.0) - k_i
+        stiffness_increment[i] = wp.max(k_i + relaxation * residual * fluid_alpha[i] / (p.dt * p.dt), 0.0) - k_i
         fluid_error[i] = wp.max(residual, 0.0) / p.rest_density
 
 
@@ -237,24 +233,29 @@ def eval_density_change(
 def apply_pressure_velocity(
     index_offset: int,
     p: FluidParams,
-    fluid: DFSPHFluid,
+    active_count: wp.array(dtype=int),
+    fluid_x: wp.array(dtype=wp.vec3),
+    fluid_mass_share: wp.array(dtype=float),
     boundary: DFSPHBoundary,
-    lists: DFSPHNeighbours,
     stiffness_increment: wp.array(dtype=float),
+    neighbour_capacity: int,
+    fluid_neighbour_count: wp.array(dtype=int),
+    fluid_neighbour_index: wp.array(dtype=int),
+    fluid_neighbour_scale: wp.array(dtype=float),
     fluid_v: wp.array(dtype=wp.vec3),
     fluid_stiffness: wp.array(dtype=float),
 ):
     """v_i += dt a_i for the increment's pressure (the module's a_i), and the increment added to the stiffness."""
     i = wp.tid() + index_offset
-    if i >= fluid.active_count[0]:
+    if i >= active_count[0]:
         return
-    xi = fluid.x[i]
+    xi = fluid_x[i]
     ki = stiffness_increment[i]
     a = wp.vec3(0.0)
-    base = i * lists.capacity
-    for s in range(lists.count[i]):
-        j = lists.index[base + s]
-        g = neighbour_gradient(p, fluid, xi, j, lists.scale[base + s])
+    base = i * neighbour_capacity
+    for s in range(fluid_neighbour_count[i]):
+        j = fluid_neighbour_index[base + s]
+        g = neighbour_gradient(p, fluid_x, fluid_mass_share, xi, j, fluid_neighbour_scale[base + s])
         a -= (ki + stiffness_increment[j]) * g
     a -= stored_boundary_pressure_acceleration(p, boundary, i, ki)
     fluid_v[i] = fluid_v[i] + p.dt * a
@@ -312,25 +313,31 @@ def integrate_dfsph_velocity(
 def compute_xsph_velocity(
     index_offset: int,
     p: FluidParams,
-    fluid: DFSPHFluid,
-    lists: DFSPHNeighbours,
+    active_count: wp.array(dtype=int),
     coefficient: float,
+    fluid_x: wp.array(dtype=wp.vec3),
+    fluid_v: wp.array(dtype=wp.vec3),
+    fluid_mass_share: wp.array(dtype=float),
+    fluid_density: wp.array(dtype=float),
+    neighbour_capacity: int,
+    fluid_neighbour_count: wp.array(dtype=int),
+    fluid_neighbour_index: wp.array(dtype=int),
     fluid_v_out: wp.array(dtype=wp.vec3),
 ):
     """XSPH (Monaghan 1989): v_i + c sum_j (m_j / rho_j) (v_j - v_i) W_ij into ``fluid_v_out``, over the step's
     neighbour lists (the positions have not moved since ``compute_dfsph_density``)."""
     i = wp.tid() + index_offset
-    if i >= fluid.active_count[0]:
+    if i >= active_count[0]:
         return
-    xi = fluid.x[i]
-    vi = fluid.v[i]
+    xi = fluid_x[i]
+    vi = fluid_v[i]
     dv = wp.vec3(0.0)
-    base = i * lists.capacity
-    for s in range(lists.count[i]):
-        j = lists.index[base + s]
-        r = xi - fluid.x[j]
-        w = neighbor_mass_share(p, fluid.mass_share, j) * cubic_spline(wp.sqrt(wp.dot(r, r)), p.h, p.cubic_coefficient)
-        dv += (w / fluid.density[j]) * (fluid.v[j] - vi)
+    base = i * neighbour_capacity
+    for s in range(fluid_neighbour_count[i]):
+        j = fluid_neighbour_index[base + s]
+        r = xi - fluid_x[j]
+        w = neighbor_mass_share(p, fluid_mass_share, j) * cubic_spline(wp.sqrt(wp.dot(r, r)), p.h, p.cubic_coefficient)
+        dv += (w / fluid_density[j]) * (fluid_v[j] - vi)
     fluid_v_out[i] = vi + (coefficient * p.particle_mass) * dv
 
 
@@ -338,12 +345,19 @@ def compute_xsph_velocity(
 def eval_dfsph_forces(
     index_offset: int,
     p: FluidParams,
-    fluid: DFSPHFluid,
-    boundary: DFSPHBoundary,
-    lists: DFSPHNeighbours,
+    active_count: wp.array(dtype=int),
+    fluid_x: wp.array(dtype=wp.vec3),
+    fluid_v: wp.array(dtype=wp.vec3),
+    fluid_mass_share: wp.array(dtype=float),
+    fluid_density: wp.array(dtype=float),
     add_coupling: int,
+    boundary: DFSPHBoundary,
     warm: float,
     fluid_stiffness: wp.array(dtype=float),
+    neighbour_capacity: int,
+    fluid_neighbour_count: wp.array(dtype=int),
+    fluid_neighbour_index: wp.array(dtype=int),
+    fluid_neighbour_scale: wp.array(dtype=float),
     fluid_acceleration: wp.array(dtype=wp.vec3),
     fluid_pressure_acceleration: wp.array(dtype=wp.vec3),
 ):
@@ -356,24 +370,24 @@ def eval_dfsph_forces(
     operations, in the same order, as ``apply_pressure_velocity`` would do on that increment, one neighbour pass
     fewer (``integrate_dfsph_velocity`` applies it)."""
     i = wp.tid() + index_offset
-    if i >= fluid.active_count[0]:
+    if i >= active_count[0]:
         return
-    xi = fluid.x[i]
-    vi = fluid.v[i]
-    rho_i = fluid.density[i]
+    xi = fluid_x[i]
+    vi = fluid_v[i]
+    rho_i = fluid_density[i]
     k_i = warm * fluid_stiffness[i]
     a_viscous = wp.vec3(0.0)
     a_pressure = wp.vec3(0.0)
-    base = i * lists.capacity
-    for s in range(lists.count[i]):
-        j = lists.index[base + s]
-        r = xi - fluid.x[j]
+    base = i * neighbour_capacity
+    for s in range(fluid_neighbour_count[i]):
+        j = fluid_neighbour_index[base + s]
+        r = xi - fluid_x[j]
         d = wp.sqrt(wp.dot(r, r))
-        share = neighbor_mass_share(p, fluid.mass_share, j)
-        a_viscous += (share * viscosity_laplacian(d, p.h, p.viscosity_coefficient) / fluid.density[j]) * (
-            fluid.v[j] - vi
+        share = neighbor_mass_share(p, fluid_mass_share, j)
+        a_viscous += (share * viscosity_laplacian(d, p.h, p.viscosity_coefficient) / fluid_density[j]) * (
+            fluid_v[j] - vi
         )
-        a_pressure -= (k_i + warm * fluid_stiffness[j]) * mass_gradient(p, share, lists.scale[base + s], r)
+        a_pressure -= (k_i + warm * fluid_stiffness[j]) * mass_gradient(p, share, fluid_neighbour_scale[base + s], r)
     a = p.particle_mass * ((p.viscosity / rho_i) * a_viscous) + p.gravity
     a += box_wall_acceleration(p, boundary.walls, xi, vi, rho_i, 0.0)
     if add_coupling != 0:
