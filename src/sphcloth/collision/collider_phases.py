@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import warp as wp
 
-from ..cloth.solver import fill_struct
+from ..core.structs import fill_struct
 from .cloth import cloth_edges
 from .collider_edges import (
     EdgeContactSums,
@@ -43,7 +43,7 @@ class Colliders:
         """Each cloth vertex's impulse from the colliders [N s] since the run last zeroed it, shape (vertices,)."""
         # one step counter, shared by the states
         self.colliders = fill_struct(
-            ColliderSet, m, "wall", params=m.collider_params, step_index=ctx.states[0].step_index
+            ColliderSet, params=m.collider_params, step_index=ctx.states[0].step_index, walls=m.wall_tables
         )
         self.feature_edges, self.feature_edge_count = upload_feature_edges(m.colliders, ctx.device)
         """The box and mesh colliders' sharp edges (``collision.collider_edges``), and how many."""

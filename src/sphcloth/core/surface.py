@@ -28,11 +28,13 @@ class FluidContact:
 @wp.struct
 class ClothArrays:
     """One state's cloth as the contact kernels read it: vertex positions [m] and velocities [m/s], and the triangles'
-    vertex indices."""
+    vertex indices, sheets and border edges (``Model.cloth_tri_sheet``, ``cloth_tri_boundary``)."""
 
     x: wp.array(dtype=wp.vec3)
     v: wp.array(dtype=wp.vec3)
     tri: wp.array(dtype=wp.vec3i)
+    tri_sheet: wp.array(dtype=int)
+    tri_boundary: wp.array(dtype=int)
 
 
 @wp.func
@@ -62,6 +64,14 @@ def in_cloth_contact(i: int, active_count: wp.array(dtype=int), fluid_cloth_dist
     if i >= active_count[0]:
         return False
     return not fluid_cloth_distance[i] >= FAR
+
+
+@wp.func
+def start_cloth_distance(fluid: FluidContact, i: int):
+    """What a coupling's distance kernel starts row i with: its distance reset to ``FAR`` (no contact until the kernel
+    finds one), then whether the row is active, its position [m] and the side code it kept from the last step."""
+    fluid.cloth_distance[i] = FAR
+    return i < fluid.active_count[0], fluid.x[i], fluid.cloth_side[i]
 
 
 @wp.func
@@ -118,6 +128,22 @@ def triangle_normal(a: wp.vec3, b: wp.vec3, c: wp.vec3):
     """Unit normal of triangle abc (right-handed); the same bits wherever it is evaluated."""
     n = wp.cross(b - a, c - a)
     return n / wp.length(n)
+
+
+DEGENERATE_NORMAL = wp.constant(1.0e-20)
+"""Length of (b - a) x (c - a) below which a triangle has no normal (``triangle_unit_normal``)."""
+
+
+@wp.func
+def triangle_unit_normal(a: wp.vec3, b: wp.vec3, c: wp.vec3):
+    """``triangle_normal``'s two steps, split to catch a degenerate triangle before the division (the same bits): the
+    unit normal of triangle abc and |(b - a) x (c - a)|; below ``DEGENERATE_NORMAL`` the normal is left undivided and
+    the caller skips the triangle."""
+    n = wp.cross(b - a, c - a)
+    n_len = wp.length(n)
+    if n_len < DEGENERATE_NORMAL:
+        return n, n_len
+    return n / n_len, n_len
 
 
 @wp.func

@@ -22,7 +22,9 @@ the force on the fluid and its reaction stay equal and opposite.
 
 import warp as wp
 
+from ..contracts import Stateless
 from ..core.fluid_params import FluidParams, fluid_particle_mass
+from ..core.structs import fill_struct
 from ..core.surface import (
     ClothArrays,
     FluidContact,
@@ -36,7 +38,7 @@ from ..core.surface import (
     triangle_points,
     weighted,
 )
-from ..core.walls import eval_wall_contact_acceleration
+from ..core.walls import WallTables, eval_wall_contact_acceleration
 
 
 @wp.func
@@ -73,24 +75,15 @@ def contact_side_normal(
 
 
 @wp.func
-def contact_frame(
-    exact: int,
-    i: int,
-    h: float,
-    fluid_x: wp.array(dtype=wp.vec3),
-    fluid_cloth_distance: wp.array(dtype=float),
-    fluid_cloth_side: wp.array(dtype=int),
-    cloth_x: wp.array(dtype=wp.vec3),
-    cloth_tri: wp.array(dtype=wp.vec3i),
-):
+def contact_frame(exact: int, i: int, h: float, fluid: FluidContact, cloth: ClothArrays):
     """Where particle i in contact touches the cloth: its triangle's vertices v, the weights w by which the contact acts
     on them, and the contact's unit normal towards the kept side."""
-    code = fluid_cloth_side[i]
-    v = cloth_tri[side_triangle(code)]
-    a, b, c = triangle_points(cloth_x, v)
-    x = fluid_x[i]
+    code = fluid.cloth_side[i]
+    v = cloth.tri[side_triangle(code)]
+    a, b, c = triangle_points(cloth.x, v)
+    x = fluid.x[i]
     w = contact_point_weights(exact, a, b, c, x)
-    return v, w, contact_side_normal(exact, x, fluid_cloth_distance[i], code, w, a, b, c, cloth_x, v, h)
+    return v, w, contact_side_normal(exact, x, fluid.cloth_distance[i], code, w, a, b, c, cloth.x, v, h)
 
 
 @wp.func
@@ -137,22 +130,17 @@ def add_triangle_force(
 
 
 @wp.kernel
-def compute_cloth_contact_count(
-    eps: float,
-    fluid: FluidContact,
-    cloth_tri: wp.array(dtype=wp.vec3i),
-    cloth_contact_count: wp.array(dtype=int),
-):
-    """Penalty contacts per vertex this step; a scatter into shared vertices, so never split."""
+def compute_cloth_contact_count(eps: float, fluid: FluidContact, cloth: ClothArrays, contacts: wp.array(dtype=int)):
+    """Penalty contacts per cloth vertex this step (``contacts``); a scatter into shared vertices, so never split."""
     i = wp.tid()
     if i >= fluid.active_count[0]:
         return
     if fluid.cloth_distance[i] >= eps:
         return
-    v = cloth_tri[side_triangle(fluid.cloth_side[i])]
-    wp.atomic_add(cloth_contact_count, v[0], 1)
-    wp.atomic_add(cloth_contact_count, v[1], 1)
-    wp.atomic_add(cloth_contact_count, v[2], 1)
+    v = cloth.tri[side_triangle(fluid.cloth_side[i])]
+    wp.atomic_add(contacts, v[0], 1)
+    wp.atomic_add(contacts, v[1], 1)
+    wp.atomic_add(contacts, v[2], 1)
 
 
 @wp.kernel
@@ -168,8 +156,7 @@ def eval_fluid_cloth_forces(
     cloth: ClothArrays,
     cloth_inv_mass: wp.array(dtype=float),
     cloth_contact_count: wp.array(dtype=int),
-    wall_viscosity_table: wp.array(dtype=float),
-    wall_pressure_table: wp.array(dtype=float),
+    walls: WallTables,
     fluid_acceleration: wp.array(dtype=wp.vec3),
 ):
     """Eq. 7-9 at the contact, written as the particle's acceleration [m/s^2] (the fluid forces add to it)."""
@@ -178,11 +165,12 @@ def eval_fluid_cloth_forces(
     if not in_cloth_contact(i, fluid.active_count, fluid.cloth_distance):
         return
     # the normal recomputed rather than stored (12 B per particle)
-    v, w, n = contact_frame(exact, i, p.h, fluid.x, fluid.cloth_distance, fluid.cloth_side, cloth.x, cloth.tri)
+    v, w, n = contact_frame(exact, i, p.h, fluid, cloth)
     mass = fluid_particle_mass(p, fluid_mass, i)
     reduced_mass = contact_reduced_mass(exact, mass, w, v, cloth_inv_mass, cloth_contact_count)
     fluid_acceleration[i] = eval_wall_contact_acceleration(
         p,
+        walls,
         fluid.cloth_distance[i],
         n,
         contact_point_velocity(exact, w, v, cloth.v) - fluid_v[i],
@@ -190,8 +178,6 @@ def eval_fluid_cloth_forces(
         mass,
         fluid_density[i],
         fluid_pressure[i],
-        wall_viscosity_table,
-        wall_pressure_table,
     )
 
 
@@ -232,15 +218,8 @@ class ContactArrays:
     def __init__(self, ctx):
         self._fluid, self._cloth = {}, {}
         for state in ctx.states:
-            fluid = FluidContact()
-            fluid.active_count = state.fluid_active_count
-            fluid.x = state.fluid_x
-            fluid.cloth_distance = ctx.fluid_cloth_distance
-            fluid.cloth_side = state.fluid_cloth_side
-            cloth = ClothArrays()
-            cloth.x = state.cloth_x
-            cloth.v = state.cloth_v
-            cloth.tri = ctx.model.cloth_tri
+            fluid = fill_struct(FluidContact, state, "fluid", cloth_distance=ctx.fluid_cloth_distance)
+            cloth = fill_struct(ClothArrays, ctx.model, "cloth", x=state.cloth_x, v=state.cloth_v)
             self._fluid[id(state)], self._cloth[id(state)] = fluid, cloth
 
     def fluid(self, state) -> FluidContact:
@@ -250,41 +229,64 @@ class ContactArrays:
         return self._cloth[id(state)]
 
 
-def launch_contact_forces(ctx, arrays: ContactArrays, exact: int, state_in, state_out):
-    """Eq. 7-9 on the fluid of ``state_out`` (into ``ctx.fluid_acceleration``) against the cloth of ``state_in``, then
-    eq. 10-11 on the cloth and the step's counters, for the coupling that ``exact`` names (module notes)."""
-    m = ctx.model
-    fluid, cloth = arrays.fluid(state_out), arrays.cloth(state_in)
-    ctx.cloth_contact_count.zero_()
-    ctx.launcher.launch_whole(
-        compute_cloth_contact_count,
-        m.fluid_particle_capacity,
-        inputs=[m.fluid_spacing, fluid, m.cloth_tri],
-        outputs=[ctx.cloth_contact_count],
-    )
-    ctx.launcher.launch_rows(
-        eval_fluid_cloth_forces,
-        m.fluid_particle_capacity,
-        inputs=[
-            exact,
-            ctx.params,
-            fluid,
-            state_out.fluid_v,
-            ctx.masses(state_out),
-            ctx.fluid_density,
-            ctx.fluid_pressure,
-            cloth,
-            ctx.cloth_inv_mass,
-            ctx.cloth_contact_count,
-            m.wall_viscosity_table,
-            m.wall_pressure_table,
-        ],
-        outputs=[ctx.fluid_acceleration],
-    )
-    ctx.zero_coupling_counters()
-    ctx.launcher.launch_whole(
-        eval_cloth_reaction,
-        m.fluid_particle_capacity,
-        inputs=[m.fluid_spacing, exact, ctx.params, ctx.masses(state_out), fluid, ctx.fluid_acceleration, cloth],
-        outputs=[ctx.cloth_fluid_force, ctx.stat_near_count, ctx.stat_leak_count, ctx.stat_force_on_cloth],
-    )
+class ContactCoupling(Stateless):
+    """A coupling whose contact is this module's, at the closest point by its weights (``closest_point``, ``exact``)
+    or at the triangle's plane, a third to each vertex: each state's contact arrays, eq. 7-11 (``eval_forces``) and
+    the launch of the coupling's own distance kernel (``launch_distance``)."""
+
+    closest_point = False
+
+    def __init__(self, ctx):
+        self.ctx = ctx
+        self.contact_arrays = ContactArrays(ctx)
+
+    def launch_distance(self, kernel, cloth_inputs: list, state_out):
+        """The coupling's distance ``kernel`` over the cell-ordered fluid of ``state_out``: its inputs h and
+        ``cloth_inputs``, its output the fluid's contact (``FluidContact``: each particle's distance and side code,
+        from its position and the side it kept)."""
+        ctx, m = self.ctx, self.ctx.model
+        ctx.launcher.launch_rows(
+            kernel,
+            m.fluid_particle_capacity,
+            inputs=[m.fluid_smoothing_length, *cloth_inputs],
+            outputs=[self.contact_arrays.fluid(state_out)],
+        )
+
+    def eval_forces(self, state_in, state_out):
+        """Eq. 7-9 on the fluid of ``state_out`` (into ``ctx.fluid_acceleration``) against the cloth of ``state_in``,
+        then eq. 10-11 on the cloth and the step's counters (module notes)."""
+        ctx, m = self.ctx, self.ctx.model
+        exact = int(self.closest_point)
+        fluid, cloth = self.contact_arrays.fluid(state_out), self.contact_arrays.cloth(state_in)
+        ctx.cloth_contact_count.zero_()
+        ctx.launcher.launch_whole(
+            compute_cloth_contact_count,
+            m.fluid_particle_capacity,
+            inputs=[m.fluid_spacing, fluid, cloth],
+            outputs=[ctx.cloth_contact_count],
+        )
+        ctx.launcher.launch_rows(
+            eval_fluid_cloth_forces,
+            m.fluid_particle_capacity,
+            inputs=[
+                exact,
+                ctx.params,
+                fluid,
+                state_out.fluid_v,
+                ctx.masses(state_out),
+                ctx.fluid_density,
+                ctx.fluid_pressure,
+                cloth,
+                ctx.cloth_inv_mass,
+                ctx.cloth_contact_count,
+                m.wall_tables,
+            ],
+            outputs=[ctx.fluid_acceleration],
+        )
+        ctx.zero_coupling_counters()
+        ctx.launcher.launch_whole(
+            eval_cloth_reaction,
+            m.fluid_particle_capacity,
+            inputs=[m.fluid_spacing, exact, ctx.params, ctx.masses(state_out), fluid, ctx.fluid_acceleration, cloth],
+            outputs=[ctx.cloth_fluid_force, ctx.stat_near_count, ctx.stat_leak_count, ctx.stat_force_on_cloth],
+        )

@@ -60,13 +60,15 @@ import numpy as np
 import warp as wp
 
 from ..collision.shapes import collider_surface_speed
-from ..core.fluid_params import fluid_grid
+from ..core.structs import fill_struct
 from ..coupling.boundary import (
+    ClothBoundary,
     apply_cloth_pressure_impulse,
     compute_fluid_cloth_boundary,
     compute_fluid_cloth_velocity,
     eval_cloth_pressure_reaction,
 )
+from ..coupling.contact import ContactArrays
 from ..sph_kernels import cubic_spline_gradient_np, cubic_spline_np
 from .dfsph_boundary import BoundaryTables, DFSPHBoundary, compute_fluid_collider_boundary
 from .dfsph_kernels import (
@@ -138,6 +140,7 @@ class DFSPHSolver:
         # the step's neighbour lists (``compute_dfsph_density``), read by every solver iteration
         self.fluid_neighbour_count = wp.zeros(n, dtype=int, device=d)
         self._allocate_neighbours(NEIGHBOUR_CAPACITY)
+        self._cloth = {}
         self.fluid_v_smoothed = wp.zeros(n, dtype=wp.vec3, device=d) if m.fluid_xsph > 0.0 else None
         self.boundary = BoundaryTables(
             m.fluid_spacing,
@@ -156,12 +159,13 @@ class DFSPHSolver:
         self.fluid_cloth_velocity_solved = wp.zeros(rows, dtype=wp.vec3, device=d)
         # what the solvers' pressure has given each cloth vertex this step [m/s] (the cloth yields as it is pushed)
         self.cloth_velocity_change = wp.zeros(max(m.cloth_vertex_count, 1), dtype=wp.vec3, device=d)
+        self.contact_arrays = ContactArrays(ctx)
         rows = n if m.collider_count > 0 else 1
         self.fluid_collider_density = wp.zeros(rows, dtype=float, device=d)
         self.fluid_collider_gradient = wp.zeros(rows, dtype=wp.vec3, device=d)
         self.fluid_collider_flux = wp.zeros(rows, dtype=float, device=d)
         self.fluid_collider_acceleration = wp.zeros(rows, dtype=wp.vec3, device=d)
-        self.grid = fluid_grid(ctx.fluid_grid)
+        self.grid = ctx.fluid_grid.table
         self.fluid_boundary = self._boundary_struct()
         reach = float(np.linalg.norm(m.domain_upper - m.domain_lower))
         self.collider_speed = max((collider_surface_speed(c, reach) for c in m.colliders), default=0.0)
@@ -187,12 +191,7 @@ class DFSPHSolver:
         b.collider_density = self.fluid_collider_density
         b.collider_gradient = self.fluid_collider_gradient
         b.collider_flux = self.fluid_collider_flux
-        b.density_table = m.wall_density_table
-        b.gradient_table = m.wall_gradient_table
-        b.viscosity_table = m.wall_viscosity_table
-        b.pressure_table = m.wall_pressure_table
-        b.edge_density_table = m.wall_edge_density_table
-        b.edge_gradient_table = m.wall_edge_gradient_table
+        b.walls = m.wall_tables
         b.corner_table = self.boundary.corner
         b.corner_inv_step = self.boundary.corner_inv_step
         return b
@@ -225,27 +224,12 @@ class DFSPHSolver:
         self._spare = (a, self.density_stiffness)
         self.density_stiffness = b
         if ctx.coupling is not None:
+            exact, cloth = int(ctx.coupling.closest_point), self.contact_arrays.cloth(state_in)
             ctx.launcher.launch_rows(
                 compute_fluid_cloth_boundary,
                 ctx.fluid_rows(),
-                inputs=[
-                    int(ctx.coupling.closest_point),
-                    m.fluid_smoothing_length,
-                    state_out.fluid_active_count,
-                    state_out.fluid_x,
-                    ctx.fluid_cloth_distance,
-                    state_out.fluid_cloth_side,
-                    state_in.cloth_x,
-                    state_in.cloth_v,
-                    m.cloth_tri,
-                    ctx.cloth_inv_mass,
-                ],
-                outputs=[
-                    self.fluid_cloth_normal,
-                    self.fluid_cloth_velocity,
-                    self.fluid_cloth_weights,
-                    self.fluid_cloth_inv_mass,
-                ],
+                inputs=[exact, m.fluid_smoothing_length, cloth],
+                outputs=[self.cloth_boundary(state_out)],  # its normal, velocity, weights and inverse mass
             )
             self.cloth_velocity_change.zero_()
             wp.copy(self.fluid_cloth_velocity_solved, self.fluid_cloth_velocity)
@@ -363,13 +347,7 @@ class DFSPHSolver:
             ctx.launcher.launch_whole(
                 eval_cloth_pressure_reaction,
                 ctx.fluid_rows(),
-                inputs=[
-                    *self._cloth_reaction(state_out),
-                    self.divergence_stiffness,
-                    self.density_stiffness,
-                    m.wall_gradient_table,
-                    m.cloth_tri,
-                ],
+                inputs=[ctx.params, self.cloth_boundary(state_out), self.divergence_stiffness, self.density_stiffness],
                 outputs=[ctx.cloth_fluid_force, ctx.stat_force_on_cloth],
             )
         ctx.launcher.launch_rows(
@@ -409,23 +387,29 @@ class DFSPHSolver:
         self.max_speed = math.sqrt(float(self.fluid_speed2.numpy()[:n].max(initial=0.0)))
 
     # -- helpers ------------------------------------------------------------------------------------------------
-    def _cloth_reaction(self, t, *dt) -> list:
-        """The arguments the coupling's pressure reaction kernels begin with (``coupling.boundary``): constants,
-        masses, the tables' step, ``dt`` where given, and the particles' contact with the cloth."""
-        ctx = self.ctx
-        return [
-            ctx.params,
-            ctx.masses(t),
-            ctx.model.wall_table_inv_step,
-            *dt,
-            t.fluid_active_count,
-            ctx.fluid_cloth_distance,
-            t.fluid_cloth_side,
-            self.fluid_cloth_normal,
-            self.fluid_cloth_weights,
-        ]
+    def cloth_boundary(self, t) -> ClothBoundary:
+        """``t``'s contact with the cloth as the pressure reaction kernels take it (``coupling.boundary``), built once
+        a state."""
+        key = id(t)
+        if key not in self._cloth:
+            ctx, m = self.ctx, self.ctx.model
+            self._cloth[key] = fill_struct(
+                ClothBoundary,
+                self,
+                "fluid_cloth",  # normal, velocity, weights, inv_mass and velocity_solved: the arrays kept here
+                fluid=self.contact_arrays.fluid(t),
+                mass=ctx.masses(t),
+                tri=m.cloth_tri,
+                cloth_inv_mass=ctx.cloth_inv_mass,
+                walls=m.wall_tables,
+                velocity_change=self.cloth_velocity_change,
+            )
+        return self._cloth[key]
 
-    def _neighbours(self):
+    def _neighbours(self) -> list:
+        """The step's neighbour lists as the passes take them: the slots a row has, and the count, index and
+        gradient scale arrays. Direct kernel arguments rather than a struct: every pass reads them once a neighbour,
+        and a launch's own arrays are indexed with their strides known when contiguous (benchmarks/RESULTS.md)."""
         return [
             self.neighbour_capacity,
             self.fluid_neighbour_count,
@@ -492,34 +476,17 @@ class DFSPHSolver:
     def _apply_cloth(self, t):
         """The reaction of the fluid's pressure increment (``stiffness_increment``) moves the cloth, which the next
         iteration's prediction sees."""
-        ctx, m = self.ctx, self.ctx.model
+        ctx = self.ctx
         if ctx.coupling is not None:
+            boundary = self.cloth_boundary(t)
             ctx.launcher.launch_whole(
                 apply_cloth_pressure_impulse,
                 ctx.fluid_rows(),
-                inputs=[
-                    *self._cloth_reaction(t, ctx.dt),
-                    self.stiffness_increment,
-                    m.wall_gradient_table,
-                    m.cloth_tri,
-                    ctx.cloth_inv_mass,
-                ],
-                outputs=[self.cloth_velocity_change],
+                inputs=[ctx.params, ctx.dt, self.stiffness_increment],
+                outputs=[boundary],  # its vertices' velocity change
             )
-            ctx.launcher.launch_rows(
-                compute_fluid_cloth_velocity,
-                ctx.fluid_rows(),
-                inputs=[
-                    t.fluid_active_count,
-                    ctx.fluid_cloth_distance,
-                    t.fluid_cloth_side,
-                    self.fluid_cloth_velocity,
-                    self.fluid_cloth_weights,
-                    m.cloth_tri,
-                    self.cloth_velocity_change,
-                ],
-                outputs=[self.fluid_cloth_velocity_solved],
-            )
+            # the velocity solved so far at each contact
+            ctx.launcher.launch_rows(compute_fluid_cloth_velocity, ctx.fluid_rows(), inputs=[], outputs=[boundary])
 
     # -- checkpoint (``contracts.Checkpointed``) --
     def state_arrays(self) -> dict:
