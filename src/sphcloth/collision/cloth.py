@@ -383,7 +383,7 @@ class ClothCollision:
         m, d = ctx.model, ctx.device
         edges, tri_edge = cloth_edges(m.cloth_tri_np)
         self.edge_count = len(edges)
-        self.untangle = ClothUntangle(ctx, edges) if m.cloth_sheet_count > 1 else None
+        self.untangle = ClothUntangle(ctx) if m.cloth_sheet_count > 1 else None
         """The analysis of crossed cloths (``collision.untangle``), where two cloths or more collide."""
         if self.untangle is not None:
             self.sides = self.untangle.sides
@@ -521,15 +521,14 @@ class ClothCollision:
         """The failsafe (``collision.cloth_failsafe``): put back the vertices of every edge newly through a triangle,
         until none is (on CPU, at most ``RESTORE_ROUNDS``) or for ``DEVICE_ROUNDS`` (CUDA, without a host read)."""
         launcher, nv = self.ctx.launcher, self.ctx.model.cloth_vertex_count
-        inputs = [s.cloth_x, t.cloth_x, self.ctx.cloth_inv_mass, self.features, self.lists, self.sides, self.restore]
+        inputs = [s.cloth_x, t.cloth_x, self.features, self.lists, self.sides, self.restore]
+        restore = [s.cloth_x, self.ctx.cloth_inv_mass, self.restore, t.cloth_x, t.cloth_v]
         for _ in range(RESTORE_ROUNDS if self.on_host else DEVICE_ROUNDS):
             self.crossed.zero_()
             launcher.launch_rows(compute_new_crossings, self.edge_count, inputs=inputs, outputs=[])
             if self.on_host and self._crossed_host[0] == 0:
                 return
-            launcher.launch_rows(
-                apply_crossing_restore, nv, inputs=[s.cloth_x, self.restore, t.cloth_x, t.cloth_v], outputs=[]
-            )
+            launcher.launch_rows(apply_crossing_restore, nv, inputs=restore, outputs=[])
 
     def _find_candidates(self, s):
         m = self.ctx.model

@@ -47,24 +47,17 @@ def edge_through_triangle(x: wp.array(dtype=wp.vec3), e: wp.vec2i, v: wp.vec3i):
     )
 
 
-@wp.func
-def mark_free(i: int, cloth_inv_mass: wp.array(dtype=float), restore: ClothRestore):
-    if cloth_inv_mass[i] > 0.0:
-        restore.mark[i] = 1
-
-
 @wp.kernel
 def compute_new_crossings(
     index_offset: int,
     cloth_x0: wp.array(dtype=wp.vec3),
     cloth_x1: wp.array(dtype=wp.vec3),
-    cloth_inv_mass: wp.array(dtype=float),
     features: ClothFeatures,
     lists: ClothCandidates,
     sides: ClothSides,
     restore: ClothRestore,
 ):
-    """Mark the free vertices of each edge through a triangle at the end (``cloth_x1``) but not at the start
+    """Mark the vertices of each edge through a triangle at the end (``cloth_x1``) but not at the start
     (``cloth_x0``), and the triangle's; one thread an edge (every writer writes the same 1: the rows may be split)."""
     e = wp.tid() + index_offset
     ev = features.edge[e]
@@ -81,10 +74,10 @@ def compute_new_crossings(
             if sides.sheet[v[0]] == edge_sheet or sides.sheet[v[1]] == edge_sheet or sides.sheet[v[2]] == edge_sheet:
                 continue
             if edge_through_triangle(cloth_x1, ev, v) and not edge_through_triangle(cloth_x0, ev, v):
-                mark_free(ev[0], cloth_inv_mass, restore)
-                mark_free(ev[1], cloth_inv_mass, restore)
+                restore.mark[ev[0]] = 1
+                restore.mark[ev[1]] = 1
                 for k in range(3):
-                    mark_free(v[k], cloth_inv_mass, restore)
+                    restore.mark[v[k]] = 1
                 restore.crossed[0] = 1
 
 
@@ -92,15 +85,19 @@ def compute_new_crossings(
 def apply_crossing_restore(
     index_offset: int,
     cloth_x0: wp.array(dtype=wp.vec3),
+    cloth_inv_mass: wp.array(dtype=float),
     restore: ClothRestore,
     cloth_x1: wp.array(dtype=wp.vec3),
     cloth_v1: wp.array(dtype=wp.vec3),
 ):
-    """A marked vertex goes back to its start position, at rest (v1 = 0), and is counted in ``restore.restored``."""
+    """A marked free vertex goes back to its start position, at rest (v1 = 0), and is counted in
+    ``restore.restored``; a pinned one stays where its motion puts it."""
     i = wp.tid() + index_offset
     if restore.mark[i] == 0:
         return
     restore.mark[i] = 0
+    if cloth_inv_mass[i] == 0.0:
+        return
     cloth_x1[i] = cloth_x0[i]
     cloth_v1[i] = wp.vec3(0.0)
     restore.restored[i] = restore.restored[i] + 1

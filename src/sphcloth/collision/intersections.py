@@ -25,7 +25,7 @@ import warp as wp
 
 from ..cloth.solver import triangle_edges
 
-__all__ = ["ClothIntersections", "count_cloth_intersections"]
+__all__ = ["ClothIntersections", "compute_cloth_intersections"]
 
 BOX_PAD = 1.0e-3
 """How much each edge's query box is widened, as a fraction of the edge's length (plus 1e-9 m): a segment that meets
@@ -60,15 +60,18 @@ def segment_meets_triangle(p: wp.vec3d, q: wp.vec3d, a: wp.vec3d, b: wp.vec3d, c
 
 
 @wp.kernel
-def count_cloth_intersections(
+def compute_cloth_intersections(
     mesh: wp.uint64,
     cloth_x: wp.array(dtype=wp.vec3),
     tri: wp.array(dtype=wp.vec3i),
     edge: wp.array(dtype=wp.vec2i),
+    vertex_sheet: wp.array(dtype=int),
     count: wp.array(dtype=int),
+    other_tri: wp.array(dtype=int),
 ):
-    """Add to count[0] the triangles (of the BVH ``mesh`` over ``cloth_x`` [m]) that share no vertex with edge e and
-    that its segment meets: one thread per unique edge."""
+    """For edge e: how many triangles (of the BVH ``mesh`` over ``cloth_x`` [m]) that share no vertex with it its
+    segment meets (``count[e]``), and the first of them on another cloth (``other_tri[e]``, -1 for none). One thread
+    an edge, each writing its own rows."""
     e = wp.tid()
     ev = edge[e]
     p32 = cloth_x[ev[0]]
@@ -78,6 +81,7 @@ def count_cloth_intersections(
     p = to_vec3d(p32)
     q = to_vec3d(q32)
     found = int(0)
+    other = int(-1)
     t = int(0)
     while wp.mesh_query_aabb_next(query, t):
         v = tri[t]
@@ -88,18 +92,21 @@ def count_cloth_intersections(
         c = to_vec3d(cloth_x[v[2]])
         if segment_meets_triangle(p, q, a, b, c):
             found += 1
-    if found > 0:
-        wp.atomic_add(count, 0, found)
+            if other < 0 and vertex_sheet[v[0]] != vertex_sheet[ev[0]]:
+                other = t
+    count[e] = found
+    other_tri[e] = other
 
 
 class ClothIntersections:
     """The check over one model's cloth: its unique edges, its triangles and a BVH over a copy of the positions.
 
-    ``tri`` (T, 3): every cloth's triangles, vertex indices into one array of ``vertex_count`` positions; built once
-    (``Run`` builds it where the scene has cloth), then ``count(cloth_x)`` per frame.
+    ``tri`` (T, 3): every cloth's triangles, vertex indices into one array of ``vertex_count`` positions, and
+    ``vertex_sheet`` (V,) each vertex's cloth (all 0 if not given); built once (``Run`` builds one where the scene has
+    cloth, ``collision.untangle`` another), then ``check(cloth_x)`` and its ``count()`` or ``other_tri``.
     """
 
-    def __init__(self, tri: np.ndarray, vertex_count: int, device):
+    def __init__(self, tri: np.ndarray, vertex_count: int, device, vertex_sheet: np.ndarray | None = None):
         tri = np.asarray(tri, np.int32).reshape(-1, 3)
         self.device = wp.get_device(device)
         self.tri_count = len(tri)
@@ -110,31 +117,39 @@ class ClothIntersections:
             return
         # compiled here, where the model is built, not at the first frame's reading under the run's watchdog
         wp.load_module(sys.modules[__name__], device=self.device)
-        edges = triangle_edges(tri).astype(np.int32)
-        self.edge_count = len(edges)
-        self.edge = wp.array(edges, dtype=wp.vec2i, device=self.device)
+        self.edges_np = triangle_edges(tri).astype(np.int32)
+        self.edge_count = len(self.edges_np)
+        self.edge = wp.array(self.edges_np, dtype=wp.vec2i, device=self.device)
         """Unique edges (lower vertex first), shape (edge_count,), dtype vec2i."""
         self.tri = wp.array(tri, dtype=wp.vec3i, device=self.device)
         """Triangles, shape (tri_count,), dtype vec3i."""
+        sheet = np.zeros(vertex_count, np.int32) if vertex_sheet is None else np.asarray(vertex_sheet, np.int32)
+        self.vertex_sheet = wp.array(sheet, dtype=int, device=self.device)
         self.x = wp.zeros(vertex_count, dtype=wp.vec3, device=self.device)
         """The positions of the last call [m], shape (vertex_count,), dtype vec3: the BVH's own copy."""
         self.mesh = wp.Mesh(points=self.x, indices=wp.array(tri.ravel(), dtype=wp.int32, device=self.device))
-        self.result = wp.zeros(1, dtype=int, device=self.device)
-        """The last call's count, shape (1,), int32."""
+        self.edge_crossings = wp.zeros(self.edge_count, dtype=int, device=self.device)
+        """The last check's count of triangles through each edge, shape (edge_count,), int32."""
+        self.other_tri = wp.zeros(self.edge_count, dtype=int, device=self.device)
+        """The last check's first triangle of another cloth through each edge (-1: none), shape (edge_count,)."""
+
+    def check(self, cloth_x: wp.array):
+        """Test every edge at positions ``cloth_x`` [m] (shape (vertex_count,), vec3, on this device); reads
+        ``cloth_x`` only."""
+        wp.copy(self.x, cloth_x)
+        self.mesh.refit()
+        wp.launch(
+            compute_cloth_intersections,
+            dim=self.edge_count,
+            inputs=[self.mesh.id, self.x, self.tri, self.edge, self.vertex_sheet],
+            outputs=[self.edge_crossings, self.other_tri],
+            device=self.device,
+        )
 
     def count(self, cloth_x: wp.array) -> int:
         """The (edge, triangle) pairs sharing no vertex whose segment meets the triangle, at positions ``cloth_x``
-        [m] (shape (vertex_count,), vec3, on this device); reads ``cloth_x`` only. Synchronises: one int comes back."""
+        [m]; reads ``cloth_x`` only. Synchronises: the counts come back."""
         if self.tri_count == 0:
             return 0
-        wp.copy(self.x, cloth_x)
-        self.mesh.refit()
-        self.result.zero_()
-        wp.launch(
-            count_cloth_intersections,
-            dim=self.edge_count,
-            inputs=[self.mesh.id, self.x, self.tri, self.edge],
-            outputs=[self.result],
-            device=self.device,
-        )
-        return int(self.result.numpy()[0])
+        self.check(cloth_x)
+        return int(self.edge_crossings.numpy().sum())

@@ -5,8 +5,8 @@ crossed (given so by a scene, or crossed where the solve could not prevent it) s
 crossing in place. After Baraff, Witkin and Kass, *Untangling cloth* (SIGGRAPH 2003), the crossing is found and a
 side is chosen for the vertices caught in it:
 
-1. Every cloth edge that passes through a triangle of another cloth is found (``compute_crossing_edges``: the BVH
-   and the float64 segment-triangle test of ``collision.intersections``).
+1. Every cloth edge that passes through a triangle of another cloth is found (``collision.intersections``: the BVH
+   and the float64 segment-triangle test).
 2. For each pair of cloths (A, B), A's mesh less its edges through B falls into pieces where the intersection path
    closes a region of A (or runs from A's border to its border): every piece but the largest is on the wrong side
    of B. The same is done for B against A, and the side with the fewer vertices caught is chosen (the smaller move).
@@ -25,7 +25,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from .intersections import segment_meets_triangle, to_vec3d
+from .intersections import ClothIntersections
 
 UNTANGLE_EVERY = 20
 """Steps between two analyses: a crossing region's side is kept that long, the contacts' step limit moving its
@@ -39,38 +39,6 @@ class ClothSides:
 
     sheet: wp.array(dtype=int)
     side: wp.array(dtype=float)
-
-
-@wp.kernel
-def compute_crossing_edges(
-    mesh: wp.uint64,
-    cloth_x: wp.array(dtype=wp.vec3),
-    tri: wp.array(dtype=wp.vec3i),
-    edge: wp.array(dtype=wp.vec2i),
-    vertex_sheet: wp.array(dtype=int),
-    crossing_tri: wp.array(dtype=int),
-):
-    """For each edge, a triangle of another cloth its segment passes through (-1 for none): one thread an edge,
-    each writing its own row."""
-    e = wp.tid()
-    ev = edge[e]
-    p32 = cloth_x[ev[0]]
-    q32 = cloth_x[ev[1]]
-    pad = wp.vec3(1.0e-3 * wp.length(q32 - p32) + 1.0e-9)
-    query = wp.mesh_query_aabb(mesh, wp.min(p32, q32) - pad, wp.max(p32, q32) + pad)
-    p = to_vec3d(p32)
-    q = to_vec3d(q32)
-    sheet = vertex_sheet[ev[0]]
-    found = int(-1)
-    t = int(0)
-    while wp.mesh_query_aabb_next(query, t):
-        v = tri[t]
-        if vertex_sheet[v[0]] == sheet:
-            continue
-        if segment_meets_triangle(p, q, to_vec3d(cloth_x[v[0]]), to_vec3d(cloth_x[v[1]]), to_vec3d(cloth_x[v[2]])):
-            found = t
-            break
-    crossing_tri[e] = found
 
 
 def caught_regions(x, tri, edges, vertex_sheet, crossing_tri):
@@ -127,19 +95,15 @@ class ClothUntangle:
     """The analysis for one Simulator's cloths (two or more that collide): its BVH over a copy of the positions,
     the edges' crossing triangles and the verdict (``sides``) the contact solve reads."""
 
-    def __init__(self, ctx, edges: np.ndarray):
+    def __init__(self, ctx):
         import scipy.sparse.csgraph  # noqa: F401 - on the main thread, where the model is built
 
         m, d = ctx.model, ctx.device
         self.ctx = ctx
         self.tri_np = np.asarray(m.cloth_tri_np, np.int64)
-        self.edges_np = np.asarray(edges, np.int64)
         self.vertex_sheet_np = m.cloth_vertex_sheet.numpy().astype(np.int64)
-        self.edge = wp.array(edges.astype(np.int32), dtype=wp.vec2i, device=d)
-        self.tri = wp.array(m.cloth_tri_np.astype(np.int32), dtype=wp.vec3i, device=d)
-        self.x = wp.zeros(m.cloth_vertex_count, dtype=wp.vec3, device=d)
-        self.mesh = wp.Mesh(points=self.x, indices=wp.array(m.cloth_tri_np.ravel(), dtype=wp.int32, device=d))
-        self.crossing_tri = wp.zeros(len(edges), dtype=int, device=d)
+        self.intersections = ClothIntersections(m.cloth_tri_np, m.cloth_vertex_count, d, self.vertex_sheet_np)
+        self.edges_np = self.intersections.edges_np.astype(np.int64)
         self.sides = ClothSides()
         self.sides.sheet = wp.full(m.cloth_vertex_count, -1, dtype=int, device=d)
         self.sides.side = wp.zeros(m.cloth_vertex_count, dtype=float, device=d)
@@ -158,18 +122,14 @@ class ClothUntangle:
 
     def update(self, state_in):
         """Steps 1-3 of the module notes at ``state_in``'s cloth positions (host work; not under a CUDA capture)."""
-        wp.copy(self.x, state_in.cloth_x)
-        self.mesh.refit()
-        inputs = [self.mesh.id, self.x, self.tri, self.edge, self.ctx.model.cloth_vertex_sheet]
-        wp.launch(compute_crossing_edges, len(self.edges_np), inputs, [self.crossing_tri], device=self.ctx.device)
-        crossing_tri = self.crossing_tri.numpy()
+        self.intersections.check(state_in.cloth_x)
+        crossing_tri = self.intersections.other_tri.numpy()
         if self.caught == 0 and not np.any(crossing_tri >= 0):
             return
         sheet = np.full(len(self.vertex_sheet_np), -1, np.int32)
         side = np.zeros(len(self.vertex_sheet_np), np.float32)
-        vertices, sheets, sides = caught_regions(
-            self.x.numpy().astype(np.float64), self.tri_np, self.edges_np, self.vertex_sheet_np, crossing_tri
-        )
+        x = self.intersections.x.numpy().astype(np.float64)
+        vertices, sheets, sides = caught_regions(x, self.tri_np, self.edges_np, self.vertex_sheet_np, crossing_tri)
         sheet[vertices], side[vertices] = sheets, sides
         self.sides.sheet.assign(sheet)
         self.sides.side.assign(side)
