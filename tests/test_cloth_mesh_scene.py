@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import tomli_w
-from helpers import fluid_scene, merge, validate_in_subprocess
+from helpers import fluid_scene, in_ci_tier, merge, validate_in_subprocess
 
 from sphcloth import Run, load_scene
 from sphcloth.cloth.mesh import read_mesh
@@ -90,6 +90,7 @@ def test_degenerate_mesh_file_is_refused(tmp_path):
         load_scene(path)
 
 
+@in_ci_tier
 def test_mesh_cloth_carries_fluid(tmp_path):
     # a block of fluid falls onto the tablecloth pinned all round its rim: the cloth catches it and sags, no leaks
     x, _ = read_mesh(TABLECLOTH)

@@ -4,13 +4,14 @@ import math
 
 import numpy as np
 import pytest
-from helpers import fluid_scene
+from helpers import fluid_scene, in_ci_tier
 
 from sphcloth import Run, SimulationUnstable, parse_scene, run_scene
 
 G = 9.81
 
 
+@in_ci_tier
 def test_column_at_rest_is_hydrostatic():
     # 2 s of a 0.17 m column of water at rest in a 0.12 m box
     scene = parse_scene(fluid_scene(simulation={"frames": 20, "frame_rate": 10.0}))

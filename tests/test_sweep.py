@@ -173,6 +173,7 @@ def test_values_on_the_command_line_are_toml_values_or_bare_words():
             parse_vary(bad)
 
 
+@in_ci_tier
 def test_a_four_variant_sweep_writes_four_run_folders_the_table_and_the_contact_sheet(tmp_path, local_ray):
     require_offscreen_gl()
     import sphcloth
