@@ -18,6 +18,12 @@ BLADE_LOWER, BLADE_UPPER = np.array([-0.001, -0.3, 0.0]), np.array([0.001, 0.3, 
 THICKNESS = 0.004
 
 
+def idle_fluid(position: list, **keys) -> dict:
+    """A ``[fluid]`` table whose only particles are a stream at ``position`` [m] that never starts: the cloth alone."""
+    emitter = {"position": position, "direction": [0, 0, -1], "radius": 0.01, "speed": 1.0, "start": 100.0}
+    return {"particle_count": 64, "spacing": 0.01, "viscosity": 1.5, "emitters": [emitter], **keys}
+
+
 def knife_scene() -> dict:
     """A free 0.5 m sheet of 17 x 17 vertices (3.1 cm apart) falls across a blade 2 mm wide, its top edge between
     two columns of vertices: farther than the cloth's thickness (4 mm) from both, so only the cloth's edges meet it."""
@@ -25,15 +31,7 @@ def knife_scene() -> dict:
         "name": "knife-edge",
         "simulation": {"dt": 2.0e-4, "frame_rate": 60.0, "frames": 16, "seed": 0},
         "domain": {"lower": [-0.4, -0.4, 0.0], "upper": [0.4, 0.4, 0.8]},
-        "fluid": {
-            "particle_count": 64,
-            "spacing": 0.01,
-            "viscosity": 1.5,
-            # a stream far from the sheet that never starts: the cloth alone
-            "emitters": [
-                {"position": [0.3, 0.3, 0.7], "direction": [0, 0, -1], "radius": 0.01, "speed": 1.0, "start": 100.0}
-            ],
-        },
+        "fluid": idle_fluid([0.3, 0.3, 0.7]),
         "cloth": [
             {
                 "resolution": [17, 17],
@@ -236,15 +234,7 @@ def interlocked_run(untangle: bool) -> tuple[Run, np.ndarray]:
         "name": "interlocked",
         "simulation": {"dt": 1.0e-4, "frame_rate": 60.0, "frames": 4, "seed": 0},
         "domain": {"lower": [-0.5, -0.5, 0.0], "upper": [0.5, 0.5, 1.0]},
-        "fluid": {
-            "particle_count": 64,
-            "spacing": 0.01,
-            "viscosity": 1.5,
-            "gravity": [0.0, 0.0, 0.0],
-            "emitters": [
-                {"position": [0.4, 0.4, 0.9], "direction": [0, 0, -1], "radius": 0.01, "speed": 1.0, "start": 100.0}
-            ],
-        },
+        "fluid": idle_fluid([0.4, 0.4, 0.9], gravity=[0.0, 0.0, 0.0]),
         "cloth": [
             {**sheet, "resolution": [17, 17], "center": [0.0, 0.0, 0.5]},
             {**sheet, "resolution": [15, 15], "center": [0.0, 0.0, 0.53]},

@@ -94,11 +94,11 @@ class Colliders:
         ctx, m = self.ctx, self.ctx.model
         if m.cloth_vertex_count == 0:
             return
-        cloth = self._cloth(state_out)
-        inputs = [ctx.dt, self._step_end(), self.colliders, cloth]
+        cloth, end = self._cloth(state_out), self._step_end()
+        inputs = [ctx.dt, end, self.colliders, cloth]
         ctx.launcher.launch_rows(solve_cloth_colliders, m.cloth_vertex_count, inputs, [])
         if self.cloth_edge is not None:
-            head = [ctx.dt, self._step_end(), self.colliders, self.feature_edges, self.cloth_edge, state_in.cloth_x]
+            head = [ctx.dt, end, self.colliders, self.feature_edges, self.cloth_edge, state_in.cloth_x]
             ctx.launcher.launch_whole(
                 solve_cloth_collider_edges, len(self.cloth_edge), [*head, cloth, self.edge_sums], []
             )
